@@ -1,0 +1,375 @@
+//! Every tunable number of the core, one config type per concern, with the
+//! defaults documented beside them (and in `docs/ALGORITHM_CHOICES.md`).
+
+use serde::{Deserialize, Serialize};
+
+use super::geometry::RegionOfInterest;
+
+/// The UAV-to-ground channel (ALGORITHM.md §1): `R = P − κ(h)·log10(d) + ε`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct ChannelConfig {
+    /// Carrier frequency, GHz (the paper prints "2450 Hz"; it is 2.45 GHz).
+    pub frequency_ghz: f64,
+    /// `A` of `κ(h) = 10·A·h^B`.
+    pub a: f64,
+    /// `B` of `κ(h) = 10·A·h^B`.
+    pub b: f64,
+    /// Standard deviation of the shadowing term ε, dB.
+    pub shadowing_sigma_db: f64,
+}
+
+impl Default for ChannelConfig {
+    fn default() -> Self {
+        Self {
+            frequency_ghz: 2.45,
+            a: 2.772,
+            b: -0.04724,
+            shadowing_sigma_db: 2.0,
+        }
+    }
+}
+
+/// Particle swarm optimisation (ALGORITHM.md §2).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct PsoConfig {
+    pub particles: usize,
+    /// Inertia weight ω.
+    pub inertia: f64,
+    /// Cognitive coefficient c1 (pull toward the particle's own best).
+    pub cognitive: f64,
+    /// Social coefficient c2 (pull toward the swarm's best).
+    pub social: f64,
+    pub max_iterations: usize,
+    /// Stop when the best cost has not improved by `stall_rel_tol` (relative)
+    /// for this many consecutive iterations.
+    pub stall_iterations: usize,
+    pub stall_rel_tol: f64,
+    /// Initial velocities are uniform in ±(this × box width) per axis.
+    pub initial_velocity_fraction: f64,
+    /// Velocities are clamped to ±(this × box width) per axis.
+    pub max_velocity_fraction: f64,
+}
+
+impl Default for PsoConfig {
+    fn default() -> Self {
+        Self {
+            particles: 40,
+            inertia: 0.72,
+            cognitive: 1.49,
+            social: 1.49,
+            max_iterations: 100,
+            stall_iterations: 20,
+            stall_rel_tol: 1e-9,
+            initial_velocity_fraction: 0.1,
+            max_velocity_fraction: 0.25,
+        }
+    }
+}
+
+/// Levenberg–Marquardt (MINPACK `lmder` port of the `levenberg-marquardt` crate).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct LmConfig {
+    /// Relative reduction of the cost below which LM stops.
+    pub ftol: f64,
+    /// Relative step length below which LM stops (‖Δx‖ < ε of the paper).
+    pub xtol: f64,
+    /// Orthogonality of residuals and Jacobian columns below which LM stops.
+    pub gtol: f64,
+    /// At most `patience × (parameters + 1)` residual evaluations.
+    pub patience: usize,
+}
+
+impl Default for LmConfig {
+    fn default() -> Self {
+        Self {
+            ftol: 1e-12,
+            xtol: 1e-12,
+            gtol: 1e-14,
+            patience: 100,
+        }
+    }
+}
+
+/// How a leg's fit is scored (ALGORITHM.md §3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum ConfidenceMode {
+    /// `c = erfc(|z|/√2)`: the probability of a residual at least this large; 1 for a perfect fit.
+    #[default]
+    TwoSided,
+    /// `c = Φ(z)`: the paper's literal formula (asymmetric, 0.5 on perfect data).
+    PaperCdf,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct ConfidenceConfig {
+    pub mode: ConfidenceMode,
+    /// Lower clamp of a leg's confidence so the fusion never divides by zero.
+    pub min_confidence: f64,
+}
+
+impl Default for ConfidenceConfig {
+    fn default() -> Self {
+        Self {
+            mode: ConfidenceMode::TwoSided,
+            min_confidence: 1e-3,
+        }
+    }
+}
+
+/// The reference measurement covariance `p0` of the Kalman fusion (ALGORITHM.md §4).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "kind")]
+pub enum ReferenceCovariance {
+    /// The paper's literal form: `R_i = (p0 / l_i)·I` with a fixed `p0`, m².
+    Fixed { p0_m2: f64 },
+    /// `R_i = C_i / l_i`, where `C_i` is the leg estimate's covariance from the
+    /// LM Jacobian of its distance ratios and the shadowing σ: the same
+    /// confidence weighting, with a covariance in m² that knows the geometry.
+    LegGeometry,
+}
+
+/// How per-leg estimates are weighted in the fusion.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum FusionWeighting {
+    /// `R_i ∝ 1 / l_i` (the paper).
+    #[default]
+    Confidence,
+    /// Every leg weighs the same (ablation of the confidence score).
+    Equal,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct FusionConfig {
+    pub reference_covariance: ReferenceCovariance,
+    pub weighting: FusionWeighting,
+    /// Process noise `Q = q·I`, m² per leg (0: the source does not move).
+    pub process_noise_m2: f64,
+    /// Floor and ceiling of a leg-geometry variance, m², so that a leg that
+    /// carries no position (variance in km²) or a perfect one (0) stays usable.
+    pub min_leg_variance_m2: f64,
+    pub max_leg_variance_m2: f64,
+}
+
+impl Default for FusionConfig {
+    fn default() -> Self {
+        Self {
+            reference_covariance: ReferenceCovariance::Fixed { p0_m2: 10_000.0 },
+            weighting: FusionWeighting::Confidence,
+            process_noise_m2: 0.0,
+            min_leg_variance_m2: 1e-6,
+            max_leg_variance_m2: 1e8,
+        }
+    }
+}
+
+/// Flight geometry of the progressive search (ALGORITHM.md §5).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct PlannerConfig {
+    /// Length `L` of one leg, m.
+    pub leg_length_m: f64,
+    /// Distance between two samples along a leg, m.
+    pub sample_spacing_m: f64,
+    /// Flight altitude above ground, m.
+    pub altitude_m: f64,
+    /// How many headings (evenly spaced turns) are tried before a waypoint
+    /// that would leave the region of interest is clamped into it.
+    pub heading_candidates: usize,
+}
+
+impl Default for PlannerConfig {
+    fn default() -> Self {
+        Self {
+            leg_length_m: 100.0,
+            sample_spacing_m: 10.0,
+            altitude_m: 100.0,
+            heading_candidates: 72,
+        }
+    }
+}
+
+/// When a session stops, each with a stated reason.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct TerminationConfig {
+    /// The session is terminated after this many legs.
+    pub max_legs: usize,
+    /// No convergence is declared before this many legs.
+    pub min_legs: usize,
+    /// Converged when the estimate moved less than this, m, over the last
+    /// `converge_window_legs` legs.
+    pub converge_move_m: f64,
+    pub converge_window_legs: usize,
+    /// Converged when the 95 % error ellipse's semi-major axis falls below this, m.
+    pub target_radius95_m: Option<f64>,
+}
+
+impl Default for TerminationConfig {
+    fn default() -> Self {
+        Self {
+            max_legs: 30,
+            min_legs: 5,
+            converge_move_m: 0.5,
+            converge_window_legs: 3,
+            target_radius95_m: None,
+        }
+    }
+}
+
+/// Which estimator a session flies with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum EstimatorKind {
+    /// The paper: per-leg PSO-LM on distance ratios, confidence-weighted Kalman fusion.
+    Progressive,
+    /// Maximum likelihood over every sample of the session (ALGORITHM.md §7).
+    #[default]
+    BatchMl,
+    /// Iterative weighted centroid (baseline of §6), flown as its own policy.
+    WeightedCentroid,
+}
+
+/// The global start of the batch ML solve.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum GlobalStart {
+    /// Cost on a regular grid over the ROI, LM from the best few local minima
+    /// of the grid (the default: see `docs/ALGORITHM_CHOICES.md` for the
+    /// measured comparison, repeated by tests/core_efficiency.rs).
+    #[default]
+    GridMultistart,
+    /// PSO over the ROI, LM from its best.
+    Pso,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct BatchConfig {
+    pub global_start: GlobalStart,
+    /// Grid points per horizontal axis (the z axis, when searched, gets a third of them).
+    pub grid_points_per_axis: usize,
+    /// LM runs from this many of the best grid cells (local minima first).
+    pub multistarts: usize,
+}
+
+impl Default for BatchConfig {
+    fn default() -> Self {
+        Self {
+            global_start: GlobalStart::GridMultistart,
+            grid_points_per_axis: 48,
+            multistarts: 8,
+        }
+    }
+}
+
+/// What a sample may hold before it is rejected as implausible.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct SampleLimits {
+    pub max_abs_coordinate_m: f64,
+    pub max_altitude_m: f64,
+    pub min_rssi_dbm: f64,
+    pub max_rssi_dbm: f64,
+    /// A leg whose samples all lie within this distance of each other is rejected.
+    pub min_leg_span_m: f64,
+    pub max_samples_per_leg: usize,
+}
+
+impl Default for SampleLimits {
+    fn default() -> Self {
+        Self {
+            max_abs_coordinate_m: 1.0e6,
+            max_altitude_m: 20_000.0,
+            min_rssi_dbm: -200.0,
+            max_rssi_dbm: 60.0,
+            min_leg_span_m: 0.5,
+            max_samples_per_leg: 10_000,
+        }
+    }
+}
+
+/// Per-leg estimator knobs beyond PSO and LM.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct LegEstimatorConfig {
+    /// Two minima whose costs differ by less than this fraction (plus 1e-12
+    /// absolute) count as a mirror ambiguity.
+    pub mirror_rel_tol: f64,
+    /// A mirror image closer than this to the estimate (source near the track) is no ambiguity, m.
+    pub mirror_min_separation_m: f64,
+}
+
+impl Default for LegEstimatorConfig {
+    fn default() -> Self {
+        Self {
+            mirror_rel_tol: 1e-6,
+            mirror_min_separation_m: 1.0,
+        }
+    }
+}
+
+/// The baselines of the paper's comparison (ALGORITHM.md §6).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct BaselineConfig {
+    /// At most this many sample triples enter the trilateration (an even
+    /// stride through all triples beyond it).
+    pub max_triples: usize,
+    /// Ratios closer to 1 than this make an Apollonius "circle" a line.
+    pub ratio_unity_tol: f64,
+}
+
+impl Default for BaselineConfig {
+    fn default() -> Self {
+        Self {
+            max_triples: 2000,
+            ratio_unity_tol: 1e-9,
+        }
+    }
+}
+
+/// Everything a localisation session needs, with documented defaults.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct SessionConfig {
+    pub roi: RegionOfInterest,
+    pub channel: ChannelConfig,
+    pub estimator: EstimatorKind,
+    pub pso: PsoConfig,
+    pub lm: LmConfig,
+    pub leg: LegEstimatorConfig,
+    pub confidence: ConfidenceConfig,
+    pub fusion: FusionConfig,
+    pub batch: BatchConfig,
+    pub baseline: BaselineConfig,
+    pub planner: PlannerConfig,
+    pub termination: TerminationConfig,
+    pub limits: SampleLimits,
+}
+
+impl Default for SessionConfig {
+    fn default() -> Self {
+        Self {
+            roi: RegionOfInterest::ground(-625.0, 625.0, -625.0, 625.0),
+            channel: ChannelConfig::default(),
+            estimator: EstimatorKind::default(),
+            pso: PsoConfig::default(),
+            lm: LmConfig::default(),
+            leg: LegEstimatorConfig::default(),
+            confidence: ConfidenceConfig::default(),
+            fusion: FusionConfig::default(),
+            batch: BatchConfig::default(),
+            baseline: BaselineConfig::default(),
+            planner: PlannerConfig::default(),
+            termination: TerminationConfig::default(),
+            limits: SampleLimits::default(),
+        }
+    }
+}

@@ -1,0 +1,262 @@
+//! The paper's per-leg estimate: distance ratios solved by PSO then LM
+//! (ALGORITHM.md §2), with the mirror ambiguity resolved against a prior.
+
+use nalgebra::{DMatrix, DVector};
+use serde::{Deserialize, Serialize};
+
+use super::channel::MIN_DISTANCE_M;
+use super::config::{ChannelConfig, LegEstimatorConfig, LmConfig, PsoConfig};
+use super::geometry::{Covariance, Point3, RegionOfInterest, Sample};
+use super::lm::{self, ResidualModel};
+use super::pso::{self, PsoStop};
+use super::rng::SeededRng;
+
+/// Residuals `r_j(x) = ‖x − p_j‖/‖x − p_1‖ − ρ_j`, `j = 2..n`, with
+/// `ρ_j = 10^((R_1 − R_j)/κ)`.
+#[derive(Debug, Clone)]
+pub struct DistanceRatioProblem {
+    positions: Vec<Point3>,
+    ratios: Vec<f64>,
+    dims: usize,
+    z_fixed_m: f64,
+}
+
+impl DistanceRatioProblem {
+    /// `dims` = 2 searches (x, y) with the source height fixed at `z_fixed_m`; 3 searches (x, y, z).
+    pub fn new(samples: &[Sample], kappa_db: f64, dims: usize, z_fixed_m: f64) -> Self {
+        let r1 = samples[0].rssi_dbm;
+        Self {
+            positions: samples.iter().map(|s| s.position).collect(),
+            ratios: samples[1..]
+                .iter()
+                .map(|s| 10f64.powf((r1 - s.rssi_dbm) / kappa_db))
+                .collect(),
+            dims,
+            z_fixed_m,
+        }
+    }
+
+    pub fn ratios(&self) -> &[f64] {
+        &self.ratios
+    }
+
+    fn point(&self, x: &[f64]) -> Point3 {
+        Point3::new(
+            x[0],
+            x[1],
+            if self.dims > 2 { x[2] } else { self.z_fixed_m },
+        )
+    }
+
+    fn unit_and_distance(&self, x: &Point3, k: usize) -> ([f64; 3], f64) {
+        let p = &self.positions[k];
+        let d = x.distance_m(p).max(MIN_DISTANCE_M);
+        (
+            [
+                (x.x_m - p.x_m) / d,
+                (x.y_m - p.y_m) / d,
+                (x.z_m - p.z_m) / d,
+            ],
+            d,
+        )
+    }
+}
+
+impl ResidualModel for DistanceRatioProblem {
+    fn residuals(&self, x: &[f64]) -> DVector<f64> {
+        let point = self.point(x);
+        let d1 = point.distance_m(&self.positions[0]).max(MIN_DISTANCE_M);
+        DVector::from_iterator(
+            self.ratios.len(),
+            self.ratios.iter().enumerate().map(|(j, rho)| {
+                point.distance_m(&self.positions[j + 1]).max(MIN_DISTANCE_M) / d1 - rho
+            }),
+        )
+    }
+
+    /// `∂/∂x (d_j/d_1) = (u_j − (d_j/d_1)·u_1)/d_1`, `u_k = (x − p_k)/d_k`.
+    fn jacobian(&self, x: &[f64]) -> DMatrix<f64> {
+        let point = self.point(x);
+        let (u1, d1) = self.unit_and_distance(&point, 0);
+        let mut j = DMatrix::zeros(self.ratios.len(), self.dims);
+        for row in 0..self.ratios.len() {
+            let (uj, dj) = self.unit_and_distance(&point, row + 1);
+            let q = dj / d1;
+            for c in 0..self.dims {
+                j[(row, c)] = (uj[c] - q * u1[c]) / d1;
+            }
+        }
+        j
+    }
+}
+
+/// Everything the per-leg estimator needs from a session's configuration.
+#[derive(Debug, Clone, Copy)]
+pub struct LegSolverConfig<'a> {
+    pub roi: &'a RegionOfInterest,
+    pub channel: &'a ChannelConfig,
+    pub pso: &'a PsoConfig,
+    pub lm: &'a LmConfig,
+    pub leg: &'a LegEstimatorConfig,
+}
+
+/// The per-leg solve, reported in full.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LegEstimate {
+    pub estimate: Point3,
+    /// `½ Σ r_j²` of the distance ratios at the estimate.
+    pub cost: f64,
+    /// κ used for this leg (from its mean altitude), dB/decade.
+    pub kappa_db: f64,
+    pub pso_iterations: usize,
+    pub pso_stop: PsoStop,
+    pub lm_evaluations: usize,
+    pub lm_termination: String,
+    /// The estimate's mirror image across the leg fits (nearly) as well.
+    pub mirror_ambiguous: bool,
+    /// The ambiguity was settled by keeping the image nearer the prior (fused) estimate.
+    pub ambiguity_resolved: bool,
+    /// Covariance of the estimate from the ratio Jacobian and σ (ALGORITHM.md §4's
+    /// "per-leg error variance implied by σ and the geometry"); `None` when singular.
+    pub covariance: Option<Covariance>,
+}
+
+/// Mean altitude of the samples, m.
+pub fn mean_altitude_m(samples: &[Sample]) -> f64 {
+    samples.iter().map(|s| s.position.z_m).sum::<f64>() / samples.len() as f64
+}
+
+/// Estimate the source from one leg. `prior` (the current fused estimate)
+/// settles a mirror ambiguity; `rng` drives the swarm.
+pub fn estimate_leg(
+    samples: &[Sample],
+    config: LegSolverConfig<'_>,
+    prior: Option<&Point3>,
+    rng: &mut SeededRng,
+) -> LegEstimate {
+    let kappa_db = config.channel.kappa_db(mean_altitude_m(samples));
+    let dims = config.roi.search_dims();
+    let problem = DistanceRatioProblem::new(samples, kappa_db, dims, config.roi.z_min_m);
+    let (lower, upper) = config.roi.bounds();
+    let swarm = pso::minimise(|x| problem.cost(x), &lower, &upper, config.pso, rng);
+    let primary = lm::refine(&problem, &swarm.best, &lower, &upper, config.lm);
+    let primary_point = Point3::from_vector(
+        &DVector::from_column_slice(&primary.estimate),
+        config.roi.z_min_m,
+    );
+
+    let mut chosen = primary.clone();
+    let mut mirror_ambiguous = false;
+    let mut ambiguity_resolved = false;
+    if let Some(image) = mirror_across_track(samples, &primary_point) {
+        let image_x: Vec<f64> = image.to_vector(dims).iter().copied().collect();
+        let inside = image_x
+            .iter()
+            .enumerate()
+            .all(|(d, v)| *v >= lower[d] && *v <= upper[d]);
+        if inside
+            && image.horizontal_distance_m(&primary_point) > config.leg.mirror_min_separation_m
+        {
+            let mirrored = lm::refine(&problem, &image_x, &lower, &upper, config.lm);
+            let tolerance = config.leg.mirror_rel_tol * primary.cost.max(mirrored.cost) + 1e-12;
+            let mirrored_point = Point3::from_vector(
+                &DVector::from_column_slice(&mirrored.estimate),
+                config.roi.z_min_m,
+            );
+            if (primary.cost - mirrored.cost).abs() <= tolerance
+                && mirrored_point.horizontal_distance_m(&primary_point)
+                    > config.leg.mirror_min_separation_m
+            {
+                mirror_ambiguous = true;
+                if let Some(prior) = prior {
+                    ambiguity_resolved = true;
+                    if mirrored_point.horizontal_distance_m(prior)
+                        < primary_point.horizontal_distance_m(prior)
+                    {
+                        chosen = mirrored;
+                    }
+                }
+            } else if mirrored.cost < primary.cost {
+                chosen = mirrored;
+            }
+        }
+    }
+    let estimate = Point3::from_vector(
+        &DVector::from_column_slice(&chosen.estimate),
+        config.roi.z_min_m,
+    );
+    let covariance = ratio_covariance(
+        &problem,
+        &chosen.estimate,
+        kappa_db,
+        config.channel.shadowing_sigma_db,
+    );
+    LegEstimate {
+        estimate,
+        cost: chosen.cost,
+        kappa_db,
+        pso_iterations: swarm.iterations,
+        pso_stop: swarm.stop,
+        lm_evaluations: primary.evaluations,
+        lm_termination: chosen.termination,
+        mirror_ambiguous,
+        ambiguity_resolved,
+        covariance,
+    }
+}
+
+/// Covariance of a ratio-fit estimate: with `δρ_j ≈ ρ_j·ln10/κ·(ε_1 − ε_j)`,
+/// `Cov(ρ) = s²·diag(ρ)(I + 11ᵀ)diag(ρ)`, `s = σ·ln10/κ`, and
+/// `Cov(x̃) = (Jᵀ Cov(ρ)⁻¹ J)⁻¹` with `(I + 11ᵀ)⁻¹ = I − 11ᵀ/(m+1)`.
+fn ratio_covariance(
+    problem: &DistanceRatioProblem,
+    x: &[f64],
+    kappa_db: f64,
+    sigma_db: f64,
+) -> Option<Covariance> {
+    let j = problem.jacobian(x);
+    let predicted = problem.residuals(x) + DVector::from_column_slice(problem.ratios());
+    let m = j.nrows();
+    let s = sigma_db * std::f64::consts::LN_10 / kappa_db;
+    let mut w = j.clone();
+    for row in 0..m {
+        let rho = predicted[row].max(MIN_DISTANCE_M);
+        for c in 0..w.ncols() {
+            w[(row, c)] /= rho;
+        }
+    }
+    let col_sums = w.row_sum(); // 1 × dims
+    let information =
+        (w.transpose() * &w - col_sums.transpose() * &col_sums / (m as f64 + 1.0)) / (s * s);
+    let cov = information.try_inverse()?;
+    let c = Covariance::from_matrix(&cov);
+    (c.is_finite() && (0..c.dims).all(|d| cov[(d, d)] > 0.0)).then_some(c)
+}
+
+/// The image of `point` across the horizontal principal axis of the samples.
+pub fn mirror_across_track(samples: &[Sample], point: &Point3) -> Option<Point3> {
+    let n = samples.len() as f64;
+    let cx = samples.iter().map(|s| s.position.x_m).sum::<f64>() / n;
+    let cy = samples.iter().map(|s| s.position.y_m).sum::<f64>() / n;
+    let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
+    for s in samples {
+        let dx = s.position.x_m - cx;
+        let dy = s.position.y_m - cy;
+        sxx += dx * dx;
+        sxy += dx * dy;
+        syy += dy * dy;
+    }
+    if sxx + syy <= 0.0 {
+        return None;
+    }
+    let angle = 0.5 * (2.0 * sxy).atan2(sxx - syy);
+    let (ty, tx) = angle.sin_cos();
+    let vx = point.x_m - cx;
+    let vy = point.y_m - cy;
+    let along = vx * tx + vy * ty;
+    Some(Point3::new(
+        cx + 2.0 * along * tx - vx,
+        cy + 2.0 * along * ty - vy,
+        point.z_m,
+    ))
+}

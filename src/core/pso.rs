@@ -1,0 +1,211 @@
+//! Particle swarm optimisation in a box (ALGORITHM.md §2).
+
+use serde::{Deserialize, Serialize};
+
+use super::config::PsoConfig;
+use super::rng::SeededRng;
+
+/// Why the swarm stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PsoStop {
+    MaxIterations,
+    Stagnation,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PsoReport {
+    pub best: Vec<f64>,
+    pub cost: f64,
+    pub iterations: usize,
+    pub evaluations: usize,
+    pub stop: PsoStop,
+}
+
+/// Minimise `cost` over the box `[lower, upper]` (per axis; an axis with
+/// `lower == upper` is held fixed). A non-finite cost counts as +∞.
+pub fn minimise<F>(
+    cost: F,
+    lower: &[f64],
+    upper: &[f64],
+    config: &PsoConfig,
+    rng: &mut SeededRng,
+) -> PsoReport
+where
+    F: Fn(&[f64]) -> f64,
+{
+    let dims = lower.len();
+    let eval = |x: &[f64]| {
+        let c = cost(x);
+        if c.is_finite() { c } else { f64::INFINITY }
+    };
+    let width: Vec<f64> = lower.iter().zip(upper).map(|(lo, hi)| hi - lo).collect();
+    let v_max: Vec<f64> = width
+        .iter()
+        .map(|w| w * config.max_velocity_fraction)
+        .collect();
+    let n = config.particles.max(1);
+
+    let mut positions: Vec<Vec<f64>> = Vec::with_capacity(n);
+    let mut velocities: Vec<Vec<f64>> = Vec::with_capacity(n);
+    for _ in 0..n {
+        positions.push(
+            (0..dims)
+                .map(|d| rng.uniform_in(lower[d], upper[d]))
+                .collect(),
+        );
+        velocities.push(
+            (0..dims)
+                .map(|d| {
+                    let v0 = width[d] * config.initial_velocity_fraction;
+                    rng.uniform_in(-v0, v0)
+                })
+                .collect(),
+        );
+    }
+    let mut personal_best = positions.clone();
+    let mut personal_cost: Vec<f64> = positions.iter().map(|p| eval(p)).collect();
+    let mut evaluations = n;
+    let mut best_index = argmin(&personal_cost);
+    let mut global_best = personal_best[best_index].clone();
+    let mut global_cost = personal_cost[best_index];
+
+    let mut stalled = 0;
+    let mut iterations = 0;
+    let mut stop = PsoStop::MaxIterations;
+    while iterations < config.max_iterations {
+        iterations += 1;
+        let previous = global_cost;
+        for i in 0..n {
+            for d in 0..dims {
+                let r1 = rng.uniform();
+                let r2 = rng.uniform();
+                let x = positions[i][d];
+                let mut v = config.inertia * velocities[i][d]
+                    + config.cognitive * r1 * (personal_best[i][d] - x)
+                    + config.social * r2 * (global_best[d] - x);
+                v = v.clamp(-v_max[d], v_max[d]);
+                let mut next = x + v;
+                if next < lower[d] || next > upper[d] {
+                    next = next.clamp(lower[d], upper[d]);
+                    v = 0.0;
+                }
+                positions[i][d] = next;
+                velocities[i][d] = v;
+            }
+            let c = eval(&positions[i]);
+            evaluations += 1;
+            if c < personal_cost[i] {
+                personal_cost[i] = c;
+                personal_best[i].clone_from(&positions[i]);
+            }
+        }
+        best_index = argmin(&personal_cost);
+        if personal_cost[best_index] < global_cost {
+            global_cost = personal_cost[best_index];
+            global_best.clone_from(&personal_best[best_index]);
+        }
+        let improved =
+            previous - global_cost > config.stall_rel_tol * previous.abs().max(f64::MIN_POSITIVE);
+        stalled = if improved { 0 } else { stalled + 1 };
+        if stalled >= config.stall_iterations {
+            stop = PsoStop::Stagnation;
+            break;
+        }
+    }
+    PsoReport {
+        best: global_best,
+        cost: global_cost,
+        iterations,
+        evaluations,
+        stop,
+    }
+}
+
+fn argmin(values: &[f64]) -> usize {
+    let mut best = 0;
+    for (i, v) in values.iter().enumerate() {
+        if *v < values[best] {
+            best = i;
+        }
+    }
+    best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Rastrigin: global minimum 0 at the origin, a local minimum at every integer point.
+    fn rastrigin(x: &[f64]) -> f64 {
+        10.0 * x.len() as f64
+            + x.iter()
+                .map(|v| v * v - 10.0 * (std::f64::consts::TAU * v).cos())
+                .sum::<f64>()
+    }
+
+    #[test]
+    fn finds_global_minimum_of_rastrigin_in_most_seeds() {
+        let cfg = PsoConfig {
+            particles: 60,
+            max_iterations: 300,
+            stall_iterations: 60,
+            ..PsoConfig::default()
+        };
+        let mut hits = 0;
+        for seed in 0..20 {
+            let mut rng = SeededRng::from_seed(seed);
+            let r = minimise(rastrigin, &[-5.12, -5.12], &[5.12, 5.12], &cfg, &mut rng);
+            if r.best.iter().all(|v| v.abs() < 0.05) && r.cost < 0.5 {
+                hits += 1;
+            }
+        }
+        // Local minima of 2-D Rastrigin cost ≥ 1; the swarm must find the origin nearly always.
+        assert!(hits >= 18, "global minimum found in {hits}/20 seeds");
+    }
+
+    #[test]
+    fn respects_box_and_fixed_axes() {
+        // Minimum of (x−10)² lies outside [−1, 1]: the swarm must stop at the wall.
+        let mut rng = SeededRng::from_seed(3);
+        let r = minimise(
+            |x: &[f64]| (x[0] - 10.0).powi(2) + x[1].powi(2),
+            &[-1.0, 2.0],
+            &[1.0, 2.0],
+            &PsoConfig::default(),
+            &mut rng,
+        );
+        assert!((r.best[0] - 1.0).abs() < 1e-9, "{:?}", r.best);
+        assert_eq!(r.best[1], 2.0);
+    }
+
+    #[test]
+    fn deterministic_from_seed_and_stops_on_stagnation() {
+        let f = |x: &[f64]| x[0].powi(2) + x[1].powi(2);
+        let cfg = PsoConfig::default();
+        let a = minimise(
+            f,
+            &[-5.0, -5.0],
+            &[5.0, 5.0],
+            &cfg,
+            &mut SeededRng::from_seed(9),
+        );
+        let b = minimise(
+            f,
+            &[-5.0, -5.0],
+            &[5.0, 5.0],
+            &cfg,
+            &mut SeededRng::from_seed(9),
+        );
+        assert_eq!(a, b);
+        let flat = minimise(
+            |_: &[f64]| 1.0,
+            &[-5.0, -5.0],
+            &[5.0, 5.0],
+            &cfg,
+            &mut SeededRng::from_seed(9),
+        );
+        assert_eq!(flat.stop, PsoStop::Stagnation);
+        assert_eq!(flat.iterations, cfg.stall_iterations);
+    }
+}

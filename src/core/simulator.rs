@@ -1,0 +1,243 @@
+//! A synthetic world and a virtual UAV, standing in for the paper's
+//! ray-traced campus (ALGORITHM.md §8).
+//!
+//! Truth: `R = P − κ_true(h)·log10(d) + shadowing (+ NLOS loss) (+ awgn)`, with
+//! `κ_true = exponent_scale·κ(h)` so the estimator's model can be wrong.
+
+use serde::{Deserialize, Serialize};
+
+use super::config::ChannelConfig;
+use super::geometry::{Point3, Sample};
+use super::rng::SeededRng;
+use super::session::{LegError, LegOutcome, Session, SessionStatus};
+
+/// Shadowing of the world (σ is the truth channel's `shadowing_sigma_db`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case", tag = "kind")]
+pub enum ShadowingModel {
+    /// Independent N(0, σ²) per sample.
+    #[default]
+    Iid,
+    /// Gudmundson: exponential correlation `exp(−Δ/d_c)` over the distance Δ
+    /// flown between consecutive samples, drawn as an AR(1) process along the flight.
+    Correlated { decorrelation_m: f64 },
+}
+
+/// Non-line-of-sight outliers: a fraction of samples lose extra dB.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct NlosModel {
+    pub fraction: f64,
+    pub extra_loss_db: f64,
+}
+
+/// Which vector MATLAB's `awgn(x, snr, 'measured')` is applied to (ALGORITHM.md §8).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SnrReading {
+    /// The leg's dBm vector: noise variance `mean(R²)/10^(snr/10)`.
+    Dbm,
+    /// The leg's received power in mW, converted back to dBm afterwards.
+    Linear,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SnrNoise {
+    pub snr_db: f64,
+    pub reading: SnrReading,
+}
+
+/// The hidden truth of a simulated flight.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct WorldConfig {
+    pub source: Point3,
+    /// Effective isotropic radiated power of the source, dBm.
+    pub eirp_dbm: f64,
+    /// The true channel; its `shadowing_sigma_db` is the shadowing σ.
+    pub channel: ChannelConfig,
+    pub shadowing: ShadowingModel,
+    pub nlos: Option<NlosModel>,
+    /// `κ_true = exponent_scale·κ`: 1.1 is a path-loss exponent 10 % off the estimator's.
+    pub exponent_scale: f64,
+    /// The paper's SNR noise, per leg, on top of (or instead of, with σ = 0) shadowing.
+    pub snr: Option<SnrNoise>,
+    /// Readings below this are reported as this (the sensor floor), dBm.
+    pub sensor_floor_dbm: f64,
+}
+
+impl Default for WorldConfig {
+    fn default() -> Self {
+        Self {
+            source: Point3::new(0.0, 0.0, 0.0),
+            eirp_dbm: 30.0,
+            channel: ChannelConfig::default(),
+            shadowing: ShadowingModel::Iid,
+            nlos: None,
+            exponent_scale: 1.0,
+            snr: None,
+            sensor_floor_dbm: -130.0,
+        }
+    }
+}
+
+/// A seeded world: draws each sample's noise as the virtual UAV flies.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct World {
+    config: WorldConfig,
+    rng: SeededRng,
+    /// Position and shadowing value of the previous sample (correlated model).
+    last_shadow: Option<(Point3, f64)>,
+}
+
+impl World {
+    pub fn new(config: WorldConfig, seed: u64) -> Self {
+        Self {
+            config,
+            rng: SeededRng::from_seed(seed),
+            last_shadow: None,
+        }
+    }
+
+    pub fn config(&self) -> &WorldConfig {
+        &self.config
+    }
+
+    /// Noise-free RSSI at `sensor`, dBm.
+    pub fn mean_rssi_dbm(&self, sensor: &Point3) -> f64 {
+        let ch = &self.config.channel;
+        let p = ch.reference_power_dbm(self.config.eirp_dbm);
+        let d = self
+            .config
+            .source
+            .distance_m(sensor)
+            .max(super::channel::MIN_DISTANCE_M);
+        p - self.config.exponent_scale * ch.kappa_db(sensor.z_m) * d.log10()
+    }
+
+    fn shadowing_db(&mut self, sensor: &Point3) -> f64 {
+        let sigma = self.config.channel.shadowing_sigma_db;
+        if sigma <= 0.0 {
+            return 0.0;
+        }
+        match self.config.shadowing {
+            ShadowingModel::Iid => self.rng.normal(0.0, sigma),
+            ShadowingModel::Correlated { decorrelation_m } => {
+                let value = match self.last_shadow {
+                    None => self.rng.normal(0.0, sigma),
+                    Some((prev, s)) => {
+                        let rho = (-prev.distance_m(sensor)
+                            / decorrelation_m.max(f64::MIN_POSITIVE))
+                        .exp();
+                        rho * s + (1.0 - rho * rho).max(0.0).sqrt() * self.rng.normal(0.0, sigma)
+                    }
+                };
+                self.last_shadow = Some((*sensor, value));
+                value
+            }
+        }
+    }
+
+    /// One reading at `sensor` before the per-leg SNR noise.
+    fn measure(&mut self, sensor: &Point3) -> f64 {
+        let mut r = self.mean_rssi_dbm(sensor) + self.shadowing_db(sensor);
+        if let Some(nlos) = self.config.nlos {
+            if self.rng.uniform() < nlos.fraction {
+                r -= nlos.extra_loss_db;
+            }
+        }
+        r
+    }
+
+    /// Sample positions of a leg from `from` to `to`: every `spacing_m`, both ends included.
+    pub fn leg_positions(from: &Point3, to: &Point3, spacing_m: f64) -> Vec<Point3> {
+        let length = from.distance_m(to);
+        let intervals = ((length / spacing_m).round() as usize).max(1);
+        (0..=intervals)
+            .map(|k| {
+                let t = k as f64 / intervals as f64;
+                Point3::new(
+                    from.x_m + t * (to.x_m - from.x_m),
+                    from.y_m + t * (to.y_m - from.y_m),
+                    from.z_m + t * (to.z_m - from.z_m),
+                )
+            })
+            .collect()
+    }
+
+    /// Fly a leg and return its samples.
+    pub fn fly_leg(&mut self, from: &Point3, to: &Point3, spacing_m: f64) -> Vec<Sample> {
+        let positions = Self::leg_positions(from, to, spacing_m);
+        let mut rssi: Vec<f64> = positions.iter().map(|p| self.measure(p)).collect();
+        if let Some(snr) = self.config.snr {
+            apply_awgn_measured(&mut rssi, snr, &mut self.rng);
+        }
+        positions
+            .into_iter()
+            .zip(rssi)
+            .map(|(p, r)| Sample::new(p, r.max(self.config.sensor_floor_dbm)))
+            .collect()
+    }
+}
+
+/// MATLAB `awgn(x, snr, 'measured')`: noise of power `mean(|x|²)/10^(snr/10)`.
+pub fn apply_awgn_measured(rssi_dbm: &mut [f64], snr: SnrNoise, rng: &mut SeededRng) {
+    if rssi_dbm.is_empty() {
+        return;
+    }
+    let ratio = 10f64.powf(snr.snr_db / 10.0);
+    match snr.reading {
+        SnrReading::Dbm => {
+            let power = rssi_dbm.iter().map(|r| r * r).sum::<f64>() / rssi_dbm.len() as f64;
+            let std = (power / ratio).sqrt();
+            for r in rssi_dbm.iter_mut() {
+                *r += rng.normal(0.0, std);
+            }
+        }
+        SnrReading::Linear => {
+            let mw: Vec<f64> = rssi_dbm.iter().map(|r| 10f64.powf(r / 10.0)).collect();
+            let power = mw.iter().map(|p| p * p).sum::<f64>() / mw.len() as f64;
+            let std = (power / ratio).sqrt();
+            for (r, p) in rssi_dbm.iter_mut().zip(mw) {
+                // A draw below zero power reads as the sensor floor (clamped by the caller).
+                let noisy = p + rng.normal(0.0, std);
+                *r = if noisy > 0.0 {
+                    10.0 * noisy.log10()
+                } else {
+                    f64::NEG_INFINITY
+                };
+            }
+        }
+    }
+}
+
+/// The record of a closed-loop flight.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FlightRecord {
+    pub legs: Vec<Vec<Sample>>,
+    pub outcomes: Vec<LegOutcome>,
+    pub final_estimate: Option<Point3>,
+    pub final_error_m: Option<f64>,
+    pub status: SessionStatus,
+}
+
+/// Fly `session` in `world` until it stops: each leg from where the last one
+/// ended to the waypoint the session returned.
+pub fn fly_closed_loop(session: &mut Session, world: &mut World) -> Result<FlightRecord, LegError> {
+    let spacing = session.config().planner.sample_spacing_m;
+    let mut position = session.start();
+    let mut legs = Vec::new();
+    while let (SessionStatus::Active, Some(waypoint)) = (session.status(), session.next_waypoint())
+    {
+        let samples = world.fly_leg(&position, &waypoint, spacing);
+        session.ingest_leg(&samples)?;
+        position = waypoint;
+        legs.push(samples);
+    }
+    let final_estimate = session.last_outcome().map(|o| o.estimate);
+    Ok(FlightRecord {
+        legs,
+        outcomes: session.outcomes().to_vec(),
+        final_estimate,
+        final_error_m: final_estimate.map(|e| e.distance_m(&world.config().source)),
+        status: session.status(),
+    })
+}

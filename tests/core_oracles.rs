@@ -1,0 +1,408 @@
+//! Oracle tests of the numerical core: exact recovery from noise-free data,
+//! analytic Jacobians against finite differences, replay from a seed, and
+//! each invalid-leg error.
+
+use rssi_locator::core::batch::{
+    BatchSolverConfig, ProfiledMlProblem, cramer_rao_bound_m, estimate_batch, ml_covariance,
+};
+use rssi_locator::core::config::{ChannelConfig, EstimatorKind, GlobalStart, SessionConfig};
+use rssi_locator::core::geometry::{Point3, RegionOfInterest, Sample};
+use rssi_locator::core::leg::{
+    DistanceRatioProblem, LegSolverConfig, estimate_leg, mirror_across_track,
+};
+use rssi_locator::core::lm::{ResidualModel, numerical_jacobian};
+use rssi_locator::core::rng::SeededRng;
+use rssi_locator::core::session::{LegError, Session, SessionStatus};
+use rssi_locator::core::simulator::{World, WorldConfig, fly_closed_loop};
+
+const P_DBM: f64 = -20.0;
+
+fn noise_free(source: &Point3, positions: &[Point3]) -> Vec<Sample> {
+    let ch = ChannelConfig::default();
+    positions
+        .iter()
+        .map(|p| Sample::new(*p, ch.mean_rssi_dbm(P_DBM, source, p)))
+        .collect()
+}
+
+fn straight_leg(from: (f64, f64), to: (f64, f64), altitude: f64) -> Vec<Point3> {
+    World::leg_positions(
+        &Point3::new(from.0, from.1, altitude),
+        &Point3::new(to.0, to.1, altitude),
+        10.0,
+    )
+}
+
+fn leg_config(config: &SessionConfig) -> LegSolverConfig<'_> {
+    LegSolverConfig {
+        roi: &config.roi,
+        channel: &config.channel,
+        pso: &config.pso,
+        lm: &config.lm,
+        leg: &config.leg,
+    }
+}
+
+fn batch_config(config: &SessionConfig) -> BatchSolverConfig<'_> {
+    BatchSolverConfig {
+        roi: &config.roi,
+        channel: &config.channel,
+        batch: &config.batch,
+        pso: &config.pso,
+        lm: &config.lm,
+    }
+}
+
+#[test]
+fn one_straight_leg_recovers_the_source_up_to_its_mirror_image() {
+    let config = SessionConfig::default();
+    let mut rng = SeededRng::from_seed(1);
+    for (i, source) in [
+        Point3::new(40.0, 90.0, 0.0),
+        Point3::new(-30.0, -60.0, 0.0),
+        Point3::new(120.0, 45.0, 0.0),
+    ]
+    .iter()
+    .enumerate()
+    {
+        let samples = noise_free(source, &straight_leg((0.0, 0.0), (100.0, 0.0), 100.0));
+        let est = estimate_leg(&samples, leg_config(&config), None, &mut rng);
+        let mirror = mirror_across_track(&samples, source).unwrap();
+        let err = est
+            .estimate
+            .distance_m(source)
+            .min(est.estimate.distance_m(&mirror));
+        assert!(
+            err < 0.01,
+            "case {i}: estimate {:?}, source {source:?}, error {err}",
+            est.estimate
+        );
+        assert!(
+            est.mirror_ambiguous,
+            "a straight level leg is mirror-ambiguous"
+        );
+        assert!(!est.ambiguity_resolved, "no prior on the first leg");
+    }
+}
+
+#[test]
+fn the_prior_settles_the_mirror_ambiguity() {
+    let config = SessionConfig::default();
+    let source = Point3::new(40.0, 90.0, 0.0);
+    let samples = noise_free(&source, &straight_leg((0.0, 0.0), (100.0, 0.0), 100.0));
+    for seed in 0..5 {
+        let mut rng = SeededRng::from_seed(seed);
+        let prior = Point3::new(0.0, 200.0, 0.0);
+        let est = estimate_leg(&samples, leg_config(&config), Some(&prior), &mut rng);
+        assert!(est.ambiguity_resolved);
+        assert!(
+            est.estimate.distance_m(&source) < 0.01,
+            "{:?}",
+            est.estimate
+        );
+        let prior_south = Point3::new(0.0, -200.0, 0.0);
+        let est = estimate_leg(&samples, leg_config(&config), Some(&prior_south), &mut rng);
+        assert!((est.estimate.y_m + 90.0).abs() < 0.01, "{:?}", est.estimate);
+    }
+}
+
+#[test]
+fn a_bent_trajectory_recovers_the_source_exactly() {
+    let config = SessionConfig::default();
+    let source = Point3::new(-140.0, 75.0, 0.0);
+    let mut positions = straight_leg((0.0, 0.0), (100.0, 0.0), 100.0);
+    positions.extend(
+        straight_leg((100.0, 0.0), (100.0, 100.0), 100.0)
+            .into_iter()
+            .skip(1),
+    );
+    let samples = noise_free(&source, &positions);
+    let mut rng = SeededRng::from_seed(2);
+    let leg = estimate_leg(&samples, leg_config(&config), None, &mut rng);
+    assert!(
+        leg.estimate.distance_m(&source) < 0.01,
+        "per-leg on bent path: {:?}",
+        leg.estimate
+    );
+    assert!(!leg.mirror_ambiguous);
+    for start in [GlobalStart::GridMultistart, GlobalStart::Pso] {
+        let mut c = config;
+        c.batch.global_start = start;
+        let b = estimate_batch(&samples, batch_config(&c), &[], &mut rng);
+        assert!(
+            b.estimate.distance_m(&source) < 0.01,
+            "batch {start:?}: {:?}",
+            b.estimate
+        );
+        assert!(
+            (b.power_dbm - P_DBM).abs() < 1e-6,
+            "profiled power {}",
+            b.power_dbm
+        );
+        assert!(b.cost < 1e-12);
+    }
+}
+
+#[test]
+fn three_d_search_recovers_an_elevated_source() {
+    let mut config = SessionConfig::default();
+    config.roi = RegionOfInterest {
+        z_min_m: 0.0,
+        z_max_m: 60.0,
+        ..config.roi
+    };
+    let source = Point3::new(60.0, -40.0, 35.0);
+    let mut positions = Vec::new();
+    // Two altitudes and a turn make height observable.
+    positions.extend(straight_leg((-100.0, 0.0), (100.0, 0.0), 80.0));
+    positions.extend(straight_leg((100.0, 0.0), (100.0, -150.0), 120.0));
+    positions.extend(straight_leg((100.0, -150.0), (-50.0, -150.0), 100.0));
+    let samples = noise_free(&source, &positions);
+    let mut rng = SeededRng::from_seed(3);
+    let b = estimate_batch(&samples, batch_config(&config), &[], &mut rng);
+    assert!(b.estimate.distance_m(&source) < 0.01, "{:?}", b.estimate);
+}
+
+#[test]
+fn ratio_jacobian_matches_central_differences() {
+    let mut rng = SeededRng::from_seed(4);
+    for dims in [2, 3] {
+        for _ in 0..50 {
+            let source = Point3::new(
+                rng.uniform_in(-500.0, 500.0),
+                rng.uniform_in(-500.0, 500.0),
+                0.0,
+            );
+            let a = (rng.uniform_in(-300.0, 300.0), rng.uniform_in(-300.0, 300.0));
+            let h = rng.uniform_in(30.0, 150.0);
+            let mut s = noise_free(&source, &straight_leg(a, (a.0 + 70.0, a.1 + 70.0), h));
+            for x in s.iter_mut() {
+                x.rssi_dbm += rng.normal(0.0, 2.0);
+            }
+            let problem =
+                DistanceRatioProblem::new(&s, ChannelConfig::default().kappa_db(h), dims, 0.0);
+            let x: Vec<f64> = (0..dims).map(|_| rng.uniform_in(-400.0, 400.0)).collect();
+            let analytic = problem.jacobian(&x);
+            let numeric = numerical_jacobian(&problem, &x, 1e-4);
+            let scale = analytic.amax().max(1e-12);
+            assert!(
+                (analytic - numeric).amax() / scale < 1e-6,
+                "dims {dims} at {x:?}"
+            );
+        }
+    }
+}
+
+#[test]
+fn profiled_ml_jacobian_matches_central_differences() {
+    let mut rng = SeededRng::from_seed(5);
+    for dims in [2, 3] {
+        for _ in 0..50 {
+            let source = Point3::new(
+                rng.uniform_in(-500.0, 500.0),
+                rng.uniform_in(-500.0, 500.0),
+                0.0,
+            );
+            let mut positions =
+                straight_leg((-50.0, 0.0), (50.0, 0.0), rng.uniform_in(50.0, 120.0));
+            positions.extend(straight_leg(
+                (50.0, 0.0),
+                (50.0, 100.0),
+                rng.uniform_in(50.0, 120.0),
+            ));
+            let mut s = noise_free(&source, &positions);
+            for x in s.iter_mut() {
+                x.rssi_dbm += rng.normal(0.0, 2.0);
+            }
+            let problem = ProfiledMlProblem::new(&s, &ChannelConfig::default(), dims, 0.0);
+            let x: Vec<f64> = (0..dims).map(|_| rng.uniform_in(-400.0, 400.0)).collect();
+            let analytic = problem.jacobian(&x);
+            let numeric = numerical_jacobian(&problem, &x, 1e-4);
+            let scale = analytic.amax().max(1e-12);
+            assert!(
+                (analytic - numeric).amax() / scale < 1e-6,
+                "dims {dims} at {x:?}"
+            );
+        }
+    }
+}
+
+#[test]
+fn ml_covariance_at_the_truth_equals_the_cramer_rao_bound() {
+    // The profiled Jacobian is the Schur complement of the full (x, y, P) FIM.
+    let ch = ChannelConfig::default();
+    let source = Point3::new(30.0, 20.0, 0.0);
+    let mut positions = straight_leg((-200.0, -200.0), (200.0, -200.0), 100.0);
+    positions.extend(straight_leg((200.0, -200.0), (200.0, 200.0), 100.0));
+    let samples = noise_free(&source, &positions);
+    let problem = ProfiledMlProblem::new(&samples, &ch, 2, 0.0);
+    let cov = ml_covariance(&problem, &[source.x_m, source.y_m], ch.shadowing_sigma_db).unwrap();
+    let crb = cramer_rao_bound_m(&samples, &source, &ch, 2).unwrap();
+    assert!(
+        (cov.horizontal_rms_m() - crb).abs() < 1e-9 * crb,
+        "{} vs {crb}",
+        cov.horizontal_rms_m()
+    );
+}
+
+fn flight(
+    estimator: EstimatorKind,
+    seed: u64,
+) -> (Session, rssi_locator::core::simulator::FlightRecord) {
+    let config = SessionConfig {
+        estimator,
+        ..SessionConfig::default()
+    };
+    let mut session = Session::new(config, Point3::new(-300.0, 250.0, 0.0), seed).unwrap();
+    let world = WorldConfig {
+        source: Point3::new(150.0, -120.0, 0.0),
+        ..WorldConfig::default()
+    };
+    let mut w = World::new(world, seed ^ 0xABCD);
+    let record = fly_closed_loop(&mut session, &mut w).unwrap();
+    (session, record)
+}
+
+#[test]
+fn a_session_replays_bit_for_bit_from_its_seed() {
+    for estimator in [
+        EstimatorKind::Progressive,
+        EstimatorKind::BatchMl,
+        EstimatorKind::WeightedCentroid,
+    ] {
+        let (a, ra) = flight(estimator, 77);
+        let (b, rb) = flight(estimator, 77);
+        assert_eq!(ra, rb, "{estimator:?}");
+        assert_eq!(a, b);
+        // Bitwise, not only PartialEq on floats:
+        let ea = ra.final_estimate.unwrap();
+        let eb = rb.final_estimate.unwrap();
+        assert_eq!(ea.x_m.to_bits(), eb.x_m.to_bits());
+        let (_, rc) = flight(estimator, 78);
+        assert_ne!(
+            ra.outcomes, rc.outcomes,
+            "another seed flies another flight"
+        );
+    }
+}
+
+#[test]
+fn a_session_resumed_from_a_clone_continues_identically() {
+    let (_, full) = flight(EstimatorKind::Progressive, 5);
+    // Re-ingest the same legs into a fresh session, cloning half way.
+    let config = SessionConfig {
+        estimator: EstimatorKind::Progressive,
+        ..SessionConfig::default()
+    };
+    let mut s = Session::new(config, Point3::new(-300.0, 250.0, 0.0), 5).unwrap();
+    let half = full.legs.len() / 2;
+    for leg in &full.legs[..half] {
+        s.ingest_leg(leg).unwrap();
+    }
+    let mut resumed = s.clone();
+    for (i, leg) in full.legs[half..].iter().enumerate() {
+        let o = resumed.ingest_leg(leg).unwrap();
+        assert_eq!(o, full.outcomes[half + i]);
+    }
+}
+
+fn leg_at(n: usize) -> Vec<Sample> {
+    let source = Point3::new(100.0, 100.0, 0.0);
+    noise_free(
+        &source,
+        &straight_leg((0.0, 0.0), (10.0 * (n as f64 - 1.0), 0.0), 100.0),
+    )
+}
+
+#[test]
+fn each_invalid_leg_is_rejected_and_leaves_the_session_unchanged() {
+    let mut session =
+        Session::new(SessionConfig::default(), Point3::new(0.0, 0.0, 0.0), 9).unwrap();
+    let before = session.clone();
+    let good = leg_at(11);
+    let mut cases: Vec<(Vec<Sample>, fn(&LegError) -> bool)> = Vec::new();
+    cases.push((leg_at(2), |e| {
+        matches!(e, LegError::TooFewSamples { got: 2, min: 3 })
+    }));
+    let mut nan = good.clone();
+    nan[4].rssi_dbm = f64::NAN;
+    cases.push((
+        nan,
+        |e| matches!(e, LegError::NonFinite { index: 4, field } if field == "rssi_dbm"),
+    ));
+    let mut inf = good.clone();
+    inf[2].position.x_m = f64::INFINITY;
+    cases.push((
+        inf,
+        |e| matches!(e, LegError::NonFinite { index: 2, field } if field == "position.x_m"),
+    ));
+    let one_point: Vec<Sample> = (0..5).map(|_| good[0]).collect();
+    cases.push((one_point, |e| matches!(e, LegError::Degenerate { .. })));
+    let mut ground = good.clone();
+    ground[3].position.z_m = 0.0;
+    cases.push((ground, |e| {
+        matches!(e, LegError::AltitudeNotPositive { index: 3, .. })
+    }));
+    let mut loud = good.clone();
+    loud[1].rssi_dbm = 500.0;
+    cases.push((
+        loud,
+        |e| matches!(e, LegError::OutOfRange { index: 1, field, .. } if field == "rssi_dbm"),
+    ));
+    let mut far = good.clone();
+    far[0].position.y_m = 1e9;
+    cases.push((
+        far,
+        |e| matches!(e, LegError::OutOfRange { index: 0, field, .. } if field == "position.y_m"),
+    ));
+    for (i, (leg, check)) in cases.into_iter().enumerate() {
+        let err = session.ingest_leg(&leg).unwrap_err();
+        assert!(check(&err), "case {i}: {err:?}");
+        assert_eq!(session, before, "case {i} changed the session");
+    }
+    session.ingest_leg(&good).unwrap();
+    assert_eq!(session.outcomes().len(), 1);
+}
+
+#[test]
+fn three_d_sessions_need_four_samples() {
+    let mut config = SessionConfig::default();
+    config.roi.z_max_m = 50.0;
+    let mut session = Session::new(config, Point3::new(0.0, 0.0, 0.0), 1).unwrap();
+    let err = session.ingest_leg(&leg_at(3)).unwrap_err();
+    assert_eq!(err, LegError::TooFewSamples { got: 3, min: 4 });
+}
+
+#[test]
+fn a_stopped_session_refuses_legs() {
+    let mut config = SessionConfig::default();
+    config.termination.max_legs = 2;
+    let mut session = Session::new(config, Point3::new(0.0, 0.0, 0.0), 1).unwrap();
+    session.ingest_leg(&leg_at(11)).unwrap();
+    let o = session.ingest_leg(&leg_at(11)).unwrap();
+    assert_eq!(o.status, SessionStatus::Terminated);
+    assert!(o.next_waypoint.is_none());
+    let err = session.ingest_leg(&leg_at(11)).unwrap_err();
+    assert_eq!(
+        err,
+        LegError::SessionClosed {
+            status: SessionStatus::Terminated
+        }
+    );
+}
+
+#[test]
+fn invalid_configurations_name_their_field() {
+    let mut c = SessionConfig::default();
+    c.planner.leg_length_m = -1.0;
+    let e = Session::new(c, Point3::default(), 1).unwrap_err();
+    assert_eq!(e.field, "planner.leg_length_m");
+    let e = Session::new(SessionConfig::default(), Point3::new(5000.0, 0.0, 0.0), 1).unwrap_err();
+    assert_eq!(e.field, "start");
+    let mut c = SessionConfig::default();
+    c.channel.shadowing_sigma_db = f64::NAN;
+    assert_eq!(
+        Session::new(c, Point3::default(), 1).unwrap_err().field,
+        "channel.shadowing_sigma_db"
+    );
+}
