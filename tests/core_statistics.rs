@@ -94,11 +94,63 @@ fn closed_loop_with(
     stats
 }
 
+/// Flights per statistical test (the issue asks for at least 100).
+const FLIGHTS: u64 = 100;
+const SEED: u64 = 2026;
+
 #[test]
-fn measure_all() {
-    for est in [EstimatorKind::BatchMl] {
-        for sigma in [2.0] {
-            closed_loop(est, sigma, 100, 2026);
-        }
+fn batch_ml_at_2_db_finds_the_source_in_95_percent_of_flights() {
+    let s = closed_loop(EstimatorKind::BatchMl, 2.0, FLIGHTS, SEED);
+    assert!(s.success >= 0.95, "success {}", s.success);
+    assert!(
+        s.median_m < MEASURED_BATCH_2DB.0 * 1.2,
+        "median {}",
+        s.median_m
+    );
+    assert!(s.p90_m < MEASURED_BATCH_2DB.1 * 1.3, "p90 {}", s.p90_m);
+}
+
+#[test]
+fn batch_ml_at_4_and_6_db_stays_at_its_measured_level() {
+    for (sigma, measured) in [(4.0, MEASURED_BATCH_4DB), (6.0, MEASURED_BATCH_6DB)] {
+        let s = closed_loop(EstimatorKind::BatchMl, sigma, FLIGHTS, SEED);
+        assert!(
+            s.median_m < measured.0 * 1.2,
+            "σ {sigma}: median {}",
+            s.median_m
+        );
+        assert!(s.p90_m < measured.1 * 1.3, "σ {sigma}: p90 {}", s.p90_m);
+        assert!(
+            s.success >= measured.2 - 0.08,
+            "σ {sigma}: success {}",
+            s.success
+        );
     }
 }
+
+#[test]
+fn progressive_stays_at_its_measured_level() {
+    for (sigma, measured) in [
+        (2.0, MEASURED_PROGRESSIVE_2DB),
+        (4.0, MEASURED_PROGRESSIVE_4DB),
+        (6.0, MEASURED_PROGRESSIVE_6DB),
+    ] {
+        let s = closed_loop(EstimatorKind::Progressive, sigma, FLIGHTS, SEED);
+        assert!(
+            s.median_m < measured.0 * 1.15,
+            "σ {sigma}: median {}",
+            s.median_m
+        );
+        assert!(s.p90_m < measured.1 * 1.15, "σ {sigma}: p90 {}", s.p90_m);
+    }
+}
+
+// Measured (median m, p90 m, success) with FLIGHTS and SEED above; see docs/PERFORMANCE.md.
+const MEASURED_BATCH_2DB: (f64, f64, f64) = (6.6, 11.0, 0.98);
+const MEASURED_BATCH_4DB: (f64, f64, f64) = (13.7, 37.5, 0.68);
+const MEASURED_BATCH_6DB: (f64, f64, f64) = (30.0, 577.9, 0.33);
+// The paper's per-leg method succeeds in 1 %, 0 % and 0 % of flights: its
+// success rate cannot regress measurably, so its bounds are on median and p90.
+const MEASURED_PROGRESSIVE_2DB: (f64, f64) = (449.2, 870.5);
+const MEASURED_PROGRESSIVE_4DB: (f64, f64) = (527.4, 942.4);
+const MEASURED_PROGRESSIVE_6DB: (f64, f64) = (530.6, 1014.8);

@@ -1,0 +1,95 @@
+//! Criterion benchmarks of the numerical core: one per-leg solve (11
+//! samples), one batch solve over 110 and 330 samples, a whole 30-leg session.
+//! Figures and machine: docs/PERFORMANCE.md. Run: `cargo bench --bench core`.
+
+use std::hint::black_box;
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use rssi_locator::core::batch::{BatchSolverConfig, estimate_batch};
+use rssi_locator::core::config::{EstimatorKind, SessionConfig};
+use rssi_locator::core::geometry::{Point3, Sample};
+use rssi_locator::core::leg::{LegSolverConfig, estimate_leg};
+use rssi_locator::core::rng::SeededRng;
+use rssi_locator::core::session::Session;
+use rssi_locator::core::simulator::{World, WorldConfig, fly_closed_loop};
+
+fn world() -> WorldConfig {
+    WorldConfig {
+        source: Point3::new(180.0, -240.0, 0.0),
+        ..WorldConfig::default()
+    }
+}
+
+fn start() -> Point3 {
+    Point3::new(-400.0, 350.0, 0.0)
+}
+
+/// The samples of the first `legs` legs of a seeded batch-ML flight.
+fn flown_samples(legs: usize) -> Vec<Sample> {
+    let mut config = SessionConfig::default();
+    config.termination.max_legs = legs;
+    let mut session = Session::new(config, start(), 7).expect("valid config");
+    let mut w = World::new(world(), 8);
+    let record = fly_closed_loop(&mut session, &mut w).expect("valid legs");
+    record.legs.concat()
+}
+
+fn per_leg(c: &mut Criterion) {
+    let config = SessionConfig::default();
+    let leg = flown_samples(1);
+    assert_eq!(leg.len(), 11);
+    let solver = LegSolverConfig {
+        roi: &config.roi,
+        channel: &config.channel,
+        pso: &config.pso,
+        lm: &config.lm,
+        leg: &config.leg,
+    };
+    c.bench_function("per_leg_pso_lm_11_samples", |b| {
+        let mut rng = SeededRng::from_seed(1);
+        b.iter(|| estimate_leg(black_box(&leg), solver, None, &mut rng))
+    });
+}
+
+fn batch(c: &mut Criterion) {
+    let config = SessionConfig::default();
+    let solver = BatchSolverConfig {
+        roi: &config.roi,
+        channel: &config.channel,
+        batch: &config.batch,
+        pso: &config.pso,
+        lm: &config.lm,
+    };
+    for legs in [10, 30] {
+        let samples = flown_samples(legs);
+        let name = format!("batch_ml_{}_samples", samples.len());
+        c.bench_function(&name, |b| {
+            let mut rng = SeededRng::from_seed(1);
+            b.iter(|| estimate_batch(black_box(&samples), solver, &[], &mut rng))
+        });
+    }
+}
+
+fn session(c: &mut Criterion) {
+    let mut group = c.benchmark_group("session_30_legs");
+    group.sample_size(10);
+    for estimator in [EstimatorKind::BatchMl, EstimatorKind::Progressive] {
+        let mut config = SessionConfig {
+            estimator,
+            ..SessionConfig::default()
+        };
+        // Fly all 30 legs: the convergence rule is off so every run does the same work.
+        config.termination.converge_move_m = 0.0;
+        group.bench_function(format!("{estimator:?}"), |b| {
+            b.iter(|| {
+                let mut s = Session::new(config, start(), 7).expect("valid config");
+                let mut w = World::new(world(), 8);
+                fly_closed_loop(&mut s, &mut w).expect("valid legs")
+            })
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, per_leg, batch, session);
+criterion_main!(benches);
