@@ -87,7 +87,7 @@ fn batch_ml_rmse_is_within_15_percent_of_the_cramer_rao_bound() {
 /// random directions from a random start); the other half: a closed square of
 /// side 100–600 m flown around a random point near the source. σ = 2–6 dB.
 fn random_case(rng: &mut SeededRng, case: u64) -> (Vec<Sample>, Point3) {
-    if case % 2 == 0 {
+    if case.is_multiple_of(2) {
         return random_flight(rng);
     }
     let source = Point3::new(

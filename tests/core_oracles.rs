@@ -314,13 +314,16 @@ fn leg_at(n: usize) -> Vec<Sample> {
     )
 }
 
+/// A predicate recognising the expected error of one invalid-leg case.
+type ErrorCheck = fn(&LegError) -> bool;
+
 #[test]
 fn each_invalid_leg_is_rejected_and_leaves_the_session_unchanged() {
     let mut session =
         Session::new(SessionConfig::default(), Point3::new(0.0, 0.0, 0.0), 9).unwrap();
     let before = session.clone();
     let good = leg_at(11);
-    let mut cases: Vec<(Vec<Sample>, fn(&LegError) -> bool)> = Vec::new();
+    let mut cases: Vec<(Vec<Sample>, ErrorCheck)> = Vec::new();
     cases.push((leg_at(2), |e| {
         matches!(e, LegError::TooFewSamples { got: 2, min: 3 })
     }));

@@ -129,7 +129,7 @@ pub fn trilateration(
         for b in a + 1..n {
             for c in b + 1..n {
                 counter += 1;
-                if (counter - 1) % stride != 0 {
+                if !(counter - 1).is_multiple_of(stride) {
                     continue;
                 }
                 let (sa, sb, sc) = (&samples[a], &samples[b], &samples[c]);

@@ -253,13 +253,12 @@ pub fn validate_config(config: &SessionConfig, start: &Point3) -> Result<(), Con
         ));
     }
     if let super::config::ReferenceCovariance::Fixed { p0_m2 } = config.fusion.reference_covariance
+        && !finite_pos(p0_m2)
     {
-        if !finite_pos(p0_m2) {
-            return Err(config_error(
-                "fusion.reference_covariance.p0_m2",
-                "must be positive",
-            ));
-        }
+        return Err(config_error(
+            "fusion.reference_covariance.p0_m2",
+            "must be positive",
+        ));
     }
     if !config.fusion.process_noise_m2.is_finite() || config.fusion.process_noise_m2 < 0.0 {
         return Err(config_error(
@@ -286,13 +285,13 @@ pub fn validate_config(config: &SessionConfig, start: &Point3) -> Result<(), Con
             "must be non-negative",
         ));
     }
-    if let Some(target) = t.target_radius95_m {
-        if !finite_pos(target) {
-            return Err(config_error(
-                "termination.target_radius95_m",
-                "must be positive",
-            ));
-        }
+    if let Some(target) = t.target_radius95_m
+        && !finite_pos(target)
+    {
+        return Err(config_error(
+            "termination.target_radius95_m",
+            "must be positive",
+        ));
     }
     Ok(())
 }
@@ -331,13 +330,13 @@ pub fn validate_leg(
                 });
             }
         }
-        if let Some(t) = s.timestamp_s {
-            if !t.is_finite() {
-                return Err(LegError::NonFinite {
-                    index,
-                    field: "timestamp_s".to_owned(),
-                });
-            }
+        if let Some(t) = s.timestamp_s
+            && !t.is_finite()
+        {
+            return Err(LegError::NonFinite {
+                index,
+                field: "timestamp_s".to_owned(),
+            });
         }
         for (field, v) in [
             ("position.x_m", s.position.x_m),
@@ -619,16 +618,16 @@ impl Session {
     ) -> (SessionStatus, Option<StopReason>) {
         let t = &self.config.termination;
         if leg_number >= t.min_legs {
-            if let (Some(target), Some(e)) = (t.target_radius95_m, ellipse) {
-                if e.semi_major_m < target {
-                    return (
-                        SessionStatus::Converged,
-                        Some(StopReason::TargetUncertainty {
-                            radius95_m: e.semi_major_m,
-                            target_m: target,
-                        }),
-                    );
-                }
+            if let (Some(target), Some(e)) = (t.target_radius95_m, ellipse)
+                && e.semi_major_m < target
+            {
+                return (
+                    SessionStatus::Converged,
+                    Some(StopReason::TargetUncertainty {
+                        radius95_m: e.semi_major_m,
+                        target_m: target,
+                    }),
+                );
             }
             let window = t.converge_window_legs;
             // An estimate held on the ROI's edge is the box stopping the solver, not convergence.

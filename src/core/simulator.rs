@@ -139,10 +139,10 @@ impl World {
     /// One reading at `sensor` before the per-leg SNR noise.
     fn measure(&mut self, sensor: &Point3) -> f64 {
         let mut r = self.mean_rssi_dbm(sensor) + self.shadowing_db(sensor);
-        if let Some(nlos) = self.config.nlos {
-            if self.rng.uniform() < nlos.fraction {
-                r -= nlos.extra_loss_db;
-            }
+        if let Some(nlos) = self.config.nlos
+            && self.rng.uniform() < nlos.fraction
+        {
+            r -= nlos.extra_loss_db;
         }
         r
     }
