@@ -269,6 +269,7 @@ fn a_session_replays_bit_for_bit_from_its_seed() {
         EstimatorKind::Progressive,
         EstimatorKind::BatchMl,
         EstimatorKind::WeightedCentroid,
+        EstimatorKind::Trilateration,
     ] {
         let (a, ra) = flight(estimator, 77);
         let (b, rb) = flight(estimator, 77);

@@ -234,6 +234,8 @@ pub enum EstimatorKind {
     BatchMl,
     /// Iterative weighted centroid (baseline of §6), flown as its own policy.
     WeightedCentroid,
+    /// RSSI-difference trilateration over all samples (baseline of §6), flown as its own policy.
+    Trilateration,
 }
 
 /// The global start of the batch ML solve.

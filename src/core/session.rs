@@ -8,7 +8,7 @@
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use super::baselines::weighted_centroid;
+use super::baselines::{trilateration, weighted_centroid};
 use super::batch::{BatchEstimate, BatchSolverConfig, estimate_batch};
 use super::confidence::{leg_confidence, pair_confidence, pair_residuals};
 use super::config::{EstimatorKind, SampleLimits, SessionConfig};
@@ -90,7 +90,8 @@ pub struct LegOutcome {
     pub estimator: EstimatorKind,
     /// Mean §3 pair confidence of the session estimate over every leg so far.
     pub estimate_confidence: f64,
-    /// Covariance of the estimate, m² (`None` for the weighted centroid, or when singular).
+    /// Covariance of the estimate, m² (`None` for the weighted centroid and
+    /// trilateration, which have none, or when singular).
     pub covariance: Option<Covariance>,
     pub error_ellipse: Option<ErrorEllipse>,
     /// Batch ML details when the batch estimator is flown.
@@ -543,6 +544,19 @@ impl Session {
                 all.extend_from_slice(samples);
                 let c = weighted_centroid(&all, config.roi.z_min_m).unwrap_or(leg.estimate);
                 (c, None)
+            }
+            EstimatorKind::Trilateration => {
+                let mut all = self.all_samples();
+                all.extend_from_slice(samples);
+                let t = trilateration(
+                    &all,
+                    &config.channel,
+                    &config.roi,
+                    &config.baseline,
+                    prior.as_ref(),
+                );
+                // No triple with a solution inside the ROI: keep the previous estimate (or the leg's).
+                (t.or(prior).unwrap_or(leg.estimate), None)
             }
         };
         let error_ellipse = covariance

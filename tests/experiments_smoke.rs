@@ -1,0 +1,125 @@
+//! `rssi-locator experiment` with a small trial count: CSV columns, a row for
+//! every method, and near-zero error on noise-free trials.
+
+use std::path::PathBuf;
+
+use rssi_locator::experiments::{self, ALL_METHODS, ExperimentOptions};
+
+fn out_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("rssi-locator-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+fn read_csv(path: &PathBuf) -> (Vec<String>, Vec<Vec<String>>) {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let header = lines
+        .next()
+        .unwrap()
+        .split(',')
+        .map(str::to_owned)
+        .collect();
+    let rows = lines
+        .map(|l| l.split(',').map(str::to_owned).collect())
+        .collect();
+    (header, rows)
+}
+
+const ROW_COLUMNS: [&str; 10] = [
+    "method",
+    "legs",
+    "trials",
+    "rmse_m",
+    "median_m",
+    "p90_m",
+    "success_rate",
+    "mean_solve_ms",
+    "crb_rms_m",
+    "crb_median_m",
+];
+
+#[test]
+fn every_experiment_writes_its_tables_and_figures() {
+    let dir = out_dir("smoke");
+    let options = ExperimentOptions {
+        trials: 2,
+        out_dir: dir.clone(),
+        progress: false,
+        ..ExperimentOptions::default()
+    };
+    let files = experiments::run("all", &options).unwrap();
+    for f in &files {
+        let len = std::fs::metadata(f).unwrap().len();
+        assert!(len > 100, "{} is {len} bytes", f.display());
+    }
+    for (csv, extra) in [
+        ("legs.csv", vec![]),
+        ("snr.csv", vec!["reading", "snr_db", "estimator_sigma_db"]),
+        ("sigma.csv", vec!["noise", "sigma_db", "start"]),
+    ] {
+        let (header, rows) = read_csv(&dir.join(csv));
+        let expected: Vec<String> = extra
+            .iter()
+            .chain(ROW_COLUMNS.iter())
+            .map(|s| s.to_string())
+            .collect();
+        assert_eq!(header, expected, "{csv}");
+        let method_col = header.iter().position(|h| h == "method").unwrap();
+        for m in ALL_METHODS {
+            assert!(
+                rows.iter().any(|r| r[method_col] == m.name()),
+                "{csv} has no row for {}",
+                m.name()
+            );
+        }
+        assert!(rows.iter().all(|r| r.len() == header.len()));
+    }
+    for name in [
+        "legs",
+        "snr_dbm",
+        "snr_linear",
+        "sigma_random_start",
+        "sigma_near_start",
+        "trajectory_progressive",
+        "trajectory_batch_ml",
+    ] {
+        for ext in ["svg", "png"] {
+            assert!(
+                files.contains(&dir.join(format!("{name}.{ext}"))),
+                "missing {name}.{ext}"
+            );
+        }
+    }
+    let (_, legs_rows) = read_csv(&dir.join("legs.csv"));
+    assert_eq!(legs_rows.len(), ALL_METHODS.len() * 10);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn noise_free_trials_give_near_zero_error() {
+    let dir = out_dir("noise-free");
+    let options = ExperimentOptions {
+        trials: 4,
+        out_dir: dir.clone(),
+        progress: false,
+        noise_free: true,
+        ..ExperimentOptions::default()
+    };
+    experiments::run("legs", &options).unwrap();
+    let (header, rows) = read_csv(&dir.join("legs.csv"));
+    let col = |name: &str| header.iter().position(|h| h == name).unwrap();
+    let batch_after_10 = rows
+        .iter()
+        .find(|r| r[col("method")] == "batch_ml" && r[col("legs")] == "10")
+        .unwrap();
+    let rmse: f64 = batch_after_10[col("rmse_m")].parse().unwrap();
+    assert!(
+        rmse < 0.01,
+        "noise-free batch ML RMSE after 10 legs: {rmse} m"
+    );
+    // The paper's per-leg estimate of a noise-free leg is exact or its mirror image;
+    // after ten legs, with the ambiguity settled by the prior from leg 2 on, the fused
+    // estimate still carries the first leg's pick, so only batch ML must be exact.
+    let _ = std::fs::remove_dir_all(&dir);
+}
