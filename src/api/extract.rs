@@ -1,0 +1,255 @@
+//! Extractors whose rejections are [`Problem`]s, never axum's plain text.
+
+use axum::body::Bytes;
+use axum::extract::rejection::BytesRejection;
+use axum::extract::{FromRequest, FromRequestParts, Path, Query, Request};
+use axum::http::{StatusCode, header, request::Parts};
+use serde::de::DeserializeOwned;
+
+use super::problem::{Problem, ProblemCode};
+
+/// A JSON body parsed with the offending field named on failure.
+///
+/// Needs `Content-Type: application/json` (or any `+json` type); honours the
+/// router's body limit (413 beyond it).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ApiJson<T>(pub T);
+
+impl<S, T> FromRequest<S> for ApiJson<T>
+where
+    S: Send + Sync,
+    T: DeserializeOwned,
+{
+    type Rejection = Problem;
+
+    async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
+        let declared_json = req
+            .headers()
+            .get(header::CONTENT_TYPE)
+            .and_then(|v| v.to_str().ok())
+            .is_some_and(is_json_media_type);
+        if !declared_json {
+            return Err(Problem::new(
+                ProblemCode::UnsupportedMediaType,
+                "send the body with the header `Content-Type: application/json`",
+            ));
+        }
+        let bytes = Bytes::from_request(req, state)
+            .await
+            .map_err(body_rejection)?;
+        parse_json(&bytes).map(ApiJson)
+    }
+}
+
+fn is_json_media_type(value: &str) -> bool {
+    let essence = value
+        .split(';')
+        .next()
+        .unwrap_or_default()
+        .trim()
+        .to_ascii_lowercase();
+    essence == "application/json"
+        || (essence.starts_with("application/") && essence.ends_with("+json"))
+}
+
+fn body_rejection(rejection: BytesRejection) -> Problem {
+    if rejection.status() == StatusCode::PAYLOAD_TOO_LARGE {
+        Problem::new(
+            ProblemCode::PayloadTooLarge,
+            "the request body exceeds the server's limit (see --max-body-bytes)",
+        )
+    } else {
+        Problem::new(
+            ProblemCode::MalformedJson,
+            format!(
+                "the request body could not be read: {}",
+                rejection.body_text()
+            ),
+        )
+    }
+}
+
+/// Parse `bytes` as a `T`, mapping serde's error to a problem that names the
+/// field as a JSON pointer.
+pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, Problem> {
+    let mut de = serde_json::Deserializer::from_slice(bytes);
+    let value: T = serde_path_to_error::deserialize(&mut de).map_err(json_problem)?;
+    de.end().map_err(|e| {
+        Problem::new(
+            ProblemCode::MalformedJson,
+            format!("trailing characters after the JSON value: {e}"),
+        )
+    })?;
+    Ok(value)
+}
+
+fn json_problem(error: serde_path_to_error::Error<serde_json::Error>) -> Problem {
+    let mut pointer = json_pointer(error.path());
+    let inner = error.into_inner();
+    let message = inner.to_string();
+    use serde_json::error::Category;
+    match inner.classify() {
+        _ if message.starts_with("number out of range") => Problem::new(
+            ProblemCode::NonFiniteNumber,
+            format!(
+                "{}: {message} (numbers must be finite f64 values)",
+                display_pointer(&pointer)
+            ),
+        )
+        .with_field(pointer),
+        Category::Data => {
+            // serde reports a missing field at its parent object; name the field itself.
+            if let Some(name) = backticked(&message, "missing field `") {
+                pointer = format!("{pointer}/{}", escape_pointer_token(name));
+            } else if let Some(name) = backticked(&message, "unknown field `")
+                && !pointer.ends_with(&format!("/{}", escape_pointer_token(name)))
+            {
+                pointer = format!("{pointer}/{}", escape_pointer_token(name));
+            }
+            Problem::new(
+                ProblemCode::InvalidBody,
+                format!("{}: {message}", display_pointer(&pointer)),
+            )
+            .with_field(pointer)
+        }
+        Category::Syntax | Category::Eof | Category::Io => Problem::new(
+            ProblemCode::MalformedJson,
+            format!("the request body is not valid JSON: {message}"),
+        ),
+    }
+}
+
+fn display_pointer(pointer: &str) -> &str {
+    if pointer.is_empty() { "body" } else { pointer }
+}
+
+/// The text between `prefix` and the next backtick of `message`.
+fn backticked<'a>(message: &'a str, prefix: &str) -> Option<&'a str> {
+    let rest = message.strip_prefix(prefix)?;
+    rest.split('`').next()
+}
+
+fn escape_pointer_token(token: &str) -> String {
+    token.replace('~', "~0").replace('/', "~1")
+}
+
+/// RFC 6901 JSON pointer of a serde path (`samples[3].rssi_dbm` → `/samples/3/rssi_dbm`).
+pub fn json_pointer(path: &serde_path_to_error::Path) -> String {
+    use serde_path_to_error::Segment;
+    let mut out = String::new();
+    for segment in path.iter() {
+        match segment {
+            Segment::Seq { index } => {
+                out.push('/');
+                out.push_str(&index.to_string());
+            }
+            Segment::Map { key } => {
+                out.push('/');
+                out.push_str(&escape_pointer_token(key));
+            }
+            Segment::Enum { variant } => {
+                out.push('/');
+                out.push_str(&escape_pointer_token(variant));
+            }
+            Segment::Unknown => {}
+        }
+    }
+    out
+}
+
+/// Path parameters; a parameter that does not parse is a 400 problem.
+#[derive(Debug, Clone)]
+pub struct ApiPath<T>(pub T);
+
+impl<S, T> FromRequestParts<S> for ApiPath<T>
+where
+    S: Send + Sync,
+    T: DeserializeOwned + Send,
+{
+    type Rejection = Problem;
+
+    async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, Self::Rejection> {
+        Path::<T>::from_request_parts(parts, state)
+            .await
+            .map(|Path(v)| ApiPath(v))
+            .map_err(|rejection| {
+                Problem::new(
+                    ProblemCode::InvalidParameter,
+                    format!("invalid path parameter: {}", rejection.body_text()),
+                )
+            })
+    }
+}
+
+/// The raw query as name/value pairs, parsed by each handler so that a bad
+/// value is reported with its parameter's name.
+#[derive(Debug, Clone, Default)]
+pub struct ApiQuery(pub Vec<(String, String)>);
+
+impl<S> FromRequestParts<S> for ApiQuery
+where
+    S: Send + Sync,
+{
+    type Rejection = Problem;
+
+    async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, Self::Rejection> {
+        Query::<Vec<(String, String)>>::from_request_parts(parts, state)
+            .await
+            .map(|Query(pairs)| ApiQuery(pairs))
+            .map_err(|rejection| {
+                Problem::new(
+                    ProblemCode::InvalidParameter,
+                    format!("invalid query string: {}", rejection.body_text()),
+                )
+            })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Debug, serde::Deserialize)]
+    #[serde(deny_unknown_fields)]
+    #[expect(dead_code, reason = "only parsed")]
+    struct Leg {
+        samples: Vec<S>,
+    }
+    #[derive(Debug, serde::Deserialize)]
+    #[serde(deny_unknown_fields)]
+    #[expect(dead_code, reason = "only parsed")]
+    struct S {
+        x_m: f64,
+        rssi_dbm: f64,
+    }
+
+    fn problem(json: &str) -> Problem {
+        parse_json::<Leg>(json.as_bytes()).expect_err("must fail")
+    }
+
+    #[test]
+    fn errors_name_the_field() {
+        let p = problem(r#"{"samples":[{"x_m":1,"rssi_dbm":2},{"x_m":"a","rssi_dbm":2}]}"#);
+        assert_eq!(p.code, ProblemCode::InvalidBody);
+        assert_eq!(p.field.as_deref(), Some("/samples/1/x_m"));
+
+        let p = problem(r#"{"samples":[{"x_m":1}]}"#);
+        assert_eq!(p.code, ProblemCode::InvalidBody);
+        assert_eq!(p.field.as_deref(), Some("/samples/0/rssi_dbm"));
+
+        let p = problem(r#"{"samples":[{"x_m":1,"rssi_dbm":1e999}]}"#);
+        assert_eq!(p.code, ProblemCode::NonFiniteNumber);
+        assert_eq!(p.field.as_deref(), Some("/samples/0/rssi_dbm"));
+
+        let p = problem(r#"{"samples":[{"x_m":1,"rssi_dbm":2,"z":3}]}"#);
+        assert_eq!(p.code, ProblemCode::InvalidBody);
+        assert_eq!(p.field.as_deref(), Some("/samples/0/z"));
+
+        assert_eq!(problem(r#"{"samples":["#).code, ProblemCode::MalformedJson);
+        assert_eq!(problem("").code, ProblemCode::MalformedJson);
+        assert_eq!(
+            problem(r#"{"samples":[]} x"#).code,
+            ProblemCode::MalformedJson
+        );
+    }
+}

@@ -1,0 +1,403 @@
+//! `/v1/sessions/{id}/legs`: post a leg (idempotent by sequence number), list and get legs.
+
+use axum::Json;
+use axum::extract::State;
+use axum::http::{HeaderMap, HeaderName, HeaderValue, StatusCode, header};
+use tracing::Instrument as _;
+
+use super::AppState;
+use super::dto::{
+    EstimatorDto, LegCreate, LegDetail, LegList, LegOutcomeView, SampleDto, SessionStatusDto,
+};
+use super::extract::{ApiJson, ApiPath};
+use super::problem::{Problem, ProblemCode};
+use super::sessions::{parse_session_id, session_not_found, store_problem};
+use super::time::{now_ms, rfc3339_utc};
+use crate::core::geometry::Sample;
+use crate::core::session::{LegError, SessionStatus, validate_leg};
+use crate::storage::{LegAppend, LegRecord, SessionId, SessionRecord, StoreError};
+
+/// How often a leg post re-reads the session after losing a compare-and-swap.
+const MAX_CAS_ATTEMPTS: usize = 4;
+
+/// Set on a 200 answer that replays a stored leg.
+pub const IDEMPOTENT_REPLAY: HeaderName = HeaderName::from_static("idempotent-replay");
+
+/// Fingerprint of a leg's samples: FNV-1a (64 bit) over the exact bits of
+/// every number, stable across processes and versions (it is stored).
+pub fn fingerprint(samples: &[Sample]) -> String {
+    const OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
+    const PRIME: u64 = 0x0000_0100_0000_01b3;
+    let mut h = OFFSET;
+    let mut eat = |bytes: &[u8]| {
+        for b in bytes {
+            h ^= u64::from(*b);
+            h = h.wrapping_mul(PRIME);
+        }
+    };
+    eat(&(samples.len() as u64).to_le_bytes());
+    for s in samples {
+        for v in [s.position.x_m, s.position.y_m, s.position.z_m, s.rssi_dbm] {
+            eat(&v.to_bits().to_le_bytes());
+        }
+        match s.timestamp_s {
+            Some(t) => {
+                eat(&[1]);
+                eat(&t.to_bits().to_le_bytes());
+            }
+            None => eat(&[0]),
+        }
+    }
+    format!("fnv1a64:{h:016x}")
+}
+
+fn sample_pointer(index: usize, field: &str) -> String {
+    format!("/samples/{index}/{}", field.replace('.', "/"))
+}
+
+/// The problem of a leg the core rejects.
+pub(crate) fn leg_problem(e: &LegError) -> Problem {
+    let detail = e.to_string();
+    match e {
+        LegError::SessionClosed { status } => session_closed((*status).into(), &detail),
+        LegError::TooFewSamples { .. } => {
+            Problem::new(ProblemCode::TooFewSamples, detail).with_field("/samples")
+        }
+        LegError::TooManySamples { .. } => {
+            Problem::new(ProblemCode::TooManySamples, detail).with_field("/samples")
+        }
+        LegError::NonFinite { index, field } => Problem::new(ProblemCode::NonFiniteNumber, detail)
+            .with_field(sample_pointer(*index, field)),
+        LegError::AltitudeNotPositive { index, .. } => {
+            Problem::new(ProblemCode::AltitudeNotPositive, detail)
+                .with_field(sample_pointer(*index, "position.z_m"))
+        }
+        LegError::OutOfRange { index, field, .. } => {
+            Problem::new(ProblemCode::OutOfRange, detail).with_field(sample_pointer(*index, field))
+        }
+        LegError::Degenerate { .. } => {
+            Problem::new(ProblemCode::DegenerateLeg, detail).with_field("/samples")
+        }
+    }
+}
+
+fn session_closed(status: SessionStatusDto, reason: &str) -> Problem {
+    let word = match status {
+        SessionStatusDto::Active => "active",
+        SessionStatusDto::Converged => "converged",
+        SessionStatusDto::Terminated => "terminated",
+    };
+    let mut p = Problem::new(
+        ProblemCode::SessionClosed,
+        format!(
+            "the session is {word} ({reason}) and takes no more legs; create a new session to fly again"
+        ),
+    );
+    p.session_status = Some(status);
+    p
+}
+
+fn outcome_view(record: &SessionRecord, index: usize) -> Option<LegOutcomeView> {
+    let outcome = record.session.outcomes().get(index)?;
+    let samples = record.session.legs().get(index)?;
+    let received = record.legs.get(index).map_or(0, |l| l.received_at_ms);
+    Some(LegOutcomeView::new(
+        record.id.as_str(),
+        outcome,
+        samples.len(),
+        rfc3339_utc(received),
+    ))
+}
+
+fn leg_location(id: &SessionId, sequence: u64) -> HeaderMap {
+    let mut headers = HeaderMap::new();
+    if let Ok(v) = HeaderValue::from_str(&format!("/v1/sessions/{id}/legs/{sequence}")) {
+        headers.insert(header::LOCATION, v);
+    }
+    headers
+}
+
+/// What a post of `sequence` with `fingerprint` means for the stored record.
+enum Plan {
+    Replay(usize),
+    Ingest,
+}
+
+fn plan(record: &SessionRecord, sequence: u64, fingerprint: &str) -> Result<Plan, Problem> {
+    let expected = record.next_sequence();
+    if sequence == 0 {
+        return Err(
+            Problem::new(ProblemCode::InvalidBody, "sequence numbers start at 1")
+                .with_field("/sequence"),
+        );
+    }
+    if sequence < expected {
+        let index = (sequence - 1) as usize;
+        let same = record
+            .legs
+            .get(index)
+            .is_some_and(|l| l.fingerprint == fingerprint);
+        return if same {
+            Ok(Plan::Replay(index))
+        } else {
+            Err(Problem::new(
+                ProblemCode::LegConflict,
+                format!(
+                    "leg {sequence} is already stored with different samples; the session expects leg {expected} next"
+                ),
+            )
+            .with_field("/sequence")
+            .with_expected_sequence(expected))
+        };
+    }
+    if record.status() != SessionStatus::Active {
+        let reason = record
+            .session
+            .last_outcome()
+            .and_then(|o| o.stop_reason.as_ref())
+            .map_or_else(|| "stopped".to_owned(), |r| r.describe());
+        return Err(session_closed(record.status().into(), &reason));
+    }
+    if sequence > expected {
+        return Err(Problem::new(
+            ProblemCode::SequenceGap,
+            format!("leg {sequence} was posted but the session expects leg {expected} next"),
+        )
+        .with_field("/sequence")
+        .with_expected_sequence(expected));
+    }
+    Ok(Plan::Ingest)
+}
+
+/// Post the next leg of a session.
+///
+/// Fly from where the previous leg ended (the session's `start` for leg 1)
+/// to the `next_waypoint` you were given and post the samples with the next
+/// `sequence` number. The answer (201) has the leg's own estimate and
+/// confidence, the session's estimate with covariance and 95 % ellipse, the
+/// next waypoint, and the status with its reason.
+///
+/// Retries are safe: the same `sequence` with the same samples returns the
+/// stored answer with 200 and `Idempotent-Replay: true`, and counts nothing
+/// twice. The same `sequence` with other samples is 409 `leg_conflict`, a
+/// skipped number 409 `sequence_gap` (both say `expected_sequence`), and a
+/// converged or terminated session answers 409 `session_closed`. A solve
+/// that outlasts the time limit answers 503 `solve_timeout` and stores nothing.
+#[utoipa::path(
+    post,
+    path = "/v1/sessions/{id}/legs",
+    tag = "legs",
+    params(("id" = String, Path, description = "Session id (32 hex digits).")),
+    request_body = LegCreate,
+    responses(
+        (status = 201, description = "Leg ingested.", body = LegOutcomeView,
+            headers(("Location" = String, description = "Path of the stored leg"))),
+        (status = 200, description = "Retry of a stored leg: the stored answer.", body = LegOutcomeView,
+            headers(("Idempotent-Replay" = String, description = "`true`"))),
+        (status = 400, description = "Malformed JSON (`malformed_json`).", body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "No such session (`session_not_found`).", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "`sequence_gap`, `leg_conflict`, `session_closed` or `concurrent_update`.", body = Problem, content_type = "application/problem+json"),
+        (status = 413, description = "Body too large (`payload_too_large`).", body = Problem, content_type = "application/problem+json"),
+        (status = 415, description = "Not `application/json` (`unsupported_media_type`).", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Samples rejected (`invalid_body`, `non_finite_number`, `too_few_samples`, `too_many_samples`, `altitude_not_positive`, `out_of_range`, `degenerate_leg`); `field` names the sample.", body = Problem, content_type = "application/problem+json"),
+        (status = 503, description = "The solve outlasted the time limit (`solve_timeout`); nothing was stored.", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+pub async fn leg_create(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<String>,
+    ApiJson(body): ApiJson<LegCreate>,
+) -> Result<(StatusCode, HeaderMap, Json<LegOutcomeView>), Problem> {
+    let sid = parse_session_id(&id)?;
+    let samples: Vec<Sample> = body.samples.into_iter().map(Into::into).collect();
+    let sequence = body.sequence;
+    let print = fingerprint(&samples);
+    let span = tracing::info_span!("leg", session.id = %sid, leg.sequence = sequence);
+    ingest(&state, &sid, &id, sequence, samples, print)
+        .instrument(span)
+        .await
+}
+
+async fn ingest(
+    state: &AppState,
+    sid: &SessionId,
+    id: &str,
+    sequence: u64,
+    samples: Vec<Sample>,
+    print: String,
+) -> Result<(StatusCode, HeaderMap, Json<LegOutcomeView>), Problem> {
+    for _attempt in 0..MAX_CAS_ATTEMPTS {
+        let record = state
+            .store()
+            .get(sid)
+            .await
+            .map_err(store_problem)?
+            .ok_or_else(|| session_not_found(id))?;
+        match plan(&record, sequence, &print)? {
+            Plan::Replay(index) => {
+                state.metrics().leg_replayed();
+                tracing::info!("leg retry answered from the store");
+                let view = outcome_view(&record, index)
+                    .ok_or_else(|| Problem::internal("stored leg without an outcome"))?;
+                let mut headers = HeaderMap::new();
+                headers.insert(IDEMPOTENT_REPLAY, HeaderValue::from_static("true"));
+                return Ok((StatusCode::OK, headers, Json(view)));
+            }
+            Plan::Ingest => {}
+        }
+        let config = *record.session.config();
+        validate_leg(&samples, &config.limits, config.roi.search_dims())
+            .map_err(|e| leg_problem(&e))?;
+
+        let estimator = EstimatorDto::from(config.estimator);
+        let kind = match estimator {
+            EstimatorDto::Progressive => "leg_progressive",
+            EstimatorDto::BatchMl => "leg_batch_ml",
+            EstimatorDto::WeightedCentroid => "leg_weighted_centroid",
+            EstimatorDto::Trilateration => "leg_trilateration",
+        };
+        let mut session = record.session.clone();
+        let leg_samples = samples.clone();
+        let (session, result) = state
+            .solver()
+            .run(kind, move || {
+                let result = session.ingest_leg(&leg_samples);
+                (session, result)
+            })
+            .await?;
+        result.map_err(|e| leg_problem(&e))?;
+
+        let now = now_ms();
+        let append = LegAppend {
+            expected_version: record.version,
+            session,
+            leg: LegRecord {
+                sequence,
+                fingerprint: print.clone(),
+                received_at_ms: now,
+            },
+        };
+        match state.store().append_leg(sid, append, now).await {
+            Ok(updated) => {
+                state.metrics().leg_ingested(estimator.as_str());
+                let index = (sequence - 1) as usize;
+                let view = outcome_view(&updated, index)
+                    .ok_or_else(|| Problem::internal("committed leg without an outcome"))?;
+                tracing::info!(
+                    session.status = updated.status().as_str(),
+                    estimate.x_m = view.estimate.position.x_m,
+                    estimate.y_m = view.estimate.position.y_m,
+                    "leg ingested"
+                );
+                return Ok((StatusCode::CREATED, leg_location(sid, sequence), Json(view)));
+            }
+            Err(StoreError::VersionConflict { .. } | StoreError::LegOutOfOrder { .. }) => {
+                // Someone else committed first: re-read and decide again (it
+                // may have been this very leg, posted twice at once).
+                tracing::debug!("lost a compare-and-swap; re-reading the session");
+            }
+            Err(e) => return Err(store_problem(e)),
+        }
+    }
+    Err(Problem::new(
+        ProblemCode::ConcurrentUpdate,
+        "the session kept changing while this leg was solved; retry the same request",
+    ))
+}
+
+/// List a session's legs with their outcomes, in order.
+#[utoipa::path(
+    get,
+    path = "/v1/sessions/{id}/legs",
+    tag = "legs",
+    params(("id" = String, Path, description = "Session id (32 hex digits).")),
+    responses(
+        (status = 200, description = "The legs.", body = LegList),
+        (status = 404, description = "No such session (`session_not_found`).", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+pub async fn leg_list(
+    State(state): State<AppState>,
+    ApiPath(id): ApiPath<String>,
+) -> Result<Json<LegList>, Problem> {
+    let sid = parse_session_id(&id)?;
+    let record = state
+        .store()
+        .get(&sid)
+        .await
+        .map_err(store_problem)?
+        .ok_or_else(|| session_not_found(&id))?;
+    let items = (0..record.session.outcomes().len())
+        .filter_map(|k| outcome_view(&record, k))
+        .collect();
+    Ok(Json(LegList {
+        session_id: id,
+        items,
+    }))
+}
+
+/// Get one leg: its samples and its outcome.
+#[utoipa::path(
+    get,
+    path = "/v1/sessions/{id}/legs/{sequence}",
+    tag = "legs",
+    params(
+        ("id" = String, Path, description = "Session id (32 hex digits)."),
+        ("sequence" = u64, Path, description = "Leg sequence number (1-based)."),
+    ),
+    responses(
+        (status = 200, description = "The leg.", body = LegDetail),
+        (status = 400, description = "`sequence` is not a number (`invalid_parameter`).", body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "No such session or leg (`session_not_found`, `leg_not_found`).", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+pub async fn leg_get(
+    State(state): State<AppState>,
+    ApiPath((id, sequence)): ApiPath<(String, u64)>,
+) -> Result<Json<LegDetail>, Problem> {
+    let sid = parse_session_id(&id)?;
+    let record = state
+        .store()
+        .get(&sid)
+        .await
+        .map_err(store_problem)?
+        .ok_or_else(|| session_not_found(&id))?;
+    let not_found = || {
+        Problem::new(
+            ProblemCode::LegNotFound,
+            format!(
+                "session {id} has {} legs; there is no leg {sequence}",
+                record.legs.len()
+            ),
+        )
+    };
+    let index =
+        usize::try_from(sequence.checked_sub(1).ok_or_else(not_found)?).map_err(|_| not_found())?;
+    let outcome = outcome_view(&record, index).ok_or_else(not_found)?;
+    let samples = record
+        .session
+        .legs()
+        .get(index)
+        .map(|leg| leg.iter().map(SampleDto::from).collect())
+        .unwrap_or_default();
+    Ok(Json(LegDetail { outcome, samples }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::core::geometry::Point3;
+
+    #[test]
+    fn fingerprint_sees_every_bit() {
+        let a = vec![Sample::new(Point3::new(1.0, 2.0, 100.0), -60.0); 3];
+        let mut b = a.clone();
+        assert_eq!(fingerprint(&a), fingerprint(&b));
+        b[2].rssi_dbm = f64::from_bits((-60.0f64).to_bits() + 1);
+        assert_ne!(fingerprint(&a), fingerprint(&b));
+        let mut c = a.clone();
+        c[0].timestamp_s = Some(0.0);
+        assert_ne!(fingerprint(&a), fingerprint(&c));
+        assert!(fingerprint(&[]).starts_with("fnv1a64:"));
+    }
+}

@@ -1,0 +1,175 @@
+//! `POST /v1/locate`: one estimate from one set of samples, no session.
+
+use axum::Json;
+use axum::extract::State;
+
+use super::AppState;
+use super::dto::{
+    BatchView, CovarianceDto, ErrorEllipseDto, LegEstimateView, LocateMethod, LocateRequest,
+    LocateResponse, config_field_pointer,
+};
+use super::extract::ApiJson;
+use super::legs::leg_problem;
+use super::problem::{Problem, ProblemCode};
+use super::sessions::check_solver_limits;
+use crate::core::baselines::{trilateration, weighted_centroid};
+use crate::core::batch::{BatchSolverConfig, estimate_batch};
+use crate::core::confidence::leg_confidence;
+use crate::core::config::SessionConfig;
+use crate::core::geometry::{Covariance, Sample};
+use crate::core::leg::{LegSolverConfig, estimate_leg};
+use crate::core::rng::SeededRng;
+use crate::core::session::{ELLIPSE_PROBABILITY, validate_config, validate_leg};
+use crate::storage::random_u64;
+
+fn estimate_with_covariance(
+    method: LocateMethod,
+    estimate: crate::core::geometry::Point3,
+    covariance: Option<&Covariance>,
+    sample_count: usize,
+    seed: u64,
+) -> LocateResponse {
+    LocateResponse {
+        method,
+        estimate: estimate.into(),
+        covariance: covariance.map(CovarianceDto::from),
+        error_ellipse: covariance
+            .map(|c| ErrorEllipseDto::from(&c.error_ellipse(ELLIPSE_PROBABILITY))),
+        sample_count: sample_count as u64,
+        seed,
+        pso_lm: None,
+        batch_ml: None,
+    }
+}
+
+fn solve(
+    method: LocateMethod,
+    config: &SessionConfig,
+    samples: &[Sample],
+    seed: u64,
+) -> Option<LocateResponse> {
+    let mut rng = SeededRng::from_seed(seed);
+    let n = samples.len();
+    match method {
+        LocateMethod::PsoLm => {
+            let solver = LegSolverConfig {
+                roi: &config.roi,
+                channel: &config.channel,
+                pso: &config.pso,
+                lm: &config.lm,
+                leg: &config.leg,
+            };
+            let leg = estimate_leg(samples, solver, None, &mut rng);
+            let confidence = leg_confidence(
+                samples,
+                &leg.estimate,
+                leg.kappa_db,
+                config.channel.shadowing_sigma_db,
+                &config.confidence,
+            );
+            let mut out =
+                estimate_with_covariance(method, leg.estimate, leg.covariance.as_ref(), n, seed);
+            out.pso_lm = Some(LegEstimateView::new(&leg, confidence));
+            Some(out)
+        }
+        LocateMethod::BatchMl => {
+            let solver = BatchSolverConfig {
+                roi: &config.roi,
+                channel: &config.channel,
+                batch: &config.batch,
+                pso: &config.pso,
+                lm: &config.lm,
+            };
+            let batch = estimate_batch(samples, solver, &[], &mut rng);
+            let mut out = estimate_with_covariance(
+                method,
+                batch.estimate,
+                batch.covariance.as_ref(),
+                n,
+                seed,
+            );
+            out.batch_ml = Some(BatchView::from(&batch));
+            Some(out)
+        }
+        LocateMethod::Trilateration => trilateration(
+            samples,
+            &config.channel,
+            &config.roi,
+            &config.baseline,
+            None,
+        )
+        .map(|p| estimate_with_covariance(method, p, None, n, seed)),
+        LocateMethod::WeightedCentroid => weighted_centroid(samples, config.roi.z_min_m)
+            .map(|p| estimate_with_covariance(method, p, None, n, seed)),
+    }
+}
+
+/// Estimate the source from one set of samples with the chosen method.
+///
+/// `pso_lm` is the paper's per-leg estimator (with the leg confidence and a
+/// geometry covariance), `batch_ml` the maximum-likelihood estimate over all
+/// samples (with covariance), `trilateration` and `weighted_centroid` the
+/// paper's baselines (no covariance).
+#[utoipa::path(
+    post,
+    path = "/v1/locate",
+    tag = "locate",
+    request_body = LocateRequest,
+    responses(
+        (status = 200, description = "The estimate.", body = LocateResponse),
+        (status = 400, description = "Malformed JSON (`malformed_json`).", body = Problem, content_type = "application/problem+json"),
+        (status = 413, description = "Body too large (`payload_too_large`).", body = Problem, content_type = "application/problem+json"),
+        (status = 415, description = "Not `application/json` (`unsupported_media_type`).", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "Samples or settings rejected, or no estimate found (`no_estimate`); `field` names the input.", body = Problem, content_type = "application/problem+json"),
+        (status = 503, description = "The solve outlasted the time limit (`solve_timeout`).", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+pub async fn locate(
+    State(state): State<AppState>,
+    ApiJson(body): ApiJson<LocateRequest>,
+) -> Result<Json<LocateResponse>, Problem> {
+    check_solver_limits(
+        body.solver.pso.particles,
+        body.solver.pso.max_iterations,
+        body.solver.lm.patience,
+    )?;
+    let mut config = SessionConfig {
+        roi: body.roi.to_core(),
+        ..SessionConfig::default()
+    };
+    body.channel.apply(&mut config.channel);
+    body.confidence.apply(&mut config.confidence);
+    body.solver.apply(&mut config);
+    validate_config(&config, &config.roi.centre()).map_err(|e| {
+        Problem::new(
+            ProblemCode::InvalidConfig,
+            format!("{}: {}", e.field, e.message),
+        )
+        .with_field(config_field_pointer(&e.field))
+    })?;
+    let samples: Vec<Sample> = body.samples.into_iter().map(Into::into).collect();
+    validate_leg(&samples, &config.limits, config.roi.search_dims())
+        .map_err(|e| leg_problem(&e))?;
+    let seed = body.seed.unwrap_or_else(|| random_u64() & ((1 << 53) - 1));
+    let method = body.method;
+    let kind = match method {
+        LocateMethod::PsoLm => "locate_pso_lm",
+        LocateMethod::BatchMl => "locate_batch_ml",
+        LocateMethod::Trilateration => "locate_trilateration",
+        LocateMethod::WeightedCentroid => "locate_weighted_centroid",
+    };
+    let response = state
+        .solver()
+        .run(kind, move || solve(method, &config, &samples, seed))
+        .await?;
+    response.map(Json).ok_or_else(|| {
+        Problem::new(
+            ProblemCode::NoEstimate,
+            format!(
+                "{} found no estimate for these samples (e.g. no circle intersections inside the ROI)",
+                method.as_str()
+            ),
+        )
+        .with_field("/samples")
+    })
+}

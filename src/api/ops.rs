@@ -1,0 +1,90 @@
+//! Operations: `/healthz`, `/readyz`, `/metrics`, `/openapi.json`.
+
+use axum::Json;
+use axum::extract::State;
+use axum::http::{HeaderValue, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+
+use super::AppState;
+use super::dto::Health;
+use super::problem::{Problem, ProblemCode};
+
+fn health_body(state: &AppState, status: &str) -> Health {
+    Health {
+        status: status.to_owned(),
+        version: env!("CARGO_PKG_VERSION").to_owned(),
+        store: state.store().engine().to_owned(),
+    }
+}
+
+/// Liveness: 200 while the process serves HTTP.
+#[utoipa::path(
+    get,
+    path = "/healthz",
+    tag = "operations",
+    responses((status = 200, description = "Alive.", body = Health))
+)]
+pub async fn health(State(state): State<AppState>) -> Json<Health> {
+    Json(health_body(&state, "ok"))
+}
+
+/// Readiness: 200 when the store answers and the service is not shutting down.
+#[utoipa::path(
+    get,
+    path = "/readyz",
+    tag = "operations",
+    responses(
+        (status = 200, description = "Ready for traffic.", body = Health),
+        (status = 503, description = "Draining or store unavailable (`not_ready`).", body = Problem, content_type = "application/problem+json"),
+    )
+)]
+pub async fn ready(State(state): State<AppState>) -> Result<Json<Health>, Problem> {
+    if state.is_draining() {
+        return Err(Problem::new(
+            ProblemCode::NotReady,
+            "the service is shutting down",
+        ));
+    }
+    state.store().ping().await.map_err(|e| {
+        Problem::new(
+            ProblemCode::NotReady,
+            format!("the session store is unavailable: {e}"),
+        )
+    })?;
+    Ok(Json(health_body(&state, "ok")))
+}
+
+/// Prometheus metrics (text exposition format 0.0.4): request counts and
+/// latency per route and status, sessions by status, legs ingested, solve times.
+#[utoipa::path(
+    get,
+    path = "/metrics",
+    tag = "operations",
+    responses((status = 200, description = "Prometheus text.", body = String, content_type = "text/plain"))
+)]
+pub async fn metrics(State(state): State<AppState>) -> Response {
+    let counts = state.store().count_by_status().await.unwrap_or_default();
+    let text = state.metrics().render(counts);
+    let mut response = (StatusCode::OK, text).into_response();
+    response.headers_mut().insert(
+        header::CONTENT_TYPE,
+        HeaderValue::from_static("text/plain; version=0.0.4; charset=utf-8"),
+    );
+    response
+}
+
+/// This OpenAPI 3.1 document.
+#[utoipa::path(
+    get,
+    path = "/openapi.json",
+    tag = "operations",
+    responses((status = 200, description = "The OpenAPI document.", content_type = "application/json"))
+)]
+pub async fn openapi_document(State(state): State<AppState>) -> Response {
+    let mut response = (StatusCode::OK, state.openapi_json().to_owned()).into_response();
+    response.headers_mut().insert(
+        header::CONTENT_TYPE,
+        HeaderValue::from_static("application/json"),
+    );
+    response
+}

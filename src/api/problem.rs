@@ -1,0 +1,312 @@
+//! RFC 9457 problem details: every error the service answers, in one shape.
+//!
+//! `type` is `urn:rssi-locator:problem:<code>`; `code` is the same closed set
+//! of machine-readable names ([`ProblemCode`]) for clients that switch on it.
+//! Validation problems name the offending input in `field`: a JSON pointer
+//! into the request body (`/samples/3/rssi_dbm`) or the name of a query or
+//! path parameter (`limit`).
+
+use axum::http::{HeaderValue, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+use super::dto::SessionStatusDto;
+
+/// Media type of every error body.
+pub const PROBLEM_JSON: &str = "application/problem+json";
+
+/// Prefix of every problem `type`.
+pub const PROBLEM_TYPE_PREFIX: &str = "urn:rssi-locator:problem:";
+
+/// Machine-readable problem codes. New codes may be added; existing ones keep
+/// their meaning and status.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum ProblemCode {
+    /// 400: the body is not JSON (syntax error, truncated, empty).
+    MalformedJson,
+    /// 415: the body is not declared as `application/json`.
+    UnsupportedMediaType,
+    /// 422: the JSON does not match the schema (wrong type, missing or unknown field).
+    InvalidBody,
+    /// 422: a number is not finite (e.g. `1e999`) or not representable.
+    NonFiniteNumber,
+    /// 400: a path or query parameter is invalid or unknown.
+    InvalidParameter,
+    /// 422: the session or solver configuration is rejected (`field` names it).
+    InvalidConfig,
+    /// 422: a leg has fewer samples than the estimator needs.
+    TooFewSamples,
+    /// 422: a leg has more samples than the limit.
+    TooManySamples,
+    /// 422: a sample's altitude is not above the ground.
+    AltitudeNotPositive,
+    /// 422: a sample value is outside its plausible range.
+    OutOfRange,
+    /// 422: all samples of a leg lie (almost) at one point.
+    DegenerateLeg,
+    /// 422: the method found no estimate for these samples (e.g. trilateration without intersections).
+    NoEstimate,
+    /// 404: no route has this path.
+    NotFound,
+    /// 404: no session has this id.
+    SessionNotFound,
+    /// 404: the session has no leg with this sequence number.
+    LegNotFound,
+    /// 405: the route exists but not with this method.
+    MethodNotAllowed,
+    /// 413: the body exceeds the configured limit.
+    PayloadTooLarge,
+    /// 409: the UAV already flies an active session (`existing_session` links it).
+    UavHasActiveSession,
+    /// 409: the leg's sequence number skips ahead (`expected_sequence` says which is next).
+    SequenceGap,
+    /// 409: a leg with this sequence number was stored with a different body.
+    LegConflict,
+    /// 409: the session has converged or terminated and takes no more legs.
+    SessionClosed,
+    /// 409: the session changed concurrently too many times; retry.
+    ConcurrentUpdate,
+    /// 503: the solve did not finish within the time limit; nothing was stored.
+    SolveTimeout,
+    /// 503: the service is shutting down or its store is unavailable.
+    NotReady,
+    /// 500: a bug or a storage failure; the detail is logged, not returned.
+    InternalError,
+}
+
+impl ProblemCode {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::MalformedJson => "malformed_json",
+            Self::UnsupportedMediaType => "unsupported_media_type",
+            Self::InvalidBody => "invalid_body",
+            Self::NonFiniteNumber => "non_finite_number",
+            Self::InvalidParameter => "invalid_parameter",
+            Self::InvalidConfig => "invalid_config",
+            Self::TooFewSamples => "too_few_samples",
+            Self::TooManySamples => "too_many_samples",
+            Self::AltitudeNotPositive => "altitude_not_positive",
+            Self::OutOfRange => "out_of_range",
+            Self::DegenerateLeg => "degenerate_leg",
+            Self::NoEstimate => "no_estimate",
+            Self::NotFound => "not_found",
+            Self::SessionNotFound => "session_not_found",
+            Self::LegNotFound => "leg_not_found",
+            Self::MethodNotAllowed => "method_not_allowed",
+            Self::PayloadTooLarge => "payload_too_large",
+            Self::UavHasActiveSession => "uav_has_active_session",
+            Self::SequenceGap => "sequence_gap",
+            Self::LegConflict => "leg_conflict",
+            Self::SessionClosed => "session_closed",
+            Self::ConcurrentUpdate => "concurrent_update",
+            Self::SolveTimeout => "solve_timeout",
+            Self::NotReady => "not_ready",
+            Self::InternalError => "internal_error",
+        }
+    }
+
+    pub fn status(self) -> StatusCode {
+        match self {
+            Self::MalformedJson | Self::InvalidParameter => StatusCode::BAD_REQUEST,
+            Self::UnsupportedMediaType => StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            Self::InvalidBody
+            | Self::NonFiniteNumber
+            | Self::InvalidConfig
+            | Self::TooFewSamples
+            | Self::TooManySamples
+            | Self::AltitudeNotPositive
+            | Self::OutOfRange
+            | Self::DegenerateLeg
+            | Self::NoEstimate => StatusCode::UNPROCESSABLE_ENTITY,
+            Self::NotFound | Self::SessionNotFound | Self::LegNotFound => StatusCode::NOT_FOUND,
+            Self::MethodNotAllowed => StatusCode::METHOD_NOT_ALLOWED,
+            Self::PayloadTooLarge => StatusCode::PAYLOAD_TOO_LARGE,
+            Self::UavHasActiveSession
+            | Self::SequenceGap
+            | Self::LegConflict
+            | Self::SessionClosed
+            | Self::ConcurrentUpdate => StatusCode::CONFLICT,
+            Self::SolveTimeout | Self::NotReady => StatusCode::SERVICE_UNAVAILABLE,
+            Self::InternalError => StatusCode::INTERNAL_SERVER_ERROR,
+        }
+    }
+
+    pub fn title(self) -> &'static str {
+        match self {
+            Self::MalformedJson => "The request body is not valid JSON",
+            Self::UnsupportedMediaType => "The request body must be application/json",
+            Self::InvalidBody => "The request body does not match the schema",
+            Self::NonFiniteNumber => "A number is not finite",
+            Self::InvalidParameter => "A path or query parameter is invalid",
+            Self::InvalidConfig => "The configuration is invalid",
+            Self::TooFewSamples => "Too few samples",
+            Self::TooManySamples => "Too many samples",
+            Self::AltitudeNotPositive => "A sample altitude is not above the ground",
+            Self::OutOfRange => "A sample value is out of range",
+            Self::DegenerateLeg => "The leg has no extent",
+            Self::NoEstimate => "No estimate could be made",
+            Self::NotFound => "No such route",
+            Self::SessionNotFound => "No such session",
+            Self::LegNotFound => "No such leg",
+            Self::MethodNotAllowed => "Method not allowed on this route",
+            Self::PayloadTooLarge => "The request body is too large",
+            Self::UavHasActiveSession => "The UAV already has an active session",
+            Self::SequenceGap => "The leg sequence number skips ahead",
+            Self::LegConflict => "A different leg with this sequence number is stored",
+            Self::SessionClosed => "The session takes no more legs",
+            Self::ConcurrentUpdate => "The session was changed concurrently",
+            Self::SolveTimeout => "The solve did not finish in time",
+            Self::NotReady => "The service is not ready",
+            Self::InternalError => "Internal error",
+        }
+    }
+
+    pub fn type_uri(self) -> String {
+        format!("{PROBLEM_TYPE_PREFIX}{}", self.as_str())
+    }
+
+    /// The generic code of a bare HTTP status (the safety net for responses
+    /// that did not come from a handler).
+    pub fn for_status(status: StatusCode) -> Self {
+        match status {
+            StatusCode::NOT_FOUND => Self::NotFound,
+            StatusCode::METHOD_NOT_ALLOWED => Self::MethodNotAllowed,
+            StatusCode::PAYLOAD_TOO_LARGE => Self::PayloadTooLarge,
+            StatusCode::UNSUPPORTED_MEDIA_TYPE => Self::UnsupportedMediaType,
+            StatusCode::UNPROCESSABLE_ENTITY => Self::InvalidBody,
+            StatusCode::SERVICE_UNAVAILABLE => Self::NotReady,
+            s if s.is_client_error() => Self::InvalidParameter,
+            _ => Self::InternalError,
+        }
+    }
+}
+
+/// An RFC 9457 problem details object (`application/problem+json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({
+    "type": "urn:rssi-locator:problem:sequence_gap",
+    "code": "sequence_gap",
+    "title": "The leg sequence number skips ahead",
+    "status": 409,
+    "detail": "leg 5 was posted but the session expects leg 3 next",
+    "instance": "/v1/sessions/5f0c3b9e2a7d4c1e8b6a9d0f1e2c3b4a/legs",
+    "expected_sequence": 3
+}))]
+pub struct Problem {
+    /// Stable URI of the problem type: `urn:rssi-locator:problem:<code>`.
+    #[serde(rename = "type")]
+    pub problem_type: String,
+    /// The problem type's machine-readable code.
+    pub code: ProblemCode,
+    /// Short summary of the problem type (the same for every occurrence).
+    pub title: String,
+    /// HTTP status code of this response.
+    pub status: u16,
+    /// What went wrong this time, for a human.
+    pub detail: String,
+    /// The request path this problem occurred on.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub instance: Option<String>,
+    /// The offending input: a JSON pointer into the body (`/samples/3/rssi_dbm`)
+    /// or a parameter name (`limit`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub field: Option<String>,
+    /// For `sequence_gap` and `leg_conflict`: the sequence number the session expects next.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub expected_sequence: Option<u64>,
+    /// For `session_closed`: the session's status.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub session_status: Option<SessionStatusDto>,
+    /// For `uav_has_active_session`: path of the UAV's active session.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub existing_session: Option<String>,
+}
+
+impl Problem {
+    pub fn new(code: ProblemCode, detail: impl Into<String>) -> Self {
+        Self {
+            problem_type: code.type_uri(),
+            code,
+            title: code.title().to_owned(),
+            status: code.status().as_u16(),
+            detail: detail.into(),
+            instance: None,
+            field: None,
+            expected_sequence: None,
+            session_status: None,
+            existing_session: None,
+        }
+    }
+
+    pub fn with_field(mut self, field: impl Into<String>) -> Self {
+        self.field = Some(field.into());
+        self
+    }
+
+    pub fn with_instance(mut self, instance: impl Into<String>) -> Self {
+        self.instance = Some(instance.into());
+        self
+    }
+
+    pub fn with_expected_sequence(mut self, sequence: u64) -> Self {
+        self.expected_sequence = Some(sequence);
+        self
+    }
+
+    /// A 500 whose cause is logged here (once) and not returned to the client.
+    pub fn internal(cause: impl std::fmt::Display) -> Self {
+        tracing::error!(error = %cause, "internal error");
+        Self::new(
+            ProblemCode::InternalError,
+            "the server failed to handle the request; the cause is logged",
+        )
+    }
+
+    pub fn status_code(&self) -> StatusCode {
+        StatusCode::from_u16(self.status).unwrap_or(StatusCode::INTERNAL_SERVER_ERROR)
+    }
+}
+
+impl std::fmt::Display for Problem {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} {}: {}", self.status, self.code.as_str(), self.detail)
+    }
+}
+
+impl IntoResponse for Problem {
+    fn into_response(self) -> Response {
+        if self.status_code().is_server_error() {
+            tracing::warn!(problem.code = self.code.as_str(), problem.detail = %self.detail, "request failed");
+        } else {
+            tracing::debug!(problem.code = self.code.as_str(), problem.detail = %self.detail, "request rejected");
+        }
+        self.render()
+    }
+}
+
+impl Problem {
+    /// The response, without logging (for a problem already logged).
+    pub fn render(&self) -> Response {
+        let status = self.status_code();
+        let body = match serde_json::to_vec(self) {
+            Ok(body) => body,
+            Err(_) => br#"{"type":"urn:rssi-locator:problem:internal_error","code":"internal_error","title":"Internal error","status":500,"detail":"problem serialisation failed"}"#.to_vec(),
+        };
+        let mut response = (status, body).into_response();
+        let headers = response.headers_mut();
+        headers.insert(header::CONTENT_TYPE, HeaderValue::from_static(PROBLEM_JSON));
+        if self.code == ProblemCode::SolveTimeout {
+            headers.insert(header::RETRY_AFTER, HeaderValue::from_static("1"));
+        }
+        if let Some(existing) = self
+            .existing_session
+            .as_deref()
+            .and_then(|e| HeaderValue::from_str(e).ok())
+        {
+            headers.insert(header::LOCATION, existing);
+        }
+        response
+    }
+}

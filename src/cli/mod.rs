@@ -1,0 +1,375 @@
+//! The `rssi-locator` command line: `serve`, `fly`, `experiment`, `openapi`, `healthcheck`.
+//! Every flag can also be set by the `RSSI_LOCATOR_*` variable named in its help.
+
+pub mod fly;
+
+use std::io::IsTerminal as _;
+use std::net::SocketAddr;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::Context as _;
+use clap::{Parser, Subcommand, ValueEnum};
+
+use crate::api::client::ApiClient;
+use crate::api::dto::{EstimatorDto, SessionStatusDto};
+use crate::api::{self, AppState, ServiceConfig};
+use crate::core::geometry::Point3;
+use crate::storage::{MemoryStore, SessionStore};
+use fly::{FlightSpec, RetryPolicy};
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "rssi-locator",
+    version,
+    about = "Localise a radio interference source from UAV RSSI samples, over HTTP."
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Run the HTTP service.
+    Serve(ServeArgs),
+    /// Fly a simulated UAV against a running server and report the final error.
+    Fly(FlyArgs),
+    /// Print the OpenAPI document.
+    Openapi,
+    /// GET the health endpoint; exit 0 when it answers 200 (for container health checks).
+    Healthcheck(HealthcheckArgs),
+    /// Run a Monte Carlo experiment of the paper's evaluation (CSV tables, SVG/PNG figures).
+    Experiment(crate::experiments::args::ExperimentArgs),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum LogFormat {
+    Plain,
+    Json,
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct ServeArgs {
+    /// Address and port to listen on.
+    #[arg(long, env = "RSSI_LOCATOR_LISTEN", default_value = "0.0.0.0:8080")]
+    pub listen: SocketAddr,
+    /// Log format.
+    #[arg(long, env = "RSSI_LOCATOR_LOG_FORMAT", value_enum, default_value_t = LogFormat::Plain)]
+    pub log_format: LogFormat,
+    /// Log filter (tracing-subscriber EnvFilter syntax, e.g. `info,rssi_locator=debug`).
+    #[arg(long, env = "RSSI_LOCATOR_LOG", default_value = "info")]
+    pub log: String,
+    /// Largest accepted request body, bytes (413 beyond).
+    #[arg(long, env = "RSSI_LOCATOR_MAX_BODY_BYTES", default_value_t = api::DEFAULT_MAX_BODY_BYTES)]
+    pub max_body_bytes: usize,
+    /// Time limit of one solve (a leg or a locate), ms; 503 beyond, nothing stored.
+    #[arg(long, env = "RSSI_LOCATOR_SOLVE_TIMEOUT_MS", default_value_t = 10_000,
+          value_parser = clap::value_parser!(u64).range(1..))]
+    pub solve_timeout_ms: u64,
+    /// Solves that may run at once [default: number of CPUs].
+    #[arg(long, env = "RSSI_LOCATOR_SOLVE_CONCURRENCY",
+          value_parser = clap::value_parser!(u64).range(1..1025))]
+    pub solve_concurrency: Option<u64>,
+    /// On SIGINT/SIGTERM, how long in-flight requests may take to finish, ms.
+    #[arg(long, env = "RSSI_LOCATOR_SHUTDOWN_DRAIN_MS", default_value_t = 8_000)]
+    pub shutdown_drain_ms: u64,
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct FlyArgs {
+    /// Base URL of the server.
+    #[arg(
+        long,
+        env = "RSSI_LOCATOR_SERVER",
+        default_value = "http://127.0.0.1:8080"
+    )]
+    pub server: String,
+    /// UAV id [default: sim-<seed>-<trial>].
+    #[arg(long, env = "RSSI_LOCATOR_FLY_UAV_ID")]
+    pub uav_id: Option<String>,
+    /// Experiment seed: with --trial it fixes the source, the start, the session seed and the noise.
+    #[arg(long, env = "RSSI_LOCATOR_FLY_SEED", default_value_t = 2026)]
+    pub seed: u64,
+    /// Trial number within the experiment (flight t of tests/core_statistics.rs).
+    #[arg(long, env = "RSSI_LOCATOR_FLY_TRIAL", default_value_t = 0)]
+    pub trial: u64,
+    /// Source east coordinate, m [default: drawn from seed and trial].
+    #[arg(long, env = "RSSI_LOCATOR_FLY_SOURCE_X_M", allow_hyphen_values = true)]
+    pub source_x_m: Option<f64>,
+    /// Source north coordinate, m [default: drawn].
+    #[arg(long, env = "RSSI_LOCATOR_FLY_SOURCE_Y_M", allow_hyphen_values = true)]
+    pub source_y_m: Option<f64>,
+    /// Start east coordinate, m [default: drawn].
+    #[arg(long, env = "RSSI_LOCATOR_FLY_START_X_M", allow_hyphen_values = true)]
+    pub start_x_m: Option<f64>,
+    /// Start north coordinate, m [default: drawn].
+    #[arg(long, env = "RSSI_LOCATOR_FLY_START_Y_M", allow_hyphen_values = true)]
+    pub start_y_m: Option<f64>,
+    /// Shadowing σ of the world and the session's model, dB.
+    #[arg(long, env = "RSSI_LOCATOR_FLY_SIGMA_DB", default_value_t = 2.0)]
+    pub sigma_db: f64,
+    /// Estimator of the session.
+    #[arg(long, env = "RSSI_LOCATOR_FLY_ESTIMATOR", value_enum, default_value_t = FlyEstimator::BatchMl)]
+    pub estimator: FlyEstimator,
+    /// Leg budget of the session.
+    #[arg(long, env = "RSSI_LOCATOR_FLY_MAX_LEGS", default_value_t = 30)]
+    pub max_legs: u32,
+    /// Delete the session when the flight ends.
+    #[arg(long, env = "RSSI_LOCATOR_FLY_DELETE", default_value_t = false)]
+    pub delete: bool,
+    /// Per-request timeout, ms.
+    #[arg(long, env = "RSSI_LOCATOR_FLY_TIMEOUT_MS", default_value_t = 30_000)]
+    pub timeout_ms: u64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+#[value(rename_all = "snake_case")]
+pub enum FlyEstimator {
+    Progressive,
+    BatchMl,
+    WeightedCentroid,
+    Trilateration,
+}
+
+impl From<FlyEstimator> for EstimatorDto {
+    fn from(e: FlyEstimator) -> Self {
+        match e {
+            FlyEstimator::Progressive => Self::Progressive,
+            FlyEstimator::BatchMl => Self::BatchMl,
+            FlyEstimator::WeightedCentroid => Self::WeightedCentroid,
+            FlyEstimator::Trilateration => Self::Trilateration,
+        }
+    }
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct HealthcheckArgs {
+    /// URL to GET.
+    #[arg(
+        long,
+        env = "RSSI_LOCATOR_HEALTHCHECK_URL",
+        default_value = "http://127.0.0.1:8080/healthz"
+    )]
+    pub url: String,
+    /// Give up after this long, ms.
+    #[arg(
+        long,
+        env = "RSSI_LOCATOR_HEALTHCHECK_TIMEOUT_MS",
+        default_value_t = 2_000
+    )]
+    pub timeout_ms: u64,
+}
+
+/// Entry point of the binary.
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Serve(args) => run_serve(args),
+        Command::Fly(args) => run_fly(args),
+        Command::Openapi => {
+            print!("{}", api::openapi_json());
+            Ok(())
+        }
+        Command::Healthcheck(args) => run_healthcheck(args),
+        Command::Experiment(args) => crate::experiments::args::run(&args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("rssi-locator: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn init_logging(format: LogFormat, filter: &str) -> anyhow::Result<()> {
+    let filter = tracing_subscriber::EnvFilter::try_new(filter)
+        .with_context(|| format!("invalid log filter {filter:?}"))?;
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_ansi(std::io::stderr().is_terminal())
+        .with_writer(std::io::stderr);
+    let installed = match format {
+        LogFormat::Plain => builder.try_init(),
+        LogFormat::Json => builder.json().flatten_event(true).try_init(),
+    };
+    installed.map_err(|e| anyhow::anyhow!("cannot install the logger: {e}"))
+}
+
+/// Resolves on SIGINT or SIGTERM.
+async fn shutdown_signal() {
+    let interrupt = async {
+        if let Err(e) = tokio::signal::ctrl_c().await {
+            tracing::error!(error = %e, "cannot listen for SIGINT");
+            std::future::pending::<()>().await;
+        }
+    };
+    #[cfg(unix)]
+    let terminate = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(e) => {
+                tracing::error!(error = %e, "cannot listen for SIGTERM");
+                std::future::pending::<()>().await;
+            }
+        }
+    };
+    #[cfg(not(unix))]
+    let terminate = std::future::pending::<()>();
+    tokio::select! {
+        () = interrupt => tracing::info!("SIGINT received"),
+        () = terminate => tracing::info!("SIGTERM received"),
+    }
+}
+
+fn run_serve(args: ServeArgs) -> anyhow::Result<()> {
+    init_logging(args.log_format, &args.log)?;
+    let config = ServiceConfig {
+        max_body_bytes: args.max_body_bytes,
+        solve_timeout: Duration::from_millis(args.solve_timeout_ms),
+        solve_concurrency: args
+            .solve_concurrency
+            .map_or_else(api::available_cpus, |n| n as usize),
+    };
+    let drain = Duration::from_millis(args.shutdown_drain_ms);
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("cannot start the async runtime")?;
+    let result = runtime.block_on(async {
+        let store: Arc<dyn SessionStore> = Arc::new(MemoryStore::new());
+        let state = AppState::new(&config, store);
+        let router = api::app(&config, state.clone());
+        let listener = tokio::net::TcpListener::bind(args.listen)
+            .await
+            .with_context(|| format!("cannot listen on {}", args.listen))?;
+        tracing::info!(
+            listen = %listener.local_addr().unwrap_or(args.listen),
+            store = state.store().engine(),
+            solve.concurrency = config.solve_concurrency,
+            solve.timeout_ms = config.solve_timeout.as_millis() as u64,
+            http.max_body_bytes = config.max_body_bytes,
+            version = env!("CARGO_PKG_VERSION"),
+            "rssi-locator serving"
+        );
+        api::serve(listener, router, state, shutdown_signal(), drain)
+            .await
+            .context("server failed")
+    });
+    // A solve still running past the drain (it cannot be interrupted) must
+    // not hold the process: give the blocking pool a moment, then exit.
+    runtime.shutdown_timeout(Duration::from_millis(500));
+    result
+}
+
+fn current_thread_runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("cannot start the async runtime")
+}
+
+fn run_healthcheck(args: HealthcheckArgs) -> anyhow::Result<()> {
+    let runtime = current_thread_runtime()?;
+    runtime.block_on(async {
+        let client = reqwest::Client::builder()
+            .timeout(Duration::from_millis(args.timeout_ms))
+            .build()?;
+        let response = client
+            .get(&args.url)
+            .send()
+            .await
+            .with_context(|| format!("GET {} failed", args.url))?;
+        anyhow::ensure!(
+            response.status().is_success(),
+            "GET {} answered {}",
+            args.url,
+            response.status()
+        );
+        Ok(())
+    })
+}
+
+fn run_fly(args: FlyArgs) -> anyhow::Result<()> {
+    init_logging(LogFormat::Plain, "warn")?;
+    let mut spec = FlightSpec::trial(args.seed, args.trial, args.estimator.into(), args.sigma_db);
+    if let Some(uav) = args.uav_id {
+        spec.uav_id = uav;
+    }
+    spec.max_legs = args.max_legs;
+    if let (Some(x), Some(y)) = (args.source_x_m, args.source_y_m) {
+        spec.source = Point3::new(x, y, 0.0);
+    } else if args.source_x_m.is_some() || args.source_y_m.is_some() {
+        anyhow::bail!("give both --source-x-m and --source-y-m, or neither");
+    }
+    if let (Some(x), Some(y)) = (args.start_x_m, args.start_y_m) {
+        spec.start = Point3::new(x, y, 0.0);
+    } else if args.start_x_m.is_some() || args.start_y_m.is_some() {
+        anyhow::bail!("give both --start-x-m and --start-y-m, or neither");
+    }
+    let runtime = current_thread_runtime()?;
+    runtime.block_on(async {
+        let client = ApiClient::new(&args.server, Duration::from_millis(args.timeout_ms))?;
+        println!(
+            "fly: {} → {}, estimator {}, σ {} dB, hidden source ({:.1}, {:.1}) m, start ({:.1}, {:.1}) m",
+            spec.uav_id,
+            client.base_url(),
+            spec.estimator.as_str(),
+            spec.sigma_db,
+            spec.source.x_m,
+            spec.source.y_m,
+            spec.start.x_m,
+            spec.start.y_m
+        );
+        let result = fly::fly(&client, &spec, RetryPolicy::default(), |o, error_m| {
+            let e = &o.estimate;
+            let radius = e
+                .error_ellipse
+                .as_ref()
+                .map_or_else(|| "-".to_owned(), |el| format!("{:.1} m", el.semi_major_m));
+            println!(
+                "leg {:>2}: estimate ({:>8.1}, {:>8.1}) m, error {:>7.1} m, 95% semi-major {:>9}, leg confidence {:.3}, {}",
+                o.sequence,
+                e.position.x_m,
+                e.position.y_m,
+                error_m,
+                radius,
+                o.leg_estimate.confidence,
+                match o.status {
+                    SessionStatusDto::Active => "active".to_owned(),
+                    SessionStatusDto::Converged => format!(
+                        "converged: {}",
+                        o.stop_reason.as_ref().map_or("", |r| r.description.as_str())
+                    ),
+                    SessionStatusDto::Terminated => format!(
+                        "terminated: {}",
+                        o.stop_reason.as_ref().map_or("", |r| r.description.as_str())
+                    ),
+                }
+            );
+        })
+        .await
+        .context("flight failed")?;
+        println!(
+            "session {} ({}): {} legs, final error {} against the hidden source",
+            result.session.id,
+            match result.status {
+                SessionStatusDto::Active => "active",
+                SessionStatusDto::Converged => "converged",
+                SessionStatusDto::Terminated => "terminated",
+            },
+            result.outcomes.len(),
+            result
+                .final_error_m
+                .map_or_else(|| "-".to_owned(), |e| format!("{e:.2} m"))
+        );
+        if args.delete {
+            client.delete_session(&result.session.id).await?;
+        }
+        Ok(())
+    })
+}

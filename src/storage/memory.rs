@@ -1,0 +1,290 @@
+//! The in-memory engine: one mutex over a map. Every operation holds the lock
+//! for its whole (short, non-async) body, which makes each one atomic.
+
+use std::collections::{BTreeMap, HashMap};
+use std::sync::{Mutex, MutexGuard, PoisonError};
+
+use super::{
+    LegAppend, ListQuery, Page, SessionId, SessionRecord, SessionStore, StatusCounts, StoreError,
+    StoreFuture,
+};
+use crate::core::session::SessionStatus;
+
+#[derive(Debug, Default)]
+struct Inner {
+    sessions: BTreeMap<SessionId, SessionRecord>,
+    /// UAV id → its active session (at most one).
+    active_by_uav: HashMap<String, SessionId>,
+}
+
+/// Sessions kept in process memory; lost on restart.
+#[derive(Debug, Default)]
+pub struct MemoryStore {
+    inner: Mutex<Inner>,
+}
+
+impl MemoryStore {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    fn lock(&self) -> MutexGuard<'_, Inner> {
+        // Every critical section leaves the maps consistent before it can
+        // panic, so a poisoned lock still guards valid data.
+        self.inner.lock().unwrap_or_else(PoisonError::into_inner)
+    }
+}
+
+impl Inner {
+    fn create(&mut self, record: SessionRecord) -> Result<SessionRecord, StoreError> {
+        if self.sessions.contains_key(&record.id) {
+            return Err(StoreError::DuplicateId(record.id));
+        }
+        if record.status() == SessionStatus::Active {
+            if let Some(existing) = self.active_by_uav.get(&record.uav_id) {
+                return Err(StoreError::ActiveSessionExists {
+                    uav_id: record.uav_id,
+                    existing: existing.clone(),
+                });
+            }
+            self.active_by_uav
+                .insert(record.uav_id.clone(), record.id.clone());
+        }
+        self.sessions.insert(record.id.clone(), record.clone());
+        Ok(record)
+    }
+
+    fn append_leg(
+        &mut self,
+        id: &SessionId,
+        append: LegAppend,
+        now_ms: u64,
+    ) -> Result<SessionRecord, StoreError> {
+        let record = self
+            .sessions
+            .get_mut(id)
+            .ok_or_else(|| StoreError::NotFound(id.clone()))?;
+        if record.version != append.expected_version {
+            return Err(StoreError::VersionConflict {
+                id: id.clone(),
+                expected: append.expected_version,
+                current: record.version,
+            });
+        }
+        let legs = record.legs.len() as u64;
+        if append.leg.sequence != legs + 1 || append.session.legs().len() as u64 != legs + 1 {
+            return Err(StoreError::LegOutOfOrder {
+                got: append.leg.sequence,
+                legs,
+            });
+        }
+        record.session = append.session;
+        record.legs.push(append.leg);
+        record.version += 1;
+        record.updated_at_ms = now_ms;
+        let updated = record.clone();
+        if updated.status() != SessionStatus::Active
+            && self.active_by_uav.get(&updated.uav_id) == Some(id)
+        {
+            self.active_by_uav.remove(&updated.uav_id);
+        }
+        Ok(updated)
+    }
+
+    fn list(&self, query: &ListQuery) -> Page {
+        let mut matching: Vec<&SessionRecord> = self
+            .sessions
+            .values()
+            .filter(|r| query.uav_id.as_ref().is_none_or(|u| &r.uav_id == u))
+            .filter(|r| query.status.is_none_or(|s| r.status() == s))
+            .collect();
+        matching.sort_by(|a, b| (a.created_at_ms, &a.id).cmp(&(b.created_at_ms, &b.id)));
+        let total = matching.len();
+        let items = matching
+            .into_iter()
+            .skip(query.offset)
+            .take(query.limit)
+            .cloned()
+            .collect();
+        Page { items, total }
+    }
+
+    fn delete(&mut self, id: &SessionId) -> bool {
+        match self.sessions.remove(id) {
+            Some(record) => {
+                if self.active_by_uav.get(&record.uav_id) == Some(id) {
+                    self.active_by_uav.remove(&record.uav_id);
+                }
+                true
+            }
+            None => false,
+        }
+    }
+
+    fn counts(&self) -> StatusCounts {
+        let mut counts = StatusCounts::default();
+        for r in self.sessions.values() {
+            match r.status() {
+                SessionStatus::Active => counts.active += 1,
+                SessionStatus::Converged => counts.converged += 1,
+                SessionStatus::Terminated => counts.terminated += 1,
+            }
+        }
+        counts
+    }
+}
+
+impl SessionStore for MemoryStore {
+    fn engine(&self) -> &'static str {
+        "memory"
+    }
+
+    fn create(&self, record: SessionRecord) -> StoreFuture<'_, SessionRecord> {
+        let result = self.lock().create(record);
+        Box::pin(async move { result })
+    }
+
+    fn get<'a>(&'a self, id: &'a SessionId) -> StoreFuture<'a, Option<SessionRecord>> {
+        let result = self.lock().sessions.get(id).cloned();
+        Box::pin(async move { Ok(result) })
+    }
+
+    fn list(&self, query: ListQuery) -> StoreFuture<'_, Page> {
+        let page = self.lock().list(&query);
+        Box::pin(async move { Ok(page) })
+    }
+
+    fn append_leg<'a>(
+        &'a self,
+        id: &'a SessionId,
+        append: LegAppend,
+        now_ms: u64,
+    ) -> StoreFuture<'a, SessionRecord> {
+        let result = self.lock().append_leg(id, append, now_ms);
+        Box::pin(async move { result })
+    }
+
+    fn delete<'a>(&'a self, id: &'a SessionId) -> StoreFuture<'a, bool> {
+        let deleted = self.lock().delete(id);
+        Box::pin(async move { Ok(deleted) })
+    }
+
+    fn count_by_status(&self) -> StoreFuture<'_, StatusCounts> {
+        let counts = self.lock().counts();
+        Box::pin(async move { Ok(counts) })
+    }
+
+    fn ping(&self) -> StoreFuture<'_, ()> {
+        Box::pin(async { Ok(()) })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::core::config::SessionConfig;
+    use crate::core::geometry::{Point3, Sample};
+    use crate::core::session::Session;
+    use crate::storage::LegRecord;
+
+    fn record(uav: &str, seed: u64) -> SessionRecord {
+        let session = Session::new(SessionConfig::default(), Point3::new(0.0, 0.0, 0.0), seed)
+            .expect("default config is valid");
+        SessionRecord::new(SessionId::generate(), uav.to_owned(), session, 1_000)
+    }
+
+    fn leg(from: Point3, to: Point3) -> Vec<Sample> {
+        (0..=10)
+            .map(|k| {
+                let t = f64::from(k) / 10.0;
+                let p = Point3::new(
+                    from.x_m + t * (to.x_m - from.x_m),
+                    from.y_m + t * (to.y_m - from.y_m),
+                    100.0,
+                );
+                Sample::new(
+                    p,
+                    -60.0 - 20.0 * (p.x_m.hypot(p.y_m - 300.0) / 100.0).log10(),
+                )
+            })
+            .collect()
+    }
+
+    fn block_on<T>(f: StoreFuture<'_, T>) -> Result<T, StoreError> {
+        tokio::runtime::Builder::new_current_thread()
+            .build()
+            .expect("runtime")
+            .block_on(f)
+    }
+
+    #[test]
+    fn one_active_session_per_uav_and_cas_on_version() {
+        let store = MemoryStore::new();
+        let a = block_on(store.create(record("uav-1", 1))).expect("first create");
+        let err = block_on(store.create(record("uav-1", 2))).expect_err("second active");
+        assert_eq!(
+            err,
+            StoreError::ActiveSessionExists {
+                uav_id: "uav-1".into(),
+                existing: a.id.clone()
+            }
+        );
+        block_on(store.create(record("uav-2", 3))).expect("other UAV");
+
+        let mut session = a.session.clone();
+        let samples = leg(session.start(), session.first_waypoint());
+        session.ingest_leg(&samples).expect("leg ingests");
+        let append = LegAppend {
+            expected_version: 1,
+            session: session.clone(),
+            leg: LegRecord {
+                sequence: 1,
+                fingerprint: "f".into(),
+                received_at_ms: 2_000,
+            },
+        };
+        let updated = block_on(store.append_leg(&a.id, append.clone(), 2_000)).expect("cas ok");
+        assert_eq!(updated.version, 2);
+        assert_eq!(updated.legs.len(), 1);
+        // The same expected version again: the swap fails, nothing changes.
+        let err = block_on(store.append_leg(&a.id, append, 3_000)).expect_err("stale");
+        assert!(matches!(
+            err,
+            StoreError::VersionConflict {
+                expected: 1,
+                current: 2,
+                ..
+            }
+        ));
+        let stored = block_on(store.get(&a.id)).expect("get").expect("present");
+        assert_eq!(stored, updated);
+
+        let page = block_on(store.list(ListQuery {
+            uav_id: Some("uav-1".into()),
+            limit: 10,
+            ..ListQuery::default()
+        }))
+        .expect("list");
+        assert_eq!(page.total, 1);
+        assert!(block_on(store.delete(&a.id)).expect("delete"));
+        assert!(!block_on(store.delete(&a.id)).expect("delete again"));
+        block_on(store.create(record("uav-1", 4))).expect("UAV free again after delete");
+    }
+
+    #[test]
+    fn stored_session_round_trips_through_json_and_continues_identically() {
+        // What a SQL engine will do: serialise the core session, read it back.
+        let rec = record("uav-9", 42);
+        let mut a = rec.session.clone();
+        a.ingest_leg(&leg(a.start(), a.first_waypoint()))
+            .expect("leg 1");
+        let json = serde_json::to_string(&a).expect("serialise");
+        let mut b: Session = serde_json::from_str(&json).expect("deserialise");
+        assert_eq!(a, b);
+        let w1 = a.start();
+        let w2 = a.next_waypoint().expect("active");
+        let next = leg(a.first_waypoint(), w2);
+        assert_eq!(a.ingest_leg(&next), b.ingest_leg(&next));
+        assert_ne!(w1, w2);
+    }
+}

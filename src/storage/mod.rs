@@ -1,0 +1,217 @@
+//! Session persistence behind one small, object-safe trait.
+//!
+//! A [`SessionRecord`] is everything a replica needs to serve a session: its
+//! metadata (id, UAV, times, `version`), the core [`Session`] (config, RNG
+//! state, every leg and outcome: it is `Serialize + Deserialize`, so a SQL
+//! engine stores it as one JSON/BLOB column) and one [`LegRecord`] per leg
+//! holding the fingerprint of the leg's request body for idempotent retries.
+//!
+//! Writes are compare-and-swap on `version`: [`SessionStore::append_leg`]
+//! succeeds only when the stored version is still the one the caller read,
+//! so two replicas racing on one session never lose or duplicate a leg (the
+//! loser re-reads and finds the leg already there, or a conflict to report).
+//! The in-memory engine lives in [`memory`]; SQLite and PostgreSQL engines
+//! (issue 6) implement the same trait: `create` is an INSERT guarded by a
+//! partial unique index on `uav_id WHERE status = 'active'`, `append_leg` an
+//! `UPDATE … WHERE id = ? AND version = ?` plus an INSERT of the leg row in
+//! one transaction.
+
+pub mod memory;
+
+use std::future::Future;
+use std::pin::Pin;
+
+use thiserror::Error;
+
+use crate::core::session::{Session, SessionStatus};
+
+pub use memory::MemoryStore;
+
+/// A boxed future, so that `dyn SessionStore` stays object-safe without a
+/// macro crate.
+pub type StoreFuture<'a, T> = Pin<Box<dyn Future<Output = Result<T, StoreError>> + Send + 'a>>;
+
+/// A session identifier: 32 lowercase hexadecimal digits (128 random bits).
+#[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct SessionId(String);
+
+impl SessionId {
+    /// A fresh identifier with 128 random bits.
+    pub fn generate() -> Self {
+        Self(format!("{:016x}{:016x}", random_u64(), random_u64()))
+    }
+
+    /// `Some` when `text` has the shape of an identifier.
+    pub fn parse(text: &str) -> Option<Self> {
+        (text.len() == 32
+            && text
+                .bytes()
+                .all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b)))
+        .then(|| Self(text.to_owned()))
+    }
+
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
+}
+
+impl std::fmt::Display for SessionId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+/// 64 unpredictable bits without a random-number crate: SipHash, keyed by
+/// the OS-seeded per-process keys of `RandomState`, of the time and a counter.
+/// Good for identifiers and default seeds; not a cryptographic secret.
+pub fn random_u64() -> u64 {
+    use std::collections::hash_map::RandomState;
+    use std::hash::{BuildHasher, Hasher};
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static COUNTER: AtomicU64 = AtomicU64::new(0);
+    let mut hasher = RandomState::new().build_hasher();
+    hasher.write_u64(COUNTER.fetch_add(1, Ordering::Relaxed));
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos())
+        .unwrap_or_default();
+    hasher.write_u128(now);
+    hasher.finish()
+}
+
+/// What is kept of one ingested leg beside the core session's own copy of its
+/// samples and outcome.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LegRecord {
+    /// 1-based sequence number of the leg.
+    pub sequence: u64,
+    /// Fingerprint of the leg's samples (see `api::fingerprint`): a retry with
+    /// the same sequence and fingerprint gets the stored answer.
+    pub fingerprint: String,
+    /// When the leg was committed, milliseconds since the Unix epoch.
+    pub received_at_ms: u64,
+}
+
+/// One stored session.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SessionRecord {
+    pub id: SessionId,
+    pub uav_id: String,
+    pub created_at_ms: u64,
+    pub updated_at_ms: u64,
+    /// Incremented by every committed write; `append_leg` compares and swaps it.
+    pub version: u64,
+    /// The core state machine: config, RNG state, legs and outcomes.
+    pub session: Session,
+    /// One entry per leg of `session`, in order (`legs[k].sequence == k + 1`).
+    pub legs: Vec<LegRecord>,
+}
+
+impl SessionRecord {
+    /// A fresh record at version 1 with no legs.
+    pub fn new(id: SessionId, uav_id: String, session: Session, now_ms: u64) -> Self {
+        Self {
+            id,
+            uav_id,
+            created_at_ms: now_ms,
+            updated_at_ms: now_ms,
+            version: 1,
+            session,
+            legs: Vec::new(),
+        }
+    }
+
+    pub fn status(&self) -> SessionStatus {
+        self.session.status()
+    }
+
+    /// Sequence number the next leg must carry.
+    pub fn next_sequence(&self) -> u64 {
+        self.legs.len() as u64 + 1
+    }
+}
+
+/// A leg to commit: the session state after ingesting it, and its record.
+#[derive(Debug, Clone)]
+pub struct LegAppend {
+    /// The version the caller read; the write fails when it has moved on.
+    pub expected_version: u64,
+    /// The session after `ingest_leg`.
+    pub session: Session,
+    pub leg: LegRecord,
+}
+
+/// Filter and page of a session listing, ordered by creation time then id.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct ListQuery {
+    pub uav_id: Option<String>,
+    pub status: Option<SessionStatus>,
+    pub limit: usize,
+    pub offset: usize,
+}
+
+/// One page of a listing and the number of sessions matching the filter.
+#[derive(Debug, Clone)]
+pub struct Page {
+    pub items: Vec<SessionRecord>,
+    pub total: usize,
+}
+
+/// Sessions per status (the `sessions_active` gauge and friends).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct StatusCounts {
+    pub active: u64,
+    pub converged: u64,
+    pub terminated: u64,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+pub enum StoreError {
+    #[error("UAV {uav_id} already has the active session {existing}")]
+    ActiveSessionExists { uav_id: String, existing: SessionId },
+    #[error("a session with id {0} already exists")]
+    DuplicateId(SessionId),
+    #[error("session {0} not found")]
+    NotFound(SessionId),
+    #[error("session {id} is at version {current}, not the expected {expected}")]
+    VersionConflict {
+        id: SessionId,
+        expected: u64,
+        current: u64,
+    },
+    #[error("leg {got} cannot follow {legs} stored legs")]
+    LegOutOfOrder { got: u64, legs: u64 },
+    #[error("storage backend: {0}")]
+    Backend(String),
+}
+
+/// Where sessions live. Every method is one atomic operation of the engine.
+pub trait SessionStore: Send + Sync + 'static {
+    /// Short engine name for logs and `/readyz` (`memory`, `sqlite`, …).
+    fn engine(&self) -> &'static str;
+
+    /// Insert a new record. Fails with `ActiveSessionExists` when its UAV
+    /// already has an active session (checked atomically with the insert).
+    fn create(&self, record: SessionRecord) -> StoreFuture<'_, SessionRecord>;
+
+    fn get<'a>(&'a self, id: &'a SessionId) -> StoreFuture<'a, Option<SessionRecord>>;
+
+    fn list(&self, query: ListQuery) -> StoreFuture<'_, Page>;
+
+    /// Commit one leg if the stored version is still `append.expected_version`;
+    /// returns the record at its new version.
+    fn append_leg<'a>(
+        &'a self,
+        id: &'a SessionId,
+        append: LegAppend,
+        now_ms: u64,
+    ) -> StoreFuture<'a, SessionRecord>;
+
+    /// `true` when a session was deleted.
+    fn delete<'a>(&'a self, id: &'a SessionId) -> StoreFuture<'a, bool>;
+
+    fn count_by_status(&self) -> StoreFuture<'_, StatusCounts>;
+
+    /// Whether the engine can serve requests (a cheap query for SQL engines).
+    fn ping(&self) -> StoreFuture<'_, ()>;
+}

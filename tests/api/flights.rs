@@ -1,0 +1,293 @@
+//! Seeded closed-loop flights over HTTP: the statistics of the core's
+//! closed-loop test (`tests/core_statistics.rs`), bit-identity with the
+//! in-process flights, and concurrent UAVs that do not interfere.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use rssi_locator::api::dto::{EstimatorDto, LegOutcomeView, SessionStatusDto};
+use rssi_locator::cli::fly::{FlightResult, FlightSpec, RetryPolicy, fly};
+use rssi_locator::core::config::{EstimatorKind, SessionConfig};
+use rssi_locator::core::geometry::Point3;
+use rssi_locator::core::rng::SeededRng;
+use rssi_locator::core::session::{LegOutcome, Session, SessionStatus};
+use rssi_locator::core::simulator::{FlightRecord, World, WorldConfig, fly_closed_loop};
+use tokio::task::JoinSet;
+
+use crate::support::{TestApp, spawn_app};
+
+/// The seed of `tests/core_statistics.rs`: trial t here is trial t there.
+const SEED: u64 = 2026;
+const SIGMA_DB: f64 = 2.0;
+const FLIGHTS: u64 = 50;
+/// Flights in the air at once.
+const CONCURRENT_FLIGHTS: usize = 6;
+
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    let pos = q * (sorted.len() - 1) as f64;
+    let lo = pos.floor() as usize;
+    let hi = pos.ceil() as usize;
+    sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
+}
+
+/// The in-process flight of trial `t`, written out exactly as
+/// `tests/core_statistics.rs` does it (not through `FlightSpec`, so that a
+/// mapping slip in the CLI's spec would show up as a mismatch).
+fn core_flight(estimator: EstimatorKind, t: u64) -> FlightRecord {
+    let mut trial = SeededRng::for_stream(SEED, t);
+    let source = Point3::new(
+        trial.uniform_in(-625.0, 625.0),
+        trial.uniform_in(-625.0, 625.0),
+        0.0,
+    );
+    let start = Point3::new(
+        trial.uniform_in(-625.0, 625.0),
+        trial.uniform_in(-625.0, 625.0),
+        0.0,
+    );
+    let mut config = SessionConfig {
+        estimator,
+        ..SessionConfig::default()
+    };
+    config.channel.shadowing_sigma_db = SIGMA_DB;
+    let mut session = Session::new(config, start, trial.next_seed()).unwrap();
+    let mut world_config = WorldConfig {
+        source,
+        ..WorldConfig::default()
+    };
+    world_config.channel.shadowing_sigma_db = SIGMA_DB;
+    let mut world = World::new(world_config, trial.next_seed());
+    fly_closed_loop(&mut session, &mut world).unwrap()
+}
+
+fn kind(e: EstimatorDto) -> EstimatorKind {
+    match e {
+        EstimatorDto::Progressive => EstimatorKind::Progressive,
+        EstimatorDto::BatchMl => EstimatorKind::BatchMl,
+        EstimatorDto::WeightedCentroid => EstimatorKind::WeightedCentroid,
+        EstimatorDto::Trilateration => EstimatorKind::Trilateration,
+    }
+}
+
+fn status(s: SessionStatus) -> SessionStatusDto {
+    match s {
+        SessionStatus::Active => SessionStatusDto::Active,
+        SessionStatus::Converged => SessionStatusDto::Converged,
+        SessionStatus::Terminated => SessionStatusDto::Terminated,
+    }
+}
+
+/// Every number the HTTP answer shares with the core outcome, bit for bit.
+fn assert_same_outcome(http: &LegOutcomeView, core: &LegOutcome, what: &str) {
+    let bits =
+        |p: &rssi_locator::api::dto::Position| [p.x_m.to_bits(), p.y_m.to_bits(), p.z_m.to_bits()];
+    let core_bits = |p: &Point3| [p.x_m.to_bits(), p.y_m.to_bits(), p.z_m.to_bits()];
+    assert_eq!(http.sequence, core.leg_number as u64, "{what}");
+    assert_eq!(
+        bits(&http.estimate.position),
+        core_bits(&core.estimate),
+        "{what}: estimate"
+    );
+    assert_eq!(
+        bits(&http.leg_estimate.position),
+        core_bits(&core.leg.estimate),
+        "{what}: leg estimate"
+    );
+    assert_eq!(
+        http.leg_estimate.confidence.to_bits(),
+        core.leg_confidence.to_bits(),
+        "{what}: leg confidence"
+    );
+    assert_eq!(
+        http.estimate.confidence.to_bits(),
+        core.estimate_confidence.to_bits(),
+        "{what}: estimate confidence"
+    );
+    let http_cov: Option<Vec<u64>> = http
+        .estimate
+        .covariance
+        .as_ref()
+        .map(|c| c.matrix_m2.iter().flatten().map(|v| v.to_bits()).collect());
+    let core_cov: Option<Vec<u64>> = core
+        .covariance
+        .as_ref()
+        .map(|c| c.values_m2.iter().map(|v| v.to_bits()).collect());
+    assert_eq!(http_cov, core_cov, "{what}: covariance");
+    assert_eq!(
+        http.estimate
+            .error_ellipse
+            .map(|e| e.semi_major_m.to_bits()),
+        core.error_ellipse.map(|e| e.semi_major_m.to_bits()),
+        "{what}: ellipse"
+    );
+    assert_eq!(
+        http.next_waypoint.as_ref().map(bits),
+        core.next_waypoint.as_ref().map(core_bits),
+        "{what}: next waypoint"
+    );
+    assert_eq!(http.status, status(core.status), "{what}: status");
+}
+
+fn assert_same_flight(http: &FlightResult, core: &FlightRecord, what: &str) {
+    assert_eq!(http.outcomes.len(), core.outcomes.len(), "{what}: legs");
+    for (h, c) in http.outcomes.iter().zip(&core.outcomes) {
+        assert_same_outcome(h, c, &format!("{what} leg {}", c.leg_number));
+    }
+    assert_eq!(http.status, status(core.status), "{what}: final status");
+}
+
+/// Fly `trials` over HTTP, at most `CONCURRENT_FLIGHTS` at once.
+async fn fly_many(
+    app: &TestApp,
+    estimator: EstimatorDto,
+    trials: &[u64],
+) -> Vec<(u64, FlightResult)> {
+    let gate = Arc::new(tokio::sync::Semaphore::new(CONCURRENT_FLIGHTS));
+    let mut set = JoinSet::new();
+    for &t in trials {
+        let api = app.api.clone();
+        let gate = Arc::clone(&gate);
+        set.spawn(async move {
+            let _permit = gate.acquire_owned().await.unwrap();
+            let spec = FlightSpec::trial(SEED, t, estimator, SIGMA_DB);
+            let result = fly(&api, &spec, RetryPolicy::default(), |_, _| {})
+                .await
+                .unwrap_or_else(|e| panic!("flight {t} failed: {e}"));
+            (t, result)
+        });
+    }
+    let mut out = Vec::new();
+    while let Some(r) = set.join_next().await {
+        out.push(r.unwrap());
+    }
+    out.sort_by_key(|(t, _)| *t);
+    out
+}
+
+struct Stats {
+    median_m: f64,
+    p90_m: f64,
+    success: f64,
+}
+
+async fn closed_loop_over_http(estimator: EstimatorDto) -> Stats {
+    let app = spawn_app().await;
+    let started = Instant::now();
+    let trials: Vec<u64> = (0..FLIGHTS).collect();
+    let flights = fly_many(&app, estimator, &trials).await;
+    let mut errors: Vec<f64> = flights
+        .iter()
+        .map(|(_, f)| f.final_error_m.unwrap())
+        .collect();
+    errors.sort_by(f64::total_cmp);
+    let stats = Stats {
+        median_m: percentile(&errors, 0.5),
+        p90_m: percentile(&errors, 0.9),
+        success: errors.iter().filter(|e| **e < 20.0).count() as f64 / errors.len() as f64,
+    };
+    let legs: usize = flights.iter().map(|(_, f)| f.outcomes.len()).sum();
+    println!(
+        "HTTP {} σ={SIGMA_DB} dB, {FLIGHTS} flights ({legs} legs) in {:.1} s: median {:.1} m, p90 {:.1} m, success {:.1} %",
+        estimator.as_str(),
+        started.elapsed().as_secs_f64(),
+        stats.median_m,
+        stats.p90_m,
+        100.0 * stats.success
+    );
+    // The first flights must equal the in-process flights bit for bit.
+    for (t, flight) in flights.iter().take(5) {
+        let core = core_flight(kind(estimator), *t);
+        assert_same_flight(flight, &core, &format!("{} trial {t}", estimator.as_str()));
+    }
+    stats
+}
+
+// The core's closed-loop test (tests/core_statistics.rs) measured, over 100
+// flights of the same seed, (median m, p90 m): its bounds are these × 1.2 /
+// × 1.3 (batch ML) and × 1.15 (progressive). The first 50 of those flights
+// are flown here, bit-identical to the core's, so the same bounds apply; the
+// success bound is 92 % rather than the core's 95 % because 50 flights
+// resolve a success rate only to ±3 %.
+const MEASURED_BATCH_2DB: (f64, f64) = (6.6, 11.0);
+const MEASURED_PROGRESSIVE_2DB: (f64, f64) = (449.2, 870.5);
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn batch_ml_flights_over_http_localise_like_the_core() {
+    let s = closed_loop_over_http(EstimatorDto::BatchMl).await;
+    assert!(s.success >= 0.92, "success {:.1} %", 100.0 * s.success);
+    assert!(
+        s.median_m < MEASURED_BATCH_2DB.0 * 1.2,
+        "median {:.1} m",
+        s.median_m
+    );
+    assert!(s.p90_m < MEASURED_BATCH_2DB.1 * 1.3, "p90 {:.1} m", s.p90_m);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn progressive_flights_over_http_localise_like_the_core() {
+    let s = closed_loop_over_http(EstimatorDto::Progressive).await;
+    assert!(
+        s.median_m < MEASURED_PROGRESSIVE_2DB.0 * 1.15,
+        "median {:.1} m",
+        s.median_m
+    );
+    assert!(
+        s.p90_m < MEASURED_PROGRESSIVE_2DB.1 * 1.15,
+        "p90 {:.1} m",
+        s.p90_m
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn concurrent_uavs_do_not_interfere() {
+    let app = spawn_app().await;
+    // Six UAVs (trials 100..106, both estimators) in the air at once ...
+    let trials: Vec<u64> = (100..106).collect();
+    let mut set = JoinSet::new();
+    for (k, &t) in trials.iter().enumerate() {
+        let api = app.api.clone();
+        let estimator = if k % 2 == 0 {
+            EstimatorDto::BatchMl
+        } else {
+            EstimatorDto::Progressive
+        };
+        set.spawn(async move {
+            let spec = FlightSpec::trial(SEED, t, estimator, SIGMA_DB);
+            let r = fly(&api, &spec, RetryPolicy::default(), |_, _| {})
+                .await
+                .unwrap();
+            (t, estimator, r)
+        });
+    }
+    let mut together = Vec::new();
+    while let Some(r) = set.join_next().await {
+        together.push(r.unwrap());
+    }
+    assert_eq!(together.len(), trials.len());
+    // ... answer exactly what each flight answers alone, over HTTP and in-process.
+    let alone_app = spawn_app().await;
+    for (t, estimator, flight) in &together {
+        let spec = FlightSpec::trial(SEED, *t, *estimator, SIGMA_DB);
+        let alone = fly(&alone_app.api, &spec, RetryPolicy::default(), |_, _| {})
+            .await
+            .unwrap();
+        assert_eq!(flight.outcomes.len(), alone.outcomes.len(), "trial {t}");
+        for (a, b) in flight.outcomes.iter().zip(&alone.outcomes) {
+            assert_eq!(a.estimate, b.estimate, "trial {t} leg {}", a.sequence);
+            assert_eq!(
+                a.next_waypoint, b.next_waypoint,
+                "trial {t} leg {}",
+                a.sequence
+            );
+        }
+        let core = core_flight(kind(*estimator), *t);
+        assert_same_flight(flight, &core, &format!("concurrent trial {t}"));
+        // The store holds each session's own legs.
+        let legs = app.api.list_legs(&flight.session.id).await.unwrap();
+        assert_eq!(legs.items.len(), flight.outcomes.len());
+        assert_eq!(
+            legs.items.last().map(|l| &l.estimate),
+            flight.outcomes.last().map(|o| &o.estimate)
+        );
+    }
+}

@@ -1,0 +1,478 @@
+//! Session lifecycle over HTTP: create, idempotent legs, conflicts, closed
+//! sessions, one active session per UAV, listing, deletion, time limits and
+//! graceful shutdown.
+
+use std::time::Duration;
+
+use rssi_locator::api::ServiceConfig;
+use rssi_locator::api::dto::{
+    LegCreate, LegOutcomeView, SessionCreate, SessionStatusDto, SessionView,
+};
+use rssi_locator::core::geometry::Point3;
+use serde_json::{Value, json};
+
+use crate::support::{ProblemResponse, TestApp, leg_between, spawn_app, spawn_app_with};
+
+const SOURCE: Point3 = Point3::new(200.0, 150.0, 0.0);
+
+fn point(p: &rssi_locator::api::dto::Position) -> Point3 {
+    Point3::new(p.x_m, p.y_m, p.z_m)
+}
+
+/// Leg 1 of `session`: from its start to its first waypoint.
+fn first_leg(session: &SessionView) -> LegCreate {
+    leg_between(
+        1,
+        point(&session.start),
+        point(&session.first_waypoint),
+        SOURCE,
+        7,
+    )
+}
+
+async fn post_leg(app: &TestApp, id: &str, leg: &LegCreate) -> reqwest::Response {
+    app.post_json(
+        &format!("/v1/sessions/{id}/legs"),
+        &serde_json::to_value(leg).unwrap(),
+    )
+    .await
+}
+
+#[tokio::test]
+async fn create_answers_201_with_location_first_waypoint_and_reported_seed() {
+    let app = spawn_app().await;
+    let r = app
+        .post_json(
+            "/v1/sessions",
+            &json!({"uav_id": "uav-1", "start": {"x_m": -300.0, "y_m": 250.0}}),
+        )
+        .await;
+    assert_eq!(r.status(), 201);
+    let location = r.headers()["location"].to_str().unwrap().to_owned();
+    let s: SessionView = r.json().await.unwrap();
+    assert_eq!(location, format!("/v1/sessions/{}", s.id));
+    assert_eq!(s.status, SessionStatusDto::Active);
+    assert_eq!(s.next_sequence, 1);
+    assert_eq!(s.legs_ingested, 0);
+    assert_eq!(s.next_waypoint, Some(s.first_waypoint));
+    assert_eq!(s.start.z_m, 100.0, "legs fly at the default altitude");
+    assert!(s.seed < 1 << 53, "a drawn seed survives any JSON client");
+    assert_eq!(s.config.estimator.as_str(), "batch_ml");
+    let leg_length = point(&s.start).distance_m(&point(&s.first_waypoint));
+    assert!((leg_length - 100.0).abs() < 1e-9, "leg length {leg_length}");
+
+    let again: SessionView = app.get(&location).await.json().await.unwrap();
+    assert_eq!(again, s);
+
+    // A given seed is used and reported.
+    let mut req = SessionCreate::new("uav-2", 0.0, 0.0);
+    req.seed = Some(u64::MAX);
+    assert_eq!(app.create_session(&req).await.seed, u64::MAX);
+}
+
+#[tokio::test]
+async fn leg_answer_carries_estimates_covariance_ellipse_and_next_waypoint() {
+    let app = spawn_app().await;
+    let s = app
+        .create_session(&SessionCreate::new("uav-1", 0.0, 0.0))
+        .await;
+    let r = post_leg(&app, &s.id, &first_leg(&s)).await;
+    assert_eq!(r.status(), 201);
+    assert_eq!(
+        r.headers()["location"],
+        format!("/v1/sessions/{}/legs/1", s.id).as_str()
+    );
+    let body: Value = r.json().await.unwrap();
+    for key in [
+        "leg_estimate",
+        "estimate",
+        "next_waypoint",
+        "status",
+        "batch",
+    ] {
+        assert!(body.get(key).is_some(), "{key} missing in {body}");
+    }
+    let o: LegOutcomeView = serde_json::from_value(body).unwrap();
+    assert_eq!(o.sequence, 1);
+    assert_eq!(o.sample_count, 11);
+    assert!(o.leg_estimate.confidence > 0.0 && o.leg_estimate.confidence <= 1.0);
+    let cov = o
+        .estimate
+        .covariance
+        .as_ref()
+        .expect("batch ML has a covariance");
+    assert_eq!(cov.axes, ["x", "y"]);
+    assert_eq!(cov.matrix_m2.len(), 2);
+    assert_eq!(cov.matrix_m2[0][1], cov.matrix_m2[1][0]);
+    let e = o.estimate.error_ellipse.expect("ellipse");
+    assert_eq!(e.probability, 0.95);
+    assert!(e.semi_major_m >= e.semi_minor_m);
+    assert_eq!(o.status, SessionStatusDto::Active);
+    assert!(o.stop_reason.is_none());
+
+    let after: SessionView = app.api.get_session(&s.id).await.unwrap();
+    assert_eq!(after.legs_ingested, 1);
+    assert_eq!(after.next_sequence, 2);
+    assert_eq!(after.version, 2);
+    assert_eq!(after.next_waypoint, o.next_waypoint);
+    assert_eq!(after.estimate.as_ref(), Some(&o.estimate));
+
+    let detail: Value = app
+        .get(&format!("/v1/sessions/{}/legs/1", s.id))
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(detail["samples"].as_array().unwrap().len(), 11);
+    assert_eq!(detail["outcome"]["sequence"], 1);
+}
+
+#[tokio::test]
+async fn a_retried_leg_returns_the_stored_answer_and_counts_once() {
+    let app = spawn_app().await;
+    let s = app
+        .create_session(&SessionCreate::new("uav-1", 0.0, 0.0))
+        .await;
+    let leg = first_leg(&s);
+    let first = post_leg(&app, &s.id, &leg).await;
+    assert_eq!(first.status(), 201);
+    let first: Value = first.json().await.unwrap();
+
+    // The same request again, e.g. after the answer was lost on a flaky link.
+    let retry = post_leg(&app, &s.id, &leg).await;
+    assert_eq!(retry.status(), 200);
+    assert_eq!(retry.headers()["idempotent-replay"], "true");
+    let retry: Value = retry.json().await.unwrap();
+    assert_eq!(retry, first);
+
+    let after = app.api.get_session(&s.id).await.unwrap();
+    assert_eq!(after.legs_ingested, 1, "no double count");
+    assert_eq!(after.version, 2);
+    let metrics = app.get("/metrics").await.text().await.unwrap();
+    assert!(
+        metrics.contains("rssi_locator_legs_ingested_total{estimator=\"batch_ml\"} 1"),
+        "{metrics}"
+    );
+    assert!(
+        metrics.contains("rssi_locator_legs_replayed_total 1"),
+        "{metrics}"
+    );
+
+    // Leg 2, then a retry of leg 1 is still answered from the store.
+    let o: LegOutcomeView = serde_json::from_value(first).unwrap();
+    let leg2 = leg_between(
+        2,
+        point(&s.first_waypoint),
+        point(o.next_waypoint.as_ref().unwrap()),
+        SOURCE,
+        8,
+    );
+    assert_eq!(post_leg(&app, &s.id, &leg2).await.status(), 201);
+    assert_eq!(post_leg(&app, &s.id, &leg).await.status(), 200);
+    assert_eq!(post_leg(&app, &s.id, &leg2).await.status(), 200);
+    assert_eq!(app.api.get_session(&s.id).await.unwrap().legs_ingested, 2);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn simultaneous_identical_posts_commit_one_leg() {
+    let app = spawn_app().await;
+    let s = app
+        .create_session(&SessionCreate::new("uav-1", 0.0, 0.0))
+        .await;
+    let leg = first_leg(&s);
+    let mut set = tokio::task::JoinSet::new();
+    for _ in 0..4 {
+        let (api, id, leg) = (app.api.clone(), s.id.clone(), leg.clone());
+        set.spawn(async move { api.post_leg(&id, &leg).await.unwrap().status.as_u16() });
+    }
+    let mut statuses = Vec::new();
+    while let Some(status) = set.join_next().await {
+        statuses.push(status.unwrap());
+    }
+    statuses.sort_unstable();
+    assert_eq!(statuses, [200, 200, 200, 201]);
+    assert_eq!(app.api.get_session(&s.id).await.unwrap().legs_ingested, 1);
+}
+
+#[tokio::test]
+async fn a_different_body_or_a_gap_is_409_with_the_expected_sequence() {
+    let app = spawn_app().await;
+    let s = app
+        .create_session(&SessionCreate::new("uav-1", 0.0, 0.0))
+        .await;
+    let leg = first_leg(&s);
+    assert_eq!(post_leg(&app, &s.id, &leg).await.status(), 201);
+
+    let mut changed = leg.clone();
+    changed.samples[3].rssi_dbm += 0.5;
+    let p = ProblemResponse::from(post_leg(&app, &s.id, &changed).await).await;
+    let body = p.assert(409, "leg_conflict");
+    assert_eq!(body["expected_sequence"], 2);
+    assert_eq!(body["field"], "/sequence");
+
+    let mut gap = leg.clone();
+    gap.sequence = 5;
+    let p = ProblemResponse::from(post_leg(&app, &s.id, &gap).await).await;
+    let body = p.assert(409, "sequence_gap");
+    assert_eq!(body["expected_sequence"], 2);
+    assert!(body["detail"].as_str().unwrap().contains("expects leg 2"));
+
+    let mut zero = leg;
+    zero.sequence = 0;
+    let p = ProblemResponse::from(post_leg(&app, &s.id, &zero).await).await;
+    assert_eq!(p.assert(422, "invalid_body")["field"], "/sequence");
+    assert_eq!(app.api.get_session(&s.id).await.unwrap().legs_ingested, 1);
+}
+
+/// Fly `session` (from its start) until it stops; returns the last answer.
+async fn fly_until_stopped(app: &TestApp, s: &SessionView) -> (LegOutcomeView, LegCreate) {
+    let mut from = point(&s.start);
+    let mut to = point(&s.first_waypoint);
+    let mut sequence = 1;
+    loop {
+        let leg = leg_between(sequence, from, to, SOURCE, 100 + sequence);
+        let o = app.api.post_leg(&s.id, &leg).await.unwrap().body;
+        if o.status != SessionStatusDto::Active {
+            assert!(o.next_waypoint.is_none());
+            return (o, leg);
+        }
+        from = to;
+        to = point(o.next_waypoint.as_ref().unwrap());
+        sequence += 1;
+        assert!(sequence <= 40, "the session never stopped");
+    }
+}
+
+#[tokio::test]
+async fn a_terminated_session_refuses_further_legs() {
+    let app = spawn_app().await;
+    let mut req = SessionCreate::new("uav-1", 0.0, 0.0);
+    req.termination.max_legs = 2;
+    let s = app.create_session(&req).await;
+    let (last, last_leg) = fly_until_stopped(&app, &s).await;
+    assert_eq!(last.sequence, 2);
+    assert_eq!(last.status, SessionStatusDto::Terminated);
+    let reason = last.stop_reason.as_ref().unwrap();
+    assert_eq!(reason.max_legs, Some(2));
+    assert_eq!(reason.description, "maximum of 2 legs reached");
+
+    let extra = leg_between(
+        3,
+        Point3::new(0.0, 0.0, 100.0),
+        Point3::new(100.0, 0.0, 100.0),
+        SOURCE,
+        1,
+    );
+    let p = ProblemResponse::from(post_leg(&app, &s.id, &extra).await).await;
+    let body = p.assert(409, "session_closed");
+    assert_eq!(body["session_status"], "terminated");
+    assert!(
+        body["detail"]
+            .as_str()
+            .unwrap()
+            .contains("maximum of 2 legs"),
+        "{body}"
+    );
+    // A retry of the last leg is still answered from the store.
+    assert_eq!(post_leg(&app, &s.id, &last_leg).await.status(), 200);
+
+    let view = app.api.get_session(&s.id).await.unwrap();
+    assert_eq!(view.status, SessionStatusDto::Terminated);
+    assert!(view.next_waypoint.is_none());
+    assert_eq!(view.stop_reason.as_ref(), Some(reason));
+}
+
+#[tokio::test]
+async fn a_converged_session_refuses_further_legs() {
+    let app = spawn_app().await;
+    let mut req = SessionCreate::new("uav-1", 0.0, 0.0);
+    // Converged as soon as the 95 % ellipse is under 10 km, after 2 legs.
+    req.termination.min_legs = 2;
+    req.termination.target_radius95_m = Some(10_000.0);
+    let s = app.create_session(&req).await;
+    let (last, _) = fly_until_stopped(&app, &s).await;
+    assert_eq!(last.status, SessionStatusDto::Converged);
+    assert!(last.sequence >= 2, "no convergence before min_legs");
+    let reason = last.stop_reason.unwrap();
+    assert_eq!(reason.target_m, Some(10_000.0));
+    assert!(reason.radius95_m.unwrap() < 10_000.0);
+
+    let extra = leg_between(
+        last.sequence + 1,
+        Point3::new(0.0, 0.0, 100.0),
+        Point3::new(100.0, 0.0, 100.0),
+        SOURCE,
+        1,
+    );
+    let p = ProblemResponse::from(post_leg(&app, &s.id, &extra).await).await;
+    assert_eq!(
+        p.assert(409, "session_closed")["session_status"],
+        "converged"
+    );
+
+    // The UAV is free to start again.
+    assert_eq!(
+        app.api
+            .create_session(&SessionCreate::new("uav-1", 0.0, 0.0))
+            .await
+            .unwrap()
+            .status,
+        SessionStatusDto::Active
+    );
+}
+
+#[tokio::test]
+async fn a_second_active_session_for_a_uav_is_409_with_a_link() {
+    let app = spawn_app().await;
+    let first = app
+        .create_session(&SessionCreate::new("uav-1", 0.0, 0.0))
+        .await;
+    let r = app
+        .post_json(
+            "/v1/sessions",
+            &json!({"uav_id": "uav-1", "start": {"x_m": 10.0, "y_m": 0.0}}),
+        )
+        .await;
+    let location = r
+        .headers()
+        .get("location")
+        .map(|v| v.to_str().unwrap().to_owned());
+    let p = ProblemResponse::from(r).await;
+    let body = p.assert(409, "uav_has_active_session");
+    let link = format!("/v1/sessions/{}", first.id);
+    assert_eq!(body["existing_session"], link.as_str());
+    assert_eq!(location.as_deref(), Some(link.as_str()));
+    // Another UAV is fine, and after a delete so is this one.
+    app.create_session(&SessionCreate::new("uav-2", 0.0, 0.0))
+        .await;
+    let d = app.http.delete(app.url(&link)).send().await.unwrap();
+    assert_eq!(d.status(), 204);
+    app.create_session(&SessionCreate::new("uav-1", 0.0, 0.0))
+        .await;
+}
+
+#[tokio::test]
+async fn sessions_are_listed_by_uav_status_and_page() {
+    let app = spawn_app().await;
+    let mut ids = Vec::new();
+    for k in 0..5 {
+        let mut req = SessionCreate::new(format!("uav-{k}"), 0.0, 0.0);
+        req.termination.max_legs = 1;
+        ids.push(app.create_session(&req).await.id);
+    }
+    let page: Value = app.get("/v1/sessions?limit=2").await.json().await.unwrap();
+    assert_eq!(page["total"], 5);
+    assert_eq!(page["items"].as_array().unwrap().len(), 2);
+    assert_eq!(page["items"][0]["id"], ids[0].as_str());
+    assert_eq!(page["next"], "/v1/sessions?limit=2&offset=2");
+    let last: Value = app
+        .get("/v1/sessions?limit=2&offset=4")
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(last["items"].as_array().unwrap().len(), 1);
+    assert!(last.get("next").is_none());
+
+    let one: Value = app
+        .get("/v1/sessions?uav_id=uav-3")
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(one["total"], 1);
+    assert_eq!(one["items"][0]["id"], ids[3].as_str());
+
+    // Terminate uav-0's session with its one leg.
+    let s = app.api.get_session(&ids[0]).await.unwrap();
+    app.api.post_leg(&s.id, &first_leg(&s)).await.unwrap();
+    let done: Value = app
+        .get("/v1/sessions?status=terminated")
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(done["total"], 1);
+    assert_eq!(done["items"][0]["legs_ingested"], 1);
+    let active: Value = app
+        .get("/v1/sessions?status=active")
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(active["total"], 4);
+    let metrics = app.get("/metrics").await.text().await.unwrap();
+    assert!(
+        metrics.contains("rssi_locator_sessions_active 4"),
+        "{metrics}"
+    );
+
+    let legs: Value = app
+        .get(&format!("/v1/sessions/{}/legs", s.id))
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(legs["items"].as_array().unwrap().len(), 1);
+    assert_eq!(legs["items"][0]["status"], "terminated");
+}
+
+#[tokio::test]
+async fn a_solve_over_the_time_limit_is_503_and_stores_nothing() {
+    let app = spawn_app_with(ServiceConfig {
+        solve_timeout: Duration::from_millis(1),
+        ..ServiceConfig::default()
+    })
+    .await;
+    // A fine grid makes the batch solve take far longer than 1 ms.
+    let mut req = SessionCreate::new("uav-1", 0.0, 0.0);
+    req.solver.batch.grid_points_per_axis = 1000;
+    let s = app.create_session(&req).await;
+    let r = post_leg(&app, &s.id, &first_leg(&s)).await;
+    assert_eq!(r.headers()["retry-after"], "1");
+    ProblemResponse::from(r).await.assert(503, "solve_timeout");
+    let after = app.api.get_session(&s.id).await.unwrap();
+    assert_eq!(after.legs_ingested, 0);
+    assert_eq!(after, s, "the session is unchanged");
+    let metrics = app.get("/metrics").await.text().await.unwrap();
+    assert!(
+        metrics.contains("rssi_locator_solve_timeouts_total 1"),
+        "{metrics}"
+    );
+}
+
+#[tokio::test]
+async fn graceful_shutdown_finishes_the_request_in_flight() {
+    let app = spawn_app().await;
+    // A heavy one-shot solve (~1e6 grid evaluations) is in flight when the shutdown starts.
+    let samples: Vec<Value> = (0..200)
+        .map(|k| {
+            let x = -500.0 + 5.0 * k as f64;
+            json!({"position": {"x_m": x, "y_m": 10.0, "z_m": 100.0}, "rssi_dbm": -60.0 - (x - 100.0).abs() / 50.0})
+        })
+        .collect();
+    let body = json!({"method": "batch_ml", "samples": samples, "solver": {"batch": {"grid_points_per_axis": 400}}});
+    let http = app.http.clone();
+    let url = app.url("/v1/locate");
+    let request = tokio::spawn(async move {
+        http.post(url)
+            .header("content-type", "application/json")
+            .body(body.to_string())
+            .send()
+            .await
+    });
+    tokio::time::sleep(Duration::from_millis(50)).await;
+    let base = app.base.clone();
+    let state = app.state.clone();
+    let stopped = tokio::spawn(app.shutdown());
+    tokio::time::sleep(Duration::from_millis(20)).await;
+    assert!(state.is_draining(), "readiness must drop at once");
+    let answer = request
+        .await
+        .unwrap()
+        .expect("the in-flight request gets its answer");
+    assert_eq!(answer.status(), 200);
+    stopped.await.unwrap().unwrap();
+    // New connections are refused once the server has stopped.
+    assert!(reqwest::get(format!("{base}/healthz")).await.is_err());
+}

@@ -1,0 +1,182 @@
+//! `spawn_app()`: the real server on `127.0.0.1:0`, in-process, and helpers
+//! that wrap its endpoints.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use reqwest::{Response, StatusCode};
+use rssi_locator::api::client::ApiClient;
+use rssi_locator::api::dto::{LegCreate, SampleDto, SessionCreate, SessionView};
+use rssi_locator::api::{self, AppState, ServiceConfig};
+use rssi_locator::core::geometry::Point3;
+use rssi_locator::core::simulator::{World, WorldConfig};
+use rssi_locator::storage::MemoryStore;
+use serde_json::Value;
+
+pub struct TestApp {
+    pub base: String,
+    pub http: reqwest::Client,
+    pub api: ApiClient,
+    #[allow(dead_code)]
+    pub state: AppState,
+    shutdown: Option<tokio::sync::oneshot::Sender<()>>,
+    server: Option<tokio::task::JoinHandle<std::io::Result<()>>>,
+}
+
+fn init_logs() {
+    // Quiet unless TEST_LOG is set (e.g. TEST_LOG=debug).
+    if let Ok(filter) = std::env::var("TEST_LOG") {
+        let _ = tracing_subscriber::fmt()
+            .with_env_filter(tracing_subscriber::EnvFilter::new(filter))
+            .with_test_writer()
+            .try_init();
+    }
+}
+
+pub async fn spawn_app() -> TestApp {
+    spawn_app_with(ServiceConfig::default()).await
+}
+
+pub async fn spawn_app_with(config: ServiceConfig) -> TestApp {
+    init_logs();
+    let state = AppState::new(&config, Arc::new(MemoryStore::new()));
+    let router = api::app(&config, state.clone());
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+    let server = tokio::spawn(api::serve(
+        listener,
+        router,
+        state.clone(),
+        async move {
+            let _ = rx.await;
+        },
+        Duration::from_secs(5),
+    ));
+    let base = format!("http://{addr}");
+    TestApp {
+        http: reqwest::Client::new(),
+        api: ApiClient::new(&base, Duration::from_secs(60)).unwrap(),
+        base,
+        state,
+        shutdown: Some(tx),
+        server: Some(server),
+    }
+}
+
+impl TestApp {
+    pub fn url(&self, path: &str) -> String {
+        format!("{}{path}", self.base)
+    }
+
+    /// POST a raw body with `Content-Type: application/json`.
+    pub async fn post_raw(&self, path: &str, body: impl Into<reqwest::Body>) -> Response {
+        self.http
+            .post(self.url(path))
+            .header("content-type", "application/json")
+            .body(body)
+            .send()
+            .await
+            .unwrap()
+    }
+
+    pub async fn post_json(&self, path: &str, body: &Value) -> Response {
+        self.post_raw(path, body.to_string()).await
+    }
+
+    pub async fn get(&self, path: &str) -> Response {
+        self.http.get(self.url(path)).send().await.unwrap()
+    }
+
+    pub async fn create_session(&self, body: &SessionCreate) -> SessionView {
+        self.api.create_session(body).await.unwrap()
+    }
+
+    /// Trigger a graceful shutdown and wait for the server to stop.
+    #[allow(dead_code)]
+    pub async fn shutdown(mut self) -> std::io::Result<()> {
+        if let Some(tx) = self.shutdown.take() {
+            let _ = tx.send(());
+        }
+        match self.server.take() {
+            Some(h) => h.await.unwrap(),
+            None => Ok(()),
+        }
+    }
+}
+
+/// A problem response: its status, content type and body.
+pub struct ProblemResponse {
+    pub status: StatusCode,
+    pub content_type: String,
+    pub body: Value,
+}
+
+impl ProblemResponse {
+    pub async fn from(r: Response) -> Self {
+        let status = r.status();
+        let content_type = r
+            .headers()
+            .get("content-type")
+            .map(|v| v.to_str().unwrap().to_owned())
+            .unwrap_or_default();
+        let text = r.text().await.unwrap();
+        let body = serde_json::from_str(&text)
+            .unwrap_or_else(|e| panic!("error body is not JSON ({e}): {text}"));
+        Self {
+            status,
+            content_type,
+            body,
+        }
+    }
+
+    /// Assert the RFC 9457 shape, the status and the code; returns the body.
+    pub fn assert(&self, status: u16, code: &str) -> &Value {
+        assert_eq!(self.status.as_u16(), status, "status of {}", self.body);
+        assert_eq!(
+            self.content_type, "application/problem+json",
+            "{}",
+            self.body
+        );
+        assert_eq!(self.body["code"], code, "{}", self.body);
+        assert_eq!(
+            self.body["type"],
+            format!("urn:rssi-locator:problem:{code}"),
+            "{}",
+            self.body
+        );
+        assert_eq!(self.body["status"], status, "{}", self.body);
+        assert!(self.body["title"].is_string(), "{}", self.body);
+        assert!(
+            self.body["detail"].as_str().is_some_and(|d| !d.is_empty()),
+            "{}",
+            self.body
+        );
+        &self.body
+    }
+}
+
+/// Leg `sequence` flown from `from` to `to` in a seeded world.
+pub fn leg_between(
+    sequence: u64,
+    from: Point3,
+    to: Point3,
+    source: Point3,
+    seed: u64,
+) -> LegCreate {
+    let mut world = World::new(
+        WorldConfig {
+            source,
+            ..WorldConfig::default()
+        },
+        seed,
+    );
+    LegCreate {
+        sequence,
+        samples: world
+            .fly_leg(&from, &to, 10.0)
+            .iter()
+            .map(SampleDto::from)
+            .collect(),
+    }
+}
