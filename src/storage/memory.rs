@@ -15,6 +15,10 @@ struct Inner {
     sessions: BTreeMap<SessionId, SessionRecord>,
     /// UAV id → its active session (at most one).
     active_by_uav: HashMap<String, SessionId>,
+    /// Insertion order, so that sessions created in the same millisecond list
+    /// in the order they were created (a SQL engine uses its row id).
+    insertion: HashMap<SessionId, u64>,
+    next_insertion: u64,
 }
 
 /// Sessions kept in process memory; lost on restart.
@@ -50,6 +54,9 @@ impl Inner {
             self.active_by_uav
                 .insert(record.uav_id.clone(), record.id.clone());
         }
+        self.insertion
+            .insert(record.id.clone(), self.next_insertion);
+        self.next_insertion += 1;
         self.sessions.insert(record.id.clone(), record.clone());
         Ok(record)
     }
@@ -98,7 +105,8 @@ impl Inner {
             .filter(|r| query.uav_id.as_ref().is_none_or(|u| &r.uav_id == u))
             .filter(|r| query.status.is_none_or(|s| r.status() == s))
             .collect();
-        matching.sort_by(|a, b| (a.created_at_ms, &a.id).cmp(&(b.created_at_ms, &b.id)));
+        let order = |r: &SessionRecord| (r.created_at_ms, self.insertion.get(&r.id).copied());
+        matching.sort_by_key(|r| order(r));
         let total = matching.len();
         let items = matching
             .into_iter()
@@ -112,6 +120,7 @@ impl Inner {
     fn delete(&mut self, id: &SessionId) -> bool {
         match self.sessions.remove(id) {
             Some(record) => {
+                self.insertion.remove(id);
                 if self.active_by_uav.get(&record.uav_id) == Some(id) {
                     self.active_by_uav.remove(&record.uav_id);
                 }

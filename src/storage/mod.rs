@@ -141,7 +141,7 @@ pub struct LegAppend {
     pub leg: LegRecord,
 }
 
-/// Filter and page of a session listing, ordered by creation time then id.
+/// Filter and page of a session listing, oldest first (creation time, then insertion order).
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct ListQuery {
     pub uav_id: Option<String>,
