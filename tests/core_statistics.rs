@@ -7,6 +7,7 @@ use rssi_locator::core::geometry::Point3;
 use rssi_locator::core::rng::SeededRng;
 use rssi_locator::core::session::Session;
 use rssi_locator::core::simulator::{World, WorldConfig, fly_closed_loop};
+use rssi_locator::experiments::summary::ErrorSummary;
 
 struct Stats {
     median_m: f64,
@@ -15,24 +16,7 @@ struct Stats {
     mean_legs: f64,
 }
 
-fn percentile(sorted: &[f64], q: f64) -> f64 {
-    let pos = q * (sorted.len() - 1) as f64;
-    let lo = pos.floor() as usize;
-    let hi = pos.ceil() as usize;
-    sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
-}
-
 fn closed_loop(estimator: EstimatorKind, sigma_db: f64, flights: u64, seed: u64) -> Stats {
-    closed_loop_with(estimator, sigma_db, flights, seed, |_| {})
-}
-
-fn closed_loop_with(
-    estimator: EstimatorKind,
-    sigma_db: f64,
-    flights: u64,
-    seed: u64,
-    tweak: impl Fn(&mut SessionConfig),
-) -> Stats {
     let mut errors = Vec::new();
     let mut legs = 0usize;
     for t in 0..flights {
@@ -52,7 +36,6 @@ fn closed_loop_with(
             ..SessionConfig::default()
         };
         config.channel.shadowing_sigma_db = sigma_db;
-        tweak(&mut config);
         let mut session = Session::new(config, start, trial.next_seed()).unwrap();
         let mut world_config = WorldConfig {
             source,
@@ -62,26 +45,13 @@ fn closed_loop_with(
         let mut world = World::new(world_config, trial.next_seed());
         let record = fly_closed_loop(&mut session, &mut world).unwrap();
         errors.push(record.final_error_m.unwrap());
-        if record.final_error_m.unwrap() > 20.0 && std::env::var("DBG").is_ok() {
-            let last = record.legs.last().unwrap().last().unwrap().position;
-            let o = record.outcomes.last().unwrap();
-            println!(
-                "t={t} err {:.1} src {source:?} start {start:?} uav-src {:.0} legs {} est {:?} ellipse {:?} sigma_hat {:?}",
-                record.final_error_m.unwrap(),
-                last.horizontal_distance_m(&source),
-                record.legs.len(),
-                o.estimate,
-                o.error_ellipse,
-                o.batch.as_ref().map(|b| b.residual_sigma_db)
-            );
-        }
         legs += record.legs.len();
     }
-    errors.sort_by(f64::total_cmp);
+    let summary = ErrorSummary::from_errors(&errors);
     let stats = Stats {
-        median_m: percentile(&errors, 0.5),
-        p90_m: percentile(&errors, 0.9),
-        success: errors.iter().filter(|e| **e < 20.0).count() as f64 / errors.len() as f64,
+        median_m: summary.median_m,
+        p90_m: summary.p90_m,
+        success: summary.success_rate,
         mean_legs: legs as f64 / flights as f64,
     };
     println!(
@@ -145,7 +115,7 @@ fn progressive_stays_at_its_measured_level() {
     }
 }
 
-// Measured (median m, p90 m, success) with FLIGHTS and SEED above; see docs/PERFORMANCE.md.
+// Measured (median m, p90 m, success) with FLIGHTS and SEED above; see README.md.
 const MEASURED_BATCH_2DB: (f64, f64, f64) = (6.6, 11.0, 0.98);
 const MEASURED_BATCH_4DB: (f64, f64, f64) = (13.7, 37.5, 0.68);
 const MEASURED_BATCH_6DB: (f64, f64, f64) = (30.0, 577.9, 0.33);
