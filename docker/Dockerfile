@@ -1,0 +1,40 @@
+# Runtime image of rssi-locator: one statically linked binary on an empty base.
+#
+# Nothing is pulled or downloaded: the binary is built on the host (glibc,
+# statically linked) and is the whole build context. docker/build-image.sh
+# does all of this:
+#
+#   RUSTFLAGS='-C target-feature=+crt-static' \
+#     cargo build --release --target x86_64-unknown-linux-gnu --bin rssi-locator
+#   mkdir -p target/docker-context
+#   cp target/x86_64-unknown-linux-gnu/release/rssi-locator target/docker-context/
+#   podman build --format docker -f docker/Dockerfile -t rssi-locator:latest target/docker-context
+#
+# (`--format docker` keeps the HEALTHCHECK, which the OCI format has no field for.)
+FROM scratch
+
+LABEL org.opencontainers.image.title="rssi-locator" \
+      org.opencontainers.image.description="Localises radio interference sources from UAV RSSI samples over HTTP" \
+      org.opencontainers.image.licenses="MIT OR Apache-2.0"
+
+COPY rssi-locator /rssi-locator
+
+# No /etc/passwd in scratch: a numeric, unprivileged user.
+USER 65532:65532
+
+ENV RSSI_LOCATOR_LISTEN=0.0.0.0:8080 \
+    RSSI_LOCATOR_LOG_FORMAT=json
+EXPOSE 8080
+
+# The binary handles SIGTERM itself (it is PID 1, which has no default
+# signal actions): it stops accepting, finishes in-flight requests within
+# RSSI_LOCATOR_SHUTDOWN_DRAIN_MS (8 s, inside the usual 10 s stop timeout)
+# and exits 0.
+STOPSIGNAL SIGTERM
+
+# No curl in scratch: the binary checks itself.
+HEALTHCHECK --interval=10s --timeout=3s --start-period=3s --retries=3 \
+    CMD ["/rssi-locator", "healthcheck", "--url", "http://127.0.0.1:8080/healthz"]
+
+ENTRYPOINT ["/rssi-locator"]
+CMD ["serve"]

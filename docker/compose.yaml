@@ -1,0 +1,40 @@
+# The service in a container. Build the image first (no registry is needed):
+#
+#   docker/build-image.sh                     # or CONTAINER_ENGINE=docker docker/build-image.sh
+#   docker compose -f docker/compose.yaml up  # or podman-compose
+#
+# `build:` rebuilds the image from target/docker-context, which
+# docker/build-image.sh fills with the static binary.
+name: rssi-locator
+
+services:
+  rssi-locator:
+    image: rssi-locator:latest
+    build:
+      context: ../target/docker-context
+      dockerfile: ../../docker/Dockerfile
+    command: ["serve"]
+    ports:
+      - "127.0.0.1:8080:8080"
+    environment:
+      RSSI_LOCATOR_LOG_FORMAT: json
+      RSSI_LOCATOR_LOG: info
+      RSSI_LOCATOR_SOLVE_TIMEOUT_MS: "10000"
+      RSSI_LOCATOR_SHUTDOWN_DRAIN_MS: "8000"
+      RSSI_LOCATOR_MAX_BODY_BYTES: "2097152"
+    read_only: true
+    cap_drop: [ALL]
+    security_opt:
+      - no-new-privileges:true
+    ulimits:
+      nofile: { soft: 1024, hard: 1024 }
+      nproc: { soft: 1024, hard: 1024 }
+    stop_signal: SIGTERM
+    stop_grace_period: 10s
+    healthcheck:
+      test: ["CMD", "/rssi-locator", "healthcheck", "--url", "http://127.0.0.1:8080/healthz"]
+      interval: 10s
+      timeout: 3s
+      start_period: 3s
+      retries: 3
+    restart: unless-stopped
