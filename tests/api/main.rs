@@ -1,6 +1,7 @@
 //! End-to-end tests of the HTTP service: a real server on `127.0.0.1:0`
 //! per test, driven with reqwest. One test binary, one module per concern.
 
+mod cli;
 mod errors;
 mod flights;
 mod openapi;
