@@ -354,6 +354,7 @@ pub enum StopKindDto {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 #[schema(example = json!({"kind": "estimate_settled", "description": "estimate moved 0.212 m over the last 3 legs (threshold 0.5 m)", "moved_m": 0.212, "threshold_m": 0.5, "window_legs": 3}))]
 pub struct StopReasonDto {
+    /// Which rule stopped the session.
     pub kind: StopKindDto,
     /// The reason in words.
     pub description: String,
@@ -557,6 +558,7 @@ impl FlightSettings {
 /// How a leg's fit is scored.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(default, deny_unknown_fields)]
+#[schema(example = json!({"mode": "two_sided", "min_confidence": 0.001}))]
 pub struct ConfidenceSettings {
     /// Scoring formula (default `two_sided`).
     pub mode: ConfidenceModeDto,
@@ -740,7 +742,7 @@ impl LmSettings {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct BatchSettings {
-    /// Global start (default `grid_multistart`).
+    /// Global start of the solve (default `grid_multistart`).
     pub global_start: GlobalStartDto,
     /// Grid points per horizontal axis, 2–1000 (default 48).
     pub grid_points_per_axis: u32,
@@ -870,10 +872,15 @@ impl FusionSettings {
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ToSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct SolverSettings {
+    /// Particle swarm of the per-leg estimate (and of a PSO batch start).
     pub pso: PsoSettings,
+    /// Levenberg–Marquardt refinement.
     pub lm: LmSettings,
+    /// Batch maximum likelihood.
     pub batch: BatchSettings,
+    /// Per-leg mirror-ambiguity handling.
     pub leg: LegSolverSettings,
+    /// Progressive fusion.
     pub fusion: FusionSettings,
 }
 
@@ -1003,12 +1010,19 @@ impl SessionCreate {
 /// The effective configuration of a session (every default filled in).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct SessionConfigView {
+    /// Search box, m.
     pub roi: RegionSettings,
+    /// Channel model.
     pub channel: ChannelSettings,
+    /// Flight geometry, m.
     pub flight: FlightSettings,
+    /// Estimator.
     pub estimator: EstimatorDto,
+    /// Leg confidence scoring.
     pub confidence: ConfidenceSettings,
+    /// Solver knobs.
     pub solver: SolverSettings,
+    /// Stop rules.
     pub termination: TerminationSettings,
 }
 
@@ -1079,7 +1093,9 @@ impl SessionLinks {
 pub struct SessionView {
     /// Session id (32 hex digits).
     pub id: String,
+    /// The UAV flying it.
     pub uav_id: String,
+    /// `active` until a stop rule fires.
     pub status: SessionStatusDto,
     /// Why the session stopped (absent while active).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -1109,16 +1125,29 @@ pub struct SessionView {
     pub estimate: Option<EstimateView>,
     /// The effective configuration.
     pub config: SessionConfigView,
+    /// Paths of this session and its legs.
     pub links: SessionLinks,
 }
 
 /// One entry of a session listing.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({
+    "id": "6119ee47a2572aa6404643439a5b4fc5", "uav_id": "uav-7", "status": "active",
+    "estimator": "batch_ml", "legs_ingested": 1,
+    "estimate": {"x_m": -333.39, "y_m": 366.62, "z_m": 0.0},
+    "created_at": "2026-12-13T20:36:27.297Z", "updated_at": "2026-12-13T20:36:33.093Z",
+    "links": {"self": "/v1/sessions/6119ee47a2572aa6404643439a5b4fc5", "legs": "/v1/sessions/6119ee47a2572aa6404643439a5b4fc5/legs"}
+}))]
 pub struct SessionSummary {
+    /// Session id (32 hex digits).
     pub id: String,
+    /// The UAV flying it.
     pub uav_id: String,
+    /// Its status.
     pub status: SessionStatusDto,
+    /// Its estimator.
     pub estimator: EstimatorDto,
+    /// Legs ingested so far.
     pub legs_ingested: u64,
     /// Current estimate, m (absent before the first leg).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -1127,16 +1156,20 @@ pub struct SessionSummary {
     pub created_at: String,
     /// RFC 3339 UTC.
     pub updated_at: String,
+    /// Paths of this session and its legs.
     pub links: SessionLinks,
 }
 
 /// A page of sessions, oldest first.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct SessionPage {
+    /// This page.
     pub items: Vec<SessionSummary>,
     /// Sessions matching the filter, over all pages.
     pub total: u64,
+    /// Page size asked for.
     pub limit: u64,
+    /// Sessions skipped before this page.
     pub offset: u64,
     /// The next page (absent on the last).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -1167,6 +1200,14 @@ pub struct LegCreate {
 
 /// The per-leg PSO-LM estimate and its solver report.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({
+    "position": {"x_m": -312.55, "y_m": 359.16, "z_m": 0.0},
+    "confidence": 0.6585, "cost": 0.0618, "kappa_db": 22.30,
+    "pso_iterations": 62, "pso_stop": "stagnation", "lm_evaluations": 3,
+    "lm_termination": "Converged { ftol: true, xtol: false }",
+    "mirror_ambiguous": false, "ambiguity_resolved": false,
+    "covariance": {"axes": ["x", "y"], "matrix_m2": [[46934.8, -67219.6], [-67219.6, 105833.8]]}
+}))]
 pub struct LegEstimateView {
     /// The leg's own estimate of the source, m.
     pub position: Position,
@@ -1176,8 +1217,11 @@ pub struct LegEstimateView {
     pub cost: f64,
     /// Path-loss slope κ for the leg's mean altitude, dB/decade.
     pub kappa_db: f64,
+    /// Swarm iterations run.
     pub pso_iterations: u64,
+    /// Why the swarm stopped.
     pub pso_stop: PsoStopDto,
+    /// Residual evaluations of the LM refinement.
     pub lm_evaluations: u64,
     /// Why LM stopped.
     pub lm_termination: String,
@@ -1241,7 +1285,36 @@ impl From<&BatchEstimate> for BatchView {
 
 /// The answer to one leg.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({
+    "session_id": "6119ee47a2572aa6404643439a5b4fc5",
+    "sequence": 1,
+    "sample_count": 6,
+    "received_at": "2026-12-13T20:36:33.093Z",
+    "leg_estimate": {
+        "position": {"x_m": -312.55, "y_m": 359.16, "z_m": 0.0},
+        "confidence": 0.6585, "cost": 0.0618, "kappa_db": 22.30,
+        "pso_iterations": 62, "pso_stop": "stagnation", "lm_evaluations": 3,
+        "lm_termination": "Converged { ftol: true, xtol: false }",
+        "mirror_ambiguous": false, "ambiguity_resolved": false,
+        "covariance": {"axes": ["x", "y"], "matrix_m2": [[46934.8, -67219.6], [-67219.6, 105833.8]]}
+    },
+    "estimate": {
+        "position": {"x_m": -333.39, "y_m": 366.62, "z_m": 0.0},
+        "estimator": "batch_ml",
+        "confidence": 0.6445,
+        "covariance": {"axes": ["x", "y"], "matrix_m2": [[92487.1, -103426.7], [-103426.7, 125523.1]]},
+        "error_ellipse": {"probability": 0.95, "semi_major_m": 1131.6, "semi_minor_m": 159.9, "orientation_deg": -49.5}
+    },
+    "batch": {
+        "position": {"x_m": -333.39, "y_m": 366.62, "z_m": 0.0},
+        "power_dbm": -31.73, "cost_db2": 6.06, "residual_sigma_db": 2.01, "starts": 8, "evaluations": 2421
+    },
+    "next_waypoint": {"x_m": -301.09, "y_m": 348.74, "z_m": 100.0},
+    "next_leg_plan": "toward_estimate",
+    "status": "active"
+}))]
 pub struct LegOutcomeView {
+    /// The session's id.
     pub session_id: String,
     /// The leg's sequence number.
     pub sequence: u64,
@@ -1296,14 +1369,18 @@ impl LegOutcomeView {
 /// A session's legs with their outcomes, in order.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct LegList {
+    /// The session's id.
     pub session_id: String,
+    /// One answer per leg, leg 1 first.
     pub items: Vec<LegOutcomeView>,
 }
 
 /// One stored leg: its samples and its outcome.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct LegDetail {
+    /// The answer the leg got.
     pub outcome: LegOutcomeView,
+    /// The samples as posted.
     pub samples: Vec<SampleDto>,
 }
 
@@ -1348,6 +1425,7 @@ impl LocateMethod {
     ]
 }))]
 pub struct LocateRequest {
+    /// The estimator to run.
     pub method: LocateMethod,
     /// The samples (at least 3 for a ground source, 4 when the height is searched).
     pub samples: Vec<SampleDto>,
@@ -1370,7 +1448,17 @@ pub struct LocateRequest {
 
 /// A one-shot estimate.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({
+    "method": "batch_ml",
+    "estimate": {"x_m": 48.7, "y_m": 81.2, "z_m": 0.0},
+    "covariance": {"axes": ["x", "y"], "matrix_m2": [[95.1, -10.2], [-10.2, 140.8]]},
+    "error_ellipse": {"probability": 0.95, "semi_major_m": 29.3, "semi_minor_m": 23.7, "orientation_deg": 101.2},
+    "sample_count": 21,
+    "seed": 5,
+    "batch_ml": {"position": {"x_m": 48.7, "y_m": 81.2, "z_m": 0.0}, "power_dbm": -20.1, "cost_db2": 0.0, "residual_sigma_db": 0.01, "starts": 8, "evaluations": 2390}
+}))]
 pub struct LocateResponse {
+    /// The estimator that ran.
     pub method: LocateMethod,
     /// Estimated source position, m.
     pub estimate: Position,

@@ -216,7 +216,7 @@ pub struct Problem {
     /// For `sequence_gap` and `leg_conflict`: the sequence number the session expects next.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub expected_sequence: Option<u64>,
-    /// For `session_closed`: the session's status.
+    /// For `session_closed`: the session's status (`converged` or `terminated`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub session_status: Option<SessionStatusDto>,
     /// For `uav_has_active_session`: path of the UAV's active session.
