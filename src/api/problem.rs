@@ -276,11 +276,17 @@ impl std::fmt::Display for Problem {
 }
 
 impl IntoResponse for Problem {
+    /// Logs the problem once, here (an internal error was logged with its
+    /// cause by [`Problem::internal`]), then renders it.
     fn into_response(self) -> Response {
-        if self.status_code().is_server_error() {
-            tracing::warn!(problem.code = self.code.as_str(), problem.detail = %self.detail, "request failed");
-        } else {
-            tracing::debug!(problem.code = self.code.as_str(), problem.detail = %self.detail, "request rejected");
+        match self.code {
+            ProblemCode::InternalError => {}
+            _ if self.status_code().is_server_error() => {
+                tracing::warn!(problem.code = self.code.as_str(), problem.detail = %self.detail, "request failed");
+            }
+            _ => {
+                tracing::debug!(problem.code = self.code.as_str(), problem.detail = %self.detail, "request rejected");
+            }
         }
         self.render()
     }

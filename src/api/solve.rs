@@ -67,12 +67,8 @@ impl SolvePool {
         match tokio::time::timeout(self.timeout, job.in_current_span()).await {
             Ok(result) => result,
             Err(_) => {
+                // Logged once, by the problem's response.
                 self.metrics.solve_timed_out();
-                tracing::warn!(
-                    solve.kind = kind,
-                    solve.timeout_ms = self.timeout.as_millis() as u64,
-                    "solve timed out"
-                );
                 Err(Problem::new(
                     ProblemCode::SolveTimeout,
                     format!(
