@@ -49,7 +49,10 @@ fn wait_with_timeout(child: &mut Child, limit: Duration) -> std::process::ExitSt
         if let Some(status) = child.try_wait().unwrap() {
             return status;
         }
-        assert!(Instant::now() < deadline, "the process did not exit in {limit:?}");
+        assert!(
+            Instant::now() < deadline,
+            "the process did not exit in {limit:?}"
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
 }
@@ -64,14 +67,31 @@ fn serve_fly_and_a_clean_sigterm_exit() {
     assert!(health.success());
 
     let fly = Command::new(BIN)
-        .args(["fly", "--server", &base, "--seed", "2026", "--trial", "3", "--max-legs", "12"])
+        .args([
+            "fly",
+            "--server",
+            &base,
+            "--seed",
+            "2026",
+            "--trial",
+            "3",
+            "--max-legs",
+            "12",
+        ])
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&fly.stdout);
-    assert!(fly.status.success(), "fly failed: {stdout}\n{}", String::from_utf8_lossy(&fly.stderr));
+    assert!(
+        fly.status.success(),
+        "fly failed: {stdout}\n{}",
+        String::from_utf8_lossy(&fly.stderr)
+    );
     assert!(stdout.contains("leg  1: estimate"), "{stdout}");
     assert!(stdout.contains("final error"), "{stdout}");
-    assert!(stdout.lines().filter(|l| l.starts_with("leg ")).count() <= 12, "{stdout}");
+    assert!(
+        stdout.lines().filter(|l| l.starts_with("leg ")).count() <= 12,
+        "{stdout}"
+    );
 
     sigterm(&server);
     let status = wait_with_timeout(&mut server, Duration::from_secs(10));
@@ -79,7 +99,13 @@ fn serve_fly_and_a_clean_sigterm_exit() {
 
     // The server is gone: the health check and a flight fail with exit code 1.
     let health = Command::new(BIN)
-        .args(["healthcheck", "--url", &format!("{base}/healthz"), "--timeout-ms", "500"])
+        .args([
+            "healthcheck",
+            "--url",
+            &format!("{base}/healthz"),
+            "--timeout-ms",
+            "500",
+        ])
         .status()
         .unwrap();
     assert_eq!(health.code(), Some(1));
@@ -110,5 +136,8 @@ async fn fly_exits_non_zero_on_an_http_failure() {
 fn openapi_prints_the_committed_document() {
     let out = Command::new(BIN).arg("openapi").output().unwrap();
     assert!(out.status.success());
-    assert_eq!(String::from_utf8(out.stdout).unwrap(), rssi_locator::api::openapi_json());
+    assert_eq!(
+        String::from_utf8(out.stdout).unwrap(),
+        rssi_locator::api::openapi_json()
+    );
 }
