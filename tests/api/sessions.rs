@@ -476,3 +476,41 @@ async fn graceful_shutdown_finishes_the_request_in_flight() {
     // New connections are refused once the server has stopped.
     assert!(reqwest::get(format!("{base}/healthz")).await.is_err());
 }
+
+#[tokio::test]
+async fn readiness_and_metrics() {
+    let app = spawn_app().await;
+    let ready: Value = app.get("/readyz").await.json().await.unwrap();
+    assert_eq!(ready["status"], "ok");
+    assert_eq!(ready["store"], "memory");
+
+    let s = app
+        .create_session(&SessionCreate::new("uav-1", 0.0, 0.0))
+        .await;
+    app.api.post_leg(&s.id, &first_leg(&s)).await.unwrap();
+    let r = app.get("/metrics").await;
+    assert!(
+        r.headers()["content-type"]
+            .to_str()
+            .unwrap()
+            .starts_with("text/plain; version=0.0.4")
+    );
+    let text = r.text().await.unwrap();
+    for line in [
+        "rssi_locator_http_requests_total{method=\"POST\",route=\"/v1/sessions/{id}/legs\",status=\"201\"} 1",
+        "rssi_locator_http_request_duration_seconds_count{method=\"POST\",route=\"/v1/sessions\",status=\"201\"} 1",
+        "rssi_locator_solve_duration_seconds_count{kind=\"leg_batch_ml\"} 1",
+        "rssi_locator_sessions_created_total{estimator=\"batch_ml\"} 1",
+        "rssi_locator_sessions_active 1",
+        "# TYPE rssi_locator_solve_duration_seconds histogram",
+    ] {
+        assert!(text.contains(line), "{line} missing in\n{text}");
+    }
+
+    // While draining, readiness answers 503 (liveness stays 200).
+    app.state.begin_drain();
+    ProblemResponse::from(app.get("/readyz").await)
+        .await
+        .assert(503, "not_ready");
+    assert_eq!(app.get("/healthz").await.status(), 200);
+}
