@@ -17,7 +17,6 @@ pub struct TestApp {
     pub base: String,
     pub http: reqwest::Client,
     pub api: ApiClient,
-    #[allow(dead_code)]
     pub state: AppState,
     shutdown: Option<tokio::sync::oneshot::Sender<()>>,
     server: Option<tokio::task::JoinHandle<std::io::Result<()>>>,
@@ -93,7 +92,6 @@ impl TestApp {
     }
 
     /// Trigger a graceful shutdown and wait for the server to stop.
-    #[allow(dead_code)]
     pub async fn shutdown(mut self) -> std::io::Result<()> {
         if let Some(tx) = self.shutdown.take() {
             let _ = tx.send(());
