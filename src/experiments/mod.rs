@@ -355,7 +355,7 @@ fn progress_counter(total: usize, label: &str, options: &ExperimentOptions) -> i
     move || {
         let n = done.fetch_add(1, Ordering::Relaxed) + 1;
         let step = (total / 100).max(1);
-        if show && (n % step == 0 || n == total) {
+        if show && (n.is_multiple_of(step) || n == total) {
             let filled = 30 * n / total.max(1);
             eprint!(
                 "\r{label:>10} [{}{}] {n}/{total}",
