@@ -30,7 +30,7 @@ strip "$context/rssi-locator" 2>/dev/null || true
 
 format=()
 case "$engine" in
-    *podman*) format=(--format docker) ;;
+    *podman*) format=(--format docker --layers=false) ;;
 esac
 echo "== $engine build -t $image"
 # shellcheck disable=SC2086 # $engine is a command with its flags
