@@ -10,13 +10,20 @@ use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
 use super::channel::MIN_DISTANCE_M;
-use super::config::{BatchConfig, ChannelConfig, GlobalStart, LmConfig, PsoConfig};
+use super::config::{BatchConfig, ChannelConfig, GlobalStart, LmConfig, PsoConfig, RobustLoss};
 use super::geometry::{Covariance, Point3, RegionOfInterest, Sample};
 use super::lm::{self, ResidualModel};
 use super::pso;
 use super::rng::SeededRng;
 
 /// The profiled least-squares problem over all samples.
+///
+/// Parameters: the source coordinates, then (when the exponent is estimated)
+/// a scale `s` of the path-loss exponent, `κ_k = s·κ(h_k)`. With
+/// `a_k = R_k + s·κ_k·log10 d_k` (each sample's implied `P`), the residual is
+/// `r = M a − u·P*` with `M = D·W` (`D`: square roots of IRLS weights, `W`:
+/// the AR(1) whitening of spatially correlated shadowing), `u = M·1` and the
+/// profiled `P* = uᵀMa/uᵀu`; the exact Jacobian is `(I − uuᵀ/uᵀu)·M·∂a/∂x`.
 #[derive(Debug, Clone)]
 pub struct ProfiledMlProblem {
     positions: Vec<Point3>,
@@ -24,7 +31,15 @@ pub struct ProfiledMlProblem {
     kappa_db: Vec<f64>,
     dims: usize,
     z_fixed_m: f64,
+    /// Correlation of sample k's shadowing with sample k−1's (`None`: i.i.d.).
+    correlation: Option<Vec<f64>>,
+    /// IRLS weights (all 1 for plain least squares).
+    weights: Vec<f64>,
+    estimate_exponent: bool,
 }
+
+/// `1 − ρ²` is held above this so that samples taken at one place stay usable.
+pub const MIN_INNOVATION_VARIANCE: f64 = 1e-2;
 
 impl ProfiledMlProblem {
     pub fn new(samples: &[Sample], channel: &ChannelConfig, dims: usize, z_fixed_m: f64) -> Self {
@@ -37,7 +52,39 @@ impl ProfiledMlProblem {
                 .collect(),
             dims,
             z_fixed_m,
+            correlation: None,
+            weights: vec![1.0; samples.len()],
+            estimate_exponent: false,
         }
+    }
+
+    /// Whiten for exponentially correlated shadowing (Gudmundson) along the
+    /// flight: `ρ_k = exp(−‖p_k − p_{k−1}‖/d_c)`.
+    pub fn with_decorrelation(mut self, decorrelation_m: Option<f64>) -> Self {
+        self.correlation = decorrelation_m.filter(|d| *d > 0.0).map(|d| {
+            let mut rho = vec![0.0; self.positions.len()];
+            for k in 1..self.positions.len() {
+                rho[k] = (-self.positions[k].distance_m(&self.positions[k - 1]) / d).exp();
+            }
+            rho
+        });
+        self
+    }
+
+    /// Also estimate the path-loss exponent's scale `s` (the last parameter).
+    pub fn with_exponent_estimation(mut self, on: bool) -> Self {
+        self.estimate_exponent = on;
+        self
+    }
+
+    pub fn set_weights(&mut self, weights: Vec<f64>) {
+        debug_assert_eq!(weights.len(), self.positions.len());
+        self.weights = weights;
+    }
+
+    /// Number of parameters: the source coordinates (+ the exponent scale).
+    pub fn parameters(&self) -> usize {
+        self.dims + usize::from(self.estimate_exponent)
     }
 
     fn point(&self, x: &[f64]) -> Point3 {
@@ -48,22 +95,65 @@ impl ProfiledMlProblem {
         )
     }
 
-    /// `R_k + κ_k·log10 d_k(θ)`: each sample's implied `P`.
+    fn exponent_scale(&self, x: &[f64]) -> f64 {
+        if self.estimate_exponent {
+            x[self.dims]
+        } else {
+            1.0
+        }
+    }
+
+    /// `a_k = R_k + s·κ_k·log10 d_k(θ)`: each sample's implied `P`.
     fn implied_power(&self, x: &[f64]) -> DVector<f64> {
         let p = self.point(x);
+        let s = self.exponent_scale(x);
         DVector::from_iterator(
             self.positions.len(),
             self.positions
                 .iter()
                 .zip(&self.rssi_dbm)
                 .zip(&self.kappa_db)
-                .map(|((pos, r), k)| r + k * p.distance_m(pos).max(MIN_DISTANCE_M).log10()),
+                .map(|((pos, r), k)| r + s * k * p.distance_m(pos).max(MIN_DISTANCE_M).log10()),
         )
+    }
+
+    /// `W·v`: the AR(1) whitening (identity for i.i.d. shadowing).
+    fn whiten(&self, v: &mut DVector<f64>) {
+        if let Some(rho) = &self.correlation {
+            for k in (1..v.len()).rev() {
+                let innovation = (1.0 - rho[k] * rho[k]).max(MIN_INNOVATION_VARIANCE).sqrt();
+                v[k] = (v[k] - rho[k] * v[k - 1]) / innovation;
+            }
+        }
+    }
+
+    /// `M·v = D·W·v`.
+    fn transform(&self, mut v: DVector<f64>) -> DVector<f64> {
+        self.whiten(&mut v);
+        for (x, w) in v.iter_mut().zip(&self.weights) {
+            *x *= w.sqrt();
+        }
+        v
+    }
+
+    fn unit_column(&self) -> DVector<f64> {
+        self.transform(DVector::from_element(self.positions.len(), 1.0))
     }
 
     /// The profiled power `P*(θ)`, dBm.
     pub fn power_dbm(&self, x: &[f64]) -> f64 {
-        self.implied_power(x).mean()
+        let u = self.unit_column();
+        let ma = self.transform(self.implied_power(x));
+        u.dot(&ma) / u.norm_squared().max(f64::MIN_POSITIVE)
+    }
+
+    /// Whitened residuals `W(a − P*·1)` without the IRLS weights, dB: the
+    /// standardised innovations the robust loss and the outlier flags judge.
+    pub fn whitened_residuals(&self, x: &[f64]) -> DVector<f64> {
+        let p = self.power_dbm(x);
+        let mut e = self.implied_power(x).add_scalar(-p);
+        self.whiten(&mut e);
+        e
     }
 
     pub fn len(&self) -> usize {
@@ -77,31 +167,46 @@ impl ProfiledMlProblem {
 
 impl ResidualModel for ProfiledMlProblem {
     fn residuals(&self, x: &[f64]) -> DVector<f64> {
-        let implied = self.implied_power(x);
-        let mean = implied.mean();
-        implied.add_scalar(-mean)
+        let u = self.unit_column();
+        let ma = self.transform(self.implied_power(x));
+        let p = u.dot(&ma) / u.norm_squared().max(f64::MIN_POSITIVE);
+        ma - u * p
     }
 
     fn jacobian(&self, x: &[f64]) -> DMatrix<f64> {
         let p = self.point(x);
+        let s = self.exponent_scale(x);
         let n = self.positions.len();
-        let mut j = DMatrix::zeros(n, self.dims);
+        let cols = self.parameters();
+        let mut g = DMatrix::zeros(n, cols);
         for (k, pos) in self.positions.iter().enumerate() {
-            let d2 = p.distance_m(pos).max(MIN_DISTANCE_M).powi(2);
-            let scale = self.kappa_db[k] / std::f64::consts::LN_10 / d2;
+            let d = p.distance_m(pos).max(MIN_DISTANCE_M);
+            let scale = s * self.kappa_db[k] / std::f64::consts::LN_10 / (d * d);
             let delta = [p.x_m - pos.x_m, p.y_m - pos.y_m, p.z_m - pos.z_m];
             for c in 0..self.dims {
-                j[(k, c)] = scale * delta[c];
+                g[(k, c)] = scale * delta[c];
+            }
+            if self.estimate_exponent {
+                g[(k, self.dims)] = self.kappa_db[k] * d.log10();
             }
         }
-        for c in 0..self.dims {
-            let mean = j.column(c).mean();
-            for k in 0..n {
-                j[(k, c)] -= mean;
-            }
+        let u = self.unit_column();
+        let uu = u.norm_squared().max(f64::MIN_POSITIVE);
+        for c in 0..cols {
+            let mg = self.transform(g.column(c).into_owned());
+            let projected = &mg - &u * (u.dot(&mg) / uu);
+            g.set_column(c, &projected);
         }
-        j
+        g
     }
+}
+
+/// The jointly estimated path-loss exponent scale.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ExponentEstimate {
+    /// `s` of `κ = s·κ(h)`; 1 is the configured model.
+    pub scale: f64,
+    pub scale_std: f64,
 }
 
 /// A batch solve, reported in full.
@@ -110,13 +215,25 @@ pub struct BatchEstimate {
     pub estimate: Point3,
     /// The profiled lumped power `P*`, dBm.
     pub power_dbm: f64,
-    /// `½ Σ e_k²` at the estimate, dB².
+    /// `½ Σ r_k²` of the (whitened, weighted) residuals at the estimate, dB².
     pub cost: f64,
-    /// Residual standard deviation `sqrt(Σe²/(n − p))`, dB (`None` without spare samples).
+    /// Residual standard deviation `sqrt(Σr²/(n − p))`, dB (`None` without spare samples).
     pub residual_sigma_db: Option<f64>,
-    /// `σ²(JᵀJ)⁻¹` with the configured σ, m²; `None` when singular.
+    /// σ of the reported covariance: the configured σ, or σ̂ when larger and
+    /// `inflate_covariance` is on, dB.
+    pub covariance_sigma_db: f64,
+    /// `σ²(JᵀJ)⁻¹` of the source coordinates, m²; `None` when singular.
     pub covariance: Option<Covariance>,
-    /// LM runs made (one per start).
+    /// The exponent scale when it was estimated and the geometry supported it.
+    pub exponent: Option<ExponentEstimate>,
+    /// Exponent estimation was asked for but fell back to the configured value.
+    pub exponent_fallback: bool,
+    /// Indices (in session order) of samples whose standardised residual
+    /// exceeds the outlier threshold.
+    pub outliers: Vec<usize>,
+    /// IRLS reweighting rounds of the chosen start (0 for least squares).
+    pub irls_iterations: usize,
+    /// LM starts tried.
     pub starts: usize,
     /// Cost evaluations of the global start plus LM evaluations.
     pub evaluations: usize,
@@ -132,6 +249,157 @@ pub struct BatchSolverConfig<'a> {
     pub lm: &'a LmConfig,
 }
 
+impl RobustLoss {
+    /// IRLS weight of a standardised residual.
+    pub fn weight(&self, z: f64) -> f64 {
+        match *self {
+            RobustLoss::LeastSquares => 1.0,
+            RobustLoss::Huber { threshold } => {
+                if z.abs() <= threshold {
+                    1.0
+                } else {
+                    threshold / z.abs()
+                }
+            }
+            RobustLoss::Cauchy { scale } => 1.0 / (1.0 + (z / scale).powi(2)),
+        }
+    }
+
+    /// The loss `ρ(z)` whose minimisation IRLS performs.
+    pub fn rho(&self, z: f64) -> f64 {
+        match *self {
+            RobustLoss::LeastSquares => 0.5 * z * z,
+            RobustLoss::Huber { threshold } => {
+                if z.abs() <= threshold {
+                    0.5 * z * z
+                } else {
+                    threshold * z.abs() - 0.5 * threshold * threshold
+                }
+            }
+            RobustLoss::Cauchy { scale } => 0.5 * scale * scale * (1.0 + (z / scale).powi(2)).ln(),
+        }
+    }
+}
+
+/// The scale of the robust loss: `1.4826·MAD` of the residuals (σ for
+/// Gaussian data), at most the configured σ so outliers never pass as noise,
+/// and at least [`MIN_ROBUST_SCALE_FRACTION`] of it so noise-free data stay finite.
+pub fn robust_scale_db(residuals: &[f64], sigma_db: f64) -> f64 {
+    let mut v = residuals.to_vec();
+    if v.is_empty() {
+        return sigma_db;
+    }
+    v.sort_by(f64::total_cmp);
+    let median = v[v.len() / 2];
+    let mut dev: Vec<f64> = v.iter().map(|x| (x - median).abs()).collect();
+    dev.sort_by(f64::total_cmp);
+    let mad = dev[dev.len() / 2];
+    (MAD_TO_SIGMA * mad).clamp(MIN_ROBUST_SCALE_FRACTION * sigma_db, sigma_db)
+}
+
+/// `σ = 1.4826·MAD` for Gaussian data.
+pub const MAD_TO_SIGMA: f64 = 1.4826;
+/// Floor of the robust scale as a fraction of the configured σ.
+pub const MIN_ROBUST_SCALE_FRACTION: f64 = 1e-3;
+
+/// Change in IRLS weights below which reweighting stops.
+const IRLS_WEIGHT_TOLERANCE: f64 = 1e-4;
+
+/// One fitted start: the parameters, the problem with its final weights, the objective.
+struct Fit {
+    x: Vec<f64>,
+    problem: ProfiledMlProblem,
+    objective: f64,
+    irls_iterations: usize,
+    evaluations: usize,
+}
+
+/// LM (and IRLS, for a robust loss) from one start.
+fn fit_from(
+    mut problem: ProfiledMlProblem,
+    start: &[f64],
+    lower: &[f64],
+    upper: &[f64],
+    config: &BatchSolverConfig<'_>,
+) -> Fit {
+    let sigma = config.channel.shadowing_sigma_db;
+    let loss = config.batch.loss;
+    let mut r = lm::refine(&problem, start, lower, upper, config.lm);
+    let mut evaluations = r.evaluations;
+    let mut rounds = 0;
+    if loss != RobustLoss::LeastSquares {
+        for _ in 0..config.batch.irls_iterations {
+            let e = problem.whitened_residuals(&r.estimate);
+            let scale = robust_scale_db(e.as_slice(), sigma);
+            let weights: Vec<f64> = e.iter().map(|v| loss.weight(v / scale)).collect();
+            let change = weights
+                .iter()
+                .zip(&problem.weights)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
+            if change < IRLS_WEIGHT_TOLERANCE {
+                break;
+            }
+            problem.set_weights(weights);
+            r = lm::refine(&problem, &r.estimate, lower, upper, config.lm);
+            evaluations += r.evaluations;
+            rounds += 1;
+        }
+    }
+    let objective = match loss {
+        RobustLoss::LeastSquares => r.cost,
+        _ => problem
+            .whitened_residuals(&r.estimate)
+            .iter()
+            .map(|v| loss.rho(v / sigma))
+            .sum(),
+    };
+    Fit {
+        x: r.estimate,
+        problem,
+        objective,
+        irls_iterations: rounds,
+        evaluations,
+    }
+}
+
+/// The best fit over `starts` (each a point in the source coordinates; the
+/// exponent scale, when estimated, starts at 1).
+fn best_fit(
+    problem: &ProfiledMlProblem,
+    starts: &[Vec<f64>],
+    config: &BatchSolverConfig<'_>,
+) -> (Fit, usize) {
+    let (mut lower, mut upper) = config.roi.bounds();
+    if problem.parameters() > lower.len() {
+        lower.push(config.batch.exponent_scale_min);
+        upper.push(config.batch.exponent_scale_max);
+    }
+    let mut evaluations = 0;
+    let mut best: Option<Fit> = None;
+    for start in starts {
+        let mut x = start.clone();
+        x.resize(problem.parameters(), 1.0);
+        let fit = fit_from(problem.clone(), &x, &lower, &upper, config);
+        evaluations += fit.evaluations;
+        if best.as_ref().is_none_or(|b| fit.objective < b.objective) {
+            best = Some(fit);
+        }
+    }
+    let fit = best.unwrap_or_else(|| {
+        let mut centre: Vec<f64> = config
+            .roi
+            .centre()
+            .to_vector(config.roi.search_dims())
+            .iter()
+            .copied()
+            .collect();
+        centre.resize(problem.parameters(), 1.0);
+        fit_from(problem.clone(), &centre, &lower, &upper, config)
+    });
+    (fit, evaluations)
+}
+
 /// Solve the batch ML problem. `extra_starts` (e.g. the previous estimate)
 /// get an LM run of their own beside the global start's.
 pub fn estimate_batch(
@@ -141,7 +409,8 @@ pub fn estimate_batch(
     rng: &mut SeededRng,
 ) -> BatchEstimate {
     let dims = config.roi.search_dims();
-    let problem = ProfiledMlProblem::new(samples, config.channel, dims, config.roi.z_min_m);
+    let problem = ProfiledMlProblem::new(samples, config.channel, dims, config.roi.z_min_m)
+        .with_decorrelation(config.batch.decorrelation_m);
     let (lower, upper) = config.roi.bounds();
     let (mut starts, mut evaluations) = match config.batch.global_start {
         GlobalStart::GridMultistart => grid_starts(&problem, &lower, &upper, config.batch),
@@ -151,53 +420,95 @@ pub fn estimate_batch(
         }
     };
     for s in extra_starts {
-        let v: Vec<f64> = config
-            .roi
-            .clamp(s)
-            .to_vector(dims)
-            .iter()
-            .copied()
-            .collect();
-        starts.push(v);
+        starts.push(
+            config
+                .roi
+                .clamp(s)
+                .to_vector(dims)
+                .iter()
+                .copied()
+                .collect(),
+        );
     }
-    let mut best: Option<lm::LmReport> = None;
-    for start in &starts {
-        let r = lm::refine(&problem, start, &lower, &upper, config.lm);
-        evaluations += r.evaluations;
-        if best.as_ref().is_none_or(|b| r.cost < b.cost) {
-            best = Some(r);
+    let sigma = config.channel.shadowing_sigma_db;
+    let mut exponent_fallback = false;
+    let mut chosen = None;
+    if config.batch.estimate_exponent {
+        let with_s = problem.clone().with_exponent_estimation(true);
+        let (fit, ev) = best_fit(&with_s, &starts, &config);
+        evaluations += ev;
+        let std = parameter_covariance(&fit.problem, &fit.x, sigma).map(|c| c[(dims, dims)].sqrt());
+        match std {
+            Some(sd) if sd.is_finite() && sd <= config.batch.exponent_max_std => {
+                chosen = Some((fit, Some(sd)))
+            }
+            _ => exponent_fallback = true,
         }
     }
-    let best = best.unwrap_or_else(|| {
-        let centre: Vec<f64> = config
-            .roi
-            .centre()
-            .to_vector(dims)
-            .iter()
-            .copied()
-            .collect();
-        lm::refine(&problem, &centre, &lower, &upper, config.lm)
+    let (fit, exponent_std) = match chosen {
+        Some(c) => c,
+        None => {
+            let (fit, ev) = best_fit(&problem, &starts, &config);
+            evaluations += ev;
+            (fit, None)
+        }
+    };
+    let x = &fit.x;
+    let n = fit.problem.len();
+    let free = fit.problem.parameters() + 1;
+    let cost = fit.problem.cost(x);
+    let residual_sigma_db = (n > free).then(|| (2.0 * cost / (n - free) as f64).sqrt());
+    let covariance_sigma_db = match (config.batch.inflate_covariance, residual_sigma_db) {
+        (true, Some(s)) => sigma.max(s),
+        _ => sigma,
+    };
+    let covariance = parameter_covariance(&fit.problem, x, covariance_sigma_db).and_then(|c| {
+        let block = c.view((0, 0), (dims, dims)).into_owned();
+        let cov = Covariance::from_matrix(&block);
+        (cov.is_finite() && (0..dims).all(|d| block[(d, d)] > 0.0)).then_some(cov)
     });
-    let x = &best.estimate;
-    let n = problem.len();
-    let free = dims + 1;
-    let residual_sigma_db = (n > free).then(|| (2.0 * best.cost / (n - free) as f64).sqrt());
-    let covariance = ml_covariance(&problem, x, config.channel.shadowing_sigma_db);
+    let threshold = config.batch.outlier_threshold_sigma;
+    let outliers = fit
+        .problem
+        .whitened_residuals(x)
+        .iter()
+        .enumerate()
+        .filter(|(_, e)| (*e / sigma).abs() > threshold)
+        .map(|(k, _)| k)
+        .collect();
     BatchEstimate {
-        estimate: Point3::from_vector(&DVector::from_column_slice(x), config.roi.z_min_m),
-        power_dbm: problem.power_dbm(x),
-        cost: best.cost,
+        estimate: Point3::from_vector(&DVector::from_column_slice(&x[..dims]), config.roi.z_min_m),
+        power_dbm: fit.problem.power_dbm(x),
+        cost,
         residual_sigma_db,
+        covariance_sigma_db,
         covariance,
+        exponent: exponent_std.map(|sd| ExponentEstimate {
+            scale: x[dims],
+            scale_std: sd,
+        }),
+        exponent_fallback,
+        outliers,
+        irls_iterations: fit.irls_iterations,
         starts: starts.len(),
         evaluations,
     }
 }
 
-/// `σ²(JᵀJ)⁻¹` of the profiled problem at `x`.
-pub fn ml_covariance(problem: &ProfiledMlProblem, x: &[f64], sigma_db: f64) -> Option<Covariance> {
+/// `σ²(JᵀJ)⁻¹` of all parameters of `problem` at `x`.
+fn parameter_covariance(
+    problem: &ProfiledMlProblem,
+    x: &[f64],
+    sigma_db: f64,
+) -> Option<DMatrix<f64>> {
     let j = problem.jacobian(x);
     let cov = (j.transpose() * &j).try_inverse()? * sigma_db.powi(2);
+    cov.iter().all(|v| v.is_finite()).then_some(cov)
+}
+
+/// `σ²(JᵀJ)⁻¹` of the profiled problem at `x`.
+pub fn ml_covariance(problem: &ProfiledMlProblem, x: &[f64], sigma_db: f64) -> Option<Covariance> {
+    let cov = parameter_covariance(problem, x, sigma_db)?;
     let c = Covariance::from_matrix(&cov);
     (c.is_finite() && (0..c.dims).all(|d| cov[(d, d)] > 0.0)).then_some(c)
 }

@@ -251,6 +251,19 @@ pub enum GlobalStart {
     Pso,
 }
 
+/// The loss of the batch fit, on residuals in units of σ.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case", tag = "kind")]
+pub enum RobustLoss {
+    /// Plain least squares (maximum likelihood for Gaussian shadowing).
+    #[default]
+    LeastSquares,
+    /// Huber: quadratic within `threshold`·σ, linear beyond (IRLS weight `threshold/|z|`).
+    Huber { threshold: f64 },
+    /// Cauchy: weight `1/(1 + (z/scale)²)`; discounts gross outliers almost entirely.
+    Cauchy { scale: f64 },
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct BatchConfig {
@@ -259,6 +272,25 @@ pub struct BatchConfig {
     pub grid_points_per_axis: usize,
     /// LM runs from this many of the best grid cells (local minima first).
     pub multistarts: usize,
+    /// Robust loss, solved by iteratively reweighted least squares.
+    pub loss: RobustLoss,
+    /// At most this many reweighting rounds of IRLS.
+    pub irls_iterations: usize,
+    /// A sample whose standardised residual exceeds this many σ is flagged as an outlier.
+    pub outlier_threshold_sigma: f64,
+    /// Decorrelation distance of the shadowing, m: the residuals are whitened
+    /// with the exponential (Gudmundson) model along the flight. `None`: i.i.d.
+    pub decorrelation_m: Option<f64>,
+    /// Estimate a scale `s` of the path-loss exponent (`κ = s·κ(h)`) jointly
+    /// with the source; falls back to `s = 1` when its standard deviation
+    /// exceeds `exponent_max_std` (the geometry cannot tell).
+    pub estimate_exponent: bool,
+    pub exponent_max_std: f64,
+    pub exponent_scale_min: f64,
+    pub exponent_scale_max: f64,
+    /// Report the covariance with `max(σ, σ̂)`, σ̂ the residual standard
+    /// deviation, so that model error widens the ellipse instead of hiding.
+    pub inflate_covariance: bool,
 }
 
 impl Default for BatchConfig {
@@ -267,6 +299,15 @@ impl Default for BatchConfig {
             global_start: GlobalStart::GridMultistart,
             grid_points_per_axis: 48,
             multistarts: 8,
+            loss: RobustLoss::LeastSquares,
+            irls_iterations: 20,
+            outlier_threshold_sigma: 3.0,
+            decorrelation_m: None,
+            estimate_exponent: false,
+            exponent_max_std: 0.05,
+            exponent_scale_min: 0.5,
+            exponent_scale_max: 2.0,
+            inflate_covariance: true,
         }
     }
 }

@@ -1,0 +1,269 @@
+//! Estimators that survive model error (issue 5): robust loss, exponent
+//! estimation, whitening, and the coverage of the reported 95 % ellipse.
+
+use rssi_locator::core::batch::{BatchSolverConfig, estimate_batch};
+use rssi_locator::core::config::{RobustLoss, SessionConfig};
+use rssi_locator::core::geometry::{Point3, Sample};
+use rssi_locator::core::rng::SeededRng;
+use rssi_locator::core::session::ELLIPSE_PROBABILITY;
+use rssi_locator::core::simulator::{ShadowingModel, World, WorldConfig};
+
+fn solver(config: &SessionConfig) -> BatchSolverConfig<'_> {
+    BatchSolverConfig {
+        roi: &config.roi,
+        channel: &config.channel,
+        batch: &config.batch,
+        pso: &config.pso,
+        lm: &config.lm,
+    }
+}
+
+/// A closed square of side `2·half_m` at `altitude_m` around `centre`, flown in `world`.
+fn square(world: &mut World, centre: &Point3, half_m: f64, altitude_m: f64) -> Vec<Sample> {
+    let corners = [
+        (-1.0, -1.0),
+        (1.0, -1.0),
+        (1.0, 1.0),
+        (-1.0, 1.0),
+        (-1.0, -1.0),
+    ];
+    let mut samples: Vec<Sample> = Vec::new();
+    for w in corners.windows(2) {
+        let a = Point3::new(
+            centre.x_m + half_m * w[0].0,
+            centre.y_m + half_m * w[0].1,
+            altitude_m,
+        );
+        let b = Point3::new(
+            centre.x_m + half_m * w[1].0,
+            centre.y_m + half_m * w[1].1,
+            altitude_m,
+        );
+        let mut leg = world.fly_leg(&a, &b, 10.0);
+        if !samples.is_empty() {
+            leg.remove(0);
+        }
+        samples.extend(leg);
+    }
+    samples
+}
+
+fn noise_free_world(source: Point3) -> WorldConfig {
+    let mut w = WorldConfig {
+        source,
+        ..WorldConfig::default()
+    };
+    w.channel.shadowing_sigma_db = 0.0;
+    w
+}
+
+#[test]
+fn a_robust_loss_recovers_the_source_where_least_squares_does_not() {
+    let source = Point3::new(60.0, -35.0, 0.0);
+    let mut world = World::new(noise_free_world(source), 1);
+    let mut samples = square(&mut world, &Point3::new(0.0, 0.0, 0.0), 200.0, 100.0);
+    // Corrupt 20 % of the samples by +20 dB, chosen by a seeded draw.
+    let mut rng = SeededRng::from_seed(99);
+    let n = samples.len();
+    let mut corrupted = Vec::new();
+    while corrupted.len() < n / 5 {
+        let k = (rng.uniform() * n as f64) as usize;
+        if !corrupted.contains(&k) {
+            corrupted.push(k);
+            samples[k].rssi_dbm += 20.0;
+        }
+    }
+    let mut plain = SessionConfig::default();
+    plain.batch.inflate_covariance = false;
+    let ls = estimate_batch(&samples, solver(&plain), &[], &mut rng);
+    let ls_error = ls.estimate.horizontal_distance_m(&source);
+    for loss in [
+        RobustLoss::Cauchy { scale: 2.385 },
+        RobustLoss::Huber { threshold: 1.345 },
+    ] {
+        let mut robust = plain;
+        robust.batch.loss = loss;
+        let r = estimate_batch(&samples, solver(&robust), &[], &mut rng);
+        let error = r.estimate.horizontal_distance_m(&source);
+        println!(
+            "{loss:?}: robust error {error:.4} m, least squares {ls_error:.2} m, {} outliers flagged",
+            r.outliers.len()
+        );
+        // Cauchy redescends (outliers weigh ~0); Huber keeps a bounded pull, cut by the MAD scale.
+        let limit = match loss {
+            RobustLoss::Cauchy { .. } => 0.01,
+            _ => 0.05,
+        };
+        assert!(error < limit, "{loss:?}: robust error {error} m");
+        let mut flagged = r.outliers.clone();
+        flagged.sort_unstable();
+        corrupted.sort_unstable();
+        assert_eq!(
+            flagged, corrupted,
+            "the flagged samples are exactly the corrupted ones"
+        );
+    }
+    assert!(
+        ls_error > 10.0,
+        "least squares error {ls_error} m: the corruption is too weak to test anything"
+    );
+}
+
+#[test]
+fn the_path_loss_exponent_is_recovered_from_an_informative_geometry() {
+    let source = Point3::new(-40.0, 25.0, 0.0);
+    // The truth's exponent is 10 % steeper than the estimator's model.
+    let mut truth = noise_free_world(source);
+    truth.exponent_scale = 1.1;
+    let mut world = World::new(truth, 2);
+    // Two squares of different sizes: ranges from ~100 m to ~400 m.
+    let mut samples = square(&mut world, &Point3::new(0.0, 0.0, 0.0), 100.0, 100.0);
+    samples.extend(square(
+        &mut world,
+        &Point3::new(0.0, 0.0, 0.0),
+        300.0,
+        100.0,
+    ));
+    let mut config = SessionConfig::default();
+    config.batch.estimate_exponent = true;
+    let mut rng = SeededRng::from_seed(3);
+    let r = estimate_batch(&samples, solver(&config), &[], &mut rng);
+    let e = r
+        .exponent
+        .expect("informative geometry: the exponent is estimated");
+    assert!((e.scale - 1.1).abs() < 1e-6, "{e:?}");
+    assert!(
+        r.estimate.horizontal_distance_m(&source) < 0.01,
+        "{:?}",
+        r.estimate
+    );
+    assert!(!r.exponent_fallback);
+
+    // With σ = 2 dB the estimate is within 3 of its standard deviations, and the
+    // position is far better than with the wrong fixed exponent.
+    let mut noisy = truth;
+    noisy.channel.shadowing_sigma_db = 2.0;
+    let mut hits = 0;
+    let trials = 40;
+    let (mut fixed_sq, mut joint_sq) = (0.0, 0.0);
+    for t in 0..trials {
+        let mut world = World::new(noisy, 100 + t);
+        let mut s = square(&mut world, &Point3::new(0.0, 0.0, 0.0), 100.0, 100.0);
+        s.extend(square(
+            &mut world,
+            &Point3::new(0.0, 0.0, 0.0),
+            300.0,
+            100.0,
+        ));
+        let r = estimate_batch(&s, solver(&config), &[], &mut rng);
+        if let Some(e) = r.exponent
+            && (e.scale - 1.1).abs() < 3.0 * e.scale_std
+        {
+            hits += 1;
+        }
+        joint_sq += r.estimate.horizontal_distance_m(&source).powi(2);
+        let fixed = estimate_batch(&s, solver(&SessionConfig::default()), &[], &mut rng);
+        fixed_sq += fixed.estimate.horizontal_distance_m(&source).powi(2);
+    }
+    println!(
+        "exponent within 3σ in {hits}/{trials}; RMSE joint {:.2} m, fixed exponent {:.2} m",
+        (joint_sq / trials as f64).sqrt(),
+        (fixed_sq / trials as f64).sqrt()
+    );
+    assert!(hits >= trials - 2, "{hits}/{trials}");
+}
+
+#[test]
+fn exponent_estimation_falls_back_when_one_leg_cannot_tell() {
+    let source = Point3::new(300.0, 400.0, 0.0);
+    let mut truth = noise_free_world(source);
+    truth.channel.shadowing_sigma_db = 2.0;
+    let mut world = World::new(truth, 4);
+    let samples = world.fly_leg(
+        &Point3::new(-400.0, -400.0, 100.0),
+        &Point3::new(-300.0, -400.0, 100.0),
+        10.0,
+    );
+    let mut config = SessionConfig::default();
+    config.batch.estimate_exponent = true;
+    let r = estimate_batch(&samples, solver(&config), &[], &mut SeededRng::from_seed(5));
+    assert!(
+        r.exponent.is_none() && r.exponent_fallback,
+        "{:?}",
+        r.exponent
+    );
+}
+
+/// Fraction of trials whose 95 % ellipse holds the source.
+fn coverage(
+    trials: u64,
+    world: impl Fn(u64) -> World,
+    config: &SessionConfig,
+    source: &Point3,
+) -> f64 {
+    let mut inside = 0;
+    for t in 0..trials {
+        let mut w = world(t);
+        let samples = square(&mut w, &Point3::new(0.0, 0.0, 0.0), 200.0, 100.0);
+        let r = estimate_batch(&samples, solver(config), &[], &mut SeededRng::from_seed(t));
+        let e = r
+            .covariance
+            .expect("informative geometry")
+            .error_ellipse(ELLIPSE_PROBABILITY);
+        if e.contains(&r.estimate, source) {
+            inside += 1;
+        }
+    }
+    inside as f64 / trials as f64
+}
+
+#[test]
+fn the_95_percent_ellipse_covers_the_source_in_about_95_percent_of_trials() {
+    let source = Point3::new(37.0, -21.0, 0.0);
+    let trials = 300;
+    let iid = |t: u64| {
+        World::new(
+            WorldConfig {
+                source,
+                ..WorldConfig::default()
+            },
+            5000 + t,
+        )
+    };
+    let c = coverage(trials, iid, &SessionConfig::default(), &source);
+    println!("i.i.d. σ = 2 dB: coverage {:.1} %", 100.0 * c);
+    // Binomial standard error at 95 % over 300 trials: 1.3 %.
+    assert!((0.91..=0.985).contains(&c), "i.i.d. coverage {c}");
+
+    // Correlated shadowing (50 m): the i.i.d. covariance is overconfident;
+    // whitening with the correlation model restores the coverage.
+    let correlated = |t: u64| {
+        World::new(
+            WorldConfig {
+                source,
+                shadowing: ShadowingModel::Correlated {
+                    decorrelation_m: 50.0,
+                },
+                ..WorldConfig::default()
+            },
+            7000 + t,
+        )
+    };
+    let naive = coverage(trials, correlated, &SessionConfig::default(), &source);
+    let mut whitened_config = SessionConfig::default();
+    whitened_config.batch.decorrelation_m = Some(50.0);
+    let whitened = coverage(trials, correlated, &whitened_config, &source);
+    println!(
+        "correlated 50 m: coverage i.i.d. fit {:.1} %, whitened {:.1} %",
+        100.0 * naive,
+        100.0 * whitened
+    );
+    assert!(
+        naive < 0.85,
+        "the i.i.d. fit should be overconfident under correlation: {naive}"
+    );
+    assert!(
+        (0.90..=0.985).contains(&whitened),
+        "whitened coverage {whitened}"
+    );
+}
