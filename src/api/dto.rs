@@ -14,7 +14,7 @@ use crate::core::batch::BatchEstimate;
 use crate::core::config::{
     BatchConfig, ChannelConfig, ConfidenceConfig, ConfidenceMode, EstimatorKind, FusionConfig,
     FusionWeighting, GlobalStart, LegEstimatorConfig, LmConfig, PlannerConfig, PsoConfig,
-    ReferenceCovariance, SessionConfig, TerminationConfig,
+    ReferenceCovariance, RobustLoss, SessionConfig, TerminationConfig,
 };
 use crate::core::geometry::{Covariance, ErrorEllipse, Point3, RegionOfInterest, Sample};
 use crate::core::leg::LegEstimate;
@@ -273,6 +273,46 @@ pub enum GlobalStartDto {
     GridMultistart,
     /// PSO over the ROI, LM from its best.
     Pso,
+}
+
+/// Loss of the batch fit, on residuals in units of σ; robust losses are
+/// solved by iteratively reweighted least squares (IRLS).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case", tag = "kind", deny_unknown_fields)]
+pub enum RobustLossDto {
+    /// Plain least squares: maximum likelihood for Gaussian shadowing (the default).
+    #[default]
+    LeastSquares,
+    /// Huber: quadratic within `threshold`·σ, linear beyond.
+    Huber {
+        /// Where the loss turns linear, in units of σ (> 0; 1.345 is the usual choice).
+        threshold: f64,
+    },
+    /// Cauchy: IRLS weight `1/(1 + (z/scale)²)`; discounts gross outliers almost entirely.
+    Cauchy {
+        /// Scale of the weight, in units of σ (> 0; 2.385 is the usual choice).
+        scale: f64,
+    },
+}
+
+impl From<RobustLoss> for RobustLossDto {
+    fn from(l: RobustLoss) -> Self {
+        match l {
+            RobustLoss::LeastSquares => Self::LeastSquares,
+            RobustLoss::Huber { threshold } => Self::Huber { threshold },
+            RobustLoss::Cauchy { scale } => Self::Cauchy { scale },
+        }
+    }
+}
+
+impl From<RobustLossDto> for RobustLoss {
+    fn from(l: RobustLossDto) -> Self {
+        match l {
+            RobustLossDto::LeastSquares => Self::LeastSquares,
+            RobustLossDto::Huber { threshold } => Self::Huber { threshold },
+            RobustLossDto::Cauchy { scale } => Self::Cauchy { scale },
+        }
+    }
 }
 
 /// Weighting of the per-leg estimates in the progressive fusion.
@@ -748,6 +788,31 @@ pub struct BatchSettings {
     pub grid_points_per_axis: u32,
     /// LM runs from this many of the best grid cells, 1–100 (default 8).
     pub multistarts: u32,
+    /// Loss of the fit (default `{"kind": "least_squares"}`).
+    pub loss: RobustLossDto,
+    /// At most this many IRLS reweighting rounds of a robust loss, 0–1000 (default 20).
+    pub irls_iterations: u32,
+    /// A sample whose standardised residual exceeds this many σ is reported
+    /// in `outliers`, σ units, > 0 (default 3).
+    pub outlier_threshold_sigma: f64,
+    /// Decorrelation distance of the shadowing along the flight, m, > 0: the
+    /// residuals are whitened with the exponential (Gudmundson) model.
+    /// Absent or `null` (the default): independent samples.
+    #[schema(nullable = true)]
+    pub decorrelation_m: Option<f64>,
+    /// Estimate a scale `s` of the path-loss exponent (`κ = s·κ(h)`) jointly
+    /// with the source (default false).
+    pub estimate_exponent: bool,
+    /// The estimated scale is used only when its standard deviation is at
+    /// most this, dimensionless, > 0 (default 0.05); otherwise `s = 1`.
+    pub exponent_max_std: f64,
+    /// Lower bound of the exponent scale, dimensionless, 0 < min < 1 (default 0.5).
+    pub exponent_scale_min: f64,
+    /// Upper bound of the exponent scale, dimensionless, > 1 (default 2).
+    pub exponent_scale_max: f64,
+    /// Report the covariance with `max(σ, σ̂)`, σ̂ the residual standard
+    /// deviation, so that model error widens the ellipse (default true).
+    pub inflate_covariance: bool,
 }
 
 impl Default for BatchSettings {
@@ -765,6 +830,15 @@ impl From<&BatchConfig> for BatchSettings {
             },
             grid_points_per_axis: to_u32(b.grid_points_per_axis),
             multistarts: to_u32(b.multistarts),
+            loss: b.loss.into(),
+            irls_iterations: to_u32(b.irls_iterations),
+            outlier_threshold_sigma: b.outlier_threshold_sigma,
+            decorrelation_m: b.decorrelation_m,
+            estimate_exponent: b.estimate_exponent,
+            exponent_max_std: b.exponent_max_std,
+            exponent_scale_min: b.exponent_scale_min,
+            exponent_scale_max: b.exponent_scale_max,
+            inflate_covariance: b.inflate_covariance,
         }
     }
 }
@@ -777,8 +851,57 @@ impl BatchSettings {
         };
         b.grid_points_per_axis = self.grid_points_per_axis as usize;
         b.multistarts = self.multistarts as usize;
+        b.loss = self.loss.into();
+        b.irls_iterations = self.irls_iterations as usize;
+        b.outlier_threshold_sigma = self.outlier_threshold_sigma;
+        b.decorrelation_m = self.decorrelation_m;
+        b.estimate_exponent = self.estimate_exponent;
+        b.exponent_max_std = self.exponent_max_std;
+        b.exponent_scale_min = self.exponent_scale_min;
+        b.exponent_scale_max = self.exponent_scale_max;
+        b.inflate_covariance = self.inflate_covariance;
+    }
+
+    /// The checks the core does not make of the robust-fit knobs: the JSON
+    /// pointer (under `/solver/batch`) and message of the first violation.
+    pub fn check(&self) -> Result<(), (&'static str, &'static str)> {
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        match self.loss {
+            RobustLossDto::Huber { threshold } if !positive(threshold) => {
+                return Err(("/solver/batch/loss/threshold", "must be positive"));
+            }
+            RobustLossDto::Cauchy { scale } if !positive(scale) => {
+                return Err(("/solver/batch/loss/scale", "must be positive"));
+            }
+            _ => {}
+        }
+        if self.irls_iterations > MAX_IRLS_ITERATIONS {
+            return Err(("/solver/batch/irls_iterations", "must be at most 1000"));
+        }
+        if !positive(self.outlier_threshold_sigma) {
+            return Err(("/solver/batch/outlier_threshold_sigma", "must be positive"));
+        }
+        if self.decorrelation_m.is_some_and(|d| !positive(d)) {
+            return Err(("/solver/batch/decorrelation_m", "must be positive"));
+        }
+        if !positive(self.exponent_max_std) {
+            return Err(("/solver/batch/exponent_max_std", "must be positive"));
+        }
+        if !(self.exponent_scale_min > 0.0 && self.exponent_scale_min < 1.0) {
+            return Err(("/solver/batch/exponent_scale_min", "must be in (0, 1)"));
+        }
+        if !(self.exponent_scale_max > 1.0 && self.exponent_scale_max.is_finite()) {
+            return Err((
+                "/solver/batch/exponent_scale_max",
+                "must be a finite number above 1",
+            ));
+        }
+        Ok(())
     }
 }
+
+/// Largest accepted `solver.batch.irls_iterations`.
+pub const MAX_IRLS_ITERATIONS: u32 = 1000;
 
 /// Per-leg estimator knobs beyond PSO and LM.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
@@ -1264,10 +1387,34 @@ pub struct BatchView {
     /// Residual standard deviation, dB (absent without spare samples).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub residual_sigma_db: Option<f64>,
+    /// σ of the reported covariance, dB: the configured σ, or the residual
+    /// σ̂ when larger and `inflate_covariance` is on.
+    pub covariance_sigma_db: f64,
+    /// The estimated path-loss exponent scale, when `estimate_exponent` was
+    /// on and the geometry determined it (absent otherwise).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub exponent: Option<ExponentView>,
+    /// `estimate_exponent` was on but the scale was too uncertain: the fit used `s = 1`.
+    pub exponent_fallback: bool,
+    /// Indices of the samples flagged as outliers (standardised residual above
+    /// `outlier_threshold_sigma`), 0-based over every sample of the session
+    /// in flight order (leg 1's samples first).
+    pub outliers: Vec<u64>,
+    /// IRLS reweighting rounds of the chosen start (0 for least squares).
+    pub irls_iterations: u64,
     /// LM runs made.
     pub starts: u64,
     /// Cost evaluations in all.
     pub evaluations: u64,
+}
+
+/// A jointly estimated path-loss exponent scale `s` (`κ = s·κ(h)`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ExponentView {
+    /// `s`, dimensionless; 1 is the configured channel model.
+    pub scale: f64,
+    /// Standard deviation of `s`, dimensionless.
+    pub scale_std: f64,
 }
 
 impl From<&BatchEstimate> for BatchView {
@@ -1277,6 +1424,14 @@ impl From<&BatchEstimate> for BatchView {
             power_dbm: b.power_dbm,
             cost_db2: b.cost,
             residual_sigma_db: b.residual_sigma_db,
+            covariance_sigma_db: b.covariance_sigma_db,
+            exponent: b.exponent.map(|e| ExponentView {
+                scale: e.scale,
+                scale_std: e.scale_std,
+            }),
+            exponent_fallback: b.exponent_fallback,
+            outliers: b.outliers.iter().map(|&i| i as u64).collect(),
+            irls_iterations: b.irls_iterations as u64,
             starts: b.starts as u64,
             evaluations: b.evaluations as u64,
         }

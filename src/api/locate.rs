@@ -11,7 +11,7 @@ use super::dto::{
 use super::extract::ApiJson;
 use super::legs::leg_problem;
 use super::problem::{Problem, ProblemCode};
-use super::sessions::check_solver_limits;
+use super::sessions::{check_batch_settings, check_solver_limits};
 use crate::core::baselines::{trilateration, weighted_centroid};
 use crate::core::batch::{BatchSolverConfig, estimate_batch};
 use crate::core::confidence::leg_confidence;
@@ -133,6 +133,7 @@ pub async fn locate(
         body.solver.pso.max_iterations,
         body.solver.lm.patience,
     )?;
+    check_batch_settings(&body.solver.batch)?;
     let mut config = SessionConfig {
         roi: body.roi.to_core(),
         ..SessionConfig::default()

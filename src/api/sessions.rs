@@ -7,8 +7,8 @@ use utoipa::IntoParams;
 
 use super::AppState;
 use super::dto::{
-    SessionConfigView, SessionCreate, SessionLinks, SessionPage, SessionStatusDto, SessionSummary,
-    SessionView, config_field_pointer,
+    BatchSettings, SessionConfigView, SessionCreate, SessionLinks, SessionPage, SessionStatusDto,
+    SessionSummary, SessionView, config_field_pointer,
 };
 use super::extract::{ApiJson, ApiPath, ApiQuery};
 use super::problem::{Problem, ProblemCode};
@@ -97,6 +97,14 @@ pub(crate) fn check_solver_limits(
     Ok(())
 }
 
+/// The robust batch-fit knobs (`BatchSettings::check`) as a 422 `invalid_config`.
+pub(crate) fn check_batch_settings(batch: &BatchSettings) -> Result<(), Problem> {
+    batch.check().map_err(|(pointer, message)| {
+        let name = pointer.trim_start_matches('/').replace('/', ".");
+        Problem::new(ProblemCode::InvalidConfig, format!("{name} {message}")).with_field(pointer)
+    })
+}
+
 pub(crate) fn session_view(record: &SessionRecord) -> SessionView {
     let s = &record.session;
     let last = s.last_outcome();
@@ -182,6 +190,7 @@ pub async fn session_create(
         body.solver.pso.max_iterations,
         body.solver.lm.patience,
     )?;
+    check_batch_settings(&body.solver.batch)?;
     let config = body.to_config();
     let seed = body.seed.unwrap_or_else(|| random_u64() & SEED_MASK);
     let start = Point3::new(body.start.x_m, body.start.y_m, 0.0);

@@ -234,6 +234,38 @@ async fn invalid_configuration_is_422_naming_the_setting() {
             json!({"solver": {"pso": {"particles": 10000, "max_iterations": 100000}}}),
             "/solver/pso/max_iterations",
         ),
+        (
+            json!({"solver": {"batch": {"loss": {"kind": "huber", "threshold": 0.0}}}}),
+            "/solver/batch/loss/threshold",
+        ),
+        (
+            json!({"solver": {"batch": {"loss": {"kind": "cauchy", "scale": -1.0}}}}),
+            "/solver/batch/loss/scale",
+        ),
+        (
+            json!({"solver": {"batch": {"irls_iterations": 1001}}}),
+            "/solver/batch/irls_iterations",
+        ),
+        (
+            json!({"solver": {"batch": {"outlier_threshold_sigma": 0.0}}}),
+            "/solver/batch/outlier_threshold_sigma",
+        ),
+        (
+            json!({"solver": {"batch": {"decorrelation_m": 0.0}}}),
+            "/solver/batch/decorrelation_m",
+        ),
+        (
+            json!({"solver": {"batch": {"exponent_max_std": 0.0}}}),
+            "/solver/batch/exponent_max_std",
+        ),
+        (
+            json!({"solver": {"batch": {"exponent_scale_min": 1.0}}}),
+            "/solver/batch/exponent_scale_min",
+        ),
+        (
+            json!({"solver": {"batch": {"exponent_scale_max": 1.0}}}),
+            "/solver/batch/exponent_scale_max",
+        ),
     ];
     for (patch, field) in cases {
         let mut body = json!({"uav_id": "uav-cfg", "start": {"x_m": 0.0, "y_m": 0.0}});

@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use rssi_locator::api::ServiceConfig;
 use rssi_locator::api::dto::{
-    LegCreate, LegOutcomeView, SessionCreate, SessionStatusDto, SessionView,
+    LegCreate, LegOutcomeView, RobustLossDto, SessionCreate, SessionStatusDto, SessionView,
 };
 use rssi_locator::core::geometry::Point3;
 use serde_json::{Value, json};
@@ -110,6 +110,12 @@ async fn leg_answer_carries_estimates_covariance_ellipse_and_next_waypoint() {
     assert_eq!(o.status, SessionStatusDto::Active);
     assert!(o.stop_reason.is_none());
 
+    let batch = o.batch.as_ref().expect("batch view");
+    // Least squares by default: no reweighting, no exponent, σ of the covariance reported.
+    assert_eq!(batch.irls_iterations, 0);
+    assert!(batch.exponent.is_none() && !batch.exponent_fallback);
+    assert!(batch.covariance_sigma_db >= 2.0, "{batch:?}");
+
     let after: SessionView = app.api.get_session(&s.id).await.unwrap();
     assert_eq!(after.legs_ingested, 1);
     assert_eq!(after.next_sequence, 2);
@@ -125,6 +131,41 @@ async fn leg_answer_carries_estimates_covariance_ellipse_and_next_waypoint() {
         .unwrap();
     assert_eq!(detail["samples"].as_array().unwrap().len(), 11);
     assert_eq!(detail["outcome"]["sequence"], 1);
+}
+
+#[tokio::test]
+async fn robust_batch_settings_are_echoed_and_reported_per_leg() {
+    let app = spawn_app().await;
+    let mut req = SessionCreate::new("uav-robust", 0.0, 0.0);
+    req.solver.batch.loss = RobustLossDto::Huber { threshold: 1.345 };
+    req.solver.batch.irls_iterations = 7;
+    req.solver.batch.decorrelation_m = Some(25.0);
+    req.solver.batch.estimate_exponent = true;
+    let s = app.create_session(&req).await;
+    assert_eq!(s.config.solver.batch, req.solver.batch);
+    let body: Value = post_leg(&app, &s.id, &first_leg(&s))
+        .await
+        .json()
+        .await
+        .unwrap();
+    let batch = &body["batch"];
+    for key in [
+        "covariance_sigma_db",
+        "exponent_fallback",
+        "outliers",
+        "irls_iterations",
+    ] {
+        assert!(batch.get(key).is_some(), "{key} missing in {batch}");
+    }
+    let o: LegOutcomeView = serde_json::from_value(body).unwrap();
+    let batch = o.batch.expect("batch view");
+    assert!(batch.irls_iterations <= 7, "{batch:?}");
+    // One straight leg cannot pin the exponent down: it is either estimated or the fallback.
+    assert!(
+        batch.exponent.is_some() != batch.exponent_fallback,
+        "{batch:?}"
+    );
+    assert!(batch.outliers.iter().all(|&i| i < 11), "{batch:?}");
 }
 
 #[tokio::test]
