@@ -347,8 +347,10 @@ pub enum LegPlanDto {
     RandomHeading,
     /// One leg length toward the estimate.
     TowardEstimate,
-    /// Within a leg length of the estimate: across the previous leg.
+    /// Within a leg length of the estimate (or the opening pattern's second leg): across the previous leg.
     AcrossPreviousLeg,
+    /// The candidate leg that most shrinks the expected posterior uncertainty.
+    InformationDriven,
 }
 
 impl From<LegPlan> for LegPlanDto {
@@ -357,6 +359,7 @@ impl From<LegPlan> for LegPlanDto {
             LegPlan::RandomHeading => Self::RandomHeading,
             LegPlan::TowardEstimate => Self::TowardEstimate,
             LegPlan::AcrossPreviousLeg => Self::AcrossPreviousLeg,
+            LegPlan::InformationDriven => Self::InformationDriven,
         }
     }
 }
@@ -388,6 +391,8 @@ pub enum StopKindDto {
     TargetUncertainty,
     /// `max_legs` legs were flown.
     MaxLegs,
+    /// The region of interest and the no-fly zones leave no leg to fly.
+    NoAllowedLeg,
 }
 
 /// Why a session stopped taking legs.
@@ -453,6 +458,7 @@ impl From<&StopReason> for StopReasonDto {
                 dto.kind = StopKindDto::MaxLegs;
                 dto.max_legs = Some(max_legs as u64);
             }
+            StopReason::NoAllowedLeg => dto.kind = StopKindDto::NoAllowedLeg,
         }
         dto
     }

@@ -62,11 +62,13 @@ impl ProfiledMlProblem {
     /// flight: `ρ_k = exp(−‖p_k − p_{k−1}‖/d_c)`.
     pub fn with_decorrelation(mut self, decorrelation_m: Option<f64>) -> Self {
         self.correlation = decorrelation_m.filter(|d| *d > 0.0).map(|d| {
-            let mut rho = vec![0.0; self.positions.len()];
-            for k in 1..self.positions.len() {
-                rho[k] = (-self.positions[k].distance_m(&self.positions[k - 1]) / d).exp();
-            }
-            rho
+            std::iter::once(0.0)
+                .chain(
+                    self.positions
+                        .windows(2)
+                        .map(|w| (-w[1].distance_m(&w[0]) / d).exp()),
+                )
+                .collect()
         });
         self
     }

@@ -182,6 +182,30 @@ pub struct PlannerConfig {
     /// How many headings (evenly spaced turns) are tried before a waypoint
     /// that would leave the region of interest is clamped into it.
     pub heading_candidates: usize,
+    /// How the next leg is chosen.
+    pub mode: PlanningMode,
+    /// Shortest leg the information-driven planner may choose, m (the longest is `leg_length_m`).
+    pub min_leg_length_m: f64,
+    /// Headings the information-driven planner compares.
+    pub information_headings: usize,
+    /// Leg lengths, evenly spaced from `min_leg_length_m` to `leg_length_m`, it compares.
+    pub information_lengths: usize,
+    /// Legs flown as the opening pattern before information drives the plan:
+    /// leg 1 on a seeded heading, leg 2 at a right angle to it.
+    pub opening_legs: usize,
+}
+
+/// The planner's policy.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum PlanningMode {
+    /// The paper: `L` toward the estimate (across the previous leg when within `L`).
+    #[default]
+    TowardEstimate,
+    /// The candidate leg that most shrinks the expected posterior uncertainty:
+    /// the mean, over points of the current posterior, of the Cramér–Rao
+    /// horizontal variance of all samples plus the candidate's.
+    InformationDriven,
 }
 
 impl Default for PlannerConfig {
@@ -191,6 +215,11 @@ impl Default for PlannerConfig {
             sample_spacing_m: 10.0,
             altitude_m: 100.0,
             heading_candidates: 72,
+            mode: PlanningMode::TowardEstimate,
+            min_leg_length_m: 50.0,
+            information_headings: 24,
+            information_lengths: 2,
+            opening_legs: 2,
         }
     }
 }

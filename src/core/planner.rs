@@ -1,10 +1,13 @@
-//! Where to fly next (ALGORITHM.md §5).
+//! Where to fly next (ALGORITHM.md §5, and the information-driven planner of issue 5).
 
+use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 
-use super::config::PlannerConfig;
-use super::geometry::{Point3, RegionOfInterest};
+use super::channel::MIN_DISTANCE_M;
+use super::config::{ChannelConfig, PlannerConfig};
+use super::geometry::{Covariance, Point3, RegionOfInterest, Sample};
 use super::rng::SeededRng;
+use super::simulator::World;
 
 /// How the next waypoint was chosen.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -14,10 +17,84 @@ pub enum LegPlan {
     RandomHeading,
     /// `L` toward the estimate.
     TowardEstimate,
-    /// Within `L` of the estimate: across the previous leg, toward the
-    /// estimate's side (a zero-length leg carries no information, and the
-    /// turn breaks the mirror ambiguity).
+    /// Within `L` of the estimate (or the opening pattern's second leg):
+    /// across the previous leg, toward the estimate's side (a zero-length leg
+    /// carries no information, and the turn breaks the mirror ambiguity).
     AcrossPreviousLeg,
+    /// The candidate leg that most shrinks the expected posterior uncertainty.
+    InformationDriven,
+}
+
+/// A no-fly zone: a simple polygon in the horizontal plane, vertices in metres (east, north).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Polygon {
+    pub vertices_m: Vec<[f64; 2]>,
+}
+
+fn cross(o: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
+    (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+}
+
+fn segments_intersect(p1: [f64; 2], p2: [f64; 2], q1: [f64; 2], q2: [f64; 2]) -> bool {
+    let d1 = cross(q1, q2, p1);
+    let d2 = cross(q1, q2, p2);
+    let d3 = cross(p1, p2, q1);
+    let d4 = cross(p1, p2, q2);
+    (d1 * d2 <= 0.0) && (d3 * d4 <= 0.0) && !(d1 == 0.0 && d2 == 0.0 && d3 == 0.0 && d4 == 0.0)
+}
+
+impl Polygon {
+    /// Even-odd rule (ray casting).
+    pub fn contains(&self, x_m: f64, y_m: f64) -> bool {
+        let v = &self.vertices_m;
+        let mut inside = false;
+        let mut j = v.len().wrapping_sub(1);
+        for i in 0..v.len() {
+            let (a, b) = (v[i], v[j]);
+            if (a[1] > y_m) != (b[1] > y_m)
+                && x_m < (b[0] - a[0]) * (y_m - a[1]) / (b[1] - a[1]) + a[0]
+            {
+                inside = !inside;
+            }
+            j = i;
+        }
+        inside
+    }
+
+    /// Whether the straight flight `from → to` enters the polygon.
+    pub fn blocks(&self, from: &Point3, to: &Point3) -> bool {
+        let (a, b) = ([from.x_m, from.y_m], [to.x_m, to.y_m]);
+        if self.contains(b[0], b[1]) || self.contains(a[0], a[1]) {
+            return true;
+        }
+        let v = &self.vertices_m;
+        (0..v.len()).any(|i| segments_intersect(a, b, v[i], v[(i + 1) % v.len()]))
+    }
+
+    pub fn is_valid(&self) -> bool {
+        self.vertices_m.len() >= 3
+            && self
+                .vertices_m
+                .iter()
+                .all(|p| p[0].is_finite() && p[1].is_finite())
+    }
+}
+
+/// Where the UAV may fly: inside the ROI, outside every no-fly zone.
+#[derive(Debug, Clone, Copy)]
+pub struct Airspace<'a> {
+    pub roi: &'a RegionOfInterest,
+    pub no_fly: &'a [Polygon],
+}
+
+impl Airspace<'_> {
+    pub fn allows_leg(&self, from: &Point3, to: &Point3) -> bool {
+        self.roi.contains_horizontal(to) && self.no_fly.iter().all(|p| !p.blocks(from, to))
+    }
+
+    pub fn allows_point(&self, p: &Point3) -> bool {
+        self.roi.contains_horizontal(p) && self.no_fly.iter().all(|z| !z.contains(p.x_m, p.y_m))
+    }
 }
 
 fn endpoint(from: &Point3, heading_rad: f64, length_m: f64, altitude_m: f64) -> Point3 {
@@ -25,73 +102,89 @@ fn endpoint(from: &Point3, heading_rad: f64, length_m: f64, altitude_m: f64) -> 
     Point3::new(from.x_m + length_m * c, from.y_m + length_m * s, altitude_m)
 }
 
-/// The end of a leg of length `L` from `from` on `heading_rad`, or on the
-/// nearest heading (alternating turns of 360°/candidates) whose end stays in
-/// the ROI; clamped into the ROI when none does.
-fn waypoint_inside(
+/// Fractions of `L` tried, in order, when no full-length leg is allowed.
+const SHORTER_LEG_FRACTIONS: [f64; 3] = [1.0, 0.5, 0.25];
+
+/// The end of a leg from `from` on `heading_rad`, or on the nearest heading
+/// (alternating turns of 360°/candidates) the airspace allows, at full length
+/// first, then shorter; the ROI-clamped point as a last resort; `None` when
+/// the airspace allows no leg at all.
+fn allowed_waypoint(
     from: &Point3,
     heading_rad: f64,
     config: &PlannerConfig,
-    roi: &RegionOfInterest,
-) -> Point3 {
+    airspace: &Airspace<'_>,
+) -> Option<Point3> {
     let candidates = config.heading_candidates.max(1);
     let step = std::f64::consts::TAU / candidates as f64;
-    for k in 0..=candidates {
-        let turn = if k % 2 == 0 {
-            (k / 2) as f64
-        } else {
-            -(k.div_ceil(2) as f64)
-        };
-        let p = endpoint(
-            from,
-            heading_rad + turn * step,
-            config.leg_length_m,
-            config.altitude_m,
-        );
-        if roi.contains_horizontal(&p) {
-            return p;
+    for fraction in SHORTER_LEG_FRACTIONS {
+        for k in 0..=candidates {
+            let turn = if k % 2 == 0 {
+                (k / 2) as f64
+            } else {
+                -(k.div_ceil(2) as f64)
+            };
+            let p = endpoint(
+                from,
+                heading_rad + turn * step,
+                fraction * config.leg_length_m,
+                config.altitude_m,
+            );
+            if airspace.allows_leg(from, &p) {
+                return Some(p);
+            }
         }
     }
-    let mut p = roi.clamp(&endpoint(
+    let mut p = airspace.roi.clamp(&endpoint(
         from,
         heading_rad,
         config.leg_length_m,
         config.altitude_m,
     ));
     p.z_m = config.altitude_m;
-    p
+    (p.horizontal_distance_m(from) > 0.0 && airspace.allows_leg(from, &p)).then_some(p)
 }
 
-/// Leg 1: `L` from the start on a seeded random heading (turned if needed to stay in the ROI).
+/// Leg 1: `L` from the start on a seeded random heading (turned if needed to
+/// stay in the airspace); `None` when no leg is allowed from the start.
 pub fn first_waypoint(
     start: &Point3,
     config: &PlannerConfig,
-    roi: &RegionOfInterest,
+    airspace: &Airspace<'_>,
     rng: &mut SeededRng,
-) -> Point3 {
+) -> Option<Point3> {
     let heading = rng.uniform_in(0.0, std::f64::consts::TAU);
-    waypoint_inside(start, heading, config, roi)
+    allowed_waypoint(start, heading, config, airspace)
 }
 
 /// The waypoint after a leg that ended at `current`, flown along
-/// `previous_heading_rad`, given the current `estimate`.
+/// `previous_heading_rad`, given the current `estimate` (ALGORITHM.md §5).
 pub fn next_waypoint(
     current: &Point3,
     previous_heading_rad: f64,
     estimate: &Point3,
     config: &PlannerConfig,
-    roi: &RegionOfInterest,
-) -> (Point3, LegPlan) {
+    airspace: &Airspace<'_>,
+) -> Option<(Point3, LegPlan)> {
     let dx = estimate.x_m - current.x_m;
     let dy = estimate.y_m - current.y_m;
-    let distance = dx.hypot(dy);
-    if distance >= config.leg_length_m {
-        return (
-            waypoint_inside(current, dy.atan2(dx), config, roi),
-            LegPlan::TowardEstimate,
-        );
+    if dx.hypot(dy) >= config.leg_length_m {
+        return allowed_waypoint(current, dy.atan2(dx), config, airspace)
+            .map(|w| (w, LegPlan::TowardEstimate));
     }
-    // Perpendicular to the previous leg, on the estimate's side (left when it lies on the line).
+    across_previous_leg(current, previous_heading_rad, estimate, config, airspace)
+}
+
+/// Perpendicular to the previous leg, on the estimate's side (left when it lies on the line).
+fn across_previous_leg(
+    current: &Point3,
+    previous_heading_rad: f64,
+    estimate: &Point3,
+    config: &PlannerConfig,
+    airspace: &Airspace<'_>,
+) -> Option<(Point3, LegPlan)> {
+    let dx = estimate.x_m - current.x_m;
+    let dy = estimate.y_m - current.y_m;
     let left = previous_heading_rad + std::f64::consts::FRAC_PI_2;
     let (ls, lc) = left.sin_cos();
     let side = if lc * dx + ls * dy >= 0.0 {
@@ -99,27 +192,195 @@ pub fn next_waypoint(
     } else {
         left + std::f64::consts::PI
     };
-    (
-        waypoint_inside(current, side, config, roi),
-        LegPlan::AcrossPreviousLeg,
-    )
+    allowed_waypoint(current, side, config, airspace).map(|w| (w, LegPlan::AcrossPreviousLeg))
+}
+
+/// What the information-driven planner knows after a leg.
+#[derive(Debug, Clone, Copy)]
+pub struct Posterior<'a> {
+    /// Every sample so far, the last leg included.
+    pub samples: &'a [Sample],
+    pub channel: &'a ChannelConfig,
+    pub estimate: Point3,
+    pub covariance: Option<&'a Covariance>,
+    /// Legs flown so far.
+    pub legs_flown: usize,
+}
+
+/// Rows `∂μ/∂(x, y, P)/σ` of the Fisher information of samples at `positions` for a source at `source`.
+fn add_information(
+    fim: &mut DMatrix<f64>,
+    positions: impl Iterator<Item = Point3>,
+    source: &Point3,
+    channel: &ChannelConfig,
+) {
+    let sigma2 = channel.shadowing_sigma_db.powi(2).max(f64::MIN_POSITIVE);
+    for p in positions {
+        let kappa = channel.kappa_db(p.z_m);
+        let d2 = source.distance_m(&p).max(MIN_DISTANCE_M).powi(2);
+        let g = [
+            -kappa / std::f64::consts::LN_10 * (source.x_m - p.x_m) / d2,
+            -kappa / std::f64::consts::LN_10 * (source.y_m - p.y_m) / d2,
+            1.0,
+        ];
+        for r in 0..3 {
+            for c in 0..3 {
+                fim[(r, c)] += g[r] * g[c] / sigma2;
+            }
+        }
+    }
+}
+
+/// Horizontal CRB variance `trace([FIM⁻¹]_xy)`, m²; a large value when singular.
+fn horizontal_variance_m2(fim: &DMatrix<f64>) -> f64 {
+    const SINGULAR_VARIANCE_M2: f64 = 1e12;
+    match fim.clone().try_inverse() {
+        Some(inv) if (inv[(0, 0)] + inv[(1, 1)]).is_finite() && inv[(0, 0)] + inv[(1, 1)] > 0.0 => {
+            (inv[(0, 0)] + inv[(1, 1)]).min(SINGULAR_VARIANCE_M2)
+        }
+        _ => SINGULAR_VARIANCE_M2,
+    }
+}
+
+/// Points that stand for the posterior: the estimate and the ends of the
+/// 1-σ axes of its horizontal covariance (±`leg_length_m` without one), in the ROI.
+fn posterior_points(
+    posterior: &Posterior<'_>,
+    config: &PlannerConfig,
+    roi: &RegionOfInterest,
+) -> Vec<Point3> {
+    let e = posterior.estimate;
+    let mut points = vec![e];
+    let axes: Vec<(f64, f64)> = match posterior.covariance {
+        Some(c) => {
+            let h = c.horizontal();
+            let m = nalgebra::Matrix2::new(h[0][0], h[0][1], h[1][0], h[1][1]);
+            let eig = m.symmetric_eigen();
+            (0..2)
+                .map(|i| {
+                    let sd = eig.eigenvalues[i].max(0.0).sqrt();
+                    (sd * eig.eigenvectors[(0, i)], sd * eig.eigenvectors[(1, i)])
+                })
+                .collect()
+        }
+        None => vec![(config.leg_length_m, 0.0), (0.0, config.leg_length_m)],
+    };
+    for (ax, ay) in axes {
+        for sign in [1.0, -1.0] {
+            points.push(roi.clamp(&Point3::new(e.x_m + sign * ax, e.y_m + sign * ay, e.z_m)));
+        }
+    }
+    points
+}
+
+/// The next leg by expected information (issue 5): after the opening pattern,
+/// each allowed candidate (headings × lengths) is scored by the mean, over the
+/// posterior points, of the horizontal CRB variance of all samples plus the
+/// candidate's; the lowest wins. `None` when the airspace allows no candidate.
+pub fn information_waypoint(
+    current: &Point3,
+    previous_heading_rad: f64,
+    posterior: &Posterior<'_>,
+    config: &PlannerConfig,
+    airspace: &Airspace<'_>,
+) -> Option<(Point3, LegPlan)> {
+    if posterior.legs_flown < config.opening_legs {
+        return across_previous_leg(
+            current,
+            previous_heading_rad,
+            &posterior.estimate,
+            config,
+            airspace,
+        );
+    }
+    let points = posterior_points(posterior, config, airspace.roi);
+    let base: Vec<DMatrix<f64>> = points
+        .iter()
+        .map(|theta| {
+            let mut fim = DMatrix::zeros(3, 3);
+            add_information(
+                &mut fim,
+                posterior.samples.iter().map(|s| s.position),
+                theta,
+                posterior.channel,
+            );
+            fim
+        })
+        .collect();
+    let headings = config.information_headings.max(1);
+    let lengths = config.information_lengths.max(1);
+    let mut best: Option<(f64, Point3)> = None;
+    for l in 0..lengths {
+        let length = if lengths == 1 {
+            config.leg_length_m
+        } else {
+            config.min_leg_length_m
+                + (config.leg_length_m - config.min_leg_length_m) * l as f64 / (lengths - 1) as f64
+        };
+        for h in 0..headings {
+            let heading = std::f64::consts::TAU * h as f64 / headings as f64;
+            let end = endpoint(current, heading, length, config.altitude_m);
+            if !airspace.allows_leg(current, &end) {
+                continue;
+            }
+            let start = Point3::new(current.x_m, current.y_m, config.altitude_m);
+            let positions = World::leg_positions(&start, &end, config.sample_spacing_m);
+            let score = points
+                .iter()
+                .zip(&base)
+                .map(|(theta, fim)| {
+                    let mut f = fim.clone();
+                    add_information(
+                        &mut f,
+                        positions.iter().skip(1).copied(),
+                        theta,
+                        posterior.channel,
+                    );
+                    horizontal_variance_m2(&f)
+                })
+                .sum::<f64>()
+                / points.len() as f64;
+            if best.as_ref().is_none_or(|(b, _)| score < *b) {
+                best = Some((score, end));
+            }
+        }
+    }
+    match best {
+        Some((_, w)) => Some((w, LegPlan::InformationDriven)),
+        None => next_waypoint(
+            current,
+            previous_heading_rad,
+            &posterior.estimate,
+            config,
+            airspace,
+        ),
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
+    const ROI: RegionOfInterest = RegionOfInterest::ground(-625.0, 625.0, -625.0, 625.0);
+
+    fn open_air() -> Airspace<'static> {
+        Airspace {
+            roi: &ROI,
+            no_fly: &[],
+        }
+    }
+
     #[test]
     fn heads_toward_the_estimate_by_one_leg_length() {
         let cfg = PlannerConfig::default();
-        let roi = RegionOfInterest::ground(-625.0, 625.0, -625.0, 625.0);
         let (w, plan) = next_waypoint(
             &Point3::new(0.0, 0.0, 100.0),
             0.0,
             &Point3::new(300.0, 400.0, 0.0),
             &cfg,
-            &roi,
-        );
+            &open_air(),
+        )
+        .unwrap();
         assert_eq!(plan, LegPlan::TowardEstimate);
         assert!((w.x_m - 60.0).abs() < 1e-9 && (w.y_m - 80.0).abs() < 1e-9 && w.z_m == 100.0);
     }
@@ -127,39 +388,151 @@ mod tests {
     #[test]
     fn near_the_estimate_it_crosses_the_previous_leg() {
         let cfg = PlannerConfig::default();
-        let roi = RegionOfInterest::ground(-625.0, 625.0, -625.0, 625.0);
         // Flying east, estimate 30 m ahead and 10 m to the south.
         let (w, plan) = next_waypoint(
             &Point3::new(0.0, 0.0, 100.0),
             0.0,
             &Point3::new(30.0, -10.0, 0.0),
             &cfg,
-            &roi,
-        );
+            &open_air(),
+        )
+        .unwrap();
         assert_eq!(plan, LegPlan::AcrossPreviousLeg);
         assert!(w.x_m.abs() < 1e-9 && (w.y_m + 100.0).abs() < 1e-9, "{w:?}");
     }
 
     #[test]
-    fn waypoints_never_leave_the_roi() {
-        let cfg = PlannerConfig::default();
-        let roi = RegionOfInterest::ground(-200.0, 200.0, -200.0, 200.0);
+    fn polygon_containment_and_crossing() {
+        let square = Polygon {
+            vertices_m: vec![[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]],
+        };
+        assert!(square.contains(5.0, 5.0));
+        assert!(!square.contains(15.0, 5.0));
+        // A flight passing straight through, with both ends outside.
+        assert!(square.blocks(
+            &Point3::new(-5.0, 5.0, 100.0),
+            &Point3::new(15.0, 5.0, 100.0)
+        ));
+        assert!(!square.blocks(
+            &Point3::new(-5.0, 15.0, 100.0),
+            &Point3::new(15.0, 15.0, 100.0)
+        ));
+    }
+
+    /// Random positions, estimates and posteriors: no planner mode ever
+    /// proposes a waypoint outside the ROI, inside a no-fly zone, or a leg across one.
+    #[test]
+    fn waypoints_never_leave_the_roi_or_enter_a_no_fly_zone() {
+        let roi = RegionOfInterest::ground(-300.0, 300.0, -300.0, 300.0);
+        let zones = vec![
+            Polygon {
+                vertices_m: vec![[-50.0, -50.0], [60.0, -40.0], [40.0, 70.0], [-60.0, 40.0]],
+            },
+            Polygon {
+                vertices_m: vec![[150.0, -300.0], [300.0, -300.0], [300.0, -150.0]],
+            },
+        ];
+        let air = Airspace {
+            roi: &roi,
+            no_fly: &zones,
+        };
+        let channel = ChannelConfig::default();
         let mut rng = SeededRng::from_seed(5);
-        for _ in 0..2000 {
+        let mut checked = 0;
+        for i in 0..1500 {
             let cur = Point3::new(
-                rng.uniform_in(-200.0, 200.0),
-                rng.uniform_in(-200.0, 200.0),
+                rng.uniform_in(-300.0, 300.0),
+                rng.uniform_in(-300.0, 300.0),
                 100.0,
             );
             let est = Point3::new(
-                rng.uniform_in(-400.0, 400.0),
-                rng.uniform_in(-400.0, 400.0),
+                rng.uniform_in(-300.0, 300.0),
+                rng.uniform_in(-300.0, 300.0),
                 0.0,
             );
-            let (w, _) = next_waypoint(&cur, rng.uniform_in(0.0, 7.0), &est, &cfg, &roi);
-            assert!(roi.contains_horizontal(&w), "{w:?}");
-            let f = first_waypoint(&cur, &cfg, &roi, &mut rng);
-            assert!(roi.contains_horizontal(&f), "{f:?}");
+            if !air.allows_point(&cur) {
+                continue;
+            }
+            let cfg = PlannerConfig {
+                mode: if i % 2 == 0 {
+                    crate::core::config::PlanningMode::TowardEstimate
+                } else {
+                    crate::core::config::PlanningMode::InformationDriven
+                },
+                ..PlannerConfig::default()
+            };
+            let samples: Vec<Sample> = (0..11)
+                .map(|k| {
+                    Sample::new(
+                        Point3::new(cur.x_m - 10.0 * k as f64, cur.y_m, 100.0),
+                        -60.0,
+                    )
+                })
+                .collect();
+            let cov = Covariance::from_matrix(&DMatrix::from_row_slice(
+                2,
+                2,
+                &[400.0, 50.0, 50.0, 900.0],
+            ));
+            let posterior = Posterior {
+                samples: &samples,
+                channel: &channel,
+                estimate: est,
+                covariance: Some(&cov),
+                legs_flown: 3,
+            };
+            let heading = rng.uniform_in(0.0, 7.0);
+            let proposals = [
+                next_waypoint(&cur, heading, &est, &cfg, &air).map(|w| w.0),
+                information_waypoint(&cur, heading, &posterior, &cfg, &air).map(|w| w.0),
+                first_waypoint(&cur, &cfg, &air, &mut rng),
+            ];
+            for w in proposals.into_iter().flatten() {
+                assert!(roi.contains_horizontal(&w), "{w:?} outside the ROI");
+                assert!(air.allows_point(&w), "{w:?} inside a no-fly zone");
+                assert!(
+                    air.allows_leg(&cur, &w),
+                    "{cur:?} → {w:?} crosses a no-fly zone"
+                );
+                checked += 1;
+            }
         }
+        assert!(checked > 2000, "only {checked} proposals checked");
+    }
+
+    #[test]
+    fn information_prefers_legs_that_see_the_source_from_a_new_angle() {
+        // A long straight flight east along y = 0 toward a source north of its end:
+        // flying on along the same line adds little; turning north adds most.
+        let channel = ChannelConfig::default();
+        let samples: Vec<Sample> = (0..=30)
+            .map(|k| Sample::new(Point3::new(-300.0 + 10.0 * k as f64, 0.0, 100.0), -60.0))
+            .collect();
+        let cov =
+            Covariance::from_matrix(&DMatrix::from_row_slice(2, 2, &[100.0, 0.0, 0.0, 100.0]));
+        let posterior = Posterior {
+            samples: &samples,
+            channel: &channel,
+            estimate: Point3::new(0.0, 150.0, 0.0),
+            covariance: Some(&cov),
+            legs_flown: 3,
+        };
+        let cfg = PlannerConfig {
+            mode: crate::core::config::PlanningMode::InformationDriven,
+            ..PlannerConfig::default()
+        };
+        let (w, plan) = information_waypoint(
+            &Point3::new(0.0, 0.0, 100.0),
+            0.0,
+            &posterior,
+            &cfg,
+            &open_air(),
+        )
+        .unwrap();
+        assert_eq!(plan, LegPlan::InformationDriven);
+        assert!(
+            w.y_m > 30.0,
+            "expected a leg toward the source's side, got {w:?}"
+        );
     }
 }

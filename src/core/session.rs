@@ -11,11 +11,12 @@ use thiserror::Error;
 use super::baselines::{trilateration, weighted_centroid};
 use super::batch::{BatchEstimate, BatchSolverConfig, estimate_batch};
 use super::confidence::{leg_confidence, pair_confidence, pair_residuals};
+use super::config::PlanningMode;
 use super::config::{EstimatorKind, SampleLimits, SessionConfig};
 use super::fusion::{FusionState, fuse, measurement_covariance};
 use super::geometry::{Covariance, ErrorEllipse, Point3, Sample};
 use super::leg::{LegEstimate, LegSolverConfig, estimate_leg, mean_altitude_m};
-use super::planner::{self, LegPlan};
+use super::planner::{self, Airspace, LegPlan, Polygon, Posterior};
 use super::rng::SeededRng;
 
 /// Probability of the reported error ellipse.
@@ -53,6 +54,8 @@ pub enum StopReason {
     TargetUncertainty { radius95_m: f64, target_m: f64 },
     /// The leg budget is spent.
     MaxLegs { max_legs: usize },
+    /// The ROI and the no-fly zones leave no leg to fly from where the UAV is.
+    NoAllowedLeg,
 }
 
 impl StopReason {
@@ -72,6 +75,9 @@ impl StopReason {
                 format!("95 % radius {radius95_m:.2} m is below the target {target_m} m")
             }
             Self::MaxLegs { max_legs } => format!("maximum of {max_legs} legs reached"),
+            Self::NoAllowedLeg => {
+                "the region of interest and the no-fly zones leave no leg to fly".to_owned()
+            }
         }
     }
 }
@@ -404,17 +410,45 @@ pub struct Session {
     outcomes: Vec<LegOutcome>,
     fusion: Option<FusionState>,
     status: SessionStatus,
+    /// Where the UAV must not fly.
+    #[serde(default)]
+    no_fly_zones: Vec<Polygon>,
 }
 
 impl Session {
     /// A session flying from `start` (its altitude is ignored: legs fly at the
     /// planner's altitude), every random choice drawn from `seed`.
     pub fn new(config: SessionConfig, start: Point3, seed: u64) -> Result<Self, ConfigError> {
+        Self::with_no_fly_zones(config, start, seed, Vec::new())
+    }
+
+    /// A session that never plans a leg into (or across) any of `no_fly_zones`.
+    pub fn with_no_fly_zones(
+        config: SessionConfig,
+        start: Point3,
+        seed: u64,
+        no_fly_zones: Vec<Polygon>,
+    ) -> Result<Self, ConfigError> {
         validate_config(&config, &start)?;
+        for (i, zone) in no_fly_zones.iter().enumerate() {
+            if !zone.is_valid() {
+                return Err(config_error(
+                    &format!("no_fly_zones.{i}"),
+                    "a polygon needs at least 3 finite vertices",
+                ));
+            }
+            if zone.contains(start.x_m, start.y_m) {
+                return Err(config_error("start", "lies inside a no-fly zone"));
+            }
+        }
         let mut rng = SeededRng::from_seed(seed);
         let start = Point3::new(start.x_m, start.y_m, config.planner.altitude_m);
-        let first_waypoint =
-            planner::first_waypoint(&start, &config.planner, &config.roi, &mut rng);
+        let airspace = Airspace {
+            roi: &config.roi,
+            no_fly: &no_fly_zones,
+        };
+        let first_waypoint = planner::first_waypoint(&start, &config.planner, &airspace, &mut rng)
+            .ok_or_else(|| config_error("no_fly_zones", "no leg can be flown from the start"))?;
         Ok(Self {
             config,
             seed,
@@ -425,7 +459,12 @@ impl Session {
             outcomes: Vec::new(),
             fusion: None,
             status: SessionStatus::Active,
+            no_fly_zones,
         })
+    }
+
+    pub fn no_fly_zones(&self) -> &[Polygon] {
+        &self.no_fly_zones
     }
 
     pub fn config(&self) -> &SessionConfig {
@@ -566,16 +605,51 @@ impl Session {
 
         let leg_number = self.legs.len() + 1;
         let (status, stop_reason) = self.stop_rule(leg_number, &estimate, error_ellipse.as_ref());
-        let (next_waypoint, next_leg_plan) = if status == SessionStatus::Active {
+        let (mut status, mut stop_reason) = (status, stop_reason);
+        let mut next_waypoint = None;
+        let mut next_leg_plan = None;
+        if status == SessionStatus::Active {
             let last = samples[samples.len() - 1].position;
             let first = samples[0].position;
             let heading = (last.y_m - first.y_m).atan2(last.x_m - first.x_m);
-            let (w, plan) =
-                planner::next_waypoint(&last, heading, &estimate, &config.planner, &config.roi);
-            (Some(w), Some(plan))
-        } else {
-            (None, None)
-        };
+            let airspace = Airspace {
+                roi: &config.roi,
+                no_fly: &self.no_fly_zones,
+            };
+            let plan = match config.planner.mode {
+                PlanningMode::TowardEstimate => {
+                    planner::next_waypoint(&last, heading, &estimate, &config.planner, &airspace)
+                }
+                PlanningMode::InformationDriven => {
+                    let mut all = self.all_samples();
+                    all.extend_from_slice(samples);
+                    let posterior = Posterior {
+                        samples: &all,
+                        channel: &config.channel,
+                        estimate,
+                        covariance: covariance.as_ref(),
+                        legs_flown: leg_number,
+                    };
+                    planner::information_waypoint(
+                        &last,
+                        heading,
+                        &posterior,
+                        &config.planner,
+                        &airspace,
+                    )
+                }
+            };
+            match plan {
+                Some((w, p)) => {
+                    next_waypoint = Some(w);
+                    next_leg_plan = Some(p);
+                }
+                None => {
+                    status = SessionStatus::Terminated;
+                    stop_reason = Some(StopReason::NoAllowedLeg);
+                }
+            }
+        }
         let outcome = LegOutcome {
             leg_number,
             leg,

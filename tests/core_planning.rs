@@ -1,0 +1,106 @@
+//! Information-driven planning against heading toward the estimate
+//! (issue 5), on identical seeded flights. A measurement, not a gate: it
+//! takes about three minutes, so it is `#[ignore]`d and run by hand:
+//! `cargo test --release --test core_planning -- --ignored --nocapture`.
+//! The figures it printed are in docs/RESULTS.md.
+
+use rssi_locator::core::config::{EstimatorKind, PlanningMode, SessionConfig};
+use rssi_locator::core::geometry::Point3;
+use rssi_locator::core::rng::SeededRng;
+use rssi_locator::core::session::Session;
+use rssi_locator::core::simulator::{World, WorldConfig, fly_closed_loop};
+use rssi_locator::experiments::summary::ErrorSummary;
+
+fn closed_loop(mode: PlanningMode, sigma_db: f64, flights: u64) -> ErrorSummary {
+    let mut errors = Vec::new();
+    for t in 0..flights {
+        let mut trial = SeededRng::for_stream(2026, t);
+        let source = Point3::new(
+            trial.uniform_in(-625.0, 625.0),
+            trial.uniform_in(-625.0, 625.0),
+            0.0,
+        );
+        let start = Point3::new(
+            trial.uniform_in(-625.0, 625.0),
+            trial.uniform_in(-625.0, 625.0),
+            0.0,
+        );
+        let mut config = SessionConfig {
+            estimator: EstimatorKind::BatchMl,
+            ..SessionConfig::default()
+        };
+        config.channel.shadowing_sigma_db = sigma_db;
+        config.planner.mode = mode;
+        let mut session = Session::new(config, start, trial.next_seed()).unwrap();
+        let mut world_config = WorldConfig {
+            source,
+            ..WorldConfig::default()
+        };
+        world_config.channel.shadowing_sigma_db = sigma_db;
+        let mut world = World::new(world_config, trial.next_seed());
+        errors.push(
+            fly_closed_loop(&mut session, &mut world)
+                .unwrap()
+                .final_error_m
+                .unwrap(),
+        );
+    }
+    ErrorSummary::from_errors(&errors)
+}
+
+#[test]
+#[ignore = "a 3-minute measurement; run with --ignored --nocapture (figures in docs/RESULTS.md)"]
+fn information_driven_vs_toward_estimate() {
+    for sigma in [2.0, 4.0, 6.0] {
+        for mode in [
+            PlanningMode::InformationDriven,
+            PlanningMode::TowardEstimate,
+        ] {
+            let s = closed_loop(mode, sigma, 100);
+            println!(
+                "{mode:?} σ={sigma} dB: median {:.1} m, p90 {:.1} m, success {:.0} %",
+                s.median_m,
+                s.p90_m,
+                100.0 * s.success_rate
+            );
+        }
+    }
+}
+
+#[test]
+fn information_driven_flights_stay_in_the_airspace_and_find_an_easy_source() {
+    // σ = 2 dB, start 150 m from the source: the information planner must localise it.
+    let mut config = SessionConfig::default();
+    config.planner.mode = PlanningMode::InformationDriven;
+    let source = Point3::new(100.0, -50.0, 0.0);
+    let zones = vec![rssi_locator::core::planner::Polygon {
+        vertices_m: vec![[150.0, 50.0], [300.0, 50.0], [300.0, 200.0], [150.0, 200.0]],
+    }];
+    let mut hits = 0;
+    for seed in 0..10 {
+        let mut session =
+            Session::with_no_fly_zones(config, Point3::new(0.0, 60.0, 0.0), seed, zones.clone())
+                .unwrap();
+        let mut world = World::new(
+            WorldConfig {
+                source,
+                ..WorldConfig::default()
+            },
+            100 + seed,
+        );
+        let record = fly_closed_loop(&mut session, &mut world).unwrap();
+        for o in &record.outcomes {
+            if let Some(w) = o.next_waypoint {
+                assert!(config.roi.contains_horizontal(&w));
+                assert!(
+                    !zones[0].contains(w.x_m, w.y_m),
+                    "waypoint {w:?} in the no-fly zone"
+                );
+            }
+        }
+        if record.final_error_m.unwrap() < 20.0 {
+            hits += 1;
+        }
+    }
+    assert!(hits >= 9, "found in {hits}/10");
+}
