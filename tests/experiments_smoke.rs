@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use rssi_locator::experiments::{self, ALL_METHODS, ExperimentOptions};
+use rssi_locator::experiments::{self, ALL_METHODS, ExperimentOptions, PLANNING_METHODS};
 
 fn out_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("rssi-locator-{name}-{}", std::process::id()));
@@ -91,6 +91,26 @@ fn every_experiment_writes_its_tables_and_figures() {
             );
         }
     }
+    let (header, rows) = read_csv(&dir.join("planning.csv"));
+    let mut expected: Vec<String> = ["noise", "sigma_db"]
+        .iter()
+        .chain(ROW_COLUMNS.iter())
+        .map(|s| s.to_string())
+        .collect();
+    expected.extend(["mean_legs_flown".to_owned(), "coverage".to_owned()]);
+    assert_eq!(header, expected, "planning.csv");
+    for m in PLANNING_METHODS {
+        assert!(
+            rows.iter().any(|r| r[2] == m.name()),
+            "planning.csv has no row for {}",
+            m.name()
+        );
+    }
+    let legs_col = header.iter().position(|h| h == "mean_legs_flown").unwrap();
+    assert!(
+        rows.iter()
+            .all(|r| r[legs_col].parse::<f64>().unwrap() <= 30.0)
+    );
     let (_, legs_rows) = read_csv(&dir.join("legs.csv"));
     assert_eq!(legs_rows.len(), ALL_METHODS.len() * 10);
     let _ = std::fs::remove_dir_all(&dir);

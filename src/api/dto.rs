@@ -13,8 +13,8 @@ use utoipa::ToSchema;
 use crate::core::batch::BatchEstimate;
 use crate::core::config::{
     BatchConfig, ChannelConfig, ConfidenceConfig, ConfidenceMode, EstimatorKind, FusionConfig,
-    FusionWeighting, GlobalStart, LegEstimatorConfig, LmConfig, PlannerConfig, PsoConfig,
-    ReferenceCovariance, RobustLoss, SessionConfig, TerminationConfig,
+    FusionWeighting, GlobalStart, LegEstimatorConfig, LmConfig, PlannerConfig, PlanningMode,
+    PsoConfig, ReferenceCovariance, RobustLoss, SessionConfig, TerminationConfig,
 };
 use crate::core::geometry::{Covariance, ErrorEllipse, Point3, RegionOfInterest, Sample};
 use crate::core::leg::LegEstimate;
@@ -563,7 +563,7 @@ impl ChannelSettings {
 /// Flight geometry of the search.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(default, deny_unknown_fields)]
-#[schema(example = json!({"leg_length_m": 100.0, "sample_spacing_m": 10.0, "altitude_m": 100.0, "heading_candidates": 72}))]
+#[schema(example = json!({"leg_length_m": 100.0, "sample_spacing_m": 10.0, "altitude_m": 100.0, "heading_candidates": 72, "planning": "toward_estimate", "min_leg_length_m": 50.0, "information_headings": 24, "information_lengths": 2, "opening_legs": 2}))]
 pub struct FlightSettings {
     /// Length of one leg, m (default 100).
     pub leg_length_m: f64,
@@ -573,6 +573,46 @@ pub struct FlightSettings {
     pub altitude_m: f64,
     /// Headings tried before a waypoint leaving the ROI is clamped into it (default 72).
     pub heading_candidates: u32,
+    /// How the next leg is chosen (default `toward_estimate`).
+    pub planning: PlanningModeDto,
+    /// Shortest leg the information-driven planner may choose, m (default 50).
+    pub min_leg_length_m: f64,
+    /// Headings the information-driven planner compares (default 24).
+    pub information_headings: u32,
+    /// Leg lengths, from `min_leg_length_m` to `leg_length_m`, it compares per heading (default 2).
+    pub information_lengths: u32,
+    /// Legs of the opening pattern (a seeded heading, then a right angle) before information drives the plan (default 2).
+    pub opening_legs: u32,
+}
+
+/// The planner's policy.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum PlanningModeDto {
+    /// The paper: one leg length toward the estimate (across the previous leg when within it).
+    #[default]
+    TowardEstimate,
+    /// The candidate leg that most shrinks the expected posterior uncertainty
+    /// (mean Cramér–Rao variance over points of the current posterior).
+    InformationDriven,
+}
+
+impl From<PlanningMode> for PlanningModeDto {
+    fn from(m: PlanningMode) -> Self {
+        match m {
+            PlanningMode::TowardEstimate => Self::TowardEstimate,
+            PlanningMode::InformationDriven => Self::InformationDriven,
+        }
+    }
+}
+
+impl From<PlanningModeDto> for PlanningMode {
+    fn from(m: PlanningModeDto) -> Self {
+        match m {
+            PlanningModeDto::TowardEstimate => Self::TowardEstimate,
+            PlanningModeDto::InformationDriven => Self::InformationDriven,
+        }
+    }
 }
 
 impl Default for FlightSettings {
@@ -588,6 +628,11 @@ impl From<&PlannerConfig> for FlightSettings {
             sample_spacing_m: p.sample_spacing_m,
             altitude_m: p.altitude_m,
             heading_candidates: u32::try_from(p.heading_candidates).unwrap_or(u32::MAX),
+            planning: p.mode.into(),
+            min_leg_length_m: p.min_leg_length_m,
+            information_headings: u32::try_from(p.information_headings).unwrap_or(u32::MAX),
+            information_lengths: u32::try_from(p.information_lengths).unwrap_or(u32::MAX),
+            opening_legs: u32::try_from(p.opening_legs).unwrap_or(u32::MAX),
         }
     }
 }
@@ -598,6 +643,11 @@ impl FlightSettings {
         p.sample_spacing_m = self.sample_spacing_m;
         p.altitude_m = self.altitude_m;
         p.heading_candidates = self.heading_candidates as usize;
+        p.mode = self.planning.into();
+        p.min_leg_length_m = self.min_leg_length_m;
+        p.information_headings = self.information_headings as usize;
+        p.information_lengths = self.information_lengths as usize;
+        p.opening_legs = self.opening_legs as usize;
     }
 }
 
@@ -1097,7 +1147,24 @@ pub struct SessionCreate {
     /// Seed of every random choice of the session; drawn by the server (< 2^53) when omitted, and reported.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub seed: Option<u64>,
+    /// Polygons the planner never sends the UAV into or across (default none).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub no_fly_zones: Vec<NoFlyZone>,
 }
+
+/// A no-fly zone: a simple polygon in the local east-north frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[schema(example = json!({"vertices_m": [[150.0, 50.0], [300.0, 50.0], [300.0, 200.0], [150.0, 200.0]]}))]
+pub struct NoFlyZone {
+    /// Vertices `[east, north]`, m, in order around the polygon (3 to 256 of them).
+    pub vertices_m: Vec<[f64; 2]>,
+}
+
+/// Most no-fly zones a session takes.
+pub const MAX_NO_FLY_ZONES: usize = 64;
+/// Most vertices a no-fly zone takes.
+pub const MAX_NO_FLY_VERTICES: usize = 256;
 
 impl SessionCreate {
     /// A request for `uav_id` starting at `(x_m, y_m)` with every default.
@@ -1117,6 +1184,7 @@ impl SessionCreate {
             solver: SolverSettings::default(),
             termination: TerminationSettings::default(),
             seed: None,
+            no_fly_zones: Vec::new(),
         }
     }
 

@@ -10,10 +10,12 @@ use super::dto::{
     BatchSettings, SessionConfigView, SessionCreate, SessionLinks, SessionPage, SessionStatusDto,
     SessionSummary, SessionView, config_field_pointer,
 };
+use super::dto::{MAX_NO_FLY_VERTICES, MAX_NO_FLY_ZONES};
 use super::extract::{ApiJson, ApiPath, ApiQuery};
 use super::problem::{Problem, ProblemCode};
 use super::time::{now_ms, rfc3339_utc};
 use crate::core::geometry::Point3;
+use crate::core::planner::Polygon;
 use crate::core::session::Session;
 use crate::storage::{ListQuery, SessionId, SessionRecord, StoreError, random_u64};
 
@@ -194,7 +196,30 @@ pub async fn session_create(
     let config = body.to_config();
     let seed = body.seed.unwrap_or_else(|| random_u64() & SEED_MASK);
     let start = Point3::new(body.start.x_m, body.start.y_m, 0.0);
-    let session = Session::new(config, start, seed).map_err(|e| {
+    if body.no_fly_zones.len() > MAX_NO_FLY_ZONES {
+        return Err(Problem::new(
+            ProblemCode::InvalidConfig,
+            format!("at most {MAX_NO_FLY_ZONES} no-fly zones"),
+        )
+        .with_field("/no_fly_zones"));
+    }
+    for (i, zone) in body.no_fly_zones.iter().enumerate() {
+        if zone.vertices_m.len() < 3 || zone.vertices_m.len() > MAX_NO_FLY_VERTICES {
+            return Err(Problem::new(
+                ProblemCode::InvalidConfig,
+                format!("a no-fly zone needs 3 to {MAX_NO_FLY_VERTICES} vertices"),
+            )
+            .with_field(format!("/no_fly_zones/{i}/vertices_m")));
+        }
+    }
+    let zones: Vec<Polygon> = body
+        .no_fly_zones
+        .iter()
+        .map(|z| Polygon {
+            vertices_m: z.vertices_m.clone(),
+        })
+        .collect();
+    let session = Session::with_no_fly_zones(config, start, seed, zones).map_err(|e| {
         Problem::new(
             ProblemCode::InvalidConfig,
             format!("{}: {}", e.field, e.message),

@@ -152,6 +152,11 @@ fn config_error(field: &str, message: impl Into<String>) -> ConfigError {
     }
 }
 
+/// Most headings a planner may compare per leg.
+pub const MAX_PLANNER_CANDIDATES: usize = 3600;
+/// Most leg lengths the information-driven planner may compare per heading.
+pub const MAX_PLANNER_LENGTHS: usize = 100;
+
 /// Check a configuration and a start point before a session is made of them.
 pub fn validate_config(config: &SessionConfig, start: &Point3) -> Result<(), ConfigError> {
     let roi = &config.roi;
@@ -222,6 +227,30 @@ pub fn validate_config(config: &SessionConfig, start: &Point3) -> Result<(), Con
         return Err(config_error(
             "planner.altitude_m",
             "must be positive and within the altitude limit",
+        ));
+    }
+    if !finite_pos(pl.min_leg_length_m) || pl.min_leg_length_m > pl.leg_length_m {
+        return Err(config_error(
+            "planner.min_leg_length_m",
+            "must be positive and at most the leg length",
+        ));
+    }
+    if pl.heading_candidates == 0 || pl.heading_candidates > MAX_PLANNER_CANDIDATES {
+        return Err(config_error(
+            "planner.heading_candidates",
+            format!("must be between 1 and {MAX_PLANNER_CANDIDATES}"),
+        ));
+    }
+    if pl.information_headings == 0 || pl.information_headings > MAX_PLANNER_CANDIDATES {
+        return Err(config_error(
+            "planner.information_headings",
+            format!("must be between 1 and {MAX_PLANNER_CANDIDATES}"),
+        ));
+    }
+    if pl.information_lengths == 0 || pl.information_lengths > MAX_PLANNER_LENGTHS {
+        return Err(config_error(
+            "planner.information_lengths",
+            format!("must be between 1 and {MAX_PLANNER_LENGTHS}"),
         ));
     }
     let pso = &config.pso;

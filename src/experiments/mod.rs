@@ -19,7 +19,9 @@ use anyhow::Context;
 use rayon::prelude::*;
 
 use crate::core::batch::cramer_rao_bound_m;
-use crate::core::config::{ConfidenceMode, EstimatorKind, FusionWeighting, SessionConfig};
+use crate::core::config::{
+    ConfidenceMode, EstimatorKind, FusionWeighting, PlanningMode, RobustLoss, SessionConfig,
+};
 use crate::core::geometry::{Point3, Sample};
 use crate::core::rng::SeededRng;
 use crate::core::session::{LegOutcome, Session};
@@ -36,7 +38,20 @@ pub enum Method {
     Trilateration,
     WeightedCentroid,
     BatchMl,
+    /// Batch ML flown by the information-driven planner (issue 5).
+    BatchMlInformation,
+    /// Batch ML with the Cauchy loss and joint exponent estimation (whitened
+    /// when the scenario's shadowing is correlated), flown toward its estimate.
+    BatchMlRobust,
 }
+
+/// The methods of the issue-5 planning comparison.
+pub const PLANNING_METHODS: [Method; 4] = [
+    Method::ProgressiveTwoSided,
+    Method::BatchMl,
+    Method::BatchMlInformation,
+    Method::BatchMlRobust,
+];
 
 pub const ALL_METHODS: [Method; 7] = [
     Method::ProgressiveTwoSided,
@@ -58,6 +73,8 @@ impl Method {
             Self::Trilateration => "trilateration",
             Self::WeightedCentroid => "weighted_centroid",
             Self::BatchMl => "batch_ml",
+            Self::BatchMlInformation => "batch_ml_information",
+            Self::BatchMlRobust => "batch_ml_robust",
         }
     }
 
@@ -70,17 +87,29 @@ impl Method {
             | Self::SingleShotPsoLm => EstimatorKind::Progressive,
             Self::Trilateration => EstimatorKind::Trilateration,
             Self::WeightedCentroid => EstimatorKind::WeightedCentroid,
-            Self::BatchMl => EstimatorKind::BatchMl,
+            Self::BatchMl | Self::BatchMlInformation | Self::BatchMlRobust => {
+                EstimatorKind::BatchMl
+            }
         };
         match self {
             Self::ProgressivePaperCdf => config.confidence.mode = ConfidenceMode::PaperCdf,
             Self::ProgressiveEqualWeights => config.fusion.weighting = FusionWeighting::Equal,
             // Single-shot: the first leg alone, no iteration, no fusion.
             Self::SingleShotPsoLm => config.termination.max_legs = 1,
+            Self::BatchMlInformation => config.planner.mode = PlanningMode::InformationDriven,
+            Self::BatchMlRobust => {
+                config.batch.loss = RobustLoss::Cauchy {
+                    scale: CAUCHY_SCALE,
+                };
+                config.batch.estimate_exponent = true;
+            }
             _ => {}
         }
     }
 }
+
+/// Scale of the Cauchy loss of `batch_ml_robust`, in σ (95 % efficiency on Gaussian data).
+pub const CAUCHY_SCALE: f64 = 2.385;
 
 /// Where a trial's flight starts.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -159,6 +188,9 @@ pub struct Scenario {
     pub noise: Noise,
     pub start: StartKind,
     pub legs: usize,
+    /// Stop a flight once the 95 % ellipse's semi-major axis is below this, m
+    /// (later leg counts then report the final estimate).
+    pub target_radius95_m: Option<f64>,
 }
 
 /// Knobs of a run (the CLI's flags).
@@ -200,6 +232,10 @@ pub struct TrialOutcome {
     pub crb_m: Vec<f64>,
     /// Mean wall-clock time of one `ingest_leg`, s.
     pub solve_s_per_leg: f64,
+    /// Legs flown before the flight stopped.
+    pub legs_flown: usize,
+    /// Whether the final 95 % ellipse holds the source (`None`: no covariance).
+    pub covered: Option<bool>,
 }
 
 /// The truth, start and seeds of trial `t`, identical for every method and noise.
@@ -252,7 +288,7 @@ pub fn base_config(scenario: &Scenario, options: &ExperimentOptions) -> SessionC
     config.termination.max_legs = scenario.legs;
     // Every trial flies all its legs, so each leg count has every trial.
     config.termination.converge_move_m = 0.0;
-    config.termination.target_radius95_m = None;
+    config.termination.target_radius95_m = scenario.target_radius95_m;
     // The paper's SNR noise at low SNR (dbm reading) throws readings far past
     // any real sensor's range; the experiments pass them on rather than reject them.
     config.limits.min_rssi_dbm = -EXPERIMENT_RSSI_LIMIT_DBM;
@@ -273,6 +309,11 @@ pub fn run_trial(
     let mut config = base_config(scenario, options);
     let draw = draw_trial(options.seed, t, &config);
     method.configure(&mut config);
+    if let (Method::BatchMlRobust, ShadowingModel::Correlated { decorrelation_m }) =
+        (method, scenario.noise.shadowing)
+    {
+        config.batch.decorrelation_m = Some(decorrelation_m);
+    }
     let start = match scenario.start {
         StartKind::Random => draw.random_start,
         StartKind::Near => draw.near_start,
@@ -320,10 +361,19 @@ pub fn run_trial(
         position = waypoint;
     }
     let legs_flown = outcomes.len().max(1);
+    let covered = outcomes.last().and_then(|o| {
+        o.error_ellipse
+            .map(|e| e.contains(&o.estimate, &draw.source))
+    });
     let mut errors_m: Vec<f64> = outcomes
         .iter()
         .map(|o| o.estimate.horizontal_distance_m(&draw.source))
         .collect();
+    // A flight stopped early by its stop rule keeps its final estimate.
+    if let (Some(&last_error), Some(&last_crb)) = (errors_m.last(), crb_m.last()) {
+        errors_m.resize(scenario.legs, last_error);
+        crb_m.resize(scenario.legs, last_crb);
+    }
     // Single-shot: its one estimate stands for every leg count.
     if let (Method::SingleShotPsoLm, Some(&first)) = (method, errors_m.first()) {
         errors_m = vec![first; scenario.legs];
@@ -333,6 +383,8 @@ pub fn run_trial(
         errors_m,
         crb_m,
         solve_s_per_leg: solve_s / legs_flown as f64,
+        legs_flown: outcomes.len(),
+        covered,
     })
 }
 
@@ -346,6 +398,9 @@ pub struct Row {
     /// RMS of the per-trial Cramér–Rao bounds over trials whose bound is finite, m.
     pub crb_rms_m: f64,
     pub crb_median_m: f64,
+    pub mean_legs_flown: f64,
+    /// Fraction of trials whose final 95 % ellipse holds the source (NaN: no covariance).
+    pub coverage: f64,
 }
 
 fn progress_counter(total: usize, label: &str, options: &ExperimentOptions) -> impl Fn() + Sync {
@@ -423,14 +478,26 @@ pub fn run_scenario(
                     / trials.len().max(1) as f64,
                 crb_rms_m,
                 crb_median_m: summary::quantile(&crb, 0.5),
+                mean_legs_flown: trials.iter().map(|t| t.legs_flown as f64).sum::<f64>()
+                    / trials.len().max(1) as f64,
+                coverage: coverage(trials),
             });
         }
     }
     Ok(rows)
 }
 
+/// Fraction of trials whose final ellipse holds the source, over those that have one.
+fn coverage(trials: &[TrialOutcome]) -> f64 {
+    let judged: Vec<bool> = trials.iter().filter_map(|t| t.covered).collect();
+    if judged.is_empty() {
+        return f64::NAN;
+    }
+    judged.iter().filter(|c| **c).count() as f64 / judged.len() as f64
+}
+
 /// The experiments `rssi-locator experiment` knows.
-pub const EXPERIMENTS: [&str; 4] = ["legs", "snr", "sigma", "trajectory"];
+pub const EXPERIMENTS: [&str; 5] = ["legs", "snr", "sigma", "trajectory", "planning"];
 
 const ROW_HEADER: &str =
     "method,legs,trials,rmse_m,median_m,p90_m,success_rate,mean_solve_ms,crb_rms_m,crb_median_m";
@@ -475,6 +542,7 @@ pub fn run(name: &str, options: &ExperimentOptions) -> anyhow::Result<Vec<PathBu
             "snr" => snr_experiment(options)?,
             "sigma" => sigma_experiment(options)?,
             "trajectory" => trajectory_experiment(options)?,
+            "planning" => planning_experiment(options)?,
             other => anyhow::bail!(
                 "unknown experiment '{other}'; known: {}, all",
                 EXPERIMENTS.join(", ")
@@ -494,6 +562,7 @@ fn legs_experiment(options: &ExperimentOptions) -> anyhow::Result<Vec<PathBuf>> 
         noise: Noise::snr(LEGS_EXPERIMENT_SNR_DB, SnrReading::Dbm),
         start: StartKind::Random,
         legs: 10,
+        target_radius95_m: None,
     };
     let report: Vec<usize> = (1..=10).collect();
     let rows = run_scenario(&scenario, &ALL_METHODS, &report, options)?;
@@ -552,6 +621,7 @@ fn snr_experiment(options: &ExperimentOptions) -> anyhow::Result<Vec<PathBuf>> {
                 noise: Noise::snr(snr, reading),
                 start: StartKind::Random,
                 legs: 10,
+                target_radius95_m: None,
             };
             let sigma = scenario.noise.estimator_sigma_db(options);
             for r in run_scenario(&scenario, &ALL_METHODS, &[10], options)? {
@@ -656,6 +726,7 @@ fn sigma_experiment(options: &ExperimentOptions) -> anyhow::Result<Vec<PathBuf>>
                 noise,
                 start,
                 legs: 30,
+                target_radius95_m: None,
             };
             for r in run_scenario(&scenario, &ALL_METHODS, &[10, 30], options)? {
                 csv.push_str(&format!(
@@ -721,6 +792,7 @@ fn trajectory_experiment(options: &ExperimentOptions) -> anyhow::Result<Vec<Path
             }),
             start: StartKind::Random,
             legs: 30,
+            target_radius95_m: None,
         };
         let mut config = base_config(&scenario, options);
         config.estimator = estimator;
@@ -786,4 +858,45 @@ fn trajectory_experiment(options: &ExperimentOptions) -> anyhow::Result<Vec<Path
         )?);
     }
     Ok(files)
+}
+
+/// Stop rule of the planning experiment: the 95 % radius target, m.
+pub const PLANNING_TARGET_RADIUS95_M: f64 = 10.0;
+pub const PLANNING_SIGMA_LEVELS_DB: [f64; 3] = [2.0, 4.0, 6.0];
+
+/// Issue 5: information-driven planning against heading toward the estimate
+/// and the paper's method, with the uncertainty stop rule on, at σ = 2, 4,
+/// 6 dB and under model error; success, median, legs flown, ellipse coverage, CRB.
+fn planning_experiment(options: &ExperimentOptions) -> anyhow::Result<Vec<PathBuf>> {
+    let mut csv = format!("noise,sigma_db,{ROW_HEADER},mean_legs_flown,coverage\n");
+    let mut noises: Vec<(String, Noise)> = PLANNING_SIGMA_LEVELS_DB
+        .iter()
+        .map(|s| ("iid".to_owned(), Noise::iid(*s)))
+        .collect();
+    noises.extend(
+        model_error_noises()
+            .into_iter()
+            .map(|(n, z)| (n.to_owned(), z)),
+    );
+    for (noise_name, noise) in noises {
+        let scenario = Scenario {
+            label: format!("plan {noise_name} {}", noise.sigma_db),
+            noise,
+            start: StartKind::Random,
+            legs: 30,
+            target_radius95_m: Some(PLANNING_TARGET_RADIUS95_M),
+        };
+        for r in run_scenario(&scenario, &PLANNING_METHODS, &[10, 20, 30], options)? {
+            csv.push_str(&format!(
+                "{noise_name},{},{},{:.2},{:.4}\n",
+                noise.sigma_db,
+                row_csv(&r),
+                r.mean_legs_flown,
+                r.coverage
+            ));
+        }
+    }
+    let csv_path = options.out_dir.join("planning.csv");
+    write_file(&csv_path, &csv)?;
+    Ok(vec![csv_path])
 }

@@ -488,3 +488,31 @@ async fn locate_answers_every_method_and_no_estimate_is_422() {
         problem(r).await.assert(422, "no_estimate");
     }
 }
+
+#[tokio::test]
+async fn no_fly_zones_are_validated_and_respected() {
+    let app = spawn_app().await;
+    // A start inside a zone, and a zone of two vertices, are rejected with the field named.
+    let inside = json!({"uav_id": "nfz-1", "start": {"x_m": 0.0, "y_m": 0.0},
+        "no_fly_zones": [{"vertices_m": [[-10.0, -10.0], [10.0, -10.0], [10.0, 10.0], [-10.0, 10.0]]}]});
+    let p = problem(app.post_json("/v1/sessions", &inside).await).await;
+    assert_eq!(p.assert(422, "invalid_config")["field"], "/start");
+    let degenerate = json!({"uav_id": "nfz-2", "start": {"x_m": 0.0, "y_m": 0.0},
+        "no_fly_zones": [{"vertices_m": [[100.0, 100.0], [200.0, 100.0]]}]});
+    let p = problem(app.post_json("/v1/sessions", &degenerate).await).await;
+    assert_eq!(
+        p.assert(422, "invalid_config")["field"],
+        "/no_fly_zones/0/vertices_m"
+    );
+    // A zone covering every heading but one: the first waypoint avoids it.
+    let ring = json!({"uav_id": "nfz-3", "start": {"x_m": 0.0, "y_m": 0.0}, "seed": 3,
+        "no_fly_zones": [{"vertices_m": [[-300.0, -300.0], [300.0, -300.0], [300.0, -20.0], [-300.0, -20.0]]}]});
+    let r = app.post_json("/v1/sessions", &ring).await;
+    assert_eq!(r.status(), 201);
+    let v: Value = r.json().await.unwrap();
+    let w = &v["next_waypoint"];
+    assert!(
+        w["y_m"].as_f64().unwrap() > -20.0,
+        "first waypoint {w} lies in the zone"
+    );
+}
