@@ -18,13 +18,20 @@ LABEL org.opencontainers.image.title="rssi-locator" \
       org.opencontainers.image.licenses="MIT OR Apache-2.0"
 
 COPY rssi-locator /rssi-locator
+# The data directory (the default SQLite database) belongs to the service
+# user; the image's file system can stay read-only, /data is a volume.
+COPY --chown=65532:65532 data /data
 
 # No /etc/passwd in scratch: a numeric, unprivileged user.
 USER 65532:65532
 
 ENV RSSI_LOCATOR_LISTEN=0.0.0.0:8080 \
-    RSSI_LOCATOR_LOG_FORMAT=json
+    RSSI_LOCATOR_LOG_FORMAT=json \
+    RSSI_LOCATOR_DATA_DIR=/data
 EXPOSE 8080
+# Sessions live in /data/rssi-locator.db (SQLite): mount a volume there to
+# keep them across containers, or set RSSI_LOCATOR_DATABASE_URL (postgres://…, memory:).
+VOLUME ["/data"]
 
 # The binary handles SIGTERM itself (it is PID 1, which has no default
 # signal actions): it stops accepting, finishes in-flight requests within

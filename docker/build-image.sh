@@ -24,7 +24,7 @@ if readelf -l "$binary" | grep -q 'program interpreter'; then
 fi
 
 rm -rf "$context"
-mkdir -p "$context"
+mkdir -p "$context/data"
 cp "$binary" "$context/rssi-locator"
 strip "$context/rssi-locator" 2>/dev/null || true
 

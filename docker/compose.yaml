@@ -22,6 +22,9 @@ services:
       RSSI_LOCATOR_SOLVE_TIMEOUT_MS: "10000"
       RSSI_LOCATOR_SHUTDOWN_DRAIN_MS: "8000"
       RSSI_LOCATOR_MAX_BODY_BYTES: "2097152"
+    # The SQLite database (RSSI_LOCATOR_DATA_DIR=/data in the image) outlives the container.
+    volumes:
+      - rssi-locator-data:/data
     read_only: true
     cap_drop: [ALL]
     security_opt:
@@ -38,3 +41,6 @@ services:
       start_period: 3s
       retries: 3
     restart: unless-stopped
+
+volumes:
+  rssi-locator-data:

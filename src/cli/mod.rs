@@ -6,7 +6,6 @@ pub mod fly;
 use std::io::IsTerminal as _;
 use std::net::SocketAddr;
 use std::process::ExitCode;
-use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::Context as _;
@@ -16,7 +15,7 @@ use crate::api::client::ApiClient;
 use crate::api::dto::{EstimatorDto, SessionStatusDto};
 use crate::api::{self, AppState, ServiceConfig};
 use crate::core::geometry::Point3;
-use crate::storage::{MemoryStore, SessionStore};
+use crate::storage::DatabaseUrl;
 use fly::{FlightSpec, RetryPolicy};
 
 #[derive(Debug, Parser)]
@@ -75,6 +74,36 @@ pub struct ServeArgs {
     /// On SIGINT/SIGTERM, how long in-flight requests may take to finish, ms.
     #[arg(long, env = "RSSI_LOCATOR_SHUTDOWN_DRAIN_MS", default_value_t = 8_000)]
     pub shutdown_drain_ms: u64,
+    /// Where sessions are stored: `sqlite://<file>`, `postgres://user@host:port/db`,
+    /// or `memory:` (lost on exit) [default: sqlite://<data dir>/rssi-locator.db].
+    #[arg(long, env = "RSSI_LOCATOR_DATABASE_URL")]
+    pub database_url: Option<String>,
+    /// Directory of the default SQLite database; created when missing.
+    #[arg(long, env = "RSSI_LOCATOR_DATA_DIR", default_value = "./data")]
+    pub data_dir: std::path::PathBuf,
+}
+
+/// Default SQLite file name inside the data directory.
+pub const DEFAULT_DATABASE_FILE: &str = "rssi-locator.db";
+
+impl ServeArgs {
+    /// The database URL to open; creates the data directory when the URL is
+    /// the default one.
+    pub fn resolve_database_url(&self) -> anyhow::Result<DatabaseUrl> {
+        match &self.database_url {
+            Some(url) => DatabaseUrl::parse(url).map_err(anyhow::Error::msg),
+            None => {
+                std::fs::create_dir_all(&self.data_dir).with_context(|| {
+                    format!(
+                        "cannot create the data directory {}",
+                        self.data_dir.display()
+                    )
+                })?;
+                let file = self.data_dir.join(DEFAULT_DATABASE_FILE);
+                Ok(DatabaseUrl::Sqlite(format!("sqlite://{}", file.display())))
+            }
+        }
+    }
 }
 
 #[derive(Debug, Clone, clap::Args)]
@@ -240,12 +269,15 @@ fn run_serve(args: ServeArgs) -> anyhow::Result<()> {
             .map_or_else(api::available_cpus, |n| n as usize),
     };
     let drain = Duration::from_millis(args.shutdown_drain_ms);
+    let database_url = args.resolve_database_url()?;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
         .context("cannot start the async runtime")?;
     let result = runtime.block_on(async {
-        let store: Arc<dyn SessionStore> = Arc::new(MemoryStore::new());
+        let store = crate::storage::open(&database_url)
+            .await
+            .with_context(|| format!("cannot open the session store {}", redact(&database_url)))?;
         let state = AppState::new(&config, store);
         let router = api::app(&config, state.clone());
         let listener = tokio::net::TcpListener::bind(args.listen)
@@ -254,6 +286,7 @@ fn run_serve(args: ServeArgs) -> anyhow::Result<()> {
         tracing::info!(
             listen = %listener.local_addr().unwrap_or(args.listen),
             store = state.store().engine(),
+            store.url = %redact(&database_url),
             solve.concurrency = config.solve_concurrency,
             solve.timeout_ms = config.solve_timeout.as_millis() as u64,
             http.max_body_bytes = config.max_body_bytes,
@@ -268,6 +301,24 @@ fn run_serve(args: ServeArgs) -> anyhow::Result<()> {
     // not hold the process: give the blocking pool a moment, then exit.
     runtime.shutdown_timeout(Duration::from_millis(500));
     result
+}
+
+/// The database URL for logs: a password in it is replaced by `***`.
+fn redact(url: &DatabaseUrl) -> String {
+    match url {
+        DatabaseUrl::Memory => "memory:".to_owned(),
+        DatabaseUrl::Sqlite(u) => u.clone(),
+        DatabaseUrl::Postgres(u) => match (u.find("://"), u.rfind('@')) {
+            (Some(scheme), Some(at)) if at > scheme => {
+                let userinfo = &u[scheme + 3..at];
+                match userinfo.split_once(':') {
+                    Some((user, _)) => format!("{}{user}:***{}", &u[..scheme + 3], &u[at..]),
+                    None => u.clone(),
+                }
+            }
+            _ => u.clone(),
+        },
+    }
 }
 
 fn current_thread_runtime() -> anyhow::Result<tokio::runtime::Runtime> {

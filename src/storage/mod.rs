@@ -10,13 +10,14 @@
 //! succeeds only when the stored version is still the one the caller read,
 //! so two replicas racing on one session never lose or duplicate a leg (the
 //! loser re-reads and finds the leg already there, or a conflict to report).
-//! The in-memory engine lives in [`memory`]; SQLite and PostgreSQL engines
-//! (issue 6) implement the same trait: `create` is an INSERT guarded by a
-//! partial unique index on `uav_id WHERE status = 'active'`, `append_leg` an
-//! `UPDATE … WHERE id = ? AND version = ?` plus an INSERT of the leg row in
-//! one transaction.
+//! The in-memory engine lives in [`memory`]; the SQLite and PostgreSQL
+//! engines in [`sql`] implement the same trait: `create` is an INSERT guarded
+//! by a partial unique index on `uav_id WHERE status = 'active'`, `append_leg`
+//! an `UPDATE … WHERE id = $ AND version = $` plus an INSERT of the leg row in
+//! one transaction. [`open`] picks the engine of a `--database-url`.
 
 pub mod memory;
+pub mod sql;
 
 use std::future::Future;
 use std::pin::Pin;
@@ -26,6 +27,17 @@ use thiserror::Error;
 use crate::core::session::{Session, SessionStatus};
 
 pub use memory::MemoryStore;
+pub use sql::{DatabaseUrl, PostgresStore, SqliteStore};
+
+/// The engine a database URL names, connected and migrated: `memory:`,
+/// `sqlite://<file>` (its directory must exist) or `postgres://…`.
+pub async fn open(url: &DatabaseUrl) -> Result<std::sync::Arc<dyn SessionStore>, StoreError> {
+    Ok(match url {
+        DatabaseUrl::Memory => std::sync::Arc::new(MemoryStore::new()),
+        DatabaseUrl::Sqlite(u) => std::sync::Arc::new(SqliteStore::connect(u).await?),
+        DatabaseUrl::Postgres(u) => std::sync::Arc::new(PostgresStore::connect(u).await?),
+    })
+}
 
 /// A boxed future, so that `dyn SessionStore` stays object-safe without a
 /// macro crate.

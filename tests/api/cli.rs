@@ -10,11 +10,19 @@ use crate::support::spawn_app;
 
 const BIN: &str = env!("CARGO_BIN_EXE_rssi-locator");
 
+/// The data directory of this test process's servers (under the system temp dir).
+fn data_dir() -> std::path::PathBuf {
+    std::env::temp_dir().join(format!("rssi-locator-cli-{}", std::process::id()))
+}
+
 /// `rssi-locator serve` on a free loopback port; returns the child and its base URL.
 fn start_server() -> (Child, String) {
     let mut child = Command::new(BIN)
         .args(["serve", "--listen", "127.0.0.1:0", "--log-format", "json"])
         .env_remove("RSSI_LOCATOR_LISTEN")
+        // No flags but the port: the default SQLite file under the data directory.
+        .env_remove("RSSI_LOCATOR_DATABASE_URL")
+        .env("RSSI_LOCATOR_DATA_DIR", data_dir())
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
@@ -96,6 +104,9 @@ fn serve_fly_and_a_clean_sigterm_exit() {
     sigterm(&server);
     let status = wait_with_timeout(&mut server, Duration::from_secs(10));
     assert_eq!(status.code(), Some(0), "serve must exit 0 on SIGTERM");
+    // With no database flag, the session went to the default SQLite file.
+    assert!(data_dir().join("rssi-locator.db").is_file());
+    let _ = std::fs::remove_dir_all(data_dir());
 
     // The server is gone: the health check and a flight fail with exit code 1.
     let health = Command::new(BIN)

@@ -1,0 +1,140 @@
+//! Against a real PostgreSQL server: `RSSI_LOCATOR_TEST_POSTGRES_URL` names a
+//! database these tests may fill (`.ci/run` starts one on loopback). Each
+//! test uses UAV ids of its own, so they can share the database.
+
+use serde_json::Value;
+
+use crate::restart::killed_mid_flight_under_load_resumes_bit_identically;
+use crate::support::{Flight, Server, assert_same_flight, get_json, http, post_leg, run_tag, spec};
+
+const NEEDS: &str = "RSSI_LOCATOR_TEST_POSTGRES_URL";
+
+fn url() -> String {
+    std::env::var(NEEDS).unwrap_or_else(|_| {
+        panic!("{NEEDS} is not set: these tests need PostgreSQL (.ci/run starts one)")
+    })
+}
+
+async fn reference_flight(uav: &str, trial: u64, max_legs: u32) -> Vec<Value> {
+    let http = http();
+    let server = Server::start("memory:");
+    let mut f = Flight::create(&http, &server.base, spec(uav, trial, max_legs)).await;
+    f.fly_to_end(&http, &server.base).await;
+    f.answers
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+#[ignore = "needs PostgreSQL: set RSSI_LOCATOR_TEST_POSTGRES_URL (run by .ci/run)"]
+async fn postgres_survives_sigkill_mid_flight_under_load() {
+    killed_mid_flight_under_load_resumes_bit_identically(&url()).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+#[ignore = "needs PostgreSQL: set RSSI_LOCATOR_TEST_POSTGRES_URL (run by .ci/run)"]
+async fn two_replicas_share_a_flight_whose_legs_alternate_between_them() {
+    let url = url();
+    let uav = format!("uav-alternate-{}", run_tag());
+    let reference = reference_flight(&uav, 11, 10).await;
+    let (a, b) = (Server::start(&url), Server::start(&url));
+    let http = http();
+    let mut flight = Flight::create(&http, &a.base, spec(&uav, 11, 10)).await;
+    // The other replica sees the new session, and refuses a second active one for the UAV.
+    let (status, _) = get_json(
+        &http,
+        &format!("{}/v1/sessions/{}", b.base, flight.session_id),
+    )
+    .await;
+    assert_eq!(status, 200);
+    let r = http
+        .post(format!("{}/v1/sessions", b.base))
+        .json(&spec(&uav, 11, 10).session_request())
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 409);
+    let mut k = 0;
+    while let Some(leg) = flight.next_leg() {
+        let base = if k % 2 == 0 { &a.base } else { &b.base };
+        let status = flight.post_until_acknowledged(&http, base, &leg).await;
+        assert_eq!(status, 201);
+        k += 1;
+    }
+    assert_same_flight(&reference, &flight.answers);
+    for server in [&a, &b] {
+        let (_, legs) = get_json(
+            &http,
+            &format!("{}/v1/sessions/{}/legs", server.base, flight.session_id),
+        )
+        .await;
+        assert_same_flight(&flight.answers, legs["items"].as_array().unwrap());
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+#[ignore = "needs PostgreSQL: set RSSI_LOCATOR_TEST_POSTGRES_URL (run by .ci/run)"]
+async fn concurrent_posts_of_a_leg_to_both_replicas_commit_it_once() {
+    const POSTS_PER_REPLICA: usize = 4;
+    let url = url();
+    let uav = format!("uav-race-{}", run_tag());
+    let reference = reference_flight(&uav, 12, 8).await;
+    let (a, b) = (Server::start(&url), Server::start(&url));
+    let http = http();
+    let mut flight = Flight::create(&http, &a.base, spec(&uav, 12, 8)).await;
+    let (mut created, mut replayed, mut conflicts) = (0, 0, 0);
+    while let Some(leg) = flight.next_leg() {
+        let posts: Vec<_> = (0..2 * POSTS_PER_REPLICA)
+            .map(|k| {
+                let base = if k % 2 == 0 {
+                    a.base.clone()
+                } else {
+                    b.base.clone()
+                };
+                let (http, id, leg) = (http.clone(), flight.session_id.clone(), leg.clone());
+                tokio::spawn(async move { post_leg(&http, &base, &id, &leg).await.unwrap() })
+            })
+            .collect();
+        let mut answers = Vec::new();
+        for p in posts {
+            let (status, body) = p.await.unwrap();
+            match status.as_u16() {
+                201 => created += 1,
+                200 => replayed += 1,
+                409 if body["code"] == "concurrent_update" => {
+                    conflicts += 1;
+                    continue;
+                }
+                other => panic!("leg {} answered {other}: {body}", leg.sequence),
+            }
+            answers.push(body);
+        }
+        // Every 2xx is the same answer; the session holds the leg once.
+        let first = answers
+            .first()
+            .expect("no post of the leg succeeded")
+            .clone();
+        for other in &answers {
+            assert_same_flight(std::slice::from_ref(&first), std::slice::from_ref(other));
+        }
+        let (_, session) = get_json(
+            &http,
+            &format!("{}/v1/sessions/{}", b.base, flight.session_id),
+        )
+        .await;
+        assert_eq!(session["legs_ingested"], leg.sequence, "{session}");
+        flight.acknowledge(first);
+    }
+    let legs = flight.answers.len();
+    assert_eq!(created, legs, "exactly one post of each leg creates it");
+    assert_eq!(created + replayed + conflicts, legs * 2 * POSTS_PER_REPLICA);
+    assert_same_flight(&reference, &flight.answers);
+    let (_, stored) = get_json(
+        &http,
+        &format!("{}/v1/sessions/{}/legs", a.base, flight.session_id),
+    )
+    .await;
+    assert_same_flight(&flight.answers, stored["items"].as_array().unwrap());
+    eprintln!(
+        "{legs} legs × {} concurrent posts: {created} created, {replayed} replayed, {conflicts} concurrent_update",
+        2 * POSTS_PER_REPLICA
+    );
+}
