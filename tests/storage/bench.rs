@@ -125,8 +125,9 @@ async fn bench_leg_ingestion_per_engine() {
     }
     if let Ok(url) = std::env::var("RSSI_LOCATOR_TEST_POSTGRES_URL") {
         let mut conn = sqlx::PgConnection::connect(&url).await.unwrap();
-        let before = pg_size(&mut conn).await;
+        // The server migrates at start: measure the tables after that.
         let server = Server::start(&url);
+        let before = pg_size(&mut conn).await;
         let (mut l, wall, n) = load(&server.base).await;
         drop(server);
         sqlx::query("VACUUM (ANALYZE) sessions")
