@@ -81,6 +81,11 @@ pub struct ServeArgs {
     /// Directory of the default SQLite database; created when missing.
     #[arg(long, env = "RSSI_LOCATOR_DATA_DIR", default_value = "./data")]
     pub data_dir: std::path::PathBuf,
+    /// Delete sessions (finished or idle) not written for this many seconds;
+    /// a sweep runs every tenth of it (1 s to 60 s) [default: never].
+    #[arg(long, env = "RSSI_LOCATOR_SESSION_TTL_S",
+          value_parser = clap::value_parser!(u64).range(1..))]
+    pub session_ttl_s: Option<u64>,
 }
 
 /// Default SQLite file name inside the data directory.
@@ -278,6 +283,15 @@ fn run_serve(args: ServeArgs) -> anyhow::Result<()> {
         let store = crate::storage::open(&database_url)
             .await
             .with_context(|| format!("cannot open the session store {}", redact(&database_url)))?;
+        if let Some(ttl_s) = args.session_ttl_s {
+            let ttl = Duration::from_secs(ttl_s);
+            let interval = (ttl / 10).clamp(Duration::from_secs(1), Duration::from_secs(60));
+            tokio::spawn(crate::storage::sweep_stale_sessions(
+                std::sync::Arc::clone(&store),
+                ttl,
+                interval,
+            ));
+        }
         let state = AppState::new(&config, store);
         let router = api::app(&config, state.clone());
         let listener = tokio::net::TcpListener::bind(args.listen)
@@ -287,6 +301,7 @@ fn run_serve(args: ServeArgs) -> anyhow::Result<()> {
             listen = %listener.local_addr().unwrap_or(args.listen),
             store = state.store().engine(),
             store.url = %redact(&database_url),
+            session.ttl_s = args.session_ttl_s,
             solve.concurrency = config.solve_concurrency,
             solve.timeout_ms = config.solve_timeout.as_millis() as u64,
             http.max_body_bytes = config.max_body_bytes,

@@ -130,6 +130,19 @@ impl Inner {
         }
     }
 
+    fn delete_stale(&mut self, updated_before_ms: u64) -> u64 {
+        let stale: Vec<SessionId> = self
+            .sessions
+            .values()
+            .filter(|r| r.updated_at_ms < updated_before_ms)
+            .map(|r| r.id.clone())
+            .collect();
+        for id in &stale {
+            self.delete(id);
+        }
+        stale.len() as u64
+    }
+
     fn counts(&self) -> StatusCounts {
         let mut counts = StatusCounts::default();
         for r in self.sessions.values() {
@@ -181,6 +194,11 @@ impl SessionStore for MemoryStore {
     fn count_by_status(&self) -> StoreFuture<'_, StatusCounts> {
         let counts = self.lock().counts();
         Box::pin(async move { Ok(counts) })
+    }
+
+    fn delete_stale(&self, updated_before_ms: u64) -> StoreFuture<'_, u64> {
+        let deleted = self.lock().delete_stale(updated_before_ms);
+        Box::pin(async move { Ok(deleted) })
     }
 
     fn ping(&self) -> StoreFuture<'_, ()> {
@@ -278,6 +296,13 @@ mod tests {
         assert!(block_on(store.delete(&a.id)).expect("delete"));
         assert!(!block_on(store.delete(&a.id)).expect("delete again"));
         block_on(store.create(record("uav-1", 4))).expect("UAV free again after delete");
+        // Records were made at t = 1000 ms: a cutoff at 1000 keeps them, 1001 expires both left.
+        assert_eq!(block_on(store.delete_stale(1_000)).expect("sweep"), 0);
+        assert_eq!(block_on(store.delete_stale(1_001)).expect("sweep"), 2);
+        assert_eq!(
+            block_on(store.count_by_status()).expect("counts"),
+            StatusCounts::default()
+        );
     }
 
     #[test]

@@ -224,6 +224,39 @@ pub trait SessionStore: Send + Sync + 'static {
 
     fn count_by_status(&self) -> StoreFuture<'_, StatusCounts>;
 
+    /// Delete every session, whatever its status, last written before
+    /// `updated_before_ms` (ms since the Unix epoch), with its legs; returns
+    /// how many. A session written concurrently is kept (it is no longer stale).
+    fn delete_stale(&self, updated_before_ms: u64) -> StoreFuture<'_, u64>;
+
     /// Whether the engine can serve requests (a cheap query for SQL engines).
     fn ping(&self) -> StoreFuture<'_, ()>;
+}
+
+/// Every `interval`, delete the sessions not written for `ttl` (finished ones
+/// and idle active ones alike: the UAV may then start a new session). Runs
+/// until the process ends.
+pub async fn sweep_stale_sessions(
+    store: std::sync::Arc<dyn SessionStore>,
+    ttl: std::time::Duration,
+    interval: std::time::Duration,
+) {
+    let mut ticks = tokio::time::interval(interval);
+    ticks.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    loop {
+        ticks.tick().await;
+        let now_ms = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_millis() as u64);
+        let cutoff = now_ms.saturating_sub(ttl.as_millis() as u64);
+        match store.delete_stale(cutoff).await {
+            Ok(0) => {}
+            Ok(n) => tracing::info!(
+                sessions.expired = n,
+                session.ttl_s = ttl.as_secs(),
+                "expired stale sessions"
+            ),
+            Err(e) => tracing::warn!(error = %e, "session expiry failed; retrying later"),
+        }
+    }
 }

@@ -384,6 +384,20 @@ macro_rules! sql_engine {
                 Box::pin(self.counts())
             }
 
+            fn delete_stale(&self, updated_before_ms: u64) -> StoreFuture<'_, u64> {
+                Box::pin(async move {
+                    // The legs go with their session (ON DELETE CASCADE), in
+                    // the same statement; a session whose row a concurrent
+                    // leg just rewrote no longer matches and stays.
+                    sqlx::query("DELETE FROM sessions WHERE updated_at_ms < $1")
+                        .bind(to_i64(updated_before_ms)?)
+                        .execute(&self.pool)
+                        .await
+                        .map(|r| r.rows_affected())
+                        .map_err(backend)
+                })
+            }
+
             fn ping(&self) -> StoreFuture<'_, ()> {
                 Box::pin(async move {
                     sqlx::query("SELECT 1")
@@ -545,9 +559,23 @@ mod tests {
             .unwrap();
         assert_eq!(page.total, 1);
         assert_eq!(store.count_by_status().await.unwrap().active, 1);
-        assert!(store.delete(&a.id).await.unwrap());
-        assert!(!store.delete(&a.id).await.unwrap());
+        // Last written at 2000 ms: kept by a cutoff at 2000, expired (legs too) by 2001.
+        assert_eq!(store.delete_stale(2_000).await.unwrap(), 0);
+        let mut fresh = rec.clone();
+        fresh.id = SessionId::generate();
+        fresh.uav_id = "uav-2".into();
+        fresh.updated_at_ms = 5_000;
+        store.create(fresh.clone()).await.unwrap();
+        assert_eq!(store.delete_stale(2_001).await.unwrap(), 1);
         assert_eq!(store.get(&a.id).await.unwrap(), None);
+        let legs: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM legs")
+            .fetch_one(&store.pool)
+            .await
+            .unwrap();
+        assert_eq!(legs, 0, "the expired session's legs went with it");
+        assert!(store.delete(&fresh.id).await.unwrap());
+        assert!(!store.delete(&fresh.id).await.unwrap());
+        assert_eq!(store.get(&fresh.id).await.unwrap(), None);
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -5,6 +5,7 @@
 //! server and sets `RSSI_LOCATOR_TEST_POSTGRES_URL`).
 
 mod bench;
+mod expiry;
 mod postgres;
 mod restart;
 mod support;

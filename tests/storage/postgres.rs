@@ -4,6 +4,7 @@
 
 use serde_json::Value;
 
+use crate::expiry::idle_sessions_expire;
 use crate::restart::killed_mid_flight_under_load_resumes_bit_identically;
 use crate::support::{Flight, Server, assert_same_flight, get_json, http, post_leg, run_tag, spec};
 
@@ -137,4 +138,10 @@ async fn concurrent_posts_of_a_leg_to_both_replicas_commit_it_once() {
         "{legs} legs × {} concurrent posts: {created} created, {replayed} replayed, {conflicts} concurrent_update",
         2 * POSTS_PER_REPLICA
     );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs PostgreSQL: set RSSI_LOCATOR_TEST_POSTGRES_URL (run by .ci/run)"]
+async fn postgres_idle_sessions_expire_after_the_ttl() {
+    idle_sessions_expire(&url()).await;
 }

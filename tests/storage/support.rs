@@ -49,6 +49,11 @@ pub struct Server {
 impl Server {
     /// Start `serve --database-url <url>` and wait until it logs its address.
     pub fn start(database_url: &str) -> Self {
+        Self::start_with(database_url, &[])
+    }
+
+    /// The same with more `serve` flags.
+    pub fn start_with(database_url: &str, flags: &[&str]) -> Self {
         let mut child = Command::new(BIN)
             .args([
                 "serve",
@@ -61,6 +66,7 @@ impl Server {
                 "--database-url",
                 database_url,
             ])
+            .args(flags)
             .env_remove("RSSI_LOCATOR_LISTEN")
             .stdout(Stdio::null())
             .stderr(Stdio::piped())
