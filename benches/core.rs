@@ -38,13 +38,7 @@ fn per_leg(c: &mut Criterion) {
     let config = SessionConfig::default();
     let leg = flown_samples(1);
     assert_eq!(leg.len(), 11);
-    let solver = LegSolverConfig {
-        roi: &config.roi,
-        channel: &config.channel,
-        pso: &config.pso,
-        lm: &config.lm,
-        leg: &config.leg,
-    };
+    let solver = LegSolverConfig::from_session(&config);
     c.bench_function("per_leg_pso_lm_11_samples", |b| {
         let mut rng = SeededRng::from_seed(1);
         b.iter(|| estimate_leg(black_box(&leg), solver, None, &mut rng))
@@ -53,13 +47,7 @@ fn per_leg(c: &mut Criterion) {
 
 fn batch(c: &mut Criterion) {
     let config = SessionConfig::default();
-    let solver = BatchSolverConfig {
-        roi: &config.roi,
-        channel: &config.channel,
-        batch: &config.batch,
-        pso: &config.pso,
-        lm: &config.lm,
-    };
+    let solver = BatchSolverConfig::from_session(&config);
     for legs in [10, 30] {
         let samples = flown_samples(legs);
         let name = format!("batch_ml_{}_samples", samples.len());

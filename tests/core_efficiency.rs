@@ -7,13 +7,7 @@ use rssi_locator::core::rng::SeededRng;
 use rssi_locator::core::simulator::{World, WorldConfig};
 
 fn solver(config: &SessionConfig) -> BatchSolverConfig<'_> {
-    BatchSolverConfig {
-        roi: &config.roi,
-        channel: &config.channel,
-        batch: &config.batch,
-        pso: &config.pso,
-        lm: &config.lm,
-    }
+    BatchSolverConfig::from_session(config)
 }
 
 /// A closed square flown at `altitude_m` with corners `(±half, ±half)` around `centre`.

@@ -34,23 +34,11 @@ fn straight_leg(from: (f64, f64), to: (f64, f64), altitude: f64) -> Vec<Point3> 
 }
 
 fn leg_config(config: &SessionConfig) -> LegSolverConfig<'_> {
-    LegSolverConfig {
-        roi: &config.roi,
-        channel: &config.channel,
-        pso: &config.pso,
-        lm: &config.lm,
-        leg: &config.leg,
-    }
+    LegSolverConfig::from_session(config)
 }
 
 fn batch_config(config: &SessionConfig) -> BatchSolverConfig<'_> {
-    BatchSolverConfig {
-        roi: &config.roi,
-        channel: &config.channel,
-        batch: &config.batch,
-        pso: &config.pso,
-        lm: &config.lm,
-    }
+    BatchSolverConfig::from_session(config)
 }
 
 #[test]

@@ -9,13 +9,7 @@ use rssi_locator::core::session::ELLIPSE_PROBABILITY;
 use rssi_locator::core::simulator::{ShadowingModel, World, WorldConfig};
 
 fn solver(config: &SessionConfig) -> BatchSolverConfig<'_> {
-    BatchSolverConfig {
-        roi: &config.roi,
-        channel: &config.channel,
-        batch: &config.batch,
-        pso: &config.pso,
-        lm: &config.lm,
-    }
+    BatchSolverConfig::from_session(config)
 }
 
 /// A closed square of side `2·half_m` at `altitude_m` around `centre`, flown in `world`.

@@ -52,13 +52,7 @@ fn solve(
     let n = samples.len();
     match method {
         LocateMethod::PsoLm => {
-            let solver = LegSolverConfig {
-                roi: &config.roi,
-                channel: &config.channel,
-                pso: &config.pso,
-                lm: &config.lm,
-                leg: &config.leg,
-            };
+            let solver = LegSolverConfig::from_session(config);
             let leg = estimate_leg(samples, solver, None, &mut rng);
             let confidence = leg_confidence(
                 samples,
@@ -73,13 +67,7 @@ fn solve(
             Some(out)
         }
         LocateMethod::BatchMl => {
-            let solver = BatchSolverConfig {
-                roi: &config.roi,
-                channel: &config.channel,
-                batch: &config.batch,
-                pso: &config.pso,
-                lm: &config.lm,
-            };
+            let solver = BatchSolverConfig::from_session(config);
             let batch = estimate_batch(samples, solver, &[], &mut rng);
             let mut out = estimate_with_covariance(
                 method,

@@ -251,6 +251,19 @@ pub struct BatchSolverConfig<'a> {
     pub lm: &'a LmConfig,
 }
 
+impl<'a> BatchSolverConfig<'a> {
+    /// The batch solver settings of a session configuration.
+    pub fn from_session(config: &'a super::config::SessionConfig) -> Self {
+        Self {
+            roi: &config.roi,
+            channel: &config.channel,
+            batch: &config.batch,
+            pso: &config.pso,
+            lm: &config.lm,
+        }
+    }
+}
+
 impl RobustLoss {
     /// IRLS weight of a standardised residual.
     pub fn weight(&self, z: f64) -> f64 {

@@ -100,6 +100,19 @@ pub struct LegSolverConfig<'a> {
     pub leg: &'a LegEstimatorConfig,
 }
 
+impl<'a> LegSolverConfig<'a> {
+    /// The per-leg solver settings of a session configuration.
+    pub fn from_session(config: &'a super::config::SessionConfig) -> Self {
+        Self {
+            roi: &config.roi,
+            channel: &config.channel,
+            pso: &config.pso,
+            lm: &config.lm,
+            leg: &config.leg,
+        }
+    }
+}
+
 /// The per-leg solve, reported in full.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LegEstimate {

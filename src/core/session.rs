@@ -554,13 +554,7 @@ impl Session {
 
         let mut rng = self.rng.clone();
         let prior = self.outcomes.last().map(|o| o.estimate);
-        let leg_config = LegSolverConfig {
-            roi: &config.roi,
-            channel: &config.channel,
-            pso: &config.pso,
-            lm: &config.lm,
-            leg: &config.leg,
-        };
+        let leg_config = LegSolverConfig::from_session(&config);
         let leg = estimate_leg(samples, leg_config, prior.as_ref(), &mut rng);
         let sigma = config.channel.shadowing_sigma_db;
         let leg_confidence = leg_confidence(
@@ -594,13 +588,7 @@ impl Session {
             EstimatorKind::BatchMl => {
                 let mut all = self.all_samples();
                 all.extend_from_slice(samples);
-                let solver = BatchSolverConfig {
-                    roi: &config.roi,
-                    channel: &config.channel,
-                    batch: &config.batch,
-                    pso: &config.pso,
-                    lm: &config.lm,
-                };
+                let solver = BatchSolverConfig::from_session(&config);
                 let extra: Vec<Point3> = prior.into_iter().collect();
                 let b = estimate_batch(&all, solver, &extra, &mut rng);
                 let out = (b.estimate, b.covariance.clone());
