@@ -295,6 +295,51 @@ fn a_session_resumed_from_a_clone_continues_identically() {
     }
 }
 
+/// The batch solver keeps grid sums between legs (`GridCache`); a session
+/// restored from JSON has none and rebuilds them. Both must give the same
+/// outcomes bit for bit, with i.i.d. and whitened residuals, in 2-D and 3-D.
+#[test]
+fn a_batch_session_restored_from_json_after_every_leg_continues_bit_identically() {
+    let mut whitened = SessionConfig::default();
+    whitened.batch.decorrelation_m = Some(50.0);
+    let mut three_d = SessionConfig::default();
+    three_d.roi = RegionOfInterest {
+        z_min_m: 0.0,
+        z_max_m: 60.0,
+        ..three_d.roi
+    };
+    three_d.batch.grid_points_per_axis = 18;
+    for (name, config) in [
+        ("i.i.d.", SessionConfig::default()),
+        ("whitened", whitened),
+        ("3-D", three_d),
+    ] {
+        let start = Point3::new(-300.0, 250.0, 0.0);
+        let mut kept = Session::new(config, start, 9).unwrap();
+        let mut w = World::new(
+            WorldConfig {
+                source: Point3::new(150.0, -120.0, 20.0),
+                ..WorldConfig::default()
+            },
+            9,
+        );
+        let record = fly_closed_loop(&mut kept, &mut w).unwrap();
+        assert!(record.legs.len() >= 5, "{name}: {} legs", record.legs.len());
+        let mut restored = Session::new(config, start, 9).unwrap();
+        for (i, leg) in record.legs.iter().enumerate() {
+            let json = serde_json::to_string(&restored).unwrap();
+            restored = serde_json::from_str(&json).unwrap();
+            let o = restored.ingest_leg(leg).unwrap();
+            assert_eq!(
+                serde_json::to_string(&o).unwrap(),
+                serde_json::to_string(&record.outcomes[i]).unwrap(),
+                "{name}: leg {}",
+                i + 1
+            );
+        }
+    }
+}
+
 fn leg_at(n: usize) -> Vec<Sample> {
     let source = Point3::new(100.0, 100.0, 0.0);
     noise_free(

@@ -124,14 +124,16 @@ pub fn trilateration(
     let stride = total.div_ceil(config.max_triples.max(1)).max(1);
     let mut xs = Vec::new();
     let mut ys = Vec::new();
-    let mut counter = 0usize;
+    // Triples in lexicographic order, numbered from 0; every `stride`-th is
+    // used. `visited` counts the triples before the current (a, b) run, so
+    // the runs are skipped arithmetically instead of enumerated.
+    let mut visited = 0usize;
     for a in 0..n {
         for b in a + 1..n {
-            for c in b + 1..n {
-                counter += 1;
-                if !(counter - 1).is_multiple_of(stride) {
-                    continue;
-                }
+            let run = n - b - 1;
+            let first = (stride - visited % stride) % stride;
+            visited += run;
+            for c in (b + 1 + first..n).step_by(stride) {
                 let (sa, sb, sc) = (&samples[a], &samples[b], &samples[c]);
                 let rho_b = 10f64.powf((sa.rssi_dbm - sb.rssi_dbm) / kappa);
                 let rho_c = 10f64.powf((sa.rssi_dbm - sc.rssi_dbm) / kappa);

@@ -36,6 +36,8 @@ pub struct ProfiledMlProblem {
     /// IRLS weights (all 1 for plain least squares).
     weights: Vec<f64>,
     estimate_exponent: bool,
+    /// `u = M·1`, kept current by the setters of `M`.
+    unit: DVector<f64>,
 }
 
 /// `1 − ρ²` is held above this so that samples taken at one place stay usable.
@@ -55,6 +57,7 @@ impl ProfiledMlProblem {
             correlation: None,
             weights: vec![1.0; samples.len()],
             estimate_exponent: false,
+            unit: DVector::from_element(samples.len(), 1.0),
         }
     }
 
@@ -66,10 +69,11 @@ impl ProfiledMlProblem {
                 .chain(
                     self.positions
                         .windows(2)
-                        .map(|w| (-w[1].distance_m(&w[0]) / d).exp()),
+                        .map(|w| shadowing_correlation(&w[0], &w[1], d)),
                 )
                 .collect()
         });
+        self.unit = self.transform(DVector::from_element(self.positions.len(), 1.0));
         self
     }
 
@@ -82,6 +86,7 @@ impl ProfiledMlProblem {
     pub fn set_weights(&mut self, weights: Vec<f64>) {
         debug_assert_eq!(weights.len(), self.positions.len());
         self.weights = weights;
+        self.unit = self.transform(DVector::from_element(self.positions.len(), 1.0));
     }
 
     /// Number of parameters: the source coordinates (+ the exponent scale).
@@ -123,8 +128,7 @@ impl ProfiledMlProblem {
     fn whiten(&self, v: &mut DVector<f64>) {
         if let Some(rho) = &self.correlation {
             for k in (1..v.len()).rev() {
-                let innovation = (1.0 - rho[k] * rho[k]).max(MIN_INNOVATION_VARIANCE).sqrt();
-                v[k] = (v[k] - rho[k] * v[k - 1]) / innovation;
+                v[k] = (v[k] - rho[k] * v[k - 1]) / innovation_std(rho[k]);
             }
         }
     }
@@ -138,8 +142,8 @@ impl ProfiledMlProblem {
         v
     }
 
-    fn unit_column(&self) -> DVector<f64> {
-        self.transform(DVector::from_element(self.positions.len(), 1.0))
+    fn unit_column(&self) -> &DVector<f64> {
+        &self.unit
     }
 
     /// The profiled power `P*(θ)`, dBm.
@@ -196,7 +200,7 @@ impl ResidualModel for ProfiledMlProblem {
         let uu = u.norm_squared().max(f64::MIN_POSITIVE);
         for c in 0..cols {
             let mg = self.transform(g.column(c).into_owned());
-            let projected = &mg - &u * (u.dot(&mg) / uu);
+            let projected = &mg - u * (u.dot(&mg) / uu);
             g.set_column(c, &projected);
         }
         g
@@ -379,7 +383,11 @@ fn fit_from(
 }
 
 /// The best fit over `starts` (each a point in the source coordinates; the
-/// exponent scale, when estimated, starts at 1).
+/// exponent scale, when estimated, starts at 1). With a robust loss, every
+/// start first gets plain least squares; IRLS then runs from the
+/// `robust_starts` least-squares solutions with the lowest robust objective
+/// (IRLS from every start costs its rounds many times over and, measured on
+/// the planning experiment, chose the same basin).
 fn best_fit(
     problem: &ProfiledMlProblem,
     starts: &[Vec<f64>],
@@ -390,17 +398,56 @@ fn best_fit(
         lower.push(config.batch.exponent_scale_min);
         upper.push(config.batch.exponent_scale_max);
     }
+    let least_squares = BatchConfig {
+        loss: RobustLoss::LeastSquares,
+        ..*config.batch
+    };
+    let ls_config = BatchSolverConfig {
+        batch: &least_squares,
+        ..*config
+    };
     let mut evaluations = 0;
-    let mut best: Option<Fit> = None;
+    let mut fits: Vec<Fit> = Vec::with_capacity(starts.len());
     for start in starts {
         let mut x = start.clone();
         x.resize(problem.parameters(), 1.0);
-        let fit = fit_from(problem.clone(), &x, &lower, &upper, config);
+        let fit = fit_from(problem.clone(), &x, &lower, &upper, &ls_config);
         evaluations += fit.evaluations;
-        if best.as_ref().is_none_or(|b| fit.objective < b.objective) {
-            best = Some(fit);
-        }
+        fits.push(fit);
     }
+    let loss = config.batch.loss;
+    if loss != RobustLoss::LeastSquares {
+        let sigma = config.channel.shadowing_sigma_db;
+        // On the configured σ, as the final objective, so fits compare.
+        let robust_objective = |fit: &Fit| {
+            fit.problem
+                .whitened_residuals(&fit.x)
+                .iter()
+                .map(|v| loss.rho(v / sigma))
+                .sum::<f64>()
+        };
+        let mut ranked: Vec<(f64, Fit)> = fits
+            .into_iter()
+            .map(|f| (robust_objective(&f), f))
+            .collect();
+        ranked.sort_by(|a, b| a.0.total_cmp(&b.0));
+        fits = ranked
+            .into_iter()
+            .take(config.batch.robust_starts.max(1))
+            .map(|(_, ls)| {
+                let fit = fit_from(problem.clone(), &ls.x, &lower, &upper, config);
+                evaluations += fit.evaluations;
+                fit
+            })
+            .collect();
+    }
+    let best = fits.into_iter().reduce(|best, fit| {
+        if fit.objective < best.objective {
+            fit
+        } else {
+            best
+        }
+    });
     let fit = best.unwrap_or_else(|| {
         let mut centre: Vec<f64> = config
             .roi
@@ -423,12 +470,31 @@ pub fn estimate_batch(
     extra_starts: &[Point3],
     rng: &mut SeededRng,
 ) -> BatchEstimate {
+    estimate_batch_with_cache(
+        samples,
+        config,
+        extra_starts,
+        rng,
+        &mut GridCache::default(),
+    )
+}
+
+/// [`estimate_batch`] keeping the global start's grid sums in `cache`, so
+/// that a session re-solving a growing sample set pays only for its new
+/// samples on the grid (same result as a fresh solve, bit for bit).
+pub fn estimate_batch_with_cache(
+    samples: &[Sample],
+    config: BatchSolverConfig<'_>,
+    extra_starts: &[Point3],
+    rng: &mut SeededRng,
+    cache: &mut GridCache,
+) -> BatchEstimate {
     let dims = config.roi.search_dims();
     let problem = ProfiledMlProblem::new(samples, config.channel, dims, config.roi.z_min_m)
         .with_decorrelation(config.batch.decorrelation_m);
     let (lower, upper) = config.roi.bounds();
     let (mut starts, mut evaluations) = match config.batch.global_start {
-        GlobalStart::GridMultistart => grid_starts(&problem, &lower, &upper, config.batch),
+        GlobalStart::GridMultistart => grid_starts(samples, &config, cache),
         GlobalStart::Pso => {
             let r = pso::minimise(|x| problem.cost(x), &lower, &upper, config.pso, rng);
             (vec![r.best], r.evaluations)
@@ -528,40 +594,196 @@ pub fn ml_covariance(problem: &ProfiledMlProblem, x: &[f64], sigma_db: f64) -> O
     (c.is_finite() && (0..c.dims).all(|d| cov[(d, d)] > 0.0)).then_some(c)
 }
 
+/// The global start's grid over the box and the running sums of the profiled
+/// cost at each of its cells.
+///
+/// At a cell the profiled cost is `½(Σv² − (Σuv)²/Σu²)` with `v = W(a − c)`,
+/// `u = W·1` (`a`: the samples' implied powers there, `c`: the first of them,
+/// a shift the profiled cost ignores and that keeps the sums small, `W`: the
+/// AR(1) whitening). Each term depends on one sample and its predecessor only,
+/// so when a session's samples grow the sums take the new samples alone
+/// instead of re-evaluating the whole grid. The arithmetic is the same
+/// sequence either way: a kept cache gives bit-identical costs to a fresh one.
+/// Derived data: never serialised, rebuilt whenever it does not match.
+#[derive(Clone, Default)]
+pub struct GridCache {
+    layout: Option<GridLayout>,
+    /// Samples summed so far, and the last of them (to notice a different history).
+    seen: usize,
+    last: Option<Sample>,
+    cells: Vec<CellSums>,
+}
+
+impl std::fmt::Debug for GridCache {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("GridCache")
+            .field("cells", &self.cells.len())
+            .field("samples_summed", &self.seen)
+            .finish()
+    }
+}
+
+/// What the sums depend on besides the samples.
+#[derive(Debug, Clone, PartialEq)]
+struct GridLayout {
+    channel: ChannelConfig,
+    points_per_axis: usize,
+    lower: Vec<f64>,
+    upper: Vec<f64>,
+    z_fixed_m: f64,
+    decorrelation_m: Option<f64>,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct CellSums {
+    point: Point3,
+    shift_dbm: f64,
+    previous_db: f64,
+    vv: f64,
+    uv: f64,
+    uu: f64,
+}
+
+impl GridLayout {
+    fn z_layers(&self) -> usize {
+        if self.lower.len() > 2 {
+            (self.points_per_axis / 3).max(2)
+        } else {
+            1
+        }
+    }
+
+    /// Cell centres, x fastest, then y, then z.
+    fn cells(&self) -> Vec<Point3> {
+        let g = self.points_per_axis;
+        let gz = self.z_layers();
+        let axis = |d: usize, i: usize, count: usize| {
+            if count == 1 {
+                0.5 * (self.lower[d] + self.upper[d])
+            } else {
+                self.lower[d] + (self.upper[d] - self.lower[d]) * i as f64 / (count - 1) as f64
+            }
+        };
+        let mut points = Vec::with_capacity(g * g * gz);
+        for iz in 0..gz {
+            for iy in 0..g {
+                for ix in 0..g {
+                    let z = if self.lower.len() > 2 {
+                        axis(2, iz, gz)
+                    } else {
+                        self.z_fixed_m
+                    };
+                    points.push(Point3::new(axis(0, ix, g), axis(1, iy, g), z));
+                }
+            }
+        }
+        points
+    }
+}
+
+impl GridCache {
+    /// Bring the sums up to `samples` (rebuilding them when the layout or the
+    /// history differs from what was summed).
+    fn update(&mut self, samples: &[Sample], layout: GridLayout) {
+        let history_matches = self.seen <= samples.len()
+            && (self.seen == 0 || self.last.as_ref() == Some(&samples[self.seen - 1]));
+        if self.layout.as_ref() != Some(&layout) || !history_matches {
+            self.cells = layout
+                .cells()
+                .into_iter()
+                .map(|point| CellSums {
+                    point,
+                    shift_dbm: 0.0,
+                    previous_db: 0.0,
+                    vv: 0.0,
+                    uv: 0.0,
+                    uu: 0.0,
+                })
+                .collect();
+            self.seen = 0;
+            self.layout = Some(layout);
+        }
+        let Some(layout) = &self.layout else {
+            return;
+        };
+        for k in self.seen..samples.len() {
+            let sample = &samples[k];
+            let kappa_db = layout.channel.kappa_db(sample.position.z_m);
+            let (rho, innovation) = match (k, layout.decorrelation_m) {
+                (1.., Some(d)) => {
+                    let rho = shadowing_correlation(&samples[k - 1].position, &sample.position, d);
+                    (rho, innovation_std(rho))
+                }
+                _ => (0.0, 1.0),
+            };
+            let u = (1.0 - rho) / innovation;
+            for cell in &mut self.cells {
+                let distance_m = cell.point.distance_m(&sample.position).max(MIN_DISTANCE_M);
+                let a = sample.rssi_dbm + kappa_db * distance_m.log10();
+                if k == 0 {
+                    cell.shift_dbm = a;
+                }
+                let b = a - cell.shift_dbm;
+                let v = (b - rho * cell.previous_db) / innovation;
+                cell.previous_db = b;
+                cell.vv += v * v;
+                cell.uv += u * v;
+                cell.uu += u * u;
+            }
+        }
+        self.seen = samples.len();
+        self.last = samples.last().copied();
+    }
+
+    fn costs(&self) -> Vec<f64> {
+        self.cells
+            .iter()
+            .map(|c| {
+                let cost = 0.5 * (c.vv - c.uv * c.uv / c.uu.max(f64::MIN_POSITIVE)).max(0.0);
+                if cost.is_finite() {
+                    cost
+                } else {
+                    f64::INFINITY
+                }
+            })
+            .collect()
+    }
+}
+
+/// Correlation of the shadowing at `current` with that at `previous` under the
+/// exponential (Gudmundson) model with decorrelation distance `decorrelation_m`.
+fn shadowing_correlation(previous: &Point3, current: &Point3, decorrelation_m: f64) -> f64 {
+    (-current.distance_m(previous) / decorrelation_m).exp()
+}
+
+/// Standard deviation of the AR(1) innovation, in units of σ: `sqrt(1 − ρ²)`,
+/// held above `sqrt(MIN_INNOVATION_VARIANCE)`.
+fn innovation_std(rho: f64) -> f64 {
+    (1.0 - rho * rho).max(MIN_INNOVATION_VARIANCE).sqrt()
+}
+
 /// Grid over the box; LM starts at the lowest local minima of the grid, then
 /// the lowest cells, `multistarts` in all.
 fn grid_starts(
-    problem: &ProfiledMlProblem,
-    lower: &[f64],
-    upper: &[f64],
-    config: &BatchConfig,
+    samples: &[Sample],
+    config: &BatchSolverConfig<'_>,
+    cache: &mut GridCache,
 ) -> (Vec<Vec<f64>>, usize) {
-    let g = config.grid_points_per_axis.max(2);
+    let (lower, upper) = config.roi.bounds();
     let dims = lower.len();
-    let gz = if dims > 2 { (g / 3).max(2) } else { 1 };
-    let axis = |d: usize, i: usize, count: usize| {
-        if count == 1 {
-            0.5 * (lower[d] + upper[d])
-        } else {
-            lower[d] + (upper[d] - lower[d]) * i as f64 / (count - 1) as f64
-        }
+    let layout = GridLayout {
+        channel: *config.channel,
+        points_per_axis: config.batch.grid_points_per_axis.max(2),
+        lower,
+        upper,
+        z_fixed_m: config.roi.z_min_m,
+        decorrelation_m: config.batch.decorrelation_m.filter(|d| *d > 0.0),
     };
+    let g = layout.points_per_axis;
+    let gz = layout.z_layers();
+    cache.update(samples, layout);
+    let costs = cache.costs();
     let index = |ix: usize, iy: usize, iz: usize| (iz * g + iy) * g + ix;
-    let mut costs = vec![f64::INFINITY; g * g * gz];
-    let mut points = vec![Vec::new(); g * g * gz];
-    for iz in 0..gz {
-        for iy in 0..g {
-            for ix in 0..g {
-                let mut x = vec![axis(0, ix, g), axis(1, iy, g)];
-                if dims > 2 {
-                    x.push(axis(2, iz, gz));
-                }
-                let i = index(ix, iy, iz);
-                costs[i] = problem.cost(&x);
-                points[i] = x;
-            }
-        }
-    }
     let mut minima = Vec::new();
     for iz in 0..gz {
         for iy in 0..g {
@@ -597,12 +819,12 @@ fn grid_starts(
     }
     let by_cost = |a: &usize, b: &usize| costs[*a].total_cmp(&costs[*b]);
     minima.sort_by(by_cost);
-    let mut chosen: Vec<usize> = minima.into_iter().take(config.multistarts).collect();
-    if chosen.len() < config.multistarts {
+    let mut chosen: Vec<usize> = minima.into_iter().take(config.batch.multistarts).collect();
+    if chosen.len() < config.batch.multistarts {
         let mut all: Vec<usize> = (0..costs.len()).collect();
         all.sort_by(by_cost);
         for i in all {
-            if chosen.len() >= config.multistarts {
+            if chosen.len() >= config.batch.multistarts {
                 break;
             }
             if !chosen.contains(&i) {
@@ -610,10 +832,18 @@ fn grid_starts(
             }
         }
     }
-    (
-        chosen.into_iter().map(|i| points[i].clone()).collect(),
-        costs.len(),
-    )
+    let starts = chosen
+        .into_iter()
+        .map(|i| {
+            cache.cells[i]
+                .point
+                .to_vector(dims)
+                .iter()
+                .copied()
+                .collect()
+        })
+        .collect();
+    (starts, costs.len())
 }
 
 /// Cramér–Rao bound on the horizontal position error, m, for a source at
@@ -646,4 +876,60 @@ pub fn cramer_rao_bound_m(
     let inv = fim.try_inverse()?;
     let t = inv[(0, 0)] + inv[(1, 1)];
     (t.is_finite() && t > 0.0).then(|| t.sqrt())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::core::config::SessionConfig;
+
+    /// The grid sums give the profiled cost of [`ProfiledMlProblem`] at every
+    /// cell, i.i.d. and whitened, and the same bits whether summed at once or
+    /// leg by leg.
+    #[test]
+    fn grid_sums_equal_the_profiled_cost_at_every_cell() {
+        let config = SessionConfig::default();
+        let (channel, roi) = (config.channel, config.roi);
+        let mut rng = SeededRng::from_seed(3);
+        let samples: Vec<Sample> = (0..40)
+            .map(|k| {
+                let t = k as f64;
+                Sample::new(
+                    Point3::new(-200.0 + 9.0 * t, 50.0 + 4.0 * t, 100.0),
+                    -60.0 + 3.0 * rng.standard_normal(),
+                )
+            })
+            .collect();
+        for decorrelation_m in [None, Some(40.0)] {
+            let (lower, upper) = roi.bounds();
+            let layout = GridLayout {
+                channel,
+                points_per_axis: 7,
+                lower,
+                upper,
+                z_fixed_m: roi.z_min_m,
+                decorrelation_m,
+            };
+            let mut at_once = GridCache::default();
+            at_once.update(&samples, layout.clone());
+            let mut by_leg = GridCache::default();
+            for n in (10..=samples.len()).step_by(10) {
+                by_leg.update(&samples[..n], layout.clone());
+            }
+            let problem = ProfiledMlProblem::new(&samples, &channel, 2, roi.z_min_m)
+                .with_decorrelation(decorrelation_m);
+            let costs = at_once.costs();
+            assert_eq!(costs.len(), 49);
+            for (cell, (cost, leg_cost)) in
+                at_once.cells.iter().zip(costs.iter().zip(by_leg.costs()))
+            {
+                let exact = problem.cost(&[cell.point.x_m, cell.point.y_m]);
+                assert!(
+                    (cost - exact).abs() <= 1e-9 * exact.max(1.0),
+                    "{cost} vs {exact}"
+                );
+                assert_eq!(cost.to_bits(), leg_cost.to_bits());
+            }
+        }
+    }
 }

@@ -305,6 +305,9 @@ pub struct BatchConfig {
     pub loss: RobustLoss,
     /// At most this many reweighting rounds of IRLS.
     pub irls_iterations: usize,
+    /// With a robust loss, IRLS runs from this many of the least-squares
+    /// solutions (those with the lowest robust objective).
+    pub robust_starts: usize,
     /// A sample whose standardised residual exceeds this many σ is flagged as an outlier.
     pub outlier_threshold_sigma: f64,
     /// Decorrelation distance of the shadowing, m: the residuals are whitened
@@ -330,6 +333,7 @@ impl Default for BatchConfig {
             multistarts: 8,
             loss: RobustLoss::LeastSquares,
             irls_iterations: 20,
+            robust_starts: 2,
             outlier_threshold_sigma: 3.0,
             decorrelation_m: None,
             estimate_exponent: false,

@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use super::baselines::{trilateration, weighted_centroid};
-use super::batch::{BatchEstimate, BatchSolverConfig, estimate_batch};
+use super::batch::{BatchEstimate, BatchSolverConfig, GridCache, estimate_batch_with_cache};
 use super::confidence::{leg_confidence, pair_confidence, pair_residuals};
 use super::config::PlanningMode;
 use super::config::{EstimatorKind, SampleLimits, SessionConfig};
@@ -442,6 +442,21 @@ pub struct Session {
     /// Where the UAV must not fly.
     #[serde(default)]
     no_fly_zones: Vec<Polygon>,
+    /// The batch solver's grid sums over the legs so far: derived from the
+    /// legs, so neither serialised nor compared (a restored session rebuilds it
+    /// on its next leg, with the same result).
+    #[serde(skip)]
+    grid_cache: DerivedGridCache,
+}
+
+/// [`GridCache`] as a session field: equal whatever it holds.
+#[derive(Debug, Clone, Default)]
+struct DerivedGridCache(GridCache);
+
+impl PartialEq for DerivedGridCache {
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
 }
 
 impl Session {
@@ -489,6 +504,7 @@ impl Session {
             fusion: None,
             status: SessionStatus::Active,
             no_fly_zones,
+            grid_cache: DerivedGridCache::default(),
         })
     }
 
@@ -566,6 +582,7 @@ impl Session {
         );
 
         let mut fusion = self.fusion.clone();
+        let mut grid_cache = std::mem::take(&mut self.grid_cache);
         let mut batch = None;
         let (estimate, covariance) = match config.estimator {
             EstimatorKind::Progressive => {
@@ -590,7 +607,8 @@ impl Session {
                 all.extend_from_slice(samples);
                 let solver = BatchSolverConfig::from_session(&config);
                 let extra: Vec<Point3> = prior.into_iter().collect();
-                let b = estimate_batch(&all, solver, &extra, &mut rng);
+                let b =
+                    estimate_batch_with_cache(&all, solver, &extra, &mut rng, &mut grid_cache.0);
                 let out = (b.estimate, b.covariance.clone());
                 batch = Some(b);
                 out
@@ -685,6 +703,7 @@ impl Session {
         // Commit: everything above was computed on copies.
         self.rng = rng;
         self.fusion = fusion;
+        self.grid_cache = grid_cache;
         self.legs.push(samples.to_vec());
         self.outcomes.push(outcome.clone());
         self.status = status;
