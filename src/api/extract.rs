@@ -41,6 +41,66 @@ where
     }
 }
 
+/// The body of a JSON request read up to `limit` bytes, for a route whose
+/// limit is not the router's (`413 payload_too_large` beyond it; `415` when
+/// the body is not declared as JSON).
+pub async fn json_body_with_limit(
+    req: Request,
+    limit: usize,
+    limit_flag: &str,
+) -> Result<Vec<u8>, Problem> {
+    use axum::body::HttpBody as _;
+    let declared_json = req
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(is_json_media_type);
+    if !declared_json {
+        return Err(Problem::new(
+            ProblemCode::UnsupportedMediaType,
+            "send the body with the header `Content-Type: application/json`",
+        ));
+    }
+    let too_large = || {
+        Problem::new(
+            ProblemCode::PayloadTooLarge,
+            format!(
+                "the request body exceeds this route's limit of {limit} bytes (see {limit_flag})"
+            ),
+        )
+    };
+    let declared_length = req
+        .headers()
+        .get(header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.parse::<u64>().ok());
+    if declared_length.is_some_and(|n| n > limit as u64) {
+        return Err(too_large());
+    }
+    let mut body = req.into_body();
+    let mut bytes = Vec::new();
+    loop {
+        let frame = std::future::poll_fn(|cx| std::pin::Pin::new(&mut body).poll_frame(cx)).await;
+        match frame {
+            None => return Ok(bytes),
+            Some(Err(e)) => {
+                return Err(Problem::new(
+                    ProblemCode::MalformedJson,
+                    format!("the request body could not be read: {e}"),
+                ));
+            }
+            Some(Ok(frame)) => {
+                if let Ok(data) = frame.into_data() {
+                    if bytes.len() + data.len() > limit {
+                        return Err(too_large());
+                    }
+                    bytes.extend_from_slice(&data);
+                }
+            }
+        }
+    }
+}
+
 fn is_json_media_type(value: &str) -> bool {
     let essence = value
         .split(';')
@@ -81,6 +141,12 @@ pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, Problem> {
         )
     })?;
     Ok(value)
+}
+
+/// Read a `T` out of an already parsed JSON value, naming the offending field
+/// as a JSON pointer on failure (as [`parse_json`] does for bytes).
+pub fn parse_value<T: DeserializeOwned>(value: &serde_json::Value) -> Result<T, Problem> {
+    serde_path_to_error::deserialize(value).map_err(json_problem)
 }
 
 fn json_problem(error: serde_path_to_error::Error<serde_json::Error>) -> Problem {

@@ -97,7 +97,7 @@ fn session_closed(status: SessionStatusDto, reason: &str) -> Problem {
     p
 }
 
-fn outcome_view(record: &SessionRecord, index: usize) -> Option<LegOutcomeView> {
+pub(crate) fn outcome_view(record: &SessionRecord, index: usize) -> Option<LegOutcomeView> {
     let outcome = record.session.outcomes().get(index)?;
     let samples = record.session.legs().get(index)?;
     let received = record.legs.get(index).map_or(0, |l| l.received_at_ms);
@@ -115,6 +115,16 @@ fn leg_location(id: &SessionId, sequence: u64) -> HeaderMap {
         headers.insert(header::LOCATION, v);
     }
     headers
+}
+
+/// The `kind` label of a leg solve (metrics, logs).
+pub(crate) fn solve_kind(estimator: EstimatorDto) -> &'static str {
+    match estimator {
+        EstimatorDto::Progressive => "leg_progressive",
+        EstimatorDto::BatchMl => "leg_batch_ml",
+        EstimatorDto::WeightedCentroid => "leg_weighted_centroid",
+        EstimatorDto::Trilateration => "leg_trilateration",
+    }
 }
 
 /// What a post of `sequence` with `fingerprint` means for the stored record.
@@ -250,12 +260,7 @@ async fn ingest(
             .map_err(|e| leg_problem(&e))?;
 
         let estimator = EstimatorDto::from(config.estimator);
-        let kind = match estimator {
-            EstimatorDto::Progressive => "leg_progressive",
-            EstimatorDto::BatchMl => "leg_batch_ml",
-            EstimatorDto::WeightedCentroid => "leg_weighted_centroid",
-            EstimatorDto::Trilateration => "leg_trilateration",
-        };
+        let kind = solve_kind(estimator);
         let mut session = record.session.clone();
         let leg_samples = samples.clone();
         let (session, result) = state

@@ -2,7 +2,8 @@
 //!
 //! - [`dto`]: JSON shapes and their mapping to core types.
 //! - [`problem`]: RFC 9457 errors; [`extract`]: extractors that reject with them.
-//! - [`sessions`], [`legs`], [`locate`], [`ops`]: handlers (`<resource>_<action>`).
+//! - [`sessions`], [`legs`], [`export`], [`locate`], [`ops`]: handlers (`<resource>_<action>`).
+//! - [`replay`]: session exports and their verified replay (shared with `rssi-locator replay`).
 //! - [`solve`]: the bounded blocking pool; [`metrics`]: Prometheus text.
 //! - [`client`]: a typed client of this API (used by `rssi-locator fly` and the tests).
 #![expect(
@@ -12,6 +13,7 @@
 
 pub mod client;
 pub mod dto;
+pub mod export;
 pub mod extract;
 pub mod legs;
 pub mod locate;
@@ -19,6 +21,7 @@ pub mod metrics;
 mod middleware;
 pub mod ops;
 pub mod problem;
+pub mod replay;
 pub mod sessions;
 pub mod solve;
 pub mod time;
@@ -48,6 +51,8 @@ pub struct ServiceConfig {
     pub solve_timeout: Duration,
     /// Solves that may run at once.
     pub solve_concurrency: usize,
+    /// Largest accepted body of `POST /v1/sessions/import`, bytes (413 beyond).
+    pub max_import_bytes: usize,
 }
 
 /// Default body limit: 2 MiB, about 20 000 samples.
@@ -66,6 +71,7 @@ impl Default for ServiceConfig {
             max_body_bytes: DEFAULT_MAX_BODY_BYTES,
             solve_timeout: DEFAULT_SOLVE_TIMEOUT,
             solve_concurrency: available_cpus(),
+            max_import_bytes: export::DEFAULT_MAX_IMPORT_BYTES,
         }
     }
 }
@@ -82,6 +88,7 @@ struct AppInner {
     metrics: Arc<Metrics>,
     draining: AtomicBool,
     openapi_json: String,
+    max_import_bytes: usize,
 }
 
 impl AppState {
@@ -99,6 +106,7 @@ impl AppState {
                 metrics,
                 draining: AtomicBool::new(false),
                 openapi_json: openapi_json(),
+                max_import_bytes: config.max_import_bytes,
             }),
         }
     }
@@ -113,6 +121,11 @@ impl AppState {
 
     pub fn metrics(&self) -> &Metrics {
         &self.inner.metrics
+    }
+
+    /// Largest accepted body of `POST /v1/sessions/import`, bytes.
+    pub fn max_import_bytes(&self) -> usize {
+        self.inner.max_import_bytes
     }
 
     /// The served OpenAPI document.
@@ -156,6 +169,8 @@ pub fn api_router() -> OpenApiRouter<AppState> {
     OpenApiRouter::with_openapi(ApiDoc::openapi())
         .routes(routes!(sessions::session_create, sessions::session_list))
         .routes(routes!(sessions::session_get, sessions::session_delete))
+        .routes(routes!(export::session_export))
+        .routes(routes!(export::session_import))
         .routes(routes!(legs::leg_create, legs::leg_list))
         .routes(routes!(legs::leg_get))
         .routes(routes!(locate::locate))

@@ -48,6 +48,11 @@ pub enum ProblemCode {
     DegenerateLeg,
     /// 422: the method found no estimate for these samples (e.g. trilateration without intersections).
     NoEstimate,
+    /// 422: a session export's `format` is not one this server reads.
+    UnsupportedExportFormat,
+    /// 422: a replayed leg (or the final result) of an imported export differs from the
+    /// recorded one; `field` points at the first difference, `recorded` and `replayed` show it.
+    ReplayMismatch,
     /// 404: no route has this path.
     NotFound,
     /// 404: no session has this id.
@@ -91,6 +96,8 @@ impl ProblemCode {
             Self::OutOfRange => "out_of_range",
             Self::DegenerateLeg => "degenerate_leg",
             Self::NoEstimate => "no_estimate",
+            Self::UnsupportedExportFormat => "unsupported_export_format",
+            Self::ReplayMismatch => "replay_mismatch",
             Self::NotFound => "not_found",
             Self::SessionNotFound => "session_not_found",
             Self::LegNotFound => "leg_not_found",
@@ -119,7 +126,9 @@ impl ProblemCode {
             | Self::AltitudeNotPositive
             | Self::OutOfRange
             | Self::DegenerateLeg
-            | Self::NoEstimate => StatusCode::UNPROCESSABLE_ENTITY,
+            | Self::NoEstimate
+            | Self::UnsupportedExportFormat
+            | Self::ReplayMismatch => StatusCode::UNPROCESSABLE_ENTITY,
             Self::NotFound | Self::SessionNotFound | Self::LegNotFound => StatusCode::NOT_FOUND,
             Self::MethodNotAllowed => StatusCode::METHOD_NOT_ALLOWED,
             Self::PayloadTooLarge => StatusCode::PAYLOAD_TOO_LARGE,
@@ -147,6 +156,8 @@ impl ProblemCode {
             Self::OutOfRange => "A sample value is out of range",
             Self::DegenerateLeg => "The leg has no extent",
             Self::NoEstimate => "No estimate could be made",
+            Self::UnsupportedExportFormat => "The session export's format is not supported",
+            Self::ReplayMismatch => "The replayed session differs from the recorded one",
             Self::NotFound => "No such route",
             Self::SessionNotFound => "No such session",
             Self::LegNotFound => "No such leg",
@@ -222,6 +233,14 @@ pub struct Problem {
     /// For `uav_has_active_session`: path of the UAV's active session.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub existing_session: Option<String>,
+    /// For `replay_mismatch`: the recorded value at `field` (absent when the
+    /// recording has nothing there).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub recorded: Option<Box<serde_json::Value>>,
+    /// For `replay_mismatch`: the replayed value at `field` (absent when the
+    /// replay has nothing there).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub replayed: Option<Box<serde_json::Value>>,
 }
 
 impl Problem {
@@ -237,6 +256,8 @@ impl Problem {
             expected_sequence: None,
             session_status: None,
             existing_session: None,
+            recorded: None,
+            replayed: None,
         }
     }
 

@@ -145,6 +145,65 @@ fn session_summary(record: &SessionRecord) -> SessionSummary {
     }
 }
 
+/// The core session a create request asks for, with `seed`, after every
+/// check of `POST /v1/sessions`; a problem's `field` points into `body`.
+pub(crate) fn session_from_request(body: &SessionCreate, seed: u64) -> Result<Session, Problem> {
+    if !valid_uav_id(&body.uav_id) {
+        return Err(Problem::new(
+            ProblemCode::InvalidBody,
+            "uav_id must be 1-128 characters of A-Z a-z 0-9 . _ : -",
+        )
+        .with_field("/uav_id"));
+    }
+    if body.flight.heading_candidates == 0
+        || body.flight.heading_candidates > MAX_HEADING_CANDIDATES
+    {
+        return Err(Problem::new(
+            ProblemCode::InvalidConfig,
+            format!("flight.heading_candidates must be between 1 and {MAX_HEADING_CANDIDATES}"),
+        )
+        .with_field("/flight/heading_candidates"));
+    }
+    check_solver_limits(
+        body.solver.pso.particles,
+        body.solver.pso.max_iterations,
+        body.solver.lm.patience,
+    )?;
+    check_batch_settings(&body.solver.batch)?;
+    let config = body.to_config();
+    let start = Point3::new(body.start.x_m, body.start.y_m, 0.0);
+    if body.no_fly_zones.len() > MAX_NO_FLY_ZONES {
+        return Err(Problem::new(
+            ProblemCode::InvalidConfig,
+            format!("at most {MAX_NO_FLY_ZONES} no-fly zones"),
+        )
+        .with_field("/no_fly_zones"));
+    }
+    for (i, zone) in body.no_fly_zones.iter().enumerate() {
+        if zone.vertices_m.len() < 3 || zone.vertices_m.len() > MAX_NO_FLY_VERTICES {
+            return Err(Problem::new(
+                ProblemCode::InvalidConfig,
+                format!("a no-fly zone needs 3 to {MAX_NO_FLY_VERTICES} vertices"),
+            )
+            .with_field(format!("/no_fly_zones/{i}/vertices_m")));
+        }
+    }
+    let zones: Vec<Polygon> = body
+        .no_fly_zones
+        .iter()
+        .map(|z| Polygon {
+            vertices_m: z.vertices_m.clone(),
+        })
+        .collect();
+    Session::with_no_fly_zones(config, start, seed, zones).map_err(|e| {
+        Problem::new(
+            ProblemCode::InvalidConfig,
+            format!("{}: {}", e.field, e.message),
+        )
+        .with_field(config_field_pointer(&e.field))
+    })
+}
+
 /// Create a session for a UAV.
 ///
 /// Answers 201 with the session, its `Location`, and the first waypoint
@@ -171,61 +230,8 @@ pub async fn session_create(
     State(state): State<AppState>,
     ApiJson(body): ApiJson<SessionCreate>,
 ) -> Result<(StatusCode, HeaderMap, Json<SessionView>), Problem> {
-    if !valid_uav_id(&body.uav_id) {
-        return Err(Problem::new(
-            ProblemCode::InvalidBody,
-            "uav_id must be 1-128 characters of A-Z a-z 0-9 . _ : -",
-        )
-        .with_field("/uav_id"));
-    }
-    if body.flight.heading_candidates == 0
-        || body.flight.heading_candidates > MAX_HEADING_CANDIDATES
-    {
-        return Err(Problem::new(
-            ProblemCode::InvalidConfig,
-            format!("flight.heading_candidates must be between 1 and {MAX_HEADING_CANDIDATES}"),
-        )
-        .with_field("/flight/heading_candidates"));
-    }
-    check_solver_limits(
-        body.solver.pso.particles,
-        body.solver.pso.max_iterations,
-        body.solver.lm.patience,
-    )?;
-    check_batch_settings(&body.solver.batch)?;
-    let config = body.to_config();
     let seed = body.seed.unwrap_or_else(|| random_u64() & SEED_MASK);
-    let start = Point3::new(body.start.x_m, body.start.y_m, 0.0);
-    if body.no_fly_zones.len() > MAX_NO_FLY_ZONES {
-        return Err(Problem::new(
-            ProblemCode::InvalidConfig,
-            format!("at most {MAX_NO_FLY_ZONES} no-fly zones"),
-        )
-        .with_field("/no_fly_zones"));
-    }
-    for (i, zone) in body.no_fly_zones.iter().enumerate() {
-        if zone.vertices_m.len() < 3 || zone.vertices_m.len() > MAX_NO_FLY_VERTICES {
-            return Err(Problem::new(
-                ProblemCode::InvalidConfig,
-                format!("a no-fly zone needs 3 to {MAX_NO_FLY_VERTICES} vertices"),
-            )
-            .with_field(format!("/no_fly_zones/{i}/vertices_m")));
-        }
-    }
-    let zones: Vec<Polygon> = body
-        .no_fly_zones
-        .iter()
-        .map(|z| Polygon {
-            vertices_m: z.vertices_m.clone(),
-        })
-        .collect();
-    let session = Session::with_no_fly_zones(config, start, seed, zones).map_err(|e| {
-        Problem::new(
-            ProblemCode::InvalidConfig,
-            format!("{}: {}", e.field, e.message),
-        )
-        .with_field(config_field_pointer(&e.field))
-    })?;
+    let session = session_from_request(&body, seed)?;
     let record = SessionRecord::new(SessionId::generate(), body.uav_id, session, now_ms());
     let record = state.store().create(record).await.map_err(store_problem)?;
     let view = session_view(&record);
@@ -235,7 +241,7 @@ pub async fn session_create(
     tracing::info!(
         session.id = %record.id,
         uav.id = %record.uav_id,
-        session.seed = seed,
+        session.seed = view.seed,
         session.estimator = view.config.estimator.as_str(),
         "session created"
     );

@@ -1,7 +1,8 @@
-//! The `rssi-locator` command line: `serve`, `fly`, `experiment`, `openapi`, `healthcheck`.
+//! The `rssi-locator` command line: `serve`, `fly`, `replay`, `experiment`, `openapi`, `healthcheck`.
 //! Every flag can also be set by the `RSSI_LOCATOR_*` variable named in its help.
 
 pub mod fly;
+pub mod replay;
 
 use std::io::IsTerminal as _;
 use std::net::SocketAddr;
@@ -35,6 +36,9 @@ pub enum Command {
     Serve(ServeArgs),
     /// Fly a simulated UAV against a running server and report the final error.
     Fly(FlyArgs),
+    /// Replay a session export offline and check every leg against the recording
+    /// (exit 1 on a difference).
+    Replay(replay::ReplayArgs),
     /// Print the OpenAPI document.
     Openapi,
     /// GET the health endpoint; exit 0 when it answers 200 (for container health checks).
@@ -63,6 +67,9 @@ pub struct ServeArgs {
     /// Largest accepted request body, bytes (413 beyond).
     #[arg(long, env = "RSSI_LOCATOR_MAX_BODY_BYTES", default_value_t = api::DEFAULT_MAX_BODY_BYTES)]
     pub max_body_bytes: usize,
+    /// Largest accepted body of `POST /v1/sessions/import` (a session export), bytes (413 beyond).
+    #[arg(long, env = "RSSI_LOCATOR_MAX_IMPORT_BYTES", default_value_t = api::export::DEFAULT_MAX_IMPORT_BYTES)]
+    pub max_import_bytes: usize,
     /// Time limit of one solve (a leg or a locate), ms; 503 beyond, nothing stored.
     #[arg(long, env = "RSSI_LOCATOR_SOLVE_TIMEOUT_MS", default_value_t = 10_000,
           value_parser = clap::value_parser!(u64).range(1..))]
@@ -202,6 +209,7 @@ pub fn main() -> ExitCode {
     let result = match cli.command {
         Command::Serve(args) => run_serve(args),
         Command::Fly(args) => run_fly(args),
+        Command::Replay(args) => replay::run(&args),
         Command::Openapi => {
             print!("{}", api::openapi_json());
             Ok(())
@@ -272,6 +280,7 @@ fn run_serve(args: ServeArgs) -> anyhow::Result<()> {
         solve_concurrency: args
             .solve_concurrency
             .map_or_else(api::available_cpus, |n| n as usize),
+        max_import_bytes: args.max_import_bytes,
     };
     let drain = Duration::from_millis(args.shutdown_drain_ms);
     let database_url = args.resolve_database_url()?;
@@ -305,6 +314,7 @@ fn run_serve(args: ServeArgs) -> anyhow::Result<()> {
             solve.concurrency = config.solve_concurrency,
             solve.timeout_ms = config.solve_timeout.as_millis() as u64,
             http.max_body_bytes = config.max_body_bytes,
+            http.max_import_bytes = config.max_import_bytes,
             version = env!("CARGO_PKG_VERSION"),
             "rssi-locator serving"
         );

@@ -41,6 +41,7 @@ impl MemoryStore {
 
 impl Inner {
     fn create(&mut self, record: SessionRecord) -> Result<SessionRecord, StoreError> {
+        record.check_legs()?;
         if self.sessions.contains_key(&record.id) {
             return Err(StoreError::DuplicateId(record.id));
         }

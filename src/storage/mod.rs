@@ -12,7 +12,8 @@
 //! loser re-reads and finds the leg already there, or a conflict to report).
 //! The in-memory engine lives in [`memory`]; the SQLite and PostgreSQL
 //! engines in [`sql`] implement the same trait: `create` is an INSERT guarded
-//! by a partial unique index on `uav_id WHERE status = 'active'`, `append_leg`
+//! by a partial unique index on `uav_id WHERE status = 'active'` (with the
+//! leg rows, in the same transaction, of an imported session), `append_leg`
 //! an `UPDATE … WHERE id = $ AND version = $` plus an INSERT of the leg row in
 //! one transaction. [`open`] picks the engine of a `--database-url`.
 
@@ -141,6 +142,29 @@ impl SessionRecord {
     pub fn next_sequence(&self) -> u64 {
         self.legs.len() as u64 + 1
     }
+
+    /// `Ok` when `legs` describe exactly the session's legs: as many, numbered 1, 2, ….
+    pub fn check_legs(&self) -> Result<(), StoreError> {
+        let stored = self.session.legs().len() as u64;
+        if self.legs.len() as u64 != stored {
+            return Err(StoreError::LegOutOfOrder {
+                got: self.legs.len() as u64,
+                legs: stored,
+            });
+        }
+        match self
+            .legs
+            .iter()
+            .zip(1u64..)
+            .find(|(leg, k)| leg.sequence != *k)
+        {
+            Some((leg, k)) => Err(StoreError::LegOutOfOrder {
+                got: leg.sequence,
+                legs: k - 1,
+            }),
+            None => Ok(()),
+        }
+    }
 }
 
 /// A leg to commit: the session state after ingesting it, and its record.
@@ -202,8 +226,10 @@ pub trait SessionStore: Send + Sync + 'static {
     /// Short engine name for logs and `/readyz` (`memory`, `sqlite`, …).
     fn engine(&self) -> &'static str;
 
-    /// Insert a new record. Fails with `ActiveSessionExists` when its UAV
-    /// already has an active session (checked atomically with the insert).
+    /// Insert a new record, with the legs it already holds (an imported
+    /// session; [`SessionRecord::check_legs`] must pass), all or nothing.
+    /// Fails with `ActiveSessionExists` when its UAV already has an active
+    /// session (checked atomically with the insert).
     fn create(&self, record: SessionRecord) -> StoreFuture<'_, SessionRecord>;
 
     fn get<'a>(&'a self, id: &'a SessionId) -> StoreFuture<'a, Option<SessionRecord>>;

@@ -7,9 +7,10 @@
 //! `migrations/{sqlite,postgres}/`, embedded in the binary by `sqlx::migrate!`
 //! and applied at start.
 //!
-//! - `create` is one INSERT; the partial unique index on
-//!   `uav_id WHERE status = 'active'` makes "one active session per UAV"
-//!   atomic across replicas.
+//! - `create` is one transaction: the INSERT of the session row (the partial
+//!   unique index on `uav_id WHERE status = 'active'` makes "one active
+//!   session per UAV" atomic across replicas) and, for an imported session
+//!   that arrives with legs, the INSERT of each leg row.
 //! - `append_leg` is one transaction: `UPDATE sessions … WHERE id = $ AND
 //!   version = $expected` (zero rows: a conflict, nothing written) and an
 //!   INSERT of the leg row, whose primary key `(session_id, sequence)` makes
@@ -162,7 +163,15 @@ macro_rules! sql_engine {
             }
 
             async fn insert(&self, record: SessionRecord) -> Result<SessionRecord, StoreError> {
+                record.check_legs()?;
                 let state = encode_session(&record.session)?;
+                let outcomes = record
+                    .session
+                    .outcomes()
+                    .iter()
+                    .map(|o| serde_json::to_string(o).map_err(backend))
+                    .collect::<Result<Vec<String>, StoreError>>()?;
+                let mut tx = self.pool.begin().await.map_err(backend)?;
                 let inserted = sqlx::query(
                     "INSERT INTO sessions (id, uav_id, status, created_at_ms, updated_at_ms, version, state) \
                      VALUES ($1, $2, $3, $4, $5, $6, $7)",
@@ -174,31 +183,61 @@ macro_rules! sql_engine {
                 .bind(to_i64(record.updated_at_ms)?)
                 .bind(to_i64(record.version)?)
                 .bind(&state)
-                .execute(&self.pool)
+                .execute(&mut *tx)
                 .await;
-                match inserted {
-                    Ok(_) => Ok(record),
-                    Err(e) if is_unique_violation(&e) => {
-                        if self.fetch(&record.id).await?.is_some() {
-                            return Err(StoreError::DuplicateId(record.id));
-                        }
-                        let existing: Option<String> = sqlx::query_scalar(
-                            "SELECT id FROM sessions WHERE uav_id = $1 AND status = 'active'",
-                        )
-                        .bind(&record.uav_id)
-                        .fetch_optional(&self.pool)
-                        .await
-                        .map_err(backend)?;
-                        match existing.as_deref().and_then(SessionId::parse) {
-                            Some(existing) => Err(StoreError::ActiveSessionExists {
-                                uav_id: record.uav_id,
-                                existing,
-                            }),
-                            // The active session closed in the meantime.
-                            None => Err(backend(e)),
-                        }
+                if let Err(e) = inserted {
+                    let _ = tx.rollback().await;
+                    return Err(self.create_conflict(&record, e).await);
+                }
+                // An imported session arrives with its legs: their rows go in
+                // the same transaction, so a failed import leaves nothing.
+                for (leg, outcome) in record.legs.iter().zip(&outcomes) {
+                    let row = sqlx::query(
+                        "INSERT INTO legs (session_id, sequence, fingerprint, received_at_ms, outcome) \
+                         VALUES ($1, $2, $3, $4, $5)",
+                    )
+                    .bind(record.id.as_str())
+                    .bind(to_i64(leg.sequence)?)
+                    .bind(&leg.fingerprint)
+                    .bind(to_i64(leg.received_at_ms)?)
+                    .bind(outcome)
+                    .execute(&mut *tx)
+                    .await;
+                    if let Err(e) = row {
+                        let _ = tx.rollback().await;
+                        return Err(backend(e));
                     }
-                    Err(e) => Err(backend(e)),
+                }
+                tx.commit().await.map_err(backend)?;
+                Ok(record)
+            }
+
+            /// Why the INSERT of `record` failed: its id taken, its UAV busy, or the backend.
+            async fn create_conflict(&self, record: &SessionRecord, e: sqlx::Error) -> StoreError {
+                if !is_unique_violation(&e) {
+                    return backend(e);
+                }
+                match self.fetch(&record.id).await {
+                    Ok(Some(_)) => return StoreError::DuplicateId(record.id.clone()),
+                    Ok(None) => {}
+                    Err(other) => return other,
+                }
+                let existing: Result<Option<String>, sqlx::Error> = sqlx::query_scalar(
+                    "SELECT id FROM sessions WHERE uav_id = $1 AND status = 'active'",
+                )
+                .bind(&record.uav_id)
+                .fetch_optional(&self.pool)
+                .await;
+                match existing {
+                    Ok(existing) => match existing.as_deref().and_then(SessionId::parse) {
+                        Some(existing) => StoreError::ActiveSessionExists {
+                            uav_id: record.uav_id.clone(),
+                            existing,
+                        },
+                        // The active session closed in the meantime.
+                        None => backend(e),
+                    },
+                    Err(lookup) => backend(lookup),
                 }
             }
 
@@ -576,6 +615,62 @@ mod tests {
         assert!(store.delete(&fresh.id).await.unwrap());
         assert!(!store.delete(&fresh.id).await.unwrap());
         assert_eq!(store.get(&fresh.id).await.unwrap(), None);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[tokio::test]
+    async fn sqlite_creates_an_imported_session_with_its_legs_or_nothing() {
+        let dir =
+            std::env::temp_dir().join(format!("rssi-sql-unit-{}", super::super::random_u64()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let url = format!("sqlite://{}", dir.join("t.db").display());
+        let store = SqliteStore::connect(&url).await.unwrap();
+        let mut session =
+            Session::new(SessionConfig::default(), Point3::new(0.0, 0.0, 0.0), 9).unwrap();
+        let first = session.first_waypoint();
+        session.ingest_leg(&leg(session.start(), first)).unwrap();
+        let second = session.next_waypoint().unwrap();
+        session.ingest_leg(&leg(first, second)).unwrap();
+        let mut rec = SessionRecord::new(SessionId::generate(), "uav-1".into(), session, 1_000);
+        rec.version = 3;
+        rec.legs = (1..=2)
+            .map(|sequence| LegRecord {
+                sequence,
+                fingerprint: format!("f{sequence}"),
+                received_at_ms: 1_000,
+            })
+            .collect();
+
+        // Legs that do not match the session's: refused, nothing stored.
+        let mut short = rec.clone();
+        short.legs.pop();
+        assert!(matches!(
+            store.create(short).await,
+            Err(StoreError::LegOutOfOrder { .. })
+        ));
+        let mut misnumbered = rec.clone();
+        misnumbered.legs[1].sequence = 3;
+        assert!(matches!(
+            store.create(misnumbered).await,
+            Err(StoreError::LegOutOfOrder { got: 3, legs: 1 })
+        ));
+        assert_eq!(store.get(&rec.id).await.unwrap(), None);
+
+        store.create(rec.clone()).await.unwrap();
+        drop(store);
+        let store = SqliteStore::connect(&url).await.unwrap();
+        assert_eq!(store.get(&rec.id).await.unwrap(), Some(rec.clone()));
+        let outcomes: Vec<String> =
+            sqlx::query_scalar("SELECT outcome FROM legs WHERE session_id = $1 ORDER BY sequence")
+                .bind(rec.id.as_str())
+                .fetch_all(&store.pool)
+                .await
+                .unwrap();
+        let outcomes: Vec<crate::core::session::LegOutcome> = outcomes
+            .iter()
+            .map(|o| serde_json::from_str(o).unwrap())
+            .collect();
+        assert_eq!(outcomes.as_slice(), rec.session.outcomes());
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -3,6 +3,7 @@
 
 mod cli;
 mod errors;
+mod export;
 mod flights;
 mod openapi;
 mod sessions;

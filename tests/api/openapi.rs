@@ -110,6 +110,8 @@ fn every_route_in_the_router_is_in_the_document() {
         "/v1/sessions/{id}",
         "/v1/sessions/{id}/legs",
         "/v1/sessions/{id}/legs/{sequence}",
+        "/v1/sessions/{id}/export",
+        "/v1/sessions/import",
         "/v1/locate",
         "/healthz",
         "/readyz",
@@ -176,6 +178,7 @@ async fn every_documented_operation_is_routed_and_documented_with_problems() {
         "LegOutcomeView",
         "Problem",
         "LocateRequest",
+        "SessionExport",
         "SampleDto",
         "Position",
     ] {

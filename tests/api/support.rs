@@ -10,7 +10,7 @@ use rssi_locator::api::dto::{LegCreate, SampleDto, SessionCreate, SessionView};
 use rssi_locator::api::{self, AppState, ServiceConfig};
 use rssi_locator::core::geometry::Point3;
 use rssi_locator::core::simulator::{World, WorldConfig};
-use rssi_locator::storage::MemoryStore;
+use rssi_locator::storage::{MemoryStore, SessionStore};
 use serde_json::Value;
 
 pub struct TestApp {
@@ -37,8 +37,13 @@ pub async fn spawn_app() -> TestApp {
 }
 
 pub async fn spawn_app_with(config: ServiceConfig) -> TestApp {
+    spawn_app_on(config, Arc::new(MemoryStore::new())).await
+}
+
+/// The server on a given store (e.g. a SQLite file in a temporary directory).
+pub async fn spawn_app_on(config: ServiceConfig, store: Arc<dyn SessionStore>) -> TestApp {
     init_logs();
-    let state = AppState::new(&config, Arc::new(MemoryStore::new()));
+    let state = AppState::new(&config, store);
     let router = api::app(&config, state.clone());
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
