@@ -215,6 +215,62 @@ fn profiled_ml_jacobian_matches_central_differences() {
     }
 }
 
+/// With censored samples (some hinges active, some not) and whitening, the
+/// Jacobian is exact wherever the active set is the same within the step.
+#[test]
+fn censored_whitened_profiled_ml_jacobian_matches_central_differences() {
+    let mut rng = SeededRng::from_seed(8);
+    let step = 1e-4;
+    let zero_pattern =
+        |r: &nalgebra::DVector<f64>| -> Vec<bool> { r.iter().map(|v| *v == 0.0).collect() };
+    let mut mixed_points = 0;
+    for _ in 0..60 {
+        let source = Point3::new(
+            rng.uniform_in(-300.0, 300.0),
+            rng.uniform_in(-300.0, 300.0),
+            0.0,
+        );
+        let mut positions = straight_leg((-150.0, 0.0), (150.0, 0.0), 100.0);
+        positions.extend(straight_leg((150.0, 0.0), (150.0, 300.0), 100.0));
+        let mut s = noise_free(&source, &positions);
+        for x in s.iter_mut() {
+            x.rssi_dbm += rng.normal(0.0, 2.0);
+        }
+        let mut readings: Vec<f64> = s.iter().map(|x| x.rssi_dbm).collect();
+        readings.sort_by(f64::total_cmp);
+        let floor = readings[readings.len() / 3];
+        let problem = ProfiledMlProblem::new(&s, &ChannelConfig::default(), 2, 0.0)
+            .with_sensor_floor(Some(floor))
+            .with_decorrelation(Some(rng.uniform_in(20.0, 80.0)));
+        assert!(problem.censored_count() >= s.len() / 3);
+        let x = [rng.uniform_in(-400.0, 400.0), rng.uniform_in(-400.0, 400.0)];
+        let pattern = zero_pattern(&problem.residuals(&x));
+        let stable = (0..2).all(|c| {
+            [-step, step].iter().all(|h| {
+                let mut y = x;
+                y[c] += h;
+                zero_pattern(&problem.residuals(&y)) == pattern
+            })
+        });
+        let inactive = pattern.iter().filter(|z| **z).count();
+        if !stable || inactive == 0 || inactive >= problem.censored_count() {
+            continue;
+        }
+        mixed_points += 1;
+        let analytic = problem.jacobian(&x);
+        let numeric = numerical_jacobian(&problem, &x, step);
+        let scale = analytic.amax().max(1e-12);
+        assert!(
+            (analytic - numeric).amax() / scale < 1e-6,
+            "at {x:?} with {inactive} inactive hinges"
+        );
+    }
+    assert!(
+        mixed_points >= 20,
+        "only {mixed_points} points had some hinges active and some not"
+    );
+}
+
 #[test]
 fn ml_covariance_at_the_truth_equals_the_cramer_rao_bound() {
     // The profiled Jacobian is the Schur complement of the full (x, y, P) FIM.

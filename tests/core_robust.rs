@@ -260,4 +260,118 @@ fn the_95_percent_ellipse_covers_the_source_in_about_95_percent_of_trials() {
         (0.90..=0.985).contains(&whitened),
         "whitened coverage {whitened}"
     );
+    let mut estimated_config = SessionConfig::default();
+    estimated_config.batch.estimate_decorrelation = true;
+    let estimated = coverage(trials, correlated, &estimated_config, &source);
+    println!(
+        "correlated 50 m: coverage with the estimated decorrelation distance {:.1} %",
+        100.0 * estimated
+    );
+    // Measured 90.7 %: the estimate is biased a little short (median 43 m
+    // for 50 m), so the bound sits one binomial standard error below 90 %.
+    assert!(
+        (0.88..=0.985).contains(&estimated),
+        "coverage with the estimated distance {estimated}"
+    );
+}
+
+#[test]
+fn censored_readings_at_the_sensor_floor_are_fitted_one_sided() {
+    let source = Point3::new(260.0, 140.0, 0.0);
+    let centre = Point3::new(0.0, 0.0, 0.0);
+    // The floor where about a third of the flight reads nothing: the far side.
+    let mut clear = World::new(noise_free_world(source), 1);
+    let mut readings: Vec<f64> = square(&mut clear, &centre, 200.0, 100.0)
+        .iter()
+        .map(|s| s.rssi_dbm)
+        .collect();
+    readings.sort_by(f64::total_cmp);
+    let floor_dbm = readings[readings.len() / 3];
+    let mut truth = noise_free_world(source);
+    truth.sensor_floor_dbm = floor_dbm;
+    let samples = square(&mut World::new(truth, 1), &centre, 200.0, 100.0);
+    let at_floor = samples.iter().filter(|s| s.rssi_dbm <= floor_dbm).count();
+    assert!(at_floor >= samples.len() / 3, "{at_floor} at the floor");
+
+    let plain = SessionConfig::default();
+    let naive = estimate_batch(&samples, solver(&plain), &[], &mut SeededRng::from_seed(1));
+    let naive_error = naive.estimate.horizontal_distance_m(&source);
+    let mut censoring = plain;
+    censoring.batch.sensor_floor_dbm = Some(floor_dbm);
+    let fit = estimate_batch(
+        &samples,
+        solver(&censoring),
+        &[],
+        &mut SeededRng::from_seed(1),
+    );
+    let error = fit.estimate.horizontal_distance_m(&source);
+    println!(
+        "sensor floor {floor_dbm:.1} dBm, {at_floor}/{} censored: censored fit {error:.4} m, floor readings as measurements {naive_error:.2} m",
+        samples.len()
+    );
+    assert_eq!(fit.censored, at_floor);
+    assert!(
+        error < 0.01,
+        "noise-free observed samples are fitted exactly: {error} m"
+    );
+    assert!(
+        naive_error > 10.0,
+        "readings clipped at the floor bias the plain fit: {naive_error} m"
+    );
+}
+
+/// World with exponentially correlated shadowing (σ = 2 dB).
+fn correlated_world(source: Point3, decorrelation_m: f64, seed: u64) -> World {
+    World::new(
+        WorldConfig {
+            source,
+            shadowing: ShadowingModel::Correlated { decorrelation_m },
+            ..WorldConfig::default()
+        },
+        seed,
+    )
+}
+
+#[test]
+fn the_decorrelation_distance_is_estimated_from_the_residuals() {
+    let source = Point3::new(37.0, -21.0, 0.0);
+    let mut config = SessionConfig::default();
+    config.batch.estimate_decorrelation = true;
+    let trials = 40;
+    let mut estimates = Vec::new();
+    let mut iid_flagged = 0;
+    for t in 0..trials {
+        let mut w = correlated_world(source, 50.0, 900 + t);
+        let samples = square(&mut w, &Point3::new(0.0, 0.0, 0.0), 200.0, 100.0);
+        let r = estimate_batch(&samples, solver(&config), &[], &mut SeededRng::from_seed(t));
+        if let (true, Some(d)) = (r.decorrelation_estimated, r.decorrelation_m) {
+            estimates.push(d);
+        }
+        let mut iid = World::new(
+            WorldConfig {
+                source,
+                ..WorldConfig::default()
+            },
+            1900 + t,
+        );
+        let samples = square(&mut iid, &Point3::new(0.0, 0.0, 0.0), 200.0, 100.0);
+        let r = estimate_batch(&samples, solver(&config), &[], &mut SeededRng::from_seed(t));
+        if r.decorrelation_estimated {
+            iid_flagged += 1;
+        }
+    }
+    estimates.sort_by(f64::total_cmp);
+    let median = estimates.get(estimates.len() / 2).copied().unwrap_or(0.0);
+    println!(
+        "decorrelation 50 m: estimated in {}/{trials} trials, median {median:.1} m (range {:.1}–{:.1}); i.i.d. data whitened in {iid_flagged}/{trials}",
+        estimates.len(),
+        estimates.first().copied().unwrap_or(0.0),
+        estimates.last().copied().unwrap_or(0.0)
+    );
+    assert!(estimates.len() >= 38, "{} estimates", estimates.len());
+    assert!((30.0..=80.0).contains(&median), "median {median} m");
+    assert!(
+        iid_flagged <= 10,
+        "i.i.d. data whitened in {iid_flagged}/{trials}"
+    );
 }

@@ -848,6 +848,9 @@ pub struct BatchSettings {
     pub loss: RobustLossDto,
     /// At most this many IRLS reweighting rounds of a robust loss, 0–1000 (default 20).
     pub irls_iterations: u32,
+    /// With a robust loss, IRLS runs from this many of the least-squares
+    /// solutions with the lowest robust objective, 1–100 (default 2).
+    pub robust_starts: u32,
     /// A sample whose standardised residual exceeds this many σ is reported
     /// in `outliers`, σ units, > 0 (default 3).
     pub outlier_threshold_sigma: f64,
@@ -856,6 +859,17 @@ pub struct BatchSettings {
     /// Absent or `null` (the default): independent samples.
     #[schema(nullable = true)]
     pub decorrelation_m: Option<f64>,
+    /// Sensor floor, dBm: readings at or below it are censored (the power is
+    /// only known to be at most the floor) and fitted one-sided instead of as
+    /// measurements. Absent or `null` (the default): every reading is a measurement.
+    #[schema(nullable = true)]
+    pub sensor_floor_dbm: Option<f64>,
+    /// Estimate the decorrelation distance from the residuals of an i.i.d.
+    /// fit (lag-one correlation of consecutive samples at most 50 m apart,
+    /// exponential model) and refit whitened with it; overrides
+    /// `decorrelation_m` (default false). The distance used is reported in
+    /// the leg's `batch.decorrelation_m`.
+    pub estimate_decorrelation: bool,
     /// Estimate a scale `s` of the path-loss exponent (`κ = s·κ(h)`) jointly
     /// with the source (default false).
     pub estimate_exponent: bool,
@@ -888,8 +902,11 @@ impl From<&BatchConfig> for BatchSettings {
             multistarts: to_u32(b.multistarts),
             loss: b.loss.into(),
             irls_iterations: to_u32(b.irls_iterations),
+            robust_starts: to_u32(b.robust_starts),
             outlier_threshold_sigma: b.outlier_threshold_sigma,
             decorrelation_m: b.decorrelation_m,
+            sensor_floor_dbm: b.sensor_floor_dbm,
+            estimate_decorrelation: b.estimate_decorrelation,
             estimate_exponent: b.estimate_exponent,
             exponent_max_std: b.exponent_max_std,
             exponent_scale_min: b.exponent_scale_min,
@@ -909,8 +926,11 @@ impl BatchSettings {
         b.multistarts = self.multistarts as usize;
         b.loss = self.loss.into();
         b.irls_iterations = self.irls_iterations as usize;
+        b.robust_starts = self.robust_starts as usize;
         b.outlier_threshold_sigma = self.outlier_threshold_sigma;
         b.decorrelation_m = self.decorrelation_m;
+        b.sensor_floor_dbm = self.sensor_floor_dbm;
+        b.estimate_decorrelation = self.estimate_decorrelation;
         b.estimate_exponent = self.estimate_exponent;
         b.exponent_max_std = self.exponent_max_std;
         b.exponent_scale_min = self.exponent_scale_min;
@@ -937,8 +957,14 @@ impl BatchSettings {
         if !positive(self.outlier_threshold_sigma) {
             return Err(("/solver/batch/outlier_threshold_sigma", "must be positive"));
         }
+        if self.robust_starts == 0 || self.robust_starts > MAX_ROBUST_STARTS {
+            return Err(("/solver/batch/robust_starts", "must be between 1 and 100"));
+        }
         if self.decorrelation_m.is_some_and(|d| !positive(d)) {
             return Err(("/solver/batch/decorrelation_m", "must be positive"));
+        }
+        if self.sensor_floor_dbm.is_some_and(|f| !f.is_finite()) {
+            return Err(("/solver/batch/sensor_floor_dbm", "must be a finite number"));
         }
         if !positive(self.exponent_max_std) {
             return Err(("/solver/batch/exponent_max_std", "must be positive"));
@@ -958,6 +984,8 @@ impl BatchSettings {
 
 /// Largest accepted `solver.batch.irls_iterations`.
 pub const MAX_IRLS_ITERATIONS: u32 = 1000;
+/// Largest accepted `solver.batch.robust_starts`.
+pub const MAX_ROBUST_STARTS: u32 = 100;
 
 /// Per-leg estimator knobs beyond PSO and LM.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
@@ -1474,6 +1502,13 @@ pub struct BatchView {
     /// `outlier_threshold_sigma`), 0-based over every sample of the session
     /// in flight order (leg 1's samples first).
     pub outliers: Vec<u64>,
+    /// Samples at or below `sensor_floor_dbm`, fitted as censored.
+    pub censored: u64,
+    /// Decorrelation distance the residuals were whitened with, m (`null`: i.i.d.).
+    #[schema(nullable = true)]
+    pub decorrelation_m: Option<f64>,
+    /// `decorrelation_m` was estimated from the residuals (`estimate_decorrelation`).
+    pub decorrelation_estimated: bool,
     /// IRLS reweighting rounds of the chosen start (0 for least squares).
     pub irls_iterations: u64,
     /// LM runs made.
@@ -1505,6 +1540,9 @@ impl From<&BatchEstimate> for BatchView {
             }),
             exponent_fallback: b.exponent_fallback,
             outliers: b.outliers.iter().map(|&i| i as u64).collect(),
+            censored: b.censored as u64,
+            decorrelation_m: b.decorrelation_m,
+            decorrelation_estimated: b.decorrelation_estimated,
             irls_iterations: b.irls_iterations as u64,
             starts: b.starts as u64,
             evaluations: b.evaluations as u64,

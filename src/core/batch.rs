@@ -31,8 +31,15 @@ pub struct ProfiledMlProblem {
     kappa_db: Vec<f64>,
     dims: usize,
     z_fixed_m: f64,
-    /// Correlation of sample k's shadowing with sample k−1's (`None`: i.i.d.).
-    correlation: Option<Vec<f64>>,
+    /// For each sample, the previous observed sample and the correlation of
+    /// their shadowing (`ρ = 0`: first observed, or censored); `None`: i.i.d.
+    correlation: Option<Vec<(usize, f64)>>,
+    /// Decorrelation distance the whitening was built with, m.
+    decorrelation_m: Option<f64>,
+    /// Samples at or below the sensor floor: they only say `R_k ≤ floor`,
+    /// held as the hinge `(P − c_k)₊` with `c_k` the implied power of a
+    /// reading at the floor (their `rssi_dbm` is the floor).
+    censored: Vec<bool>,
     /// IRLS weights (all 1 for plain least squares).
     weights: Vec<f64>,
     estimate_exponent: bool,
@@ -55,6 +62,8 @@ impl ProfiledMlProblem {
             dims,
             z_fixed_m,
             correlation: None,
+            decorrelation_m: None,
+            censored: vec![false; samples.len()],
             weights: vec![1.0; samples.len()],
             estimate_exponent: false,
             unit: DVector::from_element(samples.len(), 1.0),
@@ -62,19 +71,54 @@ impl ProfiledMlProblem {
     }
 
     /// Whiten for exponentially correlated shadowing (Gudmundson) along the
-    /// flight: `ρ_k = exp(−‖p_k − p_{k−1}‖/d_c)`.
+    /// flight: `ρ_k = exp(−‖p_k − p_j‖/d_c)`, `j` the previous observed
+    /// (not censored) sample.
     pub fn with_decorrelation(mut self, decorrelation_m: Option<f64>) -> Self {
-        self.correlation = decorrelation_m.filter(|d| *d > 0.0).map(|d| {
-            std::iter::once(0.0)
-                .chain(
-                    self.positions
-                        .windows(2)
-                        .map(|w| shadowing_correlation(&w[0], &w[1], d)),
-                )
+        self.decorrelation_m = decorrelation_m.filter(|d| *d > 0.0);
+        self.refresh_whitening();
+        self
+    }
+
+    /// Treat readings at or below `floor_dbm` as censored (`None`: none are).
+    pub fn with_sensor_floor(mut self, floor_dbm: Option<f64>) -> Self {
+        if let Some(floor) = floor_dbm {
+            for (r, c) in self.rssi_dbm.iter_mut().zip(self.censored.iter_mut()) {
+                *c = *r <= floor;
+                if *c {
+                    *r = floor;
+                }
+            }
+        }
+        self.refresh_whitening();
+        self
+    }
+
+    /// Number of censored samples.
+    pub fn censored_count(&self) -> usize {
+        self.censored.iter().filter(|c| **c).count()
+    }
+
+    fn refresh_whitening(&mut self) {
+        self.correlation = self.decorrelation_m.map(|d| {
+            let mut previous: Option<usize> = None;
+            (0..self.positions.len())
+                .map(|k| {
+                    if self.censored[k] {
+                        return (k, 0.0);
+                    }
+                    let link = match previous {
+                        Some(j) => (
+                            j,
+                            shadowing_correlation(&self.positions[j], &self.positions[k], d),
+                        ),
+                        None => (k, 0.0),
+                    };
+                    previous = Some(k);
+                    link
+                })
                 .collect()
         });
         self.unit = self.transform(DVector::from_element(self.positions.len(), 1.0));
-        self
     }
 
     /// Also estimate the path-loss exponent's scale `s` (the last parameter).
@@ -124,13 +168,58 @@ impl ProfiledMlProblem {
         )
     }
 
-    /// `W·v`: the AR(1) whitening (identity for i.i.d. shadowing).
+    /// `W·v`: the AR(1) whitening of the observed samples (identity for
+    /// i.i.d. shadowing and for censored samples).
     fn whiten(&self, v: &mut DVector<f64>) {
-        if let Some(rho) = &self.correlation {
+        if let Some(links) = &self.correlation {
             for k in (1..v.len()).rev() {
-                v[k] = (v[k] - rho[k] * v[k - 1]) / innovation_std(rho[k]);
+                let (j, rho) = links[k];
+                if rho != 0.0 {
+                    v[k] = (v[k] - rho * v[j]) / innovation_std(rho);
+                }
             }
         }
+    }
+
+    /// The profiled `P*` for transformed implied powers `ma`, and which rows
+    /// enter the fit: every observed sample, and each censored one whose
+    /// hinge is active (`P* > c_k`, i.e. the model predicts it above the
+    /// floor). `P*` minimises the convex `Σ_obs (ma − P·u)² + Σ_cens (P·u − ma)₊²`,
+    /// solved exactly by scanning the censored thresholds in order.
+    fn profile(&self, ma: &DVector<f64>) -> (f64, Vec<bool>) {
+        let u = &self.unit;
+        let (mut num, mut den) = (0.0, 0.0);
+        let mut thresholds: Vec<(f64, usize)> = Vec::new();
+        for k in 0..ma.len() {
+            if !self.censored[k] {
+                num += u[k] * ma[k];
+                den += u[k] * u[k];
+            } else if u[k] > 0.0 {
+                thresholds.push((ma[k] / u[k], k));
+            }
+        }
+        let mut active: Vec<bool> = self.censored.iter().map(|c| !c).collect();
+        if thresholds.is_empty() {
+            return (num / den.max(f64::MIN_POSITIVE), active);
+        }
+        thresholds.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let mut p = thresholds[0].0;
+        for m in 0..=thresholds.len() {
+            if m > 0 {
+                let k = thresholds[m - 1].1;
+                num += u[k] * ma[k];
+                den += u[k] * u[k];
+                active[k] = true;
+            }
+            if den <= 0.0 {
+                continue;
+            }
+            p = num / den;
+            if thresholds.get(m).is_none_or(|t| p <= t.0) {
+                break;
+            }
+        }
+        (p, active)
     }
 
     /// `M·v = D·W·v`.
@@ -148,17 +237,21 @@ impl ProfiledMlProblem {
 
     /// The profiled power `P*(θ)`, dBm.
     pub fn power_dbm(&self, x: &[f64]) -> f64 {
-        let u = self.unit_column();
-        let ma = self.transform(self.implied_power(x));
-        u.dot(&ma) / u.norm_squared().max(f64::MIN_POSITIVE)
+        self.profile(&self.transform(self.implied_power(x))).0
     }
 
     /// Whitened residuals `W(a − P*·1)` without the IRLS weights, dB: the
-    /// standardised innovations the robust loss and the outlier flags judge.
+    /// standardised innovations the robust loss and the outlier flags judge
+    /// (0 for a censored sample the model puts below the floor).
     pub fn whitened_residuals(&self, x: &[f64]) -> DVector<f64> {
-        let p = self.power_dbm(x);
+        let (p, active) = self.profile(&self.transform(self.implied_power(x)));
         let mut e = self.implied_power(x).add_scalar(-p);
         self.whiten(&mut e);
+        for (v, a) in e.iter_mut().zip(&active) {
+            if !a {
+                *v = 0.0;
+            }
+        }
         e
     }
 
@@ -175,8 +268,14 @@ impl ResidualModel for ProfiledMlProblem {
     fn residuals(&self, x: &[f64]) -> DVector<f64> {
         let u = self.unit_column();
         let ma = self.transform(self.implied_power(x));
-        let p = u.dot(&ma) / u.norm_squared().max(f64::MIN_POSITIVE);
-        ma - u * p
+        let (p, active) = self.profile(&ma);
+        let mut r = ma - u * p;
+        for (v, a) in r.iter_mut().zip(&active) {
+            if !a {
+                *v = 0.0;
+            }
+        }
+        r
     }
 
     fn jacobian(&self, x: &[f64]) -> DMatrix<f64> {
@@ -196,11 +295,28 @@ impl ResidualModel for ProfiledMlProblem {
                 g[(k, self.dims)] = self.kappa_db[k] * d.log10();
             }
         }
-        let u = self.unit_column();
+        // Project onto the complement of u over the rows in the fit (all of
+        // them without censoring: the centred Jacobian of variable projection).
+        let active = if self.censored.contains(&true) {
+            self.profile(&self.transform(self.implied_power(x))).1
+        } else {
+            vec![true; n]
+        };
+        let mut u = self.unit_column().clone();
+        for (v, a) in u.iter_mut().zip(&active) {
+            if !a {
+                *v = 0.0;
+            }
+        }
         let uu = u.norm_squared().max(f64::MIN_POSITIVE);
         for c in 0..cols {
-            let mg = self.transform(g.column(c).into_owned());
-            let projected = &mg - u * (u.dot(&mg) / uu);
+            let mut mg = self.transform(g.column(c).into_owned());
+            for (v, a) in mg.iter_mut().zip(&active) {
+                if !a {
+                    *v = 0.0;
+                }
+            }
+            let projected = &mg - &u * (u.dot(&mg) / uu);
             g.set_column(c, &projected);
         }
         g
@@ -237,6 +353,15 @@ pub struct BatchEstimate {
     /// Indices (in session order) of samples whose standardised residual
     /// exceeds the outlier threshold.
     pub outliers: Vec<usize>,
+    /// Samples at or below the sensor floor, fitted as censored.
+    #[serde(default)]
+    pub censored: usize,
+    /// Decorrelation distance the residuals were whitened with, m (`None`: i.i.d.).
+    #[serde(default)]
+    pub decorrelation_m: Option<f64>,
+    /// `decorrelation_m` was estimated from the residuals of an i.i.d. fit.
+    #[serde(default)]
+    pub decorrelation_estimated: bool,
     /// IRLS reweighting rounds of the chosen start (0 for least squares).
     pub irls_iterations: usize,
     /// LM starts tried.
@@ -491,6 +616,7 @@ pub fn estimate_batch_with_cache(
 ) -> BatchEstimate {
     let dims = config.roi.search_dims();
     let problem = ProfiledMlProblem::new(samples, config.channel, dims, config.roi.z_min_m)
+        .with_sensor_floor(config.batch.sensor_floor_dbm)
         .with_decorrelation(config.batch.decorrelation_m);
     let (lower, upper) = config.roi.bounds();
     let (mut starts, mut evaluations) = match config.batch.global_start {
@@ -512,30 +638,26 @@ pub fn estimate_batch_with_cache(
         );
     }
     let sigma = config.channel.shadowing_sigma_db;
-    let mut exponent_fallback = false;
-    let mut chosen = None;
-    if config.batch.estimate_exponent {
-        let with_s = problem.clone().with_exponent_estimation(true);
-        let (fit, ev) = best_fit(&with_s, &starts, &config);
-        evaluations += ev;
-        let std = parameter_covariance(&fit.problem, &fit.x, sigma).map(|c| c[(dims, dims)].sqrt());
-        match std {
-            Some(sd) if sd.is_finite() && sd <= config.batch.exponent_max_std => {
-                chosen = Some((fit, Some(sd)))
-            }
-            _ => exponent_fallback = true,
-        }
+    let mut model = fit_model(&problem, &starts, &config);
+    evaluations += model.evaluations;
+    let mut decorrelation_estimated = false;
+    if config.batch.estimate_decorrelation
+        && let Some(d) = estimate_decorrelation_m(&problem, &model.fit.x, config.batch)
+    {
+        let whitened = problem.clone().with_decorrelation(Some(d));
+        starts.push(model.fit.x[..dims].to_vec());
+        model = fit_model(&whitened, &starts, &config);
+        evaluations += model.evaluations;
+        decorrelation_estimated = true;
     }
-    let (fit, exponent_std) = match chosen {
-        Some(c) => c,
-        None => {
-            let (fit, ev) = best_fit(&problem, &starts, &config);
-            evaluations += ev;
-            (fit, None)
-        }
-    };
+    let FittedModel {
+        fit,
+        exponent_std,
+        exponent_fallback,
+        ..
+    } = model;
     let x = &fit.x;
-    let n = fit.problem.len();
+    let n = fit.problem.len() - fit.problem.censored_count();
     let free = fit.problem.parameters() + 1;
     let cost = fit.problem.cost(x);
     let residual_sigma_db = (n > free).then(|| (2.0 * cost / (n - free) as f64).sqrt());
@@ -570,11 +692,108 @@ pub fn estimate_batch_with_cache(
         }),
         exponent_fallback,
         outliers,
+        censored: fit.problem.censored_count(),
+        decorrelation_m: fit.problem.decorrelation_m,
+        decorrelation_estimated,
         irls_iterations: fit.irls_iterations,
         starts: starts.len(),
         evaluations,
     }
 }
+
+/// The best fit of one problem, with the exponent when it is estimated.
+struct FittedModel {
+    fit: Fit,
+    exponent_std: Option<f64>,
+    exponent_fallback: bool,
+    evaluations: usize,
+}
+
+/// The best fit from `starts`: with the exponent scale when asked and the
+/// geometry supports it, else with the configured exponent.
+fn fit_model(
+    problem: &ProfiledMlProblem,
+    starts: &[Vec<f64>],
+    config: &BatchSolverConfig<'_>,
+) -> FittedModel {
+    let dims = problem.dims;
+    let sigma = config.channel.shadowing_sigma_db;
+    let mut evaluations = 0;
+    let mut exponent_fallback = false;
+    if config.batch.estimate_exponent {
+        let with_s = problem.clone().with_exponent_estimation(true);
+        let (fit, ev) = best_fit(&with_s, starts, config);
+        evaluations += ev;
+        let std = parameter_covariance(&fit.problem, &fit.x, sigma).map(|c| c[(dims, dims)].sqrt());
+        match std {
+            Some(sd) if sd.is_finite() && sd <= config.batch.exponent_max_std => {
+                return FittedModel {
+                    fit,
+                    exponent_std: Some(sd),
+                    exponent_fallback,
+                    evaluations,
+                };
+            }
+            _ => exponent_fallback = true,
+        }
+    }
+    let (fit, ev) = best_fit(problem, starts, config);
+    FittedModel {
+        fit,
+        exponent_std: None,
+        exponent_fallback,
+        evaluations: evaluations + ev,
+    }
+}
+
+/// The shadowing's decorrelation distance from the residuals `e` of a fit at
+/// `x`: the correlation `ρ̂` of consecutive observed residuals at most
+/// `decorrelation_max_lag_m` apart (bias-corrected), mapped through the exponential model,
+/// `d̂ = −Δ̄/ln ρ̂` (`Δ̄` their mean spacing), clamped to the configured range.
+/// `None` (i.i.d.) with fewer than `decorrelation_min_pairs` pairs or
+/// `ρ̂ < decorrelation_min_correlation`.
+pub fn estimate_decorrelation_m(
+    problem: &ProfiledMlProblem,
+    x: &[f64],
+    config: &BatchConfig,
+) -> Option<f64> {
+    let e = problem
+        .clone()
+        .with_decorrelation(None)
+        .whitened_residuals(x);
+    let (mut sxy, mut sxx, mut syy, mut spacing_m, mut pairs) = (0.0, 0.0, 0.0, 0.0, 0usize);
+    for k in 1..e.len() {
+        if problem.censored[k] || problem.censored[k - 1] {
+            continue;
+        }
+        let d = problem.positions[k].distance_m(&problem.positions[k - 1]);
+        if d <= 0.0 || d > config.decorrelation_max_lag_m {
+            continue;
+        }
+        sxy += e[k - 1] * e[k];
+        sxx += e[k - 1] * e[k - 1];
+        syy += e[k] * e[k];
+        spacing_m += d;
+        pairs += 1;
+    }
+    if pairs < config.decorrelation_min_pairs || sxx <= 0.0 || syy <= 0.0 {
+        return None;
+    }
+    // Lag-one correlation of a series whose mean was estimated is biased low
+    // by about (1 + 3ρ)/n (Marriott & Pope 1954); undo that first.
+    let raw = sxy / (sxx * syy).sqrt();
+    let n = pairs as f64;
+    let rho = (n * raw + 1.0) / (n - 3.0);
+    if rho.is_nan() || rho < config.decorrelation_min_correlation {
+        return None;
+    }
+    let (lo, hi) = config.decorrelation_range_m;
+    let d = -(spacing_m / pairs as f64) / rho.min(MAX_ESTIMATED_CORRELATION).ln();
+    d.is_finite().then(|| d.clamp(lo, hi))
+}
+
+/// `ρ̂` above this is taken as this (`ln ρ̂ → 0` would give an infinite distance).
+const MAX_ESTIMATED_CORRELATION: f64 = 0.999;
 
 /// `σ²(JᵀJ)⁻¹` of all parameters of `problem` at `x`.
 fn parameter_covariance(
@@ -611,6 +830,8 @@ pub struct GridCache {
     /// Samples summed so far, and the last of them (to notice a different history).
     seen: usize,
     last: Option<Sample>,
+    /// Position of the last observed (not censored) sample summed.
+    last_observed: Option<Point3>,
     cells: Vec<CellSums>,
 }
 
@@ -632,6 +853,8 @@ struct GridLayout {
     upper: Vec<f64>,
     z_fixed_m: f64,
     decorrelation_m: Option<f64>,
+    /// Censored samples (at or below the floor) stay out of the grid.
+    sensor_floor_dbm: Option<f64>,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -701,26 +924,34 @@ impl GridCache {
                 })
                 .collect();
             self.seen = 0;
+            self.last_observed = None;
             self.layout = Some(layout);
         }
         let Some(layout) = &self.layout else {
             return;
         };
-        for k in self.seen..samples.len() {
-            let sample = &samples[k];
+        for sample in &samples[self.seen..] {
+            if layout
+                .sensor_floor_dbm
+                .is_some_and(|f| sample.rssi_dbm <= f)
+            {
+                continue;
+            }
             let kappa_db = layout.channel.kappa_db(sample.position.z_m);
-            let (rho, innovation) = match (k, layout.decorrelation_m) {
-                (1.., Some(d)) => {
-                    let rho = shadowing_correlation(&samples[k - 1].position, &sample.position, d);
+            let (rho, innovation) = match (self.last_observed, layout.decorrelation_m) {
+                (Some(previous), Some(d)) => {
+                    let rho = shadowing_correlation(&previous, &sample.position, d);
                     (rho, innovation_std(rho))
                 }
                 _ => (0.0, 1.0),
             };
+            let first = self.last_observed.is_none();
+            self.last_observed = Some(sample.position);
             let u = (1.0 - rho) / innovation;
             for cell in &mut self.cells {
                 let distance_m = cell.point.distance_m(&sample.position).max(MIN_DISTANCE_M);
                 let a = sample.rssi_dbm + kappa_db * distance_m.log10();
-                if k == 0 {
+                if first {
                     cell.shift_dbm = a;
                 }
                 let b = a - cell.shift_dbm;
@@ -778,6 +1009,7 @@ fn grid_starts(
         upper,
         z_fixed_m: config.roi.z_min_m,
         decorrelation_m: config.batch.decorrelation_m.filter(|d| *d > 0.0),
+        sensor_floor_dbm: config.batch.sensor_floor_dbm,
     };
     let g = layout.points_per_axis;
     let gz = layout.z_layers();
@@ -909,6 +1141,7 @@ mod tests {
                 upper,
                 z_fixed_m: roi.z_min_m,
                 decorrelation_m,
+                sensor_floor_dbm: None,
             };
             let mut at_once = GridCache::default();
             at_once.update(&samples, layout.clone());

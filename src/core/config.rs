@@ -320,6 +320,21 @@ pub struct BatchConfig {
     pub exponent_max_std: f64,
     pub exponent_scale_min: f64,
     pub exponent_scale_max: f64,
+    /// Estimate the decorrelation distance from the residuals of an i.i.d.
+    /// fit and refit whitened with it (overrides `decorrelation_m`); the
+    /// residuals must show a correlation of at least
+    /// `decorrelation_min_correlation` over `decorrelation_min_pairs`
+    /// consecutive pairs at most `decorrelation_max_lag_m` apart.
+    pub estimate_decorrelation: bool,
+    pub decorrelation_max_lag_m: f64,
+    pub decorrelation_min_pairs: usize,
+    pub decorrelation_min_correlation: f64,
+    /// The estimated distance is clamped to this range, m.
+    pub decorrelation_range_m: (f64, f64),
+    /// Sensor floor, dBm: readings at or below it are censored (the true
+    /// power is only known to be ≤ the floor) and fitted by a one-sided
+    /// hinge instead of as measurements. `None`: every reading is a measurement.
+    pub sensor_floor_dbm: Option<f64>,
     /// Report the covariance with `max(σ, σ̂)`, σ̂ the residual standard
     /// deviation, so that model error widens the ellipse instead of hiding.
     pub inflate_covariance: bool,
@@ -336,6 +351,12 @@ impl Default for BatchConfig {
             robust_starts: 2,
             outlier_threshold_sigma: 3.0,
             decorrelation_m: None,
+            estimate_decorrelation: false,
+            decorrelation_max_lag_m: 50.0,
+            decorrelation_min_pairs: 20,
+            decorrelation_min_correlation: 0.1,
+            decorrelation_range_m: (1.0, 10_000.0),
+            sensor_floor_dbm: None,
             estimate_exponent: false,
             exponent_max_std: 0.05,
             exponent_scale_min: 0.5,

@@ -281,6 +281,33 @@ pub fn validate_config(config: &SessionConfig, start: &Point3) -> Result<(), Con
             "must be between 1 and 100",
         ));
     }
+    if config.batch.robust_starts == 0 || config.batch.robust_starts > 100 {
+        return Err(config_error(
+            "batch.robust_starts",
+            "must be between 1 and 100",
+        ));
+    }
+    if config
+        .batch
+        .sensor_floor_dbm
+        .is_some_and(|f| !f.is_finite())
+    {
+        return Err(config_error(
+            "batch.sensor_floor_dbm",
+            "must be a finite number",
+        ));
+    }
+    let (lo, hi) = config.batch.decorrelation_range_m;
+    if !(finite_pos(lo)
+        && finite_pos(hi)
+        && lo <= hi
+        && finite_pos(config.batch.decorrelation_max_lag_m))
+    {
+        return Err(config_error(
+            "batch.decorrelation_range_m",
+            "needs 0 < min ≤ max and a positive decorrelation_max_lag_m",
+        ));
+    }
     let conf = &config.confidence;
     if !(conf.min_confidence > 0.0 && conf.min_confidence <= 1.0) {
         return Err(config_error(

@@ -40,8 +40,8 @@ pub enum Method {
     BatchMl,
     /// Batch ML flown by the information-driven planner (issue 5).
     BatchMlInformation,
-    /// Batch ML with the Cauchy loss and joint exponent estimation (whitened
-    /// when the scenario's shadowing is correlated), flown toward its estimate.
+    /// Batch ML with the Cauchy loss, joint exponent estimation and the
+    /// decorrelation distance estimated from its residuals, flown toward its estimate.
     BatchMlRobust,
 }
 
@@ -102,6 +102,8 @@ impl Method {
                     scale: CAUCHY_SCALE,
                 };
                 config.batch.estimate_exponent = true;
+                // Told nothing about the shadowing: it estimates the correlation itself.
+                config.batch.estimate_decorrelation = true;
             }
             _ => {}
         }
@@ -309,11 +311,6 @@ pub fn run_trial(
     let mut config = base_config(scenario, options);
     let draw = draw_trial(options.seed, t, &config);
     method.configure(&mut config);
-    if let (Method::BatchMlRobust, ShadowingModel::Correlated { decorrelation_m }) =
-        (method, scenario.noise.shadowing)
-    {
-        config.batch.decorrelation_m = Some(decorrelation_m);
-    }
     let start = match scenario.start {
         StartKind::Random => draw.random_start,
         StartKind::Near => draw.near_start,

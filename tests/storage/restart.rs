@@ -29,8 +29,12 @@ fn start_load(base: &str, acks: &Acks) -> Vec<tokio::task::JoinHandle<()>> {
             let acks = Arc::clone(acks);
             tokio::spawn(async move {
                 let http = http();
-                let mut flight =
-                    Flight::create(&http, &base, spec(&format!("load-{k}"), 100 + k, 30)).await;
+                // The kill may cut the create itself off: then this load flight is over.
+                let Some(mut flight) =
+                    Flight::try_create(&http, &base, spec(&format!("load-{k}"), 100 + k, 30)).await
+                else {
+                    return;
+                };
                 while let Some(leg) = flight.next_leg() {
                     match post_leg(&http, &base, &flight.session_id, &leg).await {
                         Ok((status, body)) if status.is_success() => {

@@ -174,6 +174,26 @@ pub struct Flight {
 impl Flight {
     pub async fn create(http: &reqwest::Client, base: &str, spec: FlightSpec) -> Self {
         let session = create(http, base, &spec.session_request()).await;
+        Self::from_session(spec, session)
+    }
+
+    /// [`Flight::create`], `None` when the server gave no 201 (e.g. it was
+    /// killed while the request was in flight).
+    pub async fn try_create(http: &reqwest::Client, base: &str, spec: FlightSpec) -> Option<Self> {
+        let r = http
+            .post(format!("{base}/v1/sessions"))
+            .json(&spec.session_request())
+            .send()
+            .await
+            .ok()?;
+        if r.status() != StatusCode::CREATED {
+            return None;
+        }
+        let session: SessionView = r.json().await.ok()?;
+        Some(Self::from_session(spec, session))
+    }
+
+    fn from_session(spec: FlightSpec, session: SessionView) -> Self {
         let world = spec.world();
         Self {
             world,
