@@ -145,3 +145,55 @@ async fn concurrent_posts_of_a_leg_to_both_replicas_commit_it_once() {
 async fn postgres_idle_sessions_expire_after_the_ttl() {
     idle_sessions_expire(&url()).await;
 }
+
+/// Export from one replica, import on the other (the import and its leg rows
+/// commit in one PostgreSQL transaction), and both sessions answer the next
+/// leg identically.
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+#[ignore = "needs PostgreSQL: set RSSI_LOCATOR_TEST_POSTGRES_URL (run by .ci/run)"]
+async fn postgres_export_imports_on_another_replica_and_continues_identically() {
+    let url = url();
+    let uav = format!("uav-export-{}", run_tag());
+    let (a, b) = (Server::start(&url), Server::start(&url));
+    let http = http();
+    let mut flight = Flight::create(&http, &a.base, spec(&uav, 21, 30)).await;
+    for _ in 0..4 {
+        let leg = flight.next_leg().expect("a 30-leg flight goes on");
+        assert_eq!(
+            flight.post_until_acknowledged(&http, &a.base, &leg).await,
+            201
+        );
+    }
+    let (status, export) = get_json(
+        &http,
+        &format!("{}/v1/sessions/{}/export", a.base, flight.session_id),
+    )
+    .await;
+    assert_eq!(status, 200, "{export}");
+    let r = http
+        .post(format!("{}/v1/sessions/import?uav_id={uav}-copy", b.base))
+        .json(&export)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 201);
+    let imported: Value = r.json().await.unwrap();
+    let copy_id = imported["id"]
+        .as_str()
+        .expect("the imported session's id")
+        .to_owned();
+    let (status, legs) = get_json(&http, &format!("{}/v1/sessions/{copy_id}/legs", a.base)).await;
+    assert_eq!(status, 200);
+    assert_eq!(legs["items"].as_array().map(Vec::len), Some(4), "{legs}");
+
+    let leg = flight.next_leg().expect("a 30-leg flight goes on");
+    let (s1, original) = post_leg(&http, &a.base, &flight.session_id, &leg)
+        .await
+        .unwrap();
+    let (s2, copy) = post_leg(&http, &b.base, &copy_id, &leg).await.unwrap();
+    assert_eq!((s1.as_u16(), s2.as_u16()), (201, 201));
+    assert_eq!(
+        crate::support::fingerprint(&original),
+        crate::support::fingerprint(&copy)
+    );
+}
