@@ -2,7 +2,7 @@
 //! Thresholds are a little beyond what was measured (docs/PERFORMANCE.md and
 //! docs/ALGORITHM_CHOICES.md give the measured figures), so a regression fails.
 
-use rssi_locator::core::config::{EstimatorKind, SessionConfig};
+use rssi_locator::core::config::{EstimatorKind, PlanningMode, SessionConfig};
 use rssi_locator::core::geometry::Point3;
 use rssi_locator::core::rng::SeededRng;
 use rssi_locator::core::session::Session;
@@ -35,6 +35,10 @@ fn closed_loop(estimator: EstimatorKind, sigma_db: f64, flights: u64, seed: u64)
             estimator,
             ..SessionConfig::default()
         };
+        // The paper's method flies the paper's path; batch ML the default planner.
+        if estimator == EstimatorKind::Progressive {
+            config.planner.mode = PlanningMode::TowardEstimate;
+        }
         config.channel.shadowing_sigma_db = sigma_db;
         let mut session = Session::new(config, start, trial.next_seed()).unwrap();
         let mut world_config = WorldConfig {
@@ -116,9 +120,9 @@ fn progressive_stays_at_its_measured_level() {
 }
 
 // Measured (median m, p90 m, success) with FLIGHTS and SEED above; see README.md.
-const MEASURED_BATCH_2DB: (f64, f64, f64) = (6.6, 11.0, 0.98);
-const MEASURED_BATCH_4DB: (f64, f64, f64) = (13.7, 37.5, 0.68);
-const MEASURED_BATCH_6DB: (f64, f64, f64) = (30.0, 577.9, 0.33);
+const MEASURED_BATCH_2DB: (f64, f64, f64) = (4.8, 9.2, 1.0);
+const MEASURED_BATCH_4DB: (f64, f64, f64) = (10.6, 22.1, 0.86);
+const MEASURED_BATCH_6DB: (f64, f64, f64) = (22.2, 522.6, 0.47);
 // The paper's per-leg method succeeds in 1 %, 0 % and 0 % of flights: its
 // success rate cannot regress measurably, so its bounds are on median and p90.
 const MEASURED_PROGRESSIVE_2DB: (f64, f64) = (449.2, 870.5);

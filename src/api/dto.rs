@@ -563,7 +563,7 @@ impl ChannelSettings {
 /// Flight geometry of the search.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(default, deny_unknown_fields)]
-#[schema(example = json!({"leg_length_m": 100.0, "sample_spacing_m": 10.0, "altitude_m": 100.0, "heading_candidates": 72, "planning": "toward_estimate", "min_leg_length_m": 50.0, "information_headings": 24, "information_lengths": 2, "opening_legs": 2}))]
+#[schema(example = json!({"leg_length_m": 100.0, "sample_spacing_m": 10.0, "altitude_m": 100.0, "heading_candidates": 72, "planning": "information_driven", "min_leg_length_m": 50.0, "information_headings": 24, "information_lengths": 2, "opening_legs": 2, "approach_distance_m": 200.0}))]
 pub struct FlightSettings {
     /// Length of one leg, m (default 100).
     pub leg_length_m: f64,
@@ -573,7 +573,7 @@ pub struct FlightSettings {
     pub altitude_m: f64,
     /// Headings tried before a waypoint leaving the ROI is clamped into it (default 72).
     pub heading_candidates: u32,
-    /// How the next leg is chosen (default `toward_estimate`).
+    /// How the next leg is chosen (default `information_driven`; `toward_estimate` is the paper's).
     pub planning: PlanningModeDto,
     /// Shortest leg the information-driven planner may choose, m (default 50).
     pub min_leg_length_m: f64,
@@ -583,6 +583,9 @@ pub struct FlightSettings {
     pub information_lengths: u32,
     /// Legs of the opening pattern (a seeded heading, then a right angle) before information drives the plan (default 2).
     pub opening_legs: u32,
+    /// The information-driven planner heads toward the estimate while farther
+    /// than this from it, m, ≥ 0 (default 200; 0: always toward the estimate).
+    pub approach_distance_m: f64,
 }
 
 /// The planner's policy.
@@ -590,10 +593,11 @@ pub struct FlightSettings {
 #[serde(rename_all = "snake_case")]
 pub enum PlanningModeDto {
     /// The paper: one leg length toward the estimate (across the previous leg when within it).
-    #[default]
     TowardEstimate,
-    /// The candidate leg that most shrinks the expected posterior uncertainty
-    /// (mean Cramér–Rao variance over points of the current posterior).
+    /// The default: toward the estimate until within `approach_distance_m`
+    /// of it, then the candidate leg that most shrinks the expected posterior
+    /// uncertainty (mean Cramér–Rao variance over points of the current posterior).
+    #[default]
     InformationDriven,
 }
 
@@ -633,6 +637,7 @@ impl From<&PlannerConfig> for FlightSettings {
             information_headings: u32::try_from(p.information_headings).unwrap_or(u32::MAX),
             information_lengths: u32::try_from(p.information_lengths).unwrap_or(u32::MAX),
             opening_legs: u32::try_from(p.opening_legs).unwrap_or(u32::MAX),
+            approach_distance_m: p.approach_distance_m,
         }
     }
 }
@@ -648,6 +653,7 @@ impl FlightSettings {
         p.information_headings = self.information_headings as usize;
         p.information_lengths = self.information_lengths as usize;
         p.opening_legs = self.opening_legs as usize;
+        p.approach_distance_m = self.approach_distance_m;
     }
 }
 

@@ -4,8 +4,8 @@ use std::time::Duration;
 
 use crate::api::client::{ApiClient, ClientError};
 use crate::api::dto::{
-    EstimatorDto, LegCreate, LegOutcomeView, Position, RegionSettings, SampleDto, SessionCreate,
-    SessionStatusDto, SessionView,
+    EstimatorDto, FlightSettings, LegCreate, LegOutcomeView, PlanningModeDto, Position,
+    RegionSettings, SampleDto, SessionCreate, SessionStatusDto, SessionView,
 };
 use crate::core::geometry::Point3;
 use crate::core::rng::SeededRng;
@@ -32,6 +32,9 @@ pub struct FlightSpec {
     pub leg_length_m: f64,
     pub sample_spacing_m: f64,
     pub altitude_m: f64,
+    /// The planner: the session default, except that the paper's
+    /// progressive method flies the paper's path toward its estimate.
+    pub planning: PlanningModeDto,
 }
 
 impl FlightSpec {
@@ -68,6 +71,10 @@ impl FlightSpec {
             leg_length_m: 100.0,
             sample_spacing_m: 10.0,
             altitude_m: 100.0,
+            planning: match estimator {
+                EstimatorDto::Progressive => PlanningModeDto::TowardEstimate,
+                _ => FlightSettings::default().planning,
+            },
         }
     }
 
@@ -88,6 +95,7 @@ impl FlightSpec {
         req.flight.leg_length_m = self.leg_length_m;
         req.flight.sample_spacing_m = self.sample_spacing_m;
         req.flight.altitude_m = self.altitude_m;
+        req.flight.planning = self.planning;
         req.termination.max_legs = self.max_legs;
         req.seed = Some(self.session_seed);
         req

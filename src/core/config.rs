@@ -193,6 +193,10 @@ pub struct PlannerConfig {
     /// Legs flown as the opening pattern before information drives the plan:
     /// leg 1 on a seeded heading, leg 2 at a right angle to it.
     pub opening_legs: usize,
+    /// The information-driven planner heads toward the estimate while the
+    /// UAV is farther than this from it, m (0: always toward the estimate; a
+    /// distance beyond the ROI: information from the first leg after the opening).
+    pub approach_distance_m: f64,
 }
 
 /// The planner's policy.
@@ -200,11 +204,13 @@ pub struct PlannerConfig {
 #[serde(rename_all = "snake_case")]
 pub enum PlanningMode {
     /// The paper: `L` toward the estimate (across the previous leg when within `L`).
-    #[default]
     TowardEstimate,
-    /// The candidate leg that most shrinks the expected posterior uncertainty:
-    /// the mean, over points of the current posterior, of the Cramér–Rao
-    /// horizontal variance of all samples plus the candidate's.
+    /// The default: toward the estimate while farther than
+    /// `approach_distance_m` from it, then the candidate leg that most
+    /// shrinks the expected posterior uncertainty: the mean, over points of
+    /// the current posterior, of the Cramér–Rao horizontal variance of all
+    /// samples plus the candidate's (docs/RESULTS.md has the comparison).
+    #[default]
     InformationDriven,
 }
 
@@ -215,11 +221,12 @@ impl Default for PlannerConfig {
             sample_spacing_m: 10.0,
             altitude_m: 100.0,
             heading_candidates: 72,
-            mode: PlanningMode::TowardEstimate,
+            mode: PlanningMode::InformationDriven,
             min_leg_length_m: 50.0,
             information_headings: 24,
             information_lengths: 2,
             opening_legs: 2,
+            approach_distance_m: 200.0,
         }
     }
 }

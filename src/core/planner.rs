@@ -293,6 +293,17 @@ pub fn information_waypoint(
             airspace,
         );
     }
+    // Far from the estimate a leg carries little information wherever it
+    // goes, and the posterior is a poor guide: close in first.
+    if current.horizontal_distance_m(&posterior.estimate) > config.approach_distance_m {
+        return next_waypoint(
+            current,
+            previous_heading_rad,
+            &posterior.estimate,
+            config,
+            airspace,
+        );
+    }
     let points = posterior_points(posterior, config, airspace.roi);
     let base: Vec<DMatrix<f64>> = points
         .iter()

@@ -235,6 +235,12 @@ pub fn validate_config(config: &SessionConfig, start: &Point3) -> Result<(), Con
             "must be positive and at most the leg length",
         ));
     }
+    if !(pl.approach_distance_m.is_finite() && pl.approach_distance_m >= 0.0) {
+        return Err(config_error(
+            "planner.approach_distance_m",
+            "must be a finite distance of at least 0",
+        ));
+    }
     if pl.heading_candidates == 0 || pl.heading_candidates > MAX_PLANNER_CANDIDATES {
         return Err(config_error(
             "planner.heading_candidates",

@@ -91,12 +91,17 @@ impl Method {
                 EstimatorKind::BatchMl
             }
         };
+        // Every method but the information-driven one heads toward its own
+        // estimate (the paper's flight), whatever the session default is.
+        config.planner.mode = match self {
+            Self::BatchMlInformation => PlanningMode::InformationDriven,
+            _ => PlanningMode::TowardEstimate,
+        };
         match self {
             Self::ProgressivePaperCdf => config.confidence.mode = ConfidenceMode::PaperCdf,
             Self::ProgressiveEqualWeights => config.fusion.weighting = FusionWeighting::Equal,
             // Single-shot: the first leg alone, no iteration, no fusion.
             Self::SingleShotPsoLm => config.termination.max_legs = 1,
-            Self::BatchMlInformation => config.planner.mode = PlanningMode::InformationDriven,
             Self::BatchMlRobust => {
                 config.batch.loss = RobustLoss::Cauchy {
                     scale: CAUCHY_SCALE,
@@ -793,6 +798,10 @@ fn trajectory_experiment(options: &ExperimentOptions) -> anyhow::Result<Vec<Path
         };
         let mut config = base_config(&scenario, options);
         config.estimator = estimator;
+        // The paper's method on the paper's path; batch ML on the default planner.
+        if estimator == EstimatorKind::Progressive {
+            config.planner.mode = PlanningMode::TowardEstimate;
+        }
         let draw = draw_trial(options.seed, 0, &config);
         let mut world_config = WorldConfig {
             source: draw.source,

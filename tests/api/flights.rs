@@ -49,6 +49,10 @@ fn core_flight(estimator: EstimatorKind, t: u64) -> FlightRecord {
         estimator,
         ..SessionConfig::default()
     };
+    // As FlightSpec::trial: the paper's method flies the paper's path.
+    if estimator == EstimatorKind::Progressive {
+        config.planner.mode = rssi_locator::core::config::PlanningMode::TowardEstimate;
+    }
     config.channel.shadowing_sigma_db = SIGMA_DB;
     let mut session = Session::new(config, start, trial.next_seed()).unwrap();
     let mut world_config = WorldConfig {
@@ -208,7 +212,7 @@ async fn closed_loop_over_http(estimator: EstimatorDto) -> Stats {
 // are flown here, bit-identical to the core's, so the same bounds apply; the
 // success bound is 92 % rather than the core's 95 % because 50 flights
 // resolve a success rate only to ±3 %.
-const MEASURED_BATCH_2DB: (f64, f64) = (6.6, 11.0);
+const MEASURED_BATCH_2DB: (f64, f64) = (4.8, 9.2);
 const MEASURED_PROGRESSIVE_2DB: (f64, f64) = (449.2, 870.5);
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
