@@ -368,7 +368,35 @@ fn the_decorrelation_distance_is_estimated_from_the_residuals() {
         estimates.first().copied().unwrap_or(0.0),
         estimates.last().copied().unwrap_or(0.0)
     );
+    // A path-loss exponent 20 % off (σ = 0.5 dB) leaves smooth residuals along the flight
+    // unless the fitted exponent is used for them: i.i.d. shadowing under a
+    // jointly estimated exponent must not look correlated.
+    let mut joint = config;
+    joint.batch.estimate_exponent = true;
+    joint.channel.shadowing_sigma_db = 0.5;
+    let mut exponent_flagged = 0;
+    for t in 0..trials {
+        let mut truth = WorldConfig {
+            source,
+            exponent_scale: 1.2,
+            ..WorldConfig::default()
+        };
+        truth.channel.shadowing_sigma_db = 0.5;
+        let mut w = World::new(truth, 2900 + t);
+        let samples = square(&mut w, &Point3::new(0.0, 0.0, 0.0), 200.0, 100.0);
+        let r = estimate_batch(&samples, solver(&joint), &[], &mut SeededRng::from_seed(t));
+        if r.decorrelation_estimated {
+            exponent_flagged += 1;
+        }
+    }
+    println!(
+        "exponent 20 % off, σ = 0.5 dB, estimated jointly: i.i.d. data whitened in {exponent_flagged}/{trials}"
+    );
     assert!(estimates.len() >= 38, "{} estimates", estimates.len());
+    assert!(
+        exponent_flagged <= 10,
+        "i.i.d. data under an estimated exponent whitened in {exponent_flagged}/{trials}"
+    );
     assert!((30.0..=80.0).contains(&median), "median {median} m");
     assert!(
         iid_flagged <= 10,

@@ -244,14 +244,11 @@ impl ProfiledMlProblem {
     /// standardised innovations the robust loss and the outlier flags judge
     /// (0 for a censored sample the model puts below the floor).
     pub fn whitened_residuals(&self, x: &[f64]) -> DVector<f64> {
-        let (p, active) = self.profile(&self.transform(self.implied_power(x)));
-        let mut e = self.implied_power(x).add_scalar(-p);
+        let a = self.implied_power(x);
+        let (p, active) = self.profile(&self.transform(a.clone()));
+        let mut e = a.add_scalar(-p);
         self.whiten(&mut e);
-        for (v, a) in e.iter_mut().zip(&active) {
-            if !a {
-                *v = 0.0;
-            }
-        }
+        zero_outside_fit(&mut e, &active);
         e
     }
 
@@ -270,11 +267,7 @@ impl ResidualModel for ProfiledMlProblem {
         let ma = self.transform(self.implied_power(x));
         let (p, active) = self.profile(&ma);
         let mut r = ma - u * p;
-        for (v, a) in r.iter_mut().zip(&active) {
-            if !a {
-                *v = 0.0;
-            }
-        }
+        zero_outside_fit(&mut r, &active);
         r
     }
 
@@ -303,23 +296,24 @@ impl ResidualModel for ProfiledMlProblem {
             vec![true; n]
         };
         let mut u = self.unit_column().clone();
-        for (v, a) in u.iter_mut().zip(&active) {
-            if !a {
-                *v = 0.0;
-            }
-        }
+        zero_outside_fit(&mut u, &active);
         let uu = u.norm_squared().max(f64::MIN_POSITIVE);
         for c in 0..cols {
             let mut mg = self.transform(g.column(c).into_owned());
-            for (v, a) in mg.iter_mut().zip(&active) {
-                if !a {
-                    *v = 0.0;
-                }
-            }
+            zero_outside_fit(&mut mg, &active);
             let projected = &mg - &u * (u.dot(&mg) / uu);
             g.set_column(c, &projected);
         }
         g
+    }
+}
+
+/// Zero the rows of `v` that are not in the fit (inactive censored samples).
+fn zero_outside_fit(v: &mut DVector<f64>, active: &[bool]) {
+    for (x, in_fit) in v.iter_mut().zip(active) {
+        if !in_fit {
+            *x = 0.0;
+        }
     }
 }
 
@@ -642,7 +636,7 @@ pub fn estimate_batch_with_cache(
     evaluations += model.evaluations;
     let mut decorrelation_estimated = false;
     if config.batch.estimate_decorrelation
-        && let Some(d) = estimate_decorrelation_m(&problem, &model.fit.x, config.batch)
+        && let Some(d) = estimate_decorrelation_m(&model.fit.problem, &model.fit.x, config.batch)
     {
         let whitened = problem.clone().with_decorrelation(Some(d));
         starts.push(model.fit.x[..dims].to_vec());
@@ -746,8 +740,9 @@ fn fit_model(
     }
 }
 
-/// The shadowing's decorrelation distance from the residuals `e` of a fit at
-/// `x`: the correlation `ρ̂` of consecutive observed residuals at most
+/// The shadowing's decorrelation distance from the residuals of `problem`
+/// fitted at `x` (with its exponent scale when it was estimated, so that a
+/// corrected exponent leaves no smooth residual behind): the correlation `ρ̂` of consecutive observed residuals at most
 /// `decorrelation_max_lag_m` apart (bias-corrected), mapped through the exponential model,
 /// `d̂ = −Δ̄/ln ρ̂` (`Δ̄` their mean spacing), clamped to the configured range.
 /// `None` (i.i.d.) with fewer than `decorrelation_min_pairs` pairs or
