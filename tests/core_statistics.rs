@@ -1,6 +1,6 @@
 //! Statistical tests of the closed loop over many seeded simulated flights.
-//! Thresholds are a little beyond what was measured (docs/PERFORMANCE.md and
-//! docs/ALGORITHM_CHOICES.md give the measured figures), so a regression fails.
+//! Thresholds are a little beyond what was measured (the constants at the
+//! bottom, also in README.md's table), so a regression fails.
 
 use rssi_locator::core::config::{EstimatorKind, PlanningMode, SessionConfig};
 use rssi_locator::core::geometry::Point3;
@@ -35,10 +35,7 @@ fn closed_loop(estimator: EstimatorKind, sigma_db: f64, flights: u64, seed: u64)
             estimator,
             ..SessionConfig::default()
         };
-        // The paper's method flies the paper's path; batch ML the default planner.
-        if estimator == EstimatorKind::Progressive {
-            config.planner.mode = PlanningMode::TowardEstimate;
-        }
+        config.planner.mode = PlanningMode::for_simulated_flight(estimator);
         config.channel.shadowing_sigma_db = sigma_db;
         let mut session = Session::new(config, start, trial.next_seed()).unwrap();
         let mut world_config = WorldConfig {

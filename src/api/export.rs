@@ -14,10 +14,11 @@ use super::AppState;
 use super::dto::{EstimatorDto, SessionExport, SessionView};
 use super::extract::{ApiPath, ApiQuery, json_body_with_limit};
 use super::legs::{fingerprint, solve_kind};
-use super::problem::{Problem, ProblemCode};
+use super::problem::Problem;
 use super::replay::{ExportDocument, Replay, export_session};
 use super::sessions::{
-    parse_session_id, session_not_found, session_view, store_problem, valid_uav_id,
+    UAV_ID_RULE, load_session, location_headers, parse_session_id, session_view, store_problem,
+    valid_uav_id,
 };
 use super::time::now_ms;
 use crate::core::geometry::Sample;
@@ -47,12 +48,7 @@ pub async fn session_export(
     ApiPath(id): ApiPath<String>,
 ) -> Result<(HeaderMap, Json<SessionExport>), Problem> {
     let sid = parse_session_id(&id)?;
-    let record = state
-        .store()
-        .get(&sid)
-        .await
-        .map_err(store_problem)?
-        .ok_or_else(|| session_not_found(&id))?;
+    let record = load_session(&state, &sid, &id).await?;
     let export = export_session(&record, now_ms())?;
     let mut headers = HeaderMap::new();
     if let Ok(v) = HeaderValue::from_str(&format!("attachment; filename=\"session-{sid}.json\"")) {
@@ -86,30 +82,24 @@ fn parse_import_query(pairs: Vec<(String, String)>) -> Result<ImportParams, Prob
                     "true" => true,
                     "false" => false,
                     _ => {
-                        return Err(Problem::new(
-                            ProblemCode::InvalidParameter,
+                        return Err(Problem::invalid_parameter(
+                            "verify",
                             "verify must be true or false",
-                        )
-                        .with_field("verify"));
+                        ));
                     }
                 });
             }
             "uav_id" => {
                 if !valid_uav_id(&value) {
-                    return Err(Problem::new(
-                        ProblemCode::InvalidParameter,
-                        "uav_id must be 1-128 characters of A-Z a-z 0-9 . _ : -",
-                    )
-                    .with_field("uav_id"));
+                    return Err(Problem::invalid_parameter("uav_id", UAV_ID_RULE));
                 }
                 params.uav_id = Some(value);
             }
             other => {
-                return Err(Problem::new(
-                    ProblemCode::InvalidParameter,
+                return Err(Problem::invalid_parameter(
+                    other,
                     format!("unknown query parameter {other:?} (known: verify, uav_id)"),
-                )
-                .with_field(other));
+                ));
             }
         }
     }
@@ -228,10 +218,7 @@ async fn import(
         session.status = record.status().as_str(),
         "session imported"
     );
-    let mut headers = HeaderMap::new();
-    if let Ok(location) = HeaderValue::from_str(&view.links.self_) {
-        headers.insert(header::LOCATION, location);
-    }
+    let headers = location_headers(&view.links.self_);
     Ok((StatusCode::CREATED, headers, Json(view)))
 }
 

@@ -2,7 +2,7 @@
 
 use axum::Json;
 use axum::extract::State;
-use axum::http::{HeaderMap, HeaderName, HeaderValue, StatusCode, header};
+use axum::http::{HeaderMap, HeaderName, HeaderValue, StatusCode};
 use tracing::Instrument as _;
 
 use super::AppState;
@@ -11,7 +11,7 @@ use super::dto::{
 };
 use super::extract::{ApiJson, ApiPath};
 use super::problem::{Problem, ProblemCode};
-use super::sessions::{parse_session_id, session_not_found, store_problem};
+use super::sessions::{load_session, location_headers, parse_session_id, store_problem};
 use super::time::{now_ms, rfc3339_utc};
 use crate::core::geometry::Sample;
 use crate::core::session::{LegError, SessionStatus, validate_leg};
@@ -110,11 +110,7 @@ pub(crate) fn outcome_view(record: &SessionRecord, index: usize) -> Option<LegOu
 }
 
 fn leg_location(id: &SessionId, sequence: u64) -> HeaderMap {
-    let mut headers = HeaderMap::new();
-    if let Ok(v) = HeaderValue::from_str(&format!("/v1/sessions/{id}/legs/{sequence}")) {
-        headers.insert(header::LOCATION, v);
-    }
-    headers
+    location_headers(&format!("/v1/sessions/{id}/legs/{sequence}"))
 }
 
 /// The `kind` label of a leg solve (metrics, logs).
@@ -237,12 +233,7 @@ async fn ingest(
     print: String,
 ) -> Result<(StatusCode, HeaderMap, Json<LegOutcomeView>), Problem> {
     for _attempt in 0..MAX_CAS_ATTEMPTS {
-        let record = state
-            .store()
-            .get(sid)
-            .await
-            .map_err(store_problem)?
-            .ok_or_else(|| session_not_found(id))?;
+        let record = load_session(state, sid, id).await?;
         match plan(&record, sequence, &print)? {
             Plan::Replay(index) => {
                 state.metrics().leg_replayed();
@@ -326,12 +317,7 @@ pub async fn leg_list(
     ApiPath(id): ApiPath<String>,
 ) -> Result<Json<LegList>, Problem> {
     let sid = parse_session_id(&id)?;
-    let record = state
-        .store()
-        .get(&sid)
-        .await
-        .map_err(store_problem)?
-        .ok_or_else(|| session_not_found(&id))?;
+    let record = load_session(&state, &sid, &id).await?;
     let items = (0..record.session.outcomes().len())
         .filter_map(|k| outcome_view(&record, k))
         .collect();
@@ -361,12 +347,7 @@ pub async fn leg_get(
     ApiPath((id, sequence)): ApiPath<(String, u64)>,
 ) -> Result<Json<LegDetail>, Problem> {
     let sid = parse_session_id(&id)?;
-    let record = state
-        .store()
-        .get(&sid)
-        .await
-        .map_err(store_problem)?
-        .ok_or_else(|| session_not_found(&id))?;
+    let record = load_session(&state, &sid, &id).await?;
     let not_found = || {
         Problem::new(
             ProblemCode::LegNotFound,

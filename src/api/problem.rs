@@ -261,6 +261,11 @@ impl Problem {
         }
     }
 
+    /// 400 `invalid_parameter` for the query or path parameter `name`.
+    pub fn invalid_parameter(name: &str, detail: impl Into<String>) -> Self {
+        Self::new(ProblemCode::InvalidParameter, detail).with_field(name)
+    }
+
     pub fn with_field(mut self, field: impl Into<String>) -> Self {
         self.field = Some(field.into());
         self

@@ -48,6 +48,32 @@ pub(crate) fn parse_session_id(id: &str) -> Result<SessionId, Problem> {
     SessionId::parse(id).ok_or_else(|| session_not_found(id))
 }
 
+/// The stored session `sid` (`id` as the client wrote it), or its 404.
+pub(crate) async fn load_session(
+    state: &AppState,
+    sid: &SessionId,
+    id: &str,
+) -> Result<SessionRecord, Problem> {
+    state
+        .store()
+        .get(sid)
+        .await
+        .map_err(store_problem)?
+        .ok_or_else(|| session_not_found(id))
+}
+
+/// The message of an invalid `uav_id`, wherever it is given.
+pub(crate) const UAV_ID_RULE: &str = "uav_id must be 1-128 characters of A-Z a-z 0-9 . _ : -";
+
+/// Headers of a 201: `Location` of what was created.
+pub(crate) fn location_headers(path: &str) -> HeaderMap {
+    let mut headers = HeaderMap::new();
+    if let Ok(location) = HeaderValue::from_str(path) {
+        headers.insert(header::LOCATION, location);
+    }
+    headers
+}
+
 pub(crate) fn session_not_found(id: &str) -> Problem {
     Problem::new(
         ProblemCode::SessionNotFound,
@@ -149,11 +175,7 @@ fn session_summary(record: &SessionRecord) -> SessionSummary {
 /// check of `POST /v1/sessions`; a problem's `field` points into `body`.
 pub(crate) fn session_from_request(body: &SessionCreate, seed: u64) -> Result<Session, Problem> {
     if !valid_uav_id(&body.uav_id) {
-        return Err(Problem::new(
-            ProblemCode::InvalidBody,
-            "uav_id must be 1-128 characters of A-Z a-z 0-9 . _ : -",
-        )
-        .with_field("/uav_id"));
+        return Err(Problem::new(ProblemCode::InvalidBody, UAV_ID_RULE).with_field("/uav_id"));
     }
     if body.flight.heading_candidates == 0
         || body.flight.heading_candidates > MAX_HEADING_CANDIDATES
@@ -245,10 +267,7 @@ pub async fn session_create(
         session.estimator = view.config.estimator.as_str(),
         "session created"
     );
-    let mut headers = HeaderMap::new();
-    if let Ok(location) = HeaderValue::from_str(&view.links.self_) {
-        headers.insert(header::LOCATION, location);
-    }
+    let headers = location_headers(&view.links.self_);
     Ok((StatusCode::CREATED, headers, Json(view)))
 }
 
@@ -266,10 +285,6 @@ pub struct SessionListParams {
     pub offset: Option<u32>,
 }
 
-fn invalid_parameter(name: &str, detail: impl Into<String>) -> Problem {
-    Problem::new(ProblemCode::InvalidParameter, detail).with_field(name)
-}
-
 fn parse_list_query(pairs: Vec<(String, String)>) -> Result<ListQuery, Problem> {
     let mut query = ListQuery {
         limit: DEFAULT_PAGE_LIMIT,
@@ -279,10 +294,7 @@ fn parse_list_query(pairs: Vec<(String, String)>) -> Result<ListQuery, Problem> 
         match name.as_str() {
             "uav_id" => {
                 if !valid_uav_id(&value) {
-                    return Err(invalid_parameter(
-                        "uav_id",
-                        "uav_id must be 1-128 characters of A-Z a-z 0-9 . _ : -",
-                    ));
+                    return Err(Problem::invalid_parameter("uav_id", UAV_ID_RULE));
                 }
                 query.uav_id = Some(value);
             }
@@ -292,7 +304,7 @@ fn parse_list_query(pairs: Vec<(String, String)>) -> Result<ListQuery, Problem> 
                     "converged" => SessionStatusDto::Converged,
                     "terminated" => SessionStatusDto::Terminated,
                     _ => {
-                        return Err(invalid_parameter(
+                        return Err(Problem::invalid_parameter(
                             "status",
                             "status must be one of active, converged, terminated",
                         ));
@@ -306,7 +318,7 @@ fn parse_list_query(pairs: Vec<(String, String)>) -> Result<ListQuery, Problem> 
                     .ok()
                     .filter(|l| (1..=MAX_PAGE_LIMIT).contains(l))
                     .ok_or_else(|| {
-                        invalid_parameter(
+                        Problem::invalid_parameter(
                             "limit",
                             format!("limit must be an integer between 1 and {MAX_PAGE_LIMIT}"),
                         )
@@ -314,11 +326,11 @@ fn parse_list_query(pairs: Vec<(String, String)>) -> Result<ListQuery, Problem> 
             }
             "offset" => {
                 query.offset = value.parse::<u32>().map_err(|_| {
-                    invalid_parameter("offset", "offset must be a non-negative integer")
+                    Problem::invalid_parameter("offset", "offset must be a non-negative integer")
                 })? as usize;
             }
             other => {
-                return Err(invalid_parameter(
+                return Err(Problem::invalid_parameter(
                     other,
                     format!(
                         "unknown query parameter {other:?} (known: uav_id, status, limit, offset)"
@@ -387,12 +399,7 @@ pub async fn session_get(
     ApiPath(id): ApiPath<String>,
 ) -> Result<Json<SessionView>, Problem> {
     let sid = parse_session_id(&id)?;
-    let record = state
-        .store()
-        .get(&sid)
-        .await
-        .map_err(store_problem)?
-        .ok_or_else(|| session_not_found(&id))?;
+    let record = load_session(&state, &sid, &id).await?;
     Ok(Json(session_view(&record)))
 }
 

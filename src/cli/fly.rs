@@ -4,9 +4,10 @@ use std::time::Duration;
 
 use crate::api::client::{ApiClient, ClientError};
 use crate::api::dto::{
-    EstimatorDto, FlightSettings, LegCreate, LegOutcomeView, PlanningModeDto, Position,
-    RegionSettings, SampleDto, SessionCreate, SessionStatusDto, SessionView,
+    EstimatorDto, LegCreate, LegOutcomeView, PlanningModeDto, Position, RegionSettings, SampleDto,
+    SessionCreate, SessionStatusDto, SessionView,
 };
+use crate::core::config::PlanningMode;
 use crate::core::geometry::Point3;
 use crate::core::rng::SeededRng;
 use crate::core::simulator::{World, WorldConfig};
@@ -71,10 +72,7 @@ impl FlightSpec {
             leg_length_m: 100.0,
             sample_spacing_m: 10.0,
             altitude_m: 100.0,
-            planning: match estimator {
-                EstimatorDto::Progressive => PlanningModeDto::TowardEstimate,
-                _ => FlightSettings::default().planning,
-            },
+            planning: PlanningMode::for_simulated_flight(estimator.into()).into(),
         }
     }
 

@@ -214,6 +214,19 @@ pub enum PlanningMode {
     InformationDriven,
 }
 
+impl PlanningMode {
+    /// The planner a simulated flight of `estimator` uses in the tests,
+    /// experiments and `rssi-locator fly`: the paper's rule for the paper's
+    /// progressive method (its figures are the paper's flight), the session
+    /// default for every other estimator.
+    pub fn for_simulated_flight(estimator: EstimatorKind) -> Self {
+        match estimator {
+            EstimatorKind::Progressive => Self::TowardEstimate,
+            _ => PlannerConfig::default().mode,
+        }
+    }
+}
+
 impl Default for PlannerConfig {
     fn default() -> Self {
         Self {

@@ -676,6 +676,16 @@ pub const SIGMA_LEVELS_DB: [f64; 4] = [2.0, 4.0, 6.0, 8.0];
 /// σ of the model-error rows, dB.
 pub const MODEL_ERROR_SIGMA_DB: f64 = 4.0;
 
+/// The rows of the σ and planning experiments: i.i.d. shadowing at each of
+/// `sigma_levels_db`, then the model-error rows.
+fn noise_rows(sigma_levels_db: &[f64]) -> Vec<(&'static str, Noise)> {
+    sigma_levels_db
+        .iter()
+        .map(|s| ("iid", Noise::iid(*s)))
+        .chain(model_error_noises())
+        .collect()
+}
+
 /// The model-error rows of the σ experiment (ALGORITHM.md §7).
 pub fn model_error_noises() -> Vec<(&'static str, Noise)> {
     vec![
@@ -713,16 +723,7 @@ fn sigma_experiment(options: &ExperimentOptions) -> anyhow::Result<Vec<PathBuf>>
     let mut files = Vec::new();
     for start in [StartKind::Random, StartKind::Near] {
         let mut rows_30 = Vec::new();
-        let mut noises: Vec<(String, Noise)> = SIGMA_LEVELS_DB
-            .iter()
-            .map(|s| ("iid".to_owned(), Noise::iid(*s)))
-            .collect();
-        noises.extend(
-            model_error_noises()
-                .into_iter()
-                .map(|(n, z)| (n.to_owned(), z)),
-        );
-        for (noise_name, noise) in noises {
+        for (noise_name, noise) in noise_rows(&SIGMA_LEVELS_DB) {
             let scenario = Scenario {
                 label: format!("{noise_name} {} {}", noise.sigma_db, start.name()),
                 noise,
@@ -798,10 +799,7 @@ fn trajectory_experiment(options: &ExperimentOptions) -> anyhow::Result<Vec<Path
         };
         let mut config = base_config(&scenario, options);
         config.estimator = estimator;
-        // The paper's method on the paper's path; batch ML on the default planner.
-        if estimator == EstimatorKind::Progressive {
-            config.planner.mode = PlanningMode::TowardEstimate;
-        }
+        config.planner.mode = PlanningMode::for_simulated_flight(estimator);
         let draw = draw_trial(options.seed, 0, &config);
         let mut world_config = WorldConfig {
             source: draw.source,
@@ -875,16 +873,7 @@ pub const PLANNING_SIGMA_LEVELS_DB: [f64; 3] = [2.0, 4.0, 6.0];
 /// 6 dB and under model error; success, median, legs flown, ellipse coverage, CRB.
 fn planning_experiment(options: &ExperimentOptions) -> anyhow::Result<Vec<PathBuf>> {
     let mut csv = format!("noise,sigma_db,{ROW_HEADER},mean_legs_flown,coverage\n");
-    let mut noises: Vec<(String, Noise)> = PLANNING_SIGMA_LEVELS_DB
-        .iter()
-        .map(|s| ("iid".to_owned(), Noise::iid(*s)))
-        .collect();
-    noises.extend(
-        model_error_noises()
-            .into_iter()
-            .map(|(n, z)| (n.to_owned(), z)),
-    );
-    for (noise_name, noise) in noises {
+    for (noise_name, noise) in noise_rows(&PLANNING_SIGMA_LEVELS_DB) {
         let scenario = Scenario {
             label: format!("plan {noise_name} {}", noise.sigma_db),
             noise,

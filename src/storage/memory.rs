@@ -211,31 +211,15 @@ impl SessionStore for MemoryStore {
 mod tests {
     use super::*;
     use crate::core::config::SessionConfig;
-    use crate::core::geometry::{Point3, Sample};
+    use crate::core::geometry::Point3;
     use crate::core::session::Session;
     use crate::storage::LegRecord;
+    use crate::storage::test_support::leg;
 
     fn record(uav: &str, seed: u64) -> SessionRecord {
         let session = Session::new(SessionConfig::default(), Point3::new(0.0, 0.0, 0.0), seed)
             .expect("default config is valid");
         SessionRecord::new(SessionId::generate(), uav.to_owned(), session, 1_000)
-    }
-
-    fn leg(from: Point3, to: Point3) -> Vec<Sample> {
-        (0..=10)
-            .map(|k| {
-                let t = f64::from(k) / 10.0;
-                let p = Point3::new(
-                    from.x_m + t * (to.x_m - from.x_m),
-                    from.y_m + t * (to.y_m - from.y_m),
-                    100.0,
-                );
-                Sample::new(
-                    p,
-                    -60.0 - 20.0 * (p.x_m.hypot(p.y_m - 300.0) / 100.0).log10(),
-                )
-            })
-            .collect()
     }
 
     fn block_on<T>(f: StoreFuture<'_, T>) -> Result<T, StoreError> {

@@ -286,3 +286,27 @@ pub async fn sweep_stale_sessions(
         }
     }
 }
+
+/// Helpers of the engines' unit tests.
+#[cfg(test)]
+pub(crate) mod test_support {
+    use crate::core::geometry::{Point3, Sample};
+
+    /// Eleven noise-free samples from `from` to `to` at 100 m, a source at (0, 300).
+    pub fn leg(from: Point3, to: Point3) -> Vec<Sample> {
+        (0..=10)
+            .map(|k| {
+                let t = f64::from(k) / 10.0;
+                let p = Point3::new(
+                    from.x_m + t * (to.x_m - from.x_m),
+                    from.y_m + t * (to.y_m - from.y_m),
+                    100.0,
+                );
+                Sample::new(
+                    p,
+                    -60.0 - 20.0 * (p.x_m.hypot(p.y_m - 300.0) / 100.0).log10(),
+                )
+            })
+            .collect()
+    }
+}

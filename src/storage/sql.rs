@@ -518,24 +518,8 @@ sql_engine!(PostgresStore, "postgres");
 mod tests {
     use super::*;
     use crate::core::config::SessionConfig;
-    use crate::core::geometry::{Point3, Sample};
-
-    fn leg(from: Point3, to: Point3) -> Vec<Sample> {
-        (0..=10)
-            .map(|k| {
-                let t = f64::from(k) / 10.0;
-                let p = Point3::new(
-                    from.x_m + t * (to.x_m - from.x_m),
-                    from.y_m + t * (to.y_m - from.y_m),
-                    100.0,
-                );
-                Sample::new(
-                    p,
-                    -60.0 - 20.0 * (p.x_m.hypot(p.y_m - 300.0) / 100.0).log10(),
-                )
-            })
-            .collect()
-    }
+    use crate::core::geometry::Point3;
+    use crate::storage::test_support::leg;
 
     #[tokio::test]
     async fn sqlite_file_keeps_sessions_and_compares_and_swaps_versions() {

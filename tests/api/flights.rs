@@ -49,10 +49,8 @@ fn core_flight(estimator: EstimatorKind, t: u64) -> FlightRecord {
         estimator,
         ..SessionConfig::default()
     };
-    // As FlightSpec::trial: the paper's method flies the paper's path.
-    if estimator == EstimatorKind::Progressive {
-        config.planner.mode = rssi_locator::core::config::PlanningMode::TowardEstimate;
-    }
+    // As FlightSpec::trial.
+    config.planner.mode = rssi_locator::core::config::PlanningMode::for_simulated_flight(estimator);
     config.channel.shadowing_sigma_db = SIGMA_DB;
     let mut session = Session::new(config, start, trial.next_seed()).unwrap();
     let mut world_config = WorldConfig {

@@ -73,9 +73,11 @@ async fn create_answers_201_with_location_first_waypoint_and_reported_seed() {
 #[tokio::test]
 async fn leg_answer_carries_estimates_covariance_ellipse_and_next_waypoint() {
     let app = spawn_app().await;
-    let s = app
-        .create_session(&SessionCreate::new("uav-1", 0.0, 0.0))
-        .await;
+    // A fixed seed: with a random one the first leg's heading, and so whether
+    // one straight leg yields a finite covariance, changed from run to run.
+    let mut req = SessionCreate::new("uav-1", 0.0, 0.0);
+    req.seed = Some(7);
+    let s = app.create_session(&req).await;
     let r = post_leg(&app, &s.id, &first_leg(&s)).await;
     assert_eq!(r.status(), 201);
     assert_eq!(
