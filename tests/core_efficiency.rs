@@ -57,7 +57,7 @@ fn batch_ml_rmse_is_within_15_percent_of_the_cramer_rao_bound() {
         );
         let samples = square(&mut world, &Point3::new(0.0, 0.0, 0.0), 200.0, 100.0);
         if bound.is_none() {
-            bound = cramer_rao_bound_m(&samples, &source, &config.channel, 2);
+            bound = cramer_rao_bound_m(&samples, &source, &config.channel, 2, None);
         }
         let mut rng = SeededRng::from_seed(t);
         let b = estimate_batch(&samples, solver(&config), &[], &mut rng);

@@ -2,6 +2,7 @@
 //! analytic Jacobians against finite differences, replay from a seed, and
 //! each invalid-leg error.
 
+use nalgebra::DMatrix;
 use rssi_locator::core::batch::{
     BatchSolverConfig, ProfiledMlProblem, cramer_rao_bound_m, estimate_batch, ml_covariance,
 };
@@ -279,14 +280,61 @@ fn ml_covariance_at_the_truth_equals_the_cramer_rao_bound() {
     let mut positions = straight_leg((-200.0, -200.0), (200.0, -200.0), 100.0);
     positions.extend(straight_leg((200.0, -200.0), (200.0, 200.0), 100.0));
     let samples = noise_free(&source, &positions);
-    let problem = ProfiledMlProblem::new(&samples, &ch, 2, 0.0);
-    let cov = ml_covariance(&problem, &[source.x_m, source.y_m], ch.shadowing_sigma_db).unwrap();
-    let crb = cramer_rao_bound_m(&samples, &source, &ch, 2).unwrap();
+    for decorrelation_m in [None, Some(40.0)] {
+        let problem =
+            ProfiledMlProblem::new(&samples, &ch, 2, 0.0).with_decorrelation(decorrelation_m);
+        let cov =
+            ml_covariance(&problem, &[source.x_m, source.y_m], ch.shadowing_sigma_db).unwrap();
+        let crb = cramer_rao_bound_m(&samples, &source, &ch, 2, decorrelation_m).unwrap();
+        assert!(
+            (cov.horizontal_rms_m() - crb).abs() < 1e-9 * crb,
+            "{decorrelation_m:?}: {} vs {crb}",
+            cov.horizontal_rms_m()
+        );
+    }
+}
+
+/// The whitened bound against its closed form `GᵀΣ⁻¹G` with the dense
+/// Gudmundson covariance `Σ_ij = σ²·exp(−(path length from i to j)/d_c)`,
+/// which is what AR(1) along the flight means; and correlation costs
+/// information (the bound is larger than the i.i.d. one).
+#[test]
+fn correlated_cramer_rao_bound_equals_the_dense_covariance_form() {
+    let ch = ChannelConfig::default();
+    let source = Point3::new(30.0, 20.0, 0.0);
+    let mut positions = straight_leg((-200.0, -200.0), (200.0, -200.0), 100.0);
+    positions.extend(straight_leg((200.0, -190.0), (200.0, 200.0), 100.0));
+    let samples = noise_free(&source, &positions);
+    let decorrelation_m = 60.0;
+    let n = samples.len();
+    let mut path_m = vec![0.0; n];
+    for k in 1..n {
+        path_m[k] = path_m[k - 1] + positions[k].distance_m(&positions[k - 1]);
+    }
+    let sigma2 = ch.shadowing_sigma_db.powi(2);
+    let cov = DMatrix::from_fn(n, n, |i, j| {
+        sigma2 * (-(path_m[i] - path_m[j]).abs() / decorrelation_m).exp()
+    });
+    let kappa = ch.kappa_db(100.0);
+    let g = DMatrix::from_fn(n, 3, |k, c| {
+        let p = positions[k];
+        let d2 = source.distance_m(&p).powi(2);
+        match c {
+            0 => -kappa / std::f64::consts::LN_10 * (source.x_m - p.x_m) / d2,
+            1 => -kappa / std::f64::consts::LN_10 * (source.y_m - p.y_m) / d2,
+            _ => 1.0,
+        }
+    });
+    let fim = g.transpose() * cov.try_inverse().unwrap() * &g;
+    let inv = fim.try_inverse().unwrap();
+    let dense = (inv[(0, 0)] + inv[(1, 1)]).sqrt();
+    let whitened = cramer_rao_bound_m(&samples, &source, &ch, 2, Some(decorrelation_m)).unwrap();
     assert!(
-        (cov.horizontal_rms_m() - crb).abs() < 1e-9 * crb,
-        "{} vs {crb}",
-        cov.horizontal_rms_m()
+        (whitened - dense).abs() < 1e-6 * dense,
+        "{whitened} vs {dense}"
     );
+    let iid = cramer_rao_bound_m(&samples, &source, &ch, 2, None).unwrap();
+    assert!(whitened > 1.5 * iid, "{whitened} vs i.i.d. {iid}");
 }
 
 fn flight(

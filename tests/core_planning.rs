@@ -12,9 +12,19 @@ use rssi_locator::core::simulator::{World, WorldConfig, fly_closed_loop};
 use rssi_locator::experiments::summary::ErrorSummary;
 
 fn closed_loop(mode: PlanningMode, sigma_db: f64, flights: u64) -> ErrorSummary {
+    closed_loop_with(2026, sigma_db, flights, |c| c.planner.mode = mode)
+}
+
+/// `flights` seeded flights of the default batch session changed by `configure`.
+fn closed_loop_with(
+    seed: u64,
+    sigma_db: f64,
+    flights: u64,
+    configure: impl Fn(&mut SessionConfig),
+) -> ErrorSummary {
     let mut errors = Vec::new();
     for t in 0..flights {
-        let mut trial = SeededRng::for_stream(2026, t);
+        let mut trial = SeededRng::for_stream(seed, t);
         let source = Point3::new(
             trial.uniform_in(-625.0, 625.0),
             trial.uniform_in(-625.0, 625.0),
@@ -30,7 +40,7 @@ fn closed_loop(mode: PlanningMode, sigma_db: f64, flights: u64) -> ErrorSummary 
             ..SessionConfig::default()
         };
         config.channel.shadowing_sigma_db = sigma_db;
-        config.planner.mode = mode;
+        configure(&mut config);
         let mut session = Session::new(config, start, trial.next_seed()).unwrap();
         let mut world_config = WorldConfig {
             source,
@@ -59,6 +69,42 @@ fn information_driven_vs_toward_estimate() {
             let s = closed_loop(mode, sigma, 100);
             println!(
                 "{mode:?} σ={sigma} dB: median {:.1} m, p90 {:.1} m, success {:.0} %",
+                s.median_m,
+                s.p90_m,
+                100.0 * s.success_rate
+            );
+        }
+    }
+}
+
+/// How the default leg bounds were chosen (docs/ALGORITHM_CHOICES.md), on
+/// flights of seed 77, not the experiment's 2026: the longest leg of the
+/// information planner, how many lengths it compares, and what estimating the
+/// decorrelation distance costs on i.i.d. data.
+#[test]
+#[ignore = "a measurement of a few minutes; run with --release --ignored --nocapture"]
+fn information_leg_lengths() {
+    for sigma in [4.0, 6.0] {
+        for (max_leg_length_m, lengths, estimate_decorrelation) in [
+            (100.0, 2, true),
+            (200.0, 2, true),
+            (200.0, 4, true),
+            (200.0, 4, false),
+            (300.0, 3, true),
+        ] {
+            let s = closed_loop_with(77, sigma, 100, |c| {
+                c.planner.mode = PlanningMode::InformationDriven;
+                c.planner.max_leg_length_m = max_leg_length_m;
+                c.planner.information_lengths = lengths;
+                c.planner.min_leg_length_m = if max_leg_length_m > 250.0 {
+                    100.0
+                } else {
+                    50.0
+                };
+                c.batch.estimate_decorrelation = estimate_decorrelation;
+            });
+            println!(
+                "σ={sigma} dB, legs up to {max_leg_length_m} m, {lengths} lengths, decorrelation estimated {estimate_decorrelation}: median {:.1} m, p90 {:.1} m, success {:.0} %",
                 s.median_m,
                 s.p90_m,
                 100.0 * s.success_rate

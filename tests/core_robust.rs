@@ -243,7 +243,9 @@ fn the_95_percent_ellipse_covers_the_source_in_about_95_percent_of_trials() {
             7000 + t,
         )
     };
-    let naive = coverage(trials, correlated, &SessionConfig::default(), &source);
+    let mut iid_config = SessionConfig::default();
+    iid_config.batch.estimate_decorrelation = false;
+    let naive = coverage(trials, correlated, &iid_config, &source);
     let mut whitened_config = SessionConfig::default();
     whitened_config.batch.decorrelation_m = Some(50.0);
     let whitened = coverage(trials, correlated, &whitened_config, &source);
@@ -260,9 +262,8 @@ fn the_95_percent_ellipse_covers_the_source_in_about_95_percent_of_trials() {
         (0.90..=0.985).contains(&whitened),
         "whitened coverage {whitened}"
     );
-    let mut estimated_config = SessionConfig::default();
-    estimated_config.batch.estimate_decorrelation = true;
-    let estimated = coverage(trials, correlated, &estimated_config, &source);
+    // The default estimates the distance itself.
+    let estimated = coverage(trials, correlated, &SessionConfig::default(), &source);
     println!(
         "correlated 50 m: coverage with the estimated decorrelation distance {:.1} %",
         100.0 * estimated
@@ -293,7 +294,10 @@ fn censored_readings_at_the_sensor_floor_are_fitted_one_sided() {
     let at_floor = samples.iter().filter(|s| s.rssi_dbm <= floor_dbm).count();
     assert!(at_floor >= samples.len() / 3, "{at_floor} at the floor");
 
-    let plain = SessionConfig::default();
+    // Floor readings taken as i.i.d. measurements (the estimated whitening
+    // would read their systematic residuals as correlation and soften the bias).
+    let mut plain = SessionConfig::default();
+    plain.batch.estimate_decorrelation = false;
     let naive = estimate_batch(&samples, solver(&plain), &[], &mut SeededRng::from_seed(1));
     let naive_error = naive.estimate.horizontal_distance_m(&source);
     let mut censoring = plain;

@@ -6,7 +6,7 @@ use rssi_locator::core::config::{EstimatorKind, PlanningMode, SessionConfig};
 use rssi_locator::core::geometry::Point3;
 use rssi_locator::core::rng::SeededRng;
 use rssi_locator::core::session::Session;
-use rssi_locator::core::simulator::{World, WorldConfig, fly_closed_loop};
+use rssi_locator::core::simulator::{ShadowingModel, World, WorldConfig, fly_closed_loop};
 use rssi_locator::experiments::summary::ErrorSummary;
 
 struct Stats {
@@ -14,11 +14,24 @@ struct Stats {
     p90_m: f64,
     success: f64,
     mean_legs: f64,
+    /// Fraction of flights whose final 95 % ellipse holds the source.
+    coverage: f64,
 }
 
 fn closed_loop(estimator: EstimatorKind, sigma_db: f64, flights: u64, seed: u64) -> Stats {
+    closed_loop_in(estimator, sigma_db, ShadowingModel::Iid, flights, seed)
+}
+
+fn closed_loop_in(
+    estimator: EstimatorKind,
+    sigma_db: f64,
+    shadowing: ShadowingModel,
+    flights: u64,
+    seed: u64,
+) -> Stats {
     let mut errors = Vec::new();
     let mut legs = 0usize;
+    let mut covered = 0usize;
     for t in 0..flights {
         let mut trial = SeededRng::for_stream(seed, t);
         let source = Point3::new(
@@ -40,6 +53,7 @@ fn closed_loop(estimator: EstimatorKind, sigma_db: f64, flights: u64, seed: u64)
         let mut session = Session::new(config, start, trial.next_seed()).unwrap();
         let mut world_config = WorldConfig {
             source,
+            shadowing,
             ..WorldConfig::default()
         };
         world_config.channel.shadowing_sigma_db = sigma_db;
@@ -47,6 +61,13 @@ fn closed_loop(estimator: EstimatorKind, sigma_db: f64, flights: u64, seed: u64)
         let record = fly_closed_loop(&mut session, &mut world).unwrap();
         errors.push(record.final_error_m.unwrap());
         legs += record.legs.len();
+        let last = record.outcomes.last().unwrap();
+        if last
+            .error_ellipse
+            .is_some_and(|e| e.contains(&last.estimate, &source))
+        {
+            covered += 1;
+        }
     }
     let summary = ErrorSummary::from_errors(&errors);
     let stats = Stats {
@@ -54,13 +75,15 @@ fn closed_loop(estimator: EstimatorKind, sigma_db: f64, flights: u64, seed: u64)
         p90_m: summary.p90_m,
         success: summary.success_rate,
         mean_legs: legs as f64 / flights as f64,
+        coverage: covered as f64 / flights as f64,
     };
     println!(
-        "{estimator:?} σ={sigma_db} dB, {flights} flights: median {:.1} m, p90 {:.1} m, success {:.1} %, mean legs {:.1}",
+        "{estimator:?} σ={sigma_db} dB {shadowing:?}, {flights} flights: median {:.1} m, p90 {:.1} m, success {:.1} %, mean legs {:.1}, coverage {:.1} %",
         stats.median_m,
         stats.p90_m,
         100.0 * stats.success,
-        stats.mean_legs
+        stats.mean_legs,
+        100.0 * stats.coverage
     );
     stats
 }
@@ -81,10 +104,16 @@ fn batch_ml_at_2_db_finds_the_source_in_95_percent_of_flights() {
     assert!(s.p90_m < MEASURED_BATCH_2DB.1 * 1.3, "p90 {}", s.p90_m);
 }
 
+/// Issue 5's goals from a random start within 30 legs: success ≥ 95 % at
+/// σ = 4 dB and ≥ 80 % at 6 dB (measured 100 % and 90 % over these flights).
 #[test]
-fn batch_ml_at_4_and_6_db_stays_at_its_measured_level() {
-    for (sigma, measured) in [(4.0, MEASURED_BATCH_4DB), (6.0, MEASURED_BATCH_6DB)] {
+fn batch_ml_at_4_and_6_db_meets_the_success_goals_and_its_measured_level() {
+    for (sigma, measured, goal) in [
+        (4.0, MEASURED_BATCH_4DB, 0.95),
+        (6.0, MEASURED_BATCH_6DB, 0.80),
+    ] {
         let s = closed_loop(EstimatorKind::BatchMl, sigma, FLIGHTS, SEED);
+        assert!(s.success >= goal, "σ {sigma}: success {} < goal", s.success);
         assert!(
             s.median_m < measured.0 * 1.2,
             "σ {sigma}: median {}",
@@ -97,6 +126,28 @@ fn batch_ml_at_4_and_6_db_stays_at_its_measured_level() {
             s.success
         );
     }
+}
+
+/// Closed loop under correlated shadowing (50 m, σ = 4 dB), the default
+/// session told nothing about it: the final 95 % ellipse stays honest, and
+/// the error stays at its measured level (here median 24.2 m, p90 56.0 m,
+/// coverage 91 %; the planning experiment's 200 flights: median 22.1 m,
+/// against a median of about 15.8 m for an ideal 6 km flight around the source).
+#[test]
+fn batch_ml_under_correlated_shadowing_keeps_an_honest_ellipse() {
+    let correlated = ShadowingModel::Correlated {
+        decorrelation_m: 50.0,
+    };
+    let s = closed_loop_in(EstimatorKind::BatchMl, 4.0, correlated, FLIGHTS, SEED);
+    // Binomial standard error at 92 % over 100 flights: 2.7 %.
+    assert!(
+        (0.85..=0.99).contains(&s.coverage),
+        "coverage {}",
+        s.coverage
+    );
+    let measured = MEASURED_BATCH_CORRELATED_4DB;
+    assert!(s.median_m < measured.0 * 1.2, "median {}", s.median_m);
+    assert!(s.p90_m < measured.1 * 1.3, "p90 {}", s.p90_m);
 }
 
 #[test]
@@ -117,9 +168,10 @@ fn progressive_stays_at_its_measured_level() {
 }
 
 // Measured (median m, p90 m, success) with FLIGHTS and SEED above; see README.md.
-const MEASURED_BATCH_2DB: (f64, f64, f64) = (4.8, 9.2, 1.0);
-const MEASURED_BATCH_4DB: (f64, f64, f64) = (10.6, 22.1, 0.86);
-const MEASURED_BATCH_6DB: (f64, f64, f64) = (22.2, 522.6, 0.47);
+const MEASURED_BATCH_2DB: (f64, f64, f64) = (3.3, 5.8, 1.0);
+const MEASURED_BATCH_4DB: (f64, f64, f64) = (6.4, 13.0, 1.0);
+const MEASURED_BATCH_6DB: (f64, f64, f64) = (10.1, 19.7, 0.90);
+const MEASURED_BATCH_CORRELATED_4DB: (f64, f64) = (24.2, 56.0);
 // The paper's per-leg method succeeds in 1 %, 0 % and 0 % of flights: its
 // success rate cannot regress measurably, so its bounds are on median and p90.
 const MEASURED_PROGRESSIVE_2DB: (f64, f64) = (449.2, 870.5);

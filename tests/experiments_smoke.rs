@@ -3,6 +3,7 @@
 
 use std::path::PathBuf;
 
+use rssi_locator::core::config::PlannerConfig;
 use rssi_locator::experiments::{self, ALL_METHODS, ExperimentOptions, PLANNING_METHODS};
 
 fn out_dir(name: &str) -> PathBuf {
@@ -97,7 +98,7 @@ fn every_experiment_writes_its_tables_and_figures() {
         .chain(ROW_COLUMNS.iter())
         .map(|s| s.to_string())
         .collect();
-    expected.extend(["mean_legs_flown".to_owned(), "coverage".to_owned()]);
+    expected.extend(["mean_legs_flown", "mean_distance_m", "coverage"].map(String::from));
     assert_eq!(header, expected, "planning.csv");
     for m in PLANNING_METHODS {
         assert!(
@@ -111,6 +112,38 @@ fn every_experiment_writes_its_tables_and_figures() {
         rows.iter()
             .all(|r| r[legs_col].parse::<f64>().unwrap() <= 30.0)
     );
+    // The distance flown grows with the legs and never exceeds 30 of the longest legs.
+    let distance_col = header.iter().position(|h| h == "mean_distance_m").unwrap();
+    let longest_m = PlannerConfig::default()
+        .leg_length_m
+        .max(PlannerConfig::default().max_leg_length_m);
+    assert!(rows.iter().all(|r| {
+        let d: f64 = r[distance_col].parse().unwrap();
+        d > 0.0 && d <= 30.0 * longest_m + 1e-6
+    }));
+    let (bounds_header, bounds) = read_csv(&dir.join("planning_bounds.csv"));
+    assert_eq!(
+        bounds_header,
+        [
+            "noise",
+            "sigma_db",
+            "flight_m",
+            "crb_rms_m",
+            "gaussian_median_m"
+        ]
+    );
+    // The ideal circle's bound: finite, smaller for the longer flight, and
+    // larger under correlated shadowing than i.i.d. at the same σ.
+    let crb = |noise: &str, flight: &str| -> f64 {
+        bounds
+            .iter()
+            .find(|r| r[0] == noise && r[1] == "4" && r[2] == flight)
+            .unwrap()[3]
+            .parse()
+            .unwrap()
+    };
+    assert!(crb("iid", "6000") < crb("iid", "3000"));
+    assert!(crb("correlated_50m", "6000") > 2.0 * crb("iid", "6000"));
     let (_, legs_rows) = read_csv(&dir.join("legs.csv"));
     assert_eq!(legs_rows.len(), ALL_METHODS.len() * 10);
     let _ = std::fs::remove_dir_all(&dir);

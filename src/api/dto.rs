@@ -563,9 +563,9 @@ impl ChannelSettings {
 /// Flight geometry of the search.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(default, deny_unknown_fields)]
-#[schema(example = json!({"leg_length_m": 100.0, "sample_spacing_m": 10.0, "altitude_m": 100.0, "heading_candidates": 72, "planning": "information_driven", "min_leg_length_m": 50.0, "information_headings": 24, "information_lengths": 2, "opening_legs": 2, "approach_distance_m": 200.0}))]
+#[schema(example = json!({"leg_length_m": 100.0, "sample_spacing_m": 10.0, "altitude_m": 100.0, "heading_candidates": 72, "planning": "information_driven", "min_leg_length_m": 50.0, "max_leg_length_m": 200.0, "information_headings": 24, "information_lengths": 4, "opening_legs": 2, "approach_distance_m": 200.0}))]
 pub struct FlightSettings {
-    /// Length of one leg, m (default 100).
+    /// Length of one leg toward the estimate (the paper's `L`), m (default 100).
     pub leg_length_m: f64,
     /// Distance between two samples along a leg, m (default 10).
     pub sample_spacing_m: f64,
@@ -575,11 +575,15 @@ pub struct FlightSettings {
     pub heading_candidates: u32,
     /// How the next leg is chosen (default `information_driven`; `toward_estimate` is the paper's).
     pub planning: PlanningModeDto,
-    /// Shortest leg the information-driven planner may choose, m (default 50).
+    /// Shortest leg the information-driven planner may choose, m, ≤ `max_leg_length_m` (default 50).
     pub min_leg_length_m: f64,
+    /// Longest leg the information-driven planner flies, m (default 200): its
+    /// opening and approach legs and its longest candidate (`leg_length_m` is
+    /// the paper's leg, flown by `toward_estimate`).
+    pub max_leg_length_m: f64,
     /// Headings the information-driven planner compares (default 24).
     pub information_headings: u32,
-    /// Leg lengths, from `min_leg_length_m` to `leg_length_m`, it compares per heading (default 2).
+    /// Leg lengths, evenly spaced from `min_leg_length_m` to `max_leg_length_m`, it compares per heading (default 4).
     pub information_lengths: u32,
     /// Legs of the opening pattern (a seeded heading, then a right angle) before information drives the plan (default 2).
     pub opening_legs: u32,
@@ -634,6 +638,7 @@ impl From<&PlannerConfig> for FlightSettings {
             heading_candidates: u32::try_from(p.heading_candidates).unwrap_or(u32::MAX),
             planning: p.mode.into(),
             min_leg_length_m: p.min_leg_length_m,
+            max_leg_length_m: p.max_leg_length_m,
             information_headings: u32::try_from(p.information_headings).unwrap_or(u32::MAX),
             information_lengths: u32::try_from(p.information_lengths).unwrap_or(u32::MAX),
             opening_legs: u32::try_from(p.opening_legs).unwrap_or(u32::MAX),
@@ -650,6 +655,7 @@ impl FlightSettings {
         p.heading_candidates = self.heading_candidates as usize;
         p.mode = self.planning.into();
         p.min_leg_length_m = self.min_leg_length_m;
+        p.max_leg_length_m = self.max_leg_length_m;
         p.information_headings = self.information_headings as usize;
         p.information_lengths = self.information_lengths as usize;
         p.opening_legs = self.opening_legs as usize;
@@ -870,11 +876,11 @@ pub struct BatchSettings {
     /// measurements. Absent or `null` (the default): every reading is a measurement.
     #[schema(nullable = true)]
     pub sensor_floor_dbm: Option<f64>,
-    /// Estimate the decorrelation distance from the residuals of an i.i.d.
-    /// fit (lag-one correlation of consecutive samples at most 50 m apart,
-    /// exponential model) and refit whitened with it; overrides
-    /// `decorrelation_m` (default false). The distance used is reported in
-    /// the leg's `batch.decorrelation_m`.
+    /// When `decorrelation_m` is absent, estimate the decorrelation distance
+    /// from the residuals of an i.i.d. fit (lag-one correlation of
+    /// consecutive samples at most 50 m apart, exponential model) and refit
+    /// whitened with it when they show one (default true). The distance used
+    /// is reported in the leg's `batch.decorrelation_m`.
     pub estimate_decorrelation: bool,
     /// Estimate a scale `s` of the path-loss exponent (`κ = s·κ(h)`) jointly
     /// with the source (default false).

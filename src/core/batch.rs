@@ -9,9 +9,10 @@
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
-use super::channel::MIN_DISTANCE_M;
+use super::channel::{MIN_DISTANCE_M, innovation_std, shadowing_correlation};
 use super::config::{BatchConfig, ChannelConfig, GlobalStart, LmConfig, PsoConfig, RobustLoss};
 use super::geometry::{Covariance, Point3, RegionOfInterest, Sample};
+use super::information::FisherInformation;
 use super::lm::{self, ResidualModel};
 use super::pso;
 use super::rng::SeededRng;
@@ -46,9 +47,6 @@ pub struct ProfiledMlProblem {
     /// `u = M·1`, kept current by the setters of `M`.
     unit: DVector<f64>,
 }
-
-/// `1 − ρ²` is held above this so that samples taken at one place stay usable.
-pub const MIN_INNOVATION_VARIANCE: f64 = 1e-2;
 
 impl ProfiledMlProblem {
     pub fn new(samples: &[Sample], channel: &ChannelConfig, dims: usize, z_fixed_m: f64) -> Self {
@@ -636,6 +634,7 @@ pub fn estimate_batch_with_cache(
     evaluations += model.evaluations;
     let mut decorrelation_estimated = false;
     if config.batch.estimate_decorrelation
+        && config.batch.decorrelation_m.is_none()
         && let Some(d) = estimate_decorrelation_m(&model.fit.problem, &model.fit.x, config.batch)
     {
         let whitened = problem.clone().with_decorrelation(Some(d));
@@ -745,8 +744,8 @@ fn fit_model(
 /// corrected exponent leaves no smooth residual behind): the correlation `ρ̂` of consecutive observed residuals at most
 /// `decorrelation_max_lag_m` apart (bias-corrected), mapped through the exponential model,
 /// `d̂ = −Δ̄/ln ρ̂` (`Δ̄` their mean spacing), clamped to the configured range.
-/// `None` (i.i.d.) with fewer than `decorrelation_min_pairs` pairs or
-/// `ρ̂ < decorrelation_min_correlation`.
+/// `None` (i.i.d.) with fewer than `decorrelation_min_pairs` pairs, residuals
+/// of RMS below `decorrelation_min_residual_db`, or `ρ̂ < decorrelation_min_correlation`.
 pub fn estimate_decorrelation_m(
     problem: &ProfiledMlProblem,
     x: &[f64],
@@ -771,7 +770,9 @@ pub fn estimate_decorrelation_m(
         spacing_m += d;
         pairs += 1;
     }
-    if pairs < config.decorrelation_min_pairs || sxx <= 0.0 || syy <= 0.0 {
+    // Residuals at rounding level (a noise-free fit) show no shadowing.
+    let negligible = config.decorrelation_min_residual_db.powi(2) * pairs as f64;
+    if pairs < config.decorrelation_min_pairs || sxx <= negligible || syy <= negligible {
         return None;
     }
     // Lag-one correlation of a series whose mean was estimated is biased low
@@ -976,18 +977,6 @@ impl GridCache {
     }
 }
 
-/// Correlation of the shadowing at `current` with that at `previous` under the
-/// exponential (Gudmundson) model with decorrelation distance `decorrelation_m`.
-fn shadowing_correlation(previous: &Point3, current: &Point3, decorrelation_m: f64) -> f64 {
-    (-current.distance_m(previous) / decorrelation_m).exp()
-}
-
-/// Standard deviation of the AR(1) innovation, in units of σ: `sqrt(1 − ρ²)`,
-/// held above `sqrt(MIN_INNOVATION_VARIANCE)`.
-fn innovation_std(rho: f64) -> f64 {
-    (1.0 - rho * rho).max(MIN_INNOVATION_VARIANCE).sqrt()
-}
-
 /// Grid over the box; LM starts at the lowest local minima of the grid, then
 /// the lowest cells, `multistarts` in all.
 fn grid_starts(
@@ -1074,35 +1063,20 @@ fn grid_starts(
 }
 
 /// Cramér–Rao bound on the horizontal position error, m, for a source at
-/// `source` seen from `samples` with i.i.d. shadowing σ: `θ = (x, y[, z], P)`,
-/// `G_k = ∂μ_k/∂θ`, `FIM = GᵀG/σ²`, bound `= sqrt(trace([FIM⁻¹]_xy))`.
-/// `None` when the information matrix is singular (the data carry no position).
+/// `source` seen from `samples` (in flight order) with shadowing σ, i.i.d. or
+/// (with `decorrelation_m`) AR(1)-correlated along the flight:
+/// `sqrt(trace([FIM⁻¹]_xy))` of [`FisherInformation`]. `None` when the
+/// information matrix is singular (the data carry no position).
 pub fn cramer_rao_bound_m(
     samples: &[Sample],
     source: &Point3,
     channel: &ChannelConfig,
     dims: usize,
+    decorrelation_m: Option<f64>,
 ) -> Option<f64> {
-    let n = samples.len();
-    let mut g = DMatrix::zeros(n, dims + 1);
-    for (k, s) in samples.iter().enumerate() {
-        let kappa = channel.kappa_db(s.position.z_m);
-        let d2 = source.distance_m(&s.position).max(MIN_DISTANCE_M).powi(2);
-        let delta = [
-            source.x_m - s.position.x_m,
-            source.y_m - s.position.y_m,
-            source.z_m - s.position.z_m,
-        ];
-        for c in 0..dims {
-            g[(k, c)] = -kappa / std::f64::consts::LN_10 * delta[c] / d2;
-        }
-        g[(k, dims)] = 1.0;
-    }
-    let sigma2 = channel.shadowing_sigma_db.powi(2);
-    let fim = g.transpose() * &g / sigma2;
-    let inv = fim.try_inverse()?;
-    let t = inv[(0, 0)] + inv[(1, 1)];
-    (t.is_finite() && t > 0.0).then(|| t.sqrt())
+    let mut information = FisherInformation::new(*source, channel, dims, decorrelation_m);
+    information.add(samples.iter().map(|s| s.position));
+    information.horizontal_variance_m2().map(f64::sqrt)
 }
 
 #[cfg(test)]

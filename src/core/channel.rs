@@ -9,6 +9,21 @@ pub const FREE_SPACE_OFFSET_DB: f64 = 32.4;
 /// Distances below this are treated as this, m, so `log10(d)` stays finite.
 pub const MIN_DISTANCE_M: f64 = 1e-6;
 
+/// `1 − ρ²` is held above this so that samples taken at one place stay usable.
+pub const MIN_INNOVATION_VARIANCE: f64 = 1e-2;
+
+/// Correlation of the shadowing at `current` with that at `previous` under the
+/// exponential (Gudmundson) model with decorrelation distance `decorrelation_m`.
+pub fn shadowing_correlation(previous: &Point3, current: &Point3, decorrelation_m: f64) -> f64 {
+    (-current.distance_m(previous) / decorrelation_m.max(f64::MIN_POSITIVE)).exp()
+}
+
+/// Standard deviation of the AR(1) innovation, in units of σ: `sqrt(1 − ρ²)`,
+/// held above `sqrt(MIN_INNOVATION_VARIANCE)`.
+pub fn innovation_std(rho: f64) -> f64 {
+    (1.0 - rho * rho).max(MIN_INNOVATION_VARIANCE).sqrt()
+}
+
 impl ChannelConfig {
     /// `κ(h) = 10·A·h^B`, dB per decade of distance, at altitude `h` (m, > 0).
     pub fn kappa_db(&self, altitude_m: f64) -> f64 {

@@ -173,7 +173,7 @@ impl Default for FusionConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct PlannerConfig {
-    /// Length `L` of one leg, m.
+    /// Length `L` of one leg toward the estimate (the paper's rule), m.
     pub leg_length_m: f64,
     /// Distance between two samples along a leg, m.
     pub sample_spacing_m: f64,
@@ -184,11 +184,15 @@ pub struct PlannerConfig {
     pub heading_candidates: usize,
     /// How the next leg is chosen.
     pub mode: PlanningMode,
-    /// Shortest leg the information-driven planner may choose, m (the longest is `leg_length_m`).
+    /// Shortest leg the information-driven planner may choose, m.
     pub min_leg_length_m: f64,
+    /// Longest leg the information-driven planner flies, m: its opening and
+    /// approach legs, and the longest candidate (`leg_length_m` is the paper's
+    /// `L`, flown by `TowardEstimate`).
+    pub max_leg_length_m: f64,
     /// Headings the information-driven planner compares.
     pub information_headings: usize,
-    /// Leg lengths, evenly spaced from `min_leg_length_m` to `leg_length_m`, it compares.
+    /// Leg lengths, evenly spaced from `min_leg_length_m` to `max_leg_length_m`, it compares.
     pub information_lengths: usize,
     /// Legs flown as the opening pattern before information drives the plan:
     /// leg 1 on a seeded heading, leg 2 at a right angle to it.
@@ -227,6 +231,17 @@ impl PlanningMode {
     }
 }
 
+impl PlannerConfig {
+    /// The longest leg `mode` flies, m: `leg_length_m` toward the estimate,
+    /// `max_leg_length_m` information-driven.
+    pub fn longest_leg_m(&self) -> f64 {
+        match self.mode {
+            PlanningMode::TowardEstimate => self.leg_length_m,
+            PlanningMode::InformationDriven => self.max_leg_length_m,
+        }
+    }
+}
+
 impl Default for PlannerConfig {
     fn default() -> Self {
         Self {
@@ -236,8 +251,9 @@ impl Default for PlannerConfig {
             heading_candidates: 72,
             mode: PlanningMode::InformationDriven,
             min_leg_length_m: 50.0,
+            max_leg_length_m: 200.0,
             information_headings: 24,
-            information_lengths: 2,
+            information_lengths: 4,
             opening_legs: 2,
             approach_distance_m: 200.0,
         }
@@ -340,15 +356,19 @@ pub struct BatchConfig {
     pub exponent_max_std: f64,
     pub exponent_scale_min: f64,
     pub exponent_scale_max: f64,
-    /// Estimate the decorrelation distance from the residuals of an i.i.d.
-    /// fit and refit whitened with it (overrides `decorrelation_m`); the
-    /// residuals must show a correlation of at least
+    /// When `decorrelation_m` is not configured, estimate the decorrelation
+    /// distance from the residuals of an i.i.d. fit and refit whitened with
+    /// it (the default: an i.i.d. covariance is overconfident under
+    /// correlated shadowing, docs/RESULTS.md); the residuals must show a correlation of at least
     /// `decorrelation_min_correlation` over `decorrelation_min_pairs`
     /// consecutive pairs at most `decorrelation_max_lag_m` apart.
     pub estimate_decorrelation: bool,
     pub decorrelation_max_lag_m: f64,
     pub decorrelation_min_pairs: usize,
     pub decorrelation_min_correlation: f64,
+    /// Residuals of a smaller RMS than this, dB, are rounding (a noise-free
+    /// fit), not shadowing: no correlation is estimated from them.
+    pub decorrelation_min_residual_db: f64,
     /// The estimated distance is clamped to this range, m.
     pub decorrelation_range_m: (f64, f64),
     /// Sensor floor, dBm: readings at or below it are censored (the true
@@ -371,10 +391,11 @@ impl Default for BatchConfig {
             robust_starts: 2,
             outlier_threshold_sigma: 3.0,
             decorrelation_m: None,
-            estimate_decorrelation: false,
+            estimate_decorrelation: true,
             decorrelation_max_lag_m: 50.0,
             decorrelation_min_pairs: 20,
             decorrelation_min_correlation: 0.1,
+            decorrelation_min_residual_db: 1e-3,
             decorrelation_range_m: (1.0, 10_000.0),
             sensor_floor_dbm: None,
             estimate_exponent: false,

@@ -8,6 +8,7 @@ pub mod confidence;
 pub mod config;
 pub mod fusion;
 pub mod geometry;
+pub mod information;
 pub mod leg;
 pub mod lm;
 pub mod planner;

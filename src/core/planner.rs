@@ -1,11 +1,10 @@
 //! Where to fly next (ALGORITHM.md §5, and the information-driven planner of issue 5).
 
-use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 
-use super::channel::MIN_DISTANCE_M;
 use super::config::{ChannelConfig, PlannerConfig};
 use super::geometry::{Covariance, Point3, RegionOfInterest, Sample};
+use super::information::FisherInformation;
 use super::rng::SeededRng;
 use super::simulator::World;
 
@@ -112,6 +111,7 @@ const SHORTER_LEG_FRACTIONS: [f64; 3] = [1.0, 0.5, 0.25];
 fn allowed_waypoint(
     from: &Point3,
     heading_rad: f64,
+    length_m: f64,
     config: &PlannerConfig,
     airspace: &Airspace<'_>,
 ) -> Option<Point3> {
@@ -127,7 +127,7 @@ fn allowed_waypoint(
             let p = endpoint(
                 from,
                 heading_rad + turn * step,
-                fraction * config.leg_length_m,
+                fraction * length_m,
                 config.altitude_m,
             );
             if airspace.allows_leg(from, &p) {
@@ -135,18 +135,16 @@ fn allowed_waypoint(
             }
         }
     }
-    let mut p = airspace.roi.clamp(&endpoint(
-        from,
-        heading_rad,
-        config.leg_length_m,
-        config.altitude_m,
-    ));
+    let mut p = airspace
+        .roi
+        .clamp(&endpoint(from, heading_rad, length_m, config.altitude_m));
     p.z_m = config.altitude_m;
     (p.horizontal_distance_m(from) > 0.0 && airspace.allows_leg(from, &p)).then_some(p)
 }
 
-/// Leg 1: `L` from the start on a seeded random heading (turned if needed to
-/// stay in the airspace); `None` when no leg is allowed from the start.
+/// Leg 1: the mode's longest leg ([`PlannerConfig::longest_leg_m`]) from the
+/// start on a seeded random heading (turned if needed to stay in the
+/// airspace); `None` when no leg is allowed from the start.
 pub fn first_waypoint(
     start: &Point3,
     config: &PlannerConfig,
@@ -154,7 +152,7 @@ pub fn first_waypoint(
     rng: &mut SeededRng,
 ) -> Option<Point3> {
     let heading = rng.uniform_in(0.0, std::f64::consts::TAU);
-    allowed_waypoint(start, heading, config, airspace)
+    allowed_waypoint(start, heading, config.longest_leg_m(), config, airspace)
 }
 
 /// The waypoint after a leg that ended at `current`, flown along
@@ -166,13 +164,40 @@ pub fn next_waypoint(
     config: &PlannerConfig,
     airspace: &Airspace<'_>,
 ) -> Option<(Point3, LegPlan)> {
+    toward_estimate(
+        current,
+        previous_heading_rad,
+        estimate,
+        config.leg_length_m,
+        config,
+        airspace,
+    )
+}
+
+/// The paper's rule with legs of `length_m`: toward the estimate, across the
+/// previous leg once within `length_m` of it.
+fn toward_estimate(
+    current: &Point3,
+    previous_heading_rad: f64,
+    estimate: &Point3,
+    length_m: f64,
+    config: &PlannerConfig,
+    airspace: &Airspace<'_>,
+) -> Option<(Point3, LegPlan)> {
     let dx = estimate.x_m - current.x_m;
     let dy = estimate.y_m - current.y_m;
-    if dx.hypot(dy) >= config.leg_length_m {
-        return allowed_waypoint(current, dy.atan2(dx), config, airspace)
+    if dx.hypot(dy) >= length_m {
+        return allowed_waypoint(current, dy.atan2(dx), length_m, config, airspace)
             .map(|w| (w, LegPlan::TowardEstimate));
     }
-    across_previous_leg(current, previous_heading_rad, estimate, config, airspace)
+    across_previous_leg(
+        current,
+        previous_heading_rad,
+        estimate,
+        length_m,
+        config,
+        airspace,
+    )
 }
 
 /// Perpendicular to the previous leg, on the estimate's side (left when it lies on the line).
@@ -180,6 +205,7 @@ fn across_previous_leg(
     current: &Point3,
     previous_heading_rad: f64,
     estimate: &Point3,
+    length_m: f64,
     config: &PlannerConfig,
     airspace: &Airspace<'_>,
 ) -> Option<(Point3, LegPlan)> {
@@ -192,7 +218,8 @@ fn across_previous_leg(
     } else {
         left + std::f64::consts::PI
     };
-    allowed_waypoint(current, side, config, airspace).map(|w| (w, LegPlan::AcrossPreviousLeg))
+    allowed_waypoint(current, side, length_m, config, airspace)
+        .map(|w| (w, LegPlan::AcrossPreviousLeg))
 }
 
 /// What the information-driven planner knows after a leg.
@@ -205,41 +232,21 @@ pub struct Posterior<'a> {
     pub covariance: Option<&'a Covariance>,
     /// Legs flown so far.
     pub legs_flown: usize,
+    /// Decorrelation distance of the shadowing along the flight, m (`None`:
+    /// i.i.d.): correlated samples carry less information, most of it where
+    /// the mean RSSI changes fast along the path.
+    pub decorrelation_m: Option<f64>,
 }
 
-/// Rows `∂μ/∂(x, y, P)/σ` of the Fisher information of samples at `positions` for a source at `source`.
-fn add_information(
-    fim: &mut DMatrix<f64>,
-    positions: impl Iterator<Item = Point3>,
-    source: &Point3,
-    channel: &ChannelConfig,
-) {
-    let sigma2 = channel.shadowing_sigma_db.powi(2).max(f64::MIN_POSITIVE);
-    for p in positions {
-        let kappa = channel.kappa_db(p.z_m);
-        let d2 = source.distance_m(&p).max(MIN_DISTANCE_M).powi(2);
-        let g = [
-            -kappa / std::f64::consts::LN_10 * (source.x_m - p.x_m) / d2,
-            -kappa / std::f64::consts::LN_10 * (source.y_m - p.y_m) / d2,
-            1.0,
-        ];
-        for r in 0..3 {
-            for c in 0..3 {
-                fim[(r, c)] += g[r] * g[c] / sigma2;
-            }
-        }
-    }
-}
+/// The planner scores the horizontal position (the source altitude is the ROI floor).
+const HORIZONTAL_DIMS: usize = 2;
 
-/// Horizontal CRB variance `trace([FIM⁻¹]_xy)`, m²; a large value when singular.
-fn horizontal_variance_m2(fim: &DMatrix<f64>) -> f64 {
+/// Horizontal CRB variance of `information`, m²; a large value when singular.
+fn horizontal_variance_m2(information: &FisherInformation) -> f64 {
     const SINGULAR_VARIANCE_M2: f64 = 1e12;
-    match fim.clone().try_inverse() {
-        Some(inv) if (inv[(0, 0)] + inv[(1, 1)]).is_finite() && inv[(0, 0)] + inv[(1, 1)] > 0.0 => {
-            (inv[(0, 0)] + inv[(1, 1)]).min(SINGULAR_VARIANCE_M2)
-        }
-        _ => SINGULAR_VARIANCE_M2,
-    }
+    information
+        .horizontal_variance_m2()
+        .map_or(SINGULAR_VARIANCE_M2, |v| v.min(SINGULAR_VARIANCE_M2))
 }
 
 /// Points that stand for the posterior: the estimate and the ends of the
@@ -284,11 +291,13 @@ pub fn information_waypoint(
     config: &PlannerConfig,
     airspace: &Airspace<'_>,
 ) -> Option<(Point3, LegPlan)> {
+    let longest_m = config.max_leg_length_m;
     if posterior.legs_flown < config.opening_legs {
         return across_previous_leg(
             current,
             previous_heading_rad,
             &posterior.estimate,
+            longest_m,
             config,
             airspace,
         );
@@ -296,26 +305,27 @@ pub fn information_waypoint(
     // Far from the estimate a leg carries little information wherever it
     // goes, and the posterior is a poor guide: close in first.
     if current.horizontal_distance_m(&posterior.estimate) > config.approach_distance_m {
-        return next_waypoint(
+        return toward_estimate(
             current,
             previous_heading_rad,
             &posterior.estimate,
+            longest_m,
             config,
             airspace,
         );
     }
     let points = posterior_points(posterior, config, airspace.roi);
-    let base: Vec<DMatrix<f64>> = points
+    let base: Vec<FisherInformation> = points
         .iter()
         .map(|theta| {
-            let mut fim = DMatrix::zeros(3, 3);
-            add_information(
-                &mut fim,
-                posterior.samples.iter().map(|s| s.position),
-                theta,
+            let mut information = FisherInformation::new(
+                *theta,
                 posterior.channel,
+                HORIZONTAL_DIMS,
+                posterior.decorrelation_m,
             );
-            fim
+            information.add(posterior.samples.iter().map(|s| s.position));
+            information
         })
         .collect();
     let headings = config.information_headings.max(1);
@@ -323,10 +333,10 @@ pub fn information_waypoint(
     let mut best: Option<(f64, Point3)> = None;
     for l in 0..lengths {
         let length = if lengths == 1 {
-            config.leg_length_m
+            longest_m
         } else {
             config.min_leg_length_m
-                + (config.leg_length_m - config.min_leg_length_m) * l as f64 / (lengths - 1) as f64
+                + (longest_m - config.min_leg_length_m) * l as f64 / (lengths - 1) as f64
         };
         for h in 0..headings {
             let heading = std::f64::consts::TAU * h as f64 / headings as f64;
@@ -336,18 +346,12 @@ pub fn information_waypoint(
             }
             let start = Point3::new(current.x_m, current.y_m, config.altitude_m);
             let positions = World::leg_positions(&start, &end, config.sample_spacing_m);
-            let score = points
+            let score = base
                 .iter()
-                .zip(&base)
-                .map(|(theta, fim)| {
-                    let mut f = fim.clone();
-                    add_information(
-                        &mut f,
-                        positions.iter().skip(1).copied(),
-                        theta,
-                        posterior.channel,
-                    );
-                    horizontal_variance_m2(&f)
+                .map(|information| {
+                    let mut with_leg = information.clone();
+                    with_leg.add(positions.iter().skip(1).copied());
+                    horizontal_variance_m2(&with_leg)
                 })
                 .sum::<f64>()
                 / points.len() as f64;
@@ -358,10 +362,11 @@ pub fn information_waypoint(
     }
     match best {
         Some((_, w)) => Some((w, LegPlan::InformationDriven)),
-        None => next_waypoint(
+        None => toward_estimate(
             current,
             previous_heading_rad,
             &posterior.estimate,
+            longest_m,
             config,
             airspace,
         ),
@@ -371,6 +376,7 @@ pub fn information_waypoint(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::DMatrix;
 
     const ROI: RegionOfInterest = RegionOfInterest::ground(-625.0, 625.0, -625.0, 625.0);
 
@@ -491,6 +497,7 @@ mod tests {
                 estimate: est,
                 covariance: Some(&cov),
                 legs_flown: 3,
+                decorrelation_m: None,
             };
             let heading = rng.uniform_in(0.0, 7.0);
             let proposals = [
@@ -499,6 +506,12 @@ mod tests {
                 first_waypoint(&cur, &cfg, &air, &mut rng),
             ];
             for w in proposals.into_iter().flatten() {
+                // No leg longer than the longest either planner may fly.
+                assert!(
+                    cur.horizontal_distance_m(&w)
+                        <= cfg.leg_length_m.max(cfg.max_leg_length_m) + 1e-9,
+                    "{cur:?} → {w:?} is too long"
+                );
                 assert!(roi.contains_horizontal(&w), "{w:?} outside the ROI");
                 assert!(air.allows_point(&w), "{w:?} inside a no-fly zone");
                 assert!(
@@ -509,6 +522,45 @@ mod tests {
             }
         }
         assert!(checked > 2000, "only {checked} proposals checked");
+    }
+
+    /// The information-driven leg lies within `[min_leg_length_m,
+    /// max_leg_length_m]` and the paper's leg is `L`, for posteriors
+    /// with and without correlated shadowing.
+    #[test]
+    fn legs_keep_to_their_configured_lengths() {
+        let channel = ChannelConfig::default();
+        let cfg = PlannerConfig::default();
+        let mut rng = SeededRng::from_seed(11);
+        let current = Point3::new(0.0, 0.0, 100.0);
+        for trial in 0..40 {
+            let estimate = Point3::new(
+                rng.uniform_in(-140.0, 140.0),
+                rng.uniform_in(-140.0, 140.0),
+                0.0,
+            );
+            let samples: Vec<Sample> = (0..=20)
+                .map(|k| Sample::new(Point3::new(-200.0 + 10.0 * k as f64, 0.0, 100.0), -60.0))
+                .collect();
+            let posterior = Posterior {
+                samples: &samples,
+                channel: &channel,
+                estimate,
+                covariance: None,
+                legs_flown: 3,
+                decorrelation_m: (trial % 2 == 1).then_some(50.0),
+            };
+            let (w, plan) =
+                information_waypoint(&current, 0.0, &posterior, &cfg, &open_air()).unwrap();
+            let length = current.horizontal_distance_m(&w);
+            assert_eq!(plan, LegPlan::InformationDriven);
+            assert!(
+                (cfg.min_leg_length_m - 1e-9..=cfg.max_leg_length_m + 1e-9).contains(&length),
+                "information leg of {length} m"
+            );
+            let (w, _) = next_waypoint(&current, 0.0, &estimate, &cfg, &open_air()).unwrap();
+            assert!((current.horizontal_distance_m(&w) - cfg.leg_length_m).abs() < 1e-9);
+        }
     }
 
     #[test]
@@ -527,6 +579,7 @@ mod tests {
             estimate: Point3::new(0.0, 150.0, 0.0),
             covariance: Some(&cov),
             legs_flown: 3,
+            decorrelation_m: None,
         };
         let cfg = PlannerConfig {
             mode: crate::core::config::PlanningMode::InformationDriven,

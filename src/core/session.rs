@@ -229,10 +229,16 @@ pub fn validate_config(config: &SessionConfig, start: &Point3) -> Result<(), Con
             "must be positive and within the altitude limit",
         ));
     }
-    if !finite_pos(pl.min_leg_length_m) || pl.min_leg_length_m > pl.leg_length_m {
+    if !finite_pos(pl.max_leg_length_m) {
+        return Err(config_error(
+            "planner.max_leg_length_m",
+            "must be a positive length",
+        ));
+    }
+    if !finite_pos(pl.min_leg_length_m) || pl.min_leg_length_m > pl.max_leg_length_m {
         return Err(config_error(
             "planner.min_leg_length_m",
-            "must be positive and at most the leg length",
+            "must be positive and at most max_leg_length_m",
         ));
     }
     if !(pl.approach_distance_m.is_finite() && pl.approach_distance_m >= 0.0) {
@@ -697,6 +703,10 @@ impl Session {
                         estimate,
                         covariance: covariance.as_ref(),
                         legs_flown: leg_number,
+                        // The batch fit's (configured or estimated) correlation, else the configured one.
+                        decorrelation_m: batch
+                            .as_ref()
+                            .map_or(config.batch.decorrelation_m, |b| b.decorrelation_m),
                     };
                     planner::information_waypoint(
                         &last,

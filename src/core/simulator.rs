@@ -6,6 +6,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::channel::shadowing_correlation;
 use super::config::ChannelConfig;
 use super::geometry::{Point3, Sample};
 use super::rng::SeededRng;
@@ -21,6 +22,16 @@ pub enum ShadowingModel {
     /// Gudmundson: exponential correlation `exp(−Δ/d_c)` over the distance Δ
     /// flown between consecutive samples, drawn as an AR(1) process along the flight.
     Correlated { decorrelation_m: f64 },
+}
+
+impl ShadowingModel {
+    /// The decorrelation distance of the correlated model, m (`None`: i.i.d.).
+    pub fn decorrelation_m(&self) -> Option<f64> {
+        match self {
+            Self::Iid => None,
+            Self::Correlated { decorrelation_m } => Some(*decorrelation_m),
+        }
+    }
 }
 
 /// Non-line-of-sight outliers: a fraction of samples lose extra dB.
@@ -79,6 +90,16 @@ impl Default for WorldConfig {
     }
 }
 
+impl WorldConfig {
+    /// The channel the world really has: the configured one with `κ` scaled by `exponent_scale`.
+    pub fn true_channel(&self) -> ChannelConfig {
+        ChannelConfig {
+            a: self.exponent_scale * self.channel.a,
+            ..self.channel
+        }
+    }
+}
+
 /// A seeded world: draws each sample's noise as the virtual UAV flies.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct World {
@@ -124,9 +145,7 @@ impl World {
                 let value = match self.last_shadow {
                     None => self.rng.normal(0.0, sigma),
                     Some((prev, s)) => {
-                        let rho = (-prev.distance_m(sensor)
-                            / decorrelation_m.max(f64::MIN_POSITIVE))
-                        .exp();
+                        let rho = shadowing_correlation(&prev, sensor, decorrelation_m);
                         rho * s + (1.0 - rho * rho).max(0.0).sqrt() * self.rng.normal(0.0, sigma)
                     }
                 };

@@ -20,7 +20,8 @@ use rayon::prelude::*;
 
 use crate::core::batch::cramer_rao_bound_m;
 use crate::core::config::{
-    ConfidenceMode, EstimatorKind, FusionWeighting, PlanningMode, RobustLoss, SessionConfig,
+    ChannelConfig, ConfidenceMode, EstimatorKind, FusionWeighting, PlanningMode, RobustLoss,
+    SessionConfig,
 };
 use crate::core::geometry::{Point3, Sample};
 use crate::core::rng::SeededRng;
@@ -40,8 +41,8 @@ pub enum Method {
     BatchMl,
     /// Batch ML flown by the information-driven planner (issue 5).
     BatchMlInformation,
-    /// Batch ML with the Cauchy loss, joint exponent estimation and the
-    /// decorrelation distance estimated from its residuals, flown toward its estimate.
+    /// Batch ML with the Cauchy loss and joint exponent estimation, flown by
+    /// the information-driven planner.
     BatchMlRobust,
 }
 
@@ -91,10 +92,11 @@ impl Method {
                 EstimatorKind::BatchMl
             }
         };
-        // Every method but the information-driven one heads toward its own
-        // estimate (the paper's flight), whatever the session default is.
+        // The information-driven methods fly the planner of issue 5; every
+        // other method heads toward its own estimate (the paper's flight),
+        // whatever the session default is.
         config.planner.mode = match self {
-            Self::BatchMlInformation => PlanningMode::InformationDriven,
+            Self::BatchMlInformation | Self::BatchMlRobust => PlanningMode::InformationDriven,
             _ => PlanningMode::TowardEstimate,
         };
         match self {
@@ -107,8 +109,6 @@ impl Method {
                     scale: CAUCHY_SCALE,
                 };
                 config.batch.estimate_exponent = true;
-                // Told nothing about the shadowing: it estimates the correlation itself.
-                config.batch.estimate_decorrelation = true;
             }
             _ => {}
         }
@@ -241,6 +241,8 @@ pub struct TrialOutcome {
     pub solve_s_per_leg: f64,
     /// Legs flown before the flight stopped.
     pub legs_flown: usize,
+    /// Horizontal distance flown by the end of each leg, m.
+    pub distance_m: Vec<f64>,
     /// Whether the final 95 % ellipse holds the source (`None`: no covariance).
     pub covered: Option<bool>,
 }
@@ -334,6 +336,12 @@ pub fn run_trial(
         ..WorldConfig::default()
     };
     world_config.channel.shadowing_sigma_db = noise.sigma_db;
+    // The bound of an estimator that knows the truth: the world's exponent and
+    // correlation, the σ the estimators are told (it folds in the SNR noise).
+    let bound_channel = ChannelConfig {
+        shadowing_sigma_db: config.channel.shadowing_sigma_db,
+        ..world_config.true_channel()
+    };
     let mut world = World::new(world_config, draw.world_seed);
     let mut session =
         Session::new(config, start, draw.session_seed).context("scenario configuration")?;
@@ -343,6 +351,7 @@ pub fn run_trial(
     let mut samples: Vec<Sample> = Vec::new();
     let mut outcomes: Vec<LegOutcome> = Vec::new();
     let mut crb_m = Vec::new();
+    let mut distance_m = Vec::new();
     let mut solve_s = 0.0;
     while let Some(waypoint) = session.next_waypoint() {
         let leg = world.fly_leg(&position, &waypoint, spacing);
@@ -354,12 +363,16 @@ pub fn run_trial(
             cramer_rao_bound_m(
                 &samples,
                 &draw.source,
-                &config.channel,
+                &bound_channel,
                 config.roi.search_dims(),
+                noise.shadowing.decorrelation_m(),
             )
             .unwrap_or(f64::INFINITY),
         );
         outcomes.push(outcome);
+        distance_m.push(
+            distance_m.last().copied().unwrap_or(0.0) + position.horizontal_distance_m(&waypoint),
+        );
         position = waypoint;
     }
     let legs_flown = outcomes.len().max(1);
@@ -375,17 +388,21 @@ pub fn run_trial(
     if let (Some(&last_error), Some(&last_crb)) = (errors_m.last(), crb_m.last()) {
         errors_m.resize(scenario.legs, last_error);
         crb_m.resize(scenario.legs, last_crb);
+        let flown = distance_m.last().copied().unwrap_or(0.0);
+        distance_m.resize(scenario.legs, flown);
     }
     // Single-shot: its one estimate stands for every leg count.
     if let (Method::SingleShotPsoLm, Some(&first)) = (method, errors_m.first()) {
         errors_m = vec![first; scenario.legs];
         crb_m = vec![crb_m[0]; scenario.legs];
+        distance_m = vec![distance_m[0]; scenario.legs];
     }
     Ok(TrialOutcome {
         errors_m,
         crb_m,
         solve_s_per_leg: solve_s / legs_flown as f64,
         legs_flown: outcomes.len(),
+        distance_m,
         covered,
     })
 }
@@ -401,6 +418,8 @@ pub struct Row {
     pub crb_rms_m: f64,
     pub crb_median_m: f64,
     pub mean_legs_flown: f64,
+    /// Mean horizontal distance flown by this leg count, m.
+    pub mean_distance_m: f64,
     /// Fraction of trials whose final 95 % ellipse holds the source (NaN: no covariance).
     pub coverage: f64,
 }
@@ -481,6 +500,11 @@ pub fn run_scenario(
                 crb_rms_m,
                 crb_median_m: summary::quantile(&crb, 0.5),
                 mean_legs_flown: trials.iter().map(|t| t.legs_flown as f64).sum::<f64>()
+                    / trials.len().max(1) as f64,
+                mean_distance_m: trials
+                    .iter()
+                    .filter_map(|t| t.distance_m.get(legs - 1))
+                    .sum::<f64>()
                     / trials.len().max(1) as f64,
                 coverage: coverage(trials),
             });
@@ -868,11 +892,18 @@ fn trajectory_experiment(options: &ExperimentOptions) -> anyhow::Result<Vec<Path
 pub const PLANNING_TARGET_RADIUS95_M: f64 = 10.0;
 pub const PLANNING_SIGMA_LEVELS_DB: [f64; 3] = [2.0, 4.0, 6.0];
 
+/// Radius of the ideal circle of the planning experiment's reference bound, m.
+pub const IDEAL_CIRCLE_RADIUS_M: f64 = 100.0;
+/// Flight lengths of the reference bound: 30 legs of 100 m and of 200 m.
+pub const IDEAL_FLIGHT_LENGTHS_M: [f64; 2] = [3000.0, 6000.0];
+
 /// Issue 5: information-driven planning against heading toward the estimate
 /// and the paper's method, with the uncertainty stop rule on, at σ = 2, 4,
-/// 6 dB and under model error; success, median, legs flown, ellipse coverage, CRB.
+/// 6 dB and under model error; success, median, legs flown, distance flown,
+/// ellipse coverage, CRB; and, per noise, the reference bound of an ideal flight.
 fn planning_experiment(options: &ExperimentOptions) -> anyhow::Result<Vec<PathBuf>> {
-    let mut csv = format!("noise,sigma_db,{ROW_HEADER},mean_legs_flown,coverage\n");
+    let mut csv = format!("noise,sigma_db,{ROW_HEADER},mean_legs_flown,mean_distance_m,coverage\n");
+    let mut bounds = String::from("noise,sigma_db,flight_m,crb_rms_m,gaussian_median_m\n");
     for (noise_name, noise) in noise_rows(&PLANNING_SIGMA_LEVELS_DB) {
         let scenario = Scenario {
             label: format!("plan {noise_name} {}", noise.sigma_db),
@@ -883,15 +914,71 @@ fn planning_experiment(options: &ExperimentOptions) -> anyhow::Result<Vec<PathBu
         };
         for r in run_scenario(&scenario, &PLANNING_METHODS, &[10, 20, 30], options)? {
             csv.push_str(&format!(
-                "{noise_name},{},{},{:.2},{:.4}\n",
+                "{noise_name},{},{},{:.2},{:.1},{:.4}\n",
                 noise.sigma_db,
                 row_csv(&r),
                 r.mean_legs_flown,
+                r.mean_distance_m,
                 r.coverage
             ));
         }
+        for flight_m in IDEAL_FLIGHT_LENGTHS_M {
+            let crb = ideal_circle_bound_m(&scenario, options, flight_m);
+            bounds.push_str(&format!(
+                "{noise_name},{},{flight_m:.0},{crb:.2},{:.2}\n",
+                noise.sigma_db,
+                GAUSSIAN_MEDIAN_PER_RMS * crb
+            ));
+        }
     }
+    let bounds_path = options.out_dir.join("planning_bounds.csv");
+    write_file(&bounds_path, &bounds)?;
     let csv_path = options.out_dir.join("planning.csv");
     write_file(&csv_path, &csv)?;
-    Ok(vec![csv_path])
+    Ok(vec![csv_path, bounds_path])
+}
+
+/// Median over RMS of the error of a circular 2-D Gaussian: `sqrt(ln 2)`
+/// (the median radius `σ·sqrt(2 ln 2)` over the RMS `σ·sqrt(2)`).
+pub const GAUSSIAN_MEDIAN_PER_RMS: f64 = 0.832_554_611_157_697_7;
+
+/// The Cramér–Rao bound, m, of an ideal flight of `flight_m`: round and round
+/// a circle of [`IDEAL_CIRCLE_RADIUS_M`] centred over the source, at the
+/// scenario's altitude and sample spacing, under its noise (its correlation
+/// and true exponent, the σ its estimators are told). No flight that must
+/// first find the source does better than about this.
+pub fn ideal_circle_bound_m(
+    scenario: &Scenario,
+    options: &ExperimentOptions,
+    flight_m: f64,
+) -> f64 {
+    let config = base_config(scenario, options);
+    let spacing_m = config.planner.sample_spacing_m;
+    let world = WorldConfig {
+        exponent_scale: scenario.noise.exponent_scale,
+        ..WorldConfig::default()
+    };
+    let channel = ChannelConfig {
+        shadowing_sigma_db: config.channel.shadowing_sigma_db,
+        ..world.true_channel()
+    };
+    let samples: Vec<Sample> = (0..=(flight_m / spacing_m).round() as usize)
+        .map(|k| {
+            let angle = k as f64 * spacing_m / IDEAL_CIRCLE_RADIUS_M;
+            let sensor = Point3::new(
+                world.source.x_m + IDEAL_CIRCLE_RADIUS_M * angle.cos(),
+                world.source.y_m + IDEAL_CIRCLE_RADIUS_M * angle.sin(),
+                config.planner.altitude_m,
+            );
+            Sample::new(sensor, 0.0)
+        })
+        .collect();
+    cramer_rao_bound_m(
+        &samples,
+        &world.source,
+        &channel,
+        config.roi.search_dims(),
+        scenario.noise.shadowing.decorrelation_m(),
+    )
+    .unwrap_or(f64::INFINITY)
 }

@@ -8,10 +8,14 @@ use rssi_locator::api::ServiceConfig;
 use rssi_locator::api::dto::{
     LegCreate, LegOutcomeView, RobustLossDto, SessionCreate, SessionStatusDto, SessionView,
 };
+use rssi_locator::core::config::PlannerConfig;
 use rssi_locator::core::geometry::Point3;
 use serde_json::{Value, json};
 
 use crate::support::{ProblemResponse, TestApp, leg_between, spawn_app, spawn_app_with};
+
+/// Samples of a default first leg: 200 m every 10 m, both ends.
+const FIRST_LEG_SAMPLES: u64 = 21;
 
 const SOURCE: Point3 = Point3::new(200.0, 150.0, 0.0);
 
@@ -58,8 +62,12 @@ async fn create_answers_201_with_location_first_waypoint_and_reported_seed() {
     assert_eq!(s.start.z_m, 100.0, "legs fly at the default altitude");
     assert!(s.seed < 1 << 53, "a drawn seed survives any JSON client");
     assert_eq!(s.config.estimator.as_str(), "batch_ml");
+    // The default information-driven planner opens with its longest leg.
     let leg_length = point(&s.start).distance_m(&point(&s.first_waypoint));
-    assert!((leg_length - 100.0).abs() < 1e-9, "leg length {leg_length}");
+    assert!(
+        (leg_length - PlannerConfig::default().max_leg_length_m).abs() < 1e-9,
+        "leg length {leg_length}"
+    );
 
     let again: SessionView = app.get(&location).await.json().await.unwrap();
     assert_eq!(again, s);
@@ -96,7 +104,7 @@ async fn leg_answer_carries_estimates_covariance_ellipse_and_next_waypoint() {
     }
     let o: LegOutcomeView = serde_json::from_value(body).unwrap();
     assert_eq!(o.sequence, 1);
-    assert_eq!(o.sample_count, 11);
+    assert_eq!(o.sample_count, FIRST_LEG_SAMPLES);
     assert!(o.leg_estimate.confidence > 0.0 && o.leg_estimate.confidence <= 1.0);
     let cov = o
         .estimate
@@ -131,7 +139,10 @@ async fn leg_answer_carries_estimates_covariance_ellipse_and_next_waypoint() {
         .json()
         .await
         .unwrap();
-    assert_eq!(detail["samples"].as_array().unwrap().len(), 11);
+    assert_eq!(
+        detail["samples"].as_array().unwrap().len() as u64,
+        FIRST_LEG_SAMPLES
+    );
     assert_eq!(detail["outcome"]["sequence"], 1);
 }
 
@@ -167,7 +178,10 @@ async fn robust_batch_settings_are_echoed_and_reported_per_leg() {
         batch.exponent.is_some() != batch.exponent_fallback,
         "{batch:?}"
     );
-    assert!(batch.outliers.iter().all(|&i| i < 11), "{batch:?}");
+    assert!(
+        batch.outliers.iter().all(|&i| i < FIRST_LEG_SAMPLES),
+        "{batch:?}"
+    );
 }
 
 #[tokio::test]
