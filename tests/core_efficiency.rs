@@ -183,3 +183,85 @@ fn the_default_global_start_is_the_more_reliable_one() {
         "default global start found the optimum in {found:?} of {cases}"
     );
 }
+
+/// Samples every `spacing_m` along the polyline `path` (east, north at
+/// `altitude_m`), until `flight_m` has been flown.
+fn along(path: &[(f64, f64)], spacing_m: f64, flight_m: f64, altitude_m: f64) -> Vec<Sample> {
+    let sample = |p: (f64, f64)| Sample::new(Point3::new(p.0, p.1, altitude_m), 0.0);
+    let mut samples = vec![sample(path[0])];
+    let (mut since_last_m, mut flown_m) = (0.0, 0.0);
+    for w in path.windows(2) {
+        let step_m = (w[1].0 - w[0].0).hypot(w[1].1 - w[0].1);
+        since_last_m += step_m;
+        flown_m += step_m;
+        if since_last_m >= spacing_m {
+            samples.push(sample(w[1]));
+            since_last_m = 0.0;
+        }
+        if flown_m >= flight_m {
+            break;
+        }
+    }
+    samples
+}
+
+/// The floor under correlated shadowing (issue 5's "no worse than twice the
+/// clean error"): 6 km of ideal flight over the source, as circles, rose
+/// curves and a lawnmower, at 4 dB. Correlated samples (50 m) add little
+/// beyond the change of the mean RSSI along the path, so no pattern comes
+/// within 2.5× of the best i.i.d. bound (measured: best correlated 18.8 m
+/// RMS, circle of 50 m; best i.i.d. 6.7 m, circle of 100 m; docs/RESULTS.md).
+#[test]
+fn correlated_shadowing_bounds_every_ideal_flight_far_above_the_iid_one() {
+    let mut config = SessionConfig::default();
+    config.channel.shadowing_sigma_db = 4.0;
+    let source = Point3::new(0.0, 0.0, 0.0);
+    let (spacing_m, flight_m, altitude_m) = (10.0, 6000.0, 100.0);
+    let fine = |curve: &dyn Fn(f64) -> (f64, f64), t_max: f64| -> Vec<(f64, f64)> {
+        (0..400_000)
+            .map(|i| curve(t_max * i as f64 / 400_000.0))
+            .collect()
+    };
+    let mut paths: Vec<(String, Vec<(f64, f64)>)> = Vec::new();
+    for r in [25.0, 50.0, 100.0, 150.0, 200.0] {
+        let turns_rad = 1.01 * flight_m / r;
+        paths.push((
+            format!("circle {r} m"),
+            fine(&|t| (r * t.cos(), r * t.sin()), turns_rad),
+        ));
+    }
+    for (radius_m, petals) in [(200.0, 3.0), (150.0, 5.0)] {
+        let rose = move |t: f64| {
+            let r = radius_m * (petals * t).cos();
+            (r * t.cos(), r * t.sin())
+        };
+        paths.push((format!("rose {radius_m} m × {petals}"), fine(&rose, 200.0)));
+    }
+    let mut lawnmower = Vec::new();
+    for pass in 0..(flight_m / 400.0) as usize {
+        let y = -200.0 + 50.0 * (pass % 9) as f64;
+        let (a, b) = if pass % 2 == 0 {
+            (-200.0, 200.0)
+        } else {
+            (200.0, -200.0)
+        };
+        lawnmower.extend((0..=400).map(|i| (a + (b - a) * i as f64 / 400.0, y)));
+    }
+    paths.push(("lawnmower 400 m".to_owned(), lawnmower));
+    let (mut best_correlated_m, mut best_iid_m) = (f64::INFINITY, f64::INFINITY);
+    for (name, path) in &paths {
+        let samples = along(path, spacing_m, flight_m, altitude_m);
+        let crb = |d: Option<f64>| cramer_rao_bound_m(&samples, &source, &config.channel, 2, d);
+        let (correlated, iid) = (crb(Some(50.0)).unwrap(), crb(None).unwrap());
+        println!(
+            "{name}: {} samples, CRB {correlated:.1} m correlated, {iid:.1} m i.i.d.",
+            samples.len()
+        );
+        best_correlated_m = best_correlated_m.min(correlated);
+        best_iid_m = best_iid_m.min(iid);
+    }
+    assert!(
+        best_correlated_m > 2.5 * best_iid_m,
+        "best correlated {best_correlated_m} m vs best i.i.d. {best_iid_m} m"
+    );
+}
