@@ -6,7 +6,7 @@ use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use rssi_locator::core::batch::{BatchSolverConfig, estimate_batch};
-use rssi_locator::core::config::{EstimatorKind, SessionConfig};
+use rssi_locator::core::config::{EstimatorKind, PlanningMode, SessionConfig};
 use rssi_locator::core::geometry::{Point3, Sample};
 use rssi_locator::core::leg::{LegSolverConfig, estimate_leg};
 use rssi_locator::core::rng::SeededRng;
@@ -24,10 +24,12 @@ fn start() -> Point3 {
     Point3::new(-400.0, 350.0, 0.0)
 }
 
-/// The samples of the first `legs` legs of a seeded batch-ML flight.
+/// The samples of the first `legs` legs of a seeded batch-ML flight on the
+/// paper's path (100 m legs of 11 samples, so the sizes stay fixed).
 fn flown_samples(legs: usize) -> Vec<Sample> {
     let mut config = SessionConfig::default();
     config.termination.max_legs = legs;
+    config.planner.mode = PlanningMode::TowardEstimate;
     let mut session = Session::new(config, start(), 7).expect("valid config");
     let mut w = World::new(world(), 8);
     let record = fly_closed_loop(&mut session, &mut w).expect("valid legs");
