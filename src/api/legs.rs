@@ -13,6 +13,7 @@ use super::extract::{ApiJson, ApiPath};
 use super::problem::{Problem, ProblemCode};
 use super::sessions::{load_session, location_headers, parse_session_id, store_problem};
 use super::time::{now_ms, rfc3339_utc};
+use crate::core::config::EstimatorKind;
 use crate::core::geometry::Sample;
 use crate::core::session::{LegError, SessionStatus, validate_leg};
 use crate::storage::{LegAppend, LegRecord, SessionId, SessionRecord, StoreError};
@@ -253,14 +254,26 @@ async fn ingest(
         let estimator = EstimatorDto::from(config.estimator);
         let kind = solve_kind(estimator);
         let mut session = record.session.clone();
+        let cached = state.grid_caches().take(sid);
+        if config.estimator == EstimatorKind::BatchMl {
+            state.metrics().grid_cache_lookup(cached.is_some());
+        }
+        if let Some(cache) = cached {
+            session.restore_grid_cache(cache);
+        }
         let leg_samples = samples.clone();
-        let (session, result) = state
+        let (mut session, result) = state
             .solver()
             .run(kind, move || {
                 let result = session.ingest_leg(&leg_samples);
                 (session, result)
             })
             .await?;
+        // The sums go back to the process's cache whatever happens next (they
+        // check themselves against the legs); the store keeps the session alone.
+        state
+            .grid_caches()
+            .put(sid.clone(), session.take_grid_cache());
         result.map_err(|e| leg_problem(&e))?;
 
         let now = now_ms();

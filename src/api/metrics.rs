@@ -78,6 +78,9 @@ struct Inner {
     sessions_created: BTreeMap<&'static str, u64>,
     legs_replayed: u64,
     solve_timeouts: u64,
+    /// Batch legs that found / did not find their session's grid sums in memory.
+    grid_cache_hits: u64,
+    grid_cache_misses: u64,
 }
 
 /// The service's counters and histograms.
@@ -126,6 +129,16 @@ impl Metrics {
 
     pub fn leg_replayed(&self) {
         self.lock().legs_replayed += 1;
+    }
+
+    /// A batch leg looked for its session's grid sums in memory.
+    pub fn grid_cache_lookup(&self, hit: bool) {
+        let mut inner = self.lock();
+        if hit {
+            inner.grid_cache_hits += 1;
+        } else {
+            inner.grid_cache_misses += 1;
+        }
     }
 
     pub fn session_created(&self, estimator: &'static str) {
@@ -207,6 +220,20 @@ impl Metrics {
             out,
             "rssi_locator_legs_replayed_total {}",
             inner.legs_replayed
+        );
+        out.push_str(
+            "# HELP rssi_locator_grid_cache_lookups_total Batch legs that found (hit) or rebuilt (miss) their session's grid sums in memory.\n",
+        );
+        out.push_str("# TYPE rssi_locator_grid_cache_lookups_total counter\n");
+        let _ = writeln!(
+            out,
+            "rssi_locator_grid_cache_lookups_total{{result=\"hit\"}} {}",
+            inner.grid_cache_hits
+        );
+        let _ = writeln!(
+            out,
+            "rssi_locator_grid_cache_lookups_total{{result=\"miss\"}} {}",
+            inner.grid_cache_misses
         );
 
         out.push_str(

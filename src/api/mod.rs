@@ -15,6 +15,7 @@ pub mod client;
 pub mod dto;
 pub mod export;
 pub mod extract;
+pub mod grid_caches;
 pub mod legs;
 pub mod locate;
 pub mod metrics;
@@ -38,6 +39,7 @@ use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
 use crate::storage::SessionStore;
+use grid_caches::GridCaches;
 use metrics::Metrics;
 use problem::{Problem, ProblemCode};
 use solve::SolvePool;
@@ -53,6 +55,8 @@ pub struct ServiceConfig {
     pub solve_concurrency: usize,
     /// Largest accepted body of `POST /v1/sessions/import`, bytes (413 beyond).
     pub max_import_bytes: usize,
+    /// Sessions whose batch grid sums are kept in memory between legs (0: none).
+    pub grid_cache_sessions: usize,
 }
 
 /// Default body limit: 2 MiB, about 20 000 samples.
@@ -72,6 +76,7 @@ impl Default for ServiceConfig {
             solve_timeout: DEFAULT_SOLVE_TIMEOUT,
             solve_concurrency: available_cpus(),
             max_import_bytes: export::DEFAULT_MAX_IMPORT_BYTES,
+            grid_cache_sessions: grid_caches::DEFAULT_GRID_CACHE_SESSIONS,
         }
     }
 }
@@ -89,6 +94,7 @@ struct AppInner {
     draining: AtomicBool,
     openapi_json: String,
     max_import_bytes: usize,
+    grid_caches: GridCaches,
 }
 
 impl AppState {
@@ -107,6 +113,7 @@ impl AppState {
                 draining: AtomicBool::new(false),
                 openapi_json: openapi_json(),
                 max_import_bytes: config.max_import_bytes,
+                grid_caches: GridCaches::new(config.grid_cache_sessions),
             }),
         }
     }
@@ -121,6 +128,11 @@ impl AppState {
 
     pub fn metrics(&self) -> &Metrics {
         &self.inner.metrics
+    }
+
+    /// The batch grid sums of recently flown sessions.
+    pub fn grid_caches(&self) -> &GridCaches {
+        &self.inner.grid_caches
     }
 
     /// Largest accepted body of `POST /v1/sessions/import`, bytes.

@@ -70,6 +70,10 @@ pub struct ServeArgs {
     /// Largest accepted body of `POST /v1/sessions/import` (a session export), bytes (413 beyond).
     #[arg(long, env = "RSSI_LOCATOR_MAX_IMPORT_BYTES", default_value_t = api::export::DEFAULT_MAX_IMPORT_BYTES)]
     pub max_import_bytes: usize,
+    /// Sessions whose batch grid sums are kept in memory between legs, so a
+    /// batch leg costs only its own samples on the grid (0: re-sum every leg; about 150 KiB each).
+    #[arg(long, env = "RSSI_LOCATOR_GRID_CACHE_SESSIONS", default_value_t = api::grid_caches::DEFAULT_GRID_CACHE_SESSIONS)]
+    pub grid_cache_sessions: usize,
     /// Time limit of one solve (a leg or a locate), ms; 503 beyond, nothing stored.
     #[arg(long, env = "RSSI_LOCATOR_SOLVE_TIMEOUT_MS", default_value_t = 10_000,
           value_parser = clap::value_parser!(u64).range(1..))]
@@ -281,6 +285,7 @@ fn run_serve(args: ServeArgs) -> anyhow::Result<()> {
             .solve_concurrency
             .map_or_else(api::available_cpus, |n| n as usize),
         max_import_bytes: args.max_import_bytes,
+        grid_cache_sessions: args.grid_cache_sessions,
     };
     let drain = Duration::from_millis(args.shutdown_drain_ms);
     let database_url = args.resolve_database_url()?;
@@ -315,6 +320,7 @@ fn run_serve(args: ServeArgs) -> anyhow::Result<()> {
             solve.timeout_ms = config.solve_timeout.as_millis() as u64,
             http.max_body_bytes = config.max_body_bytes,
             http.max_import_bytes = config.max_import_bytes,
+            grid_cache.sessions = config.grid_cache_sessions,
             version = env!("CARGO_PKG_VERSION"),
             "rssi-locator serving"
         );

@@ -567,6 +567,19 @@ impl Session {
         self.first_waypoint
     }
 
+    /// Take out the batch solver's grid sums (derived state, never stored),
+    /// so that a service can keep them while the session itself is stored.
+    pub fn take_grid_cache(&mut self) -> GridCache {
+        std::mem::take(&mut self.grid_cache.0)
+    }
+
+    /// Give back grid sums, e.g. from [`Self::take_grid_cache`]: any sums will
+    /// do, as they are checked against the legs and rebuilt when they do not
+    /// match, so the answers are the same bits.
+    pub fn restore_grid_cache(&mut self, cache: GridCache) {
+        self.grid_cache = DerivedGridCache(cache);
+    }
+
     pub fn status(&self) -> SessionStatus {
         self.status
     }

@@ -16,36 +16,11 @@ use rssi_locator::core::geometry::Point3;
 use rssi_locator::storage::{SessionStore, SqliteStore};
 use serde_json::Value;
 
-use crate::support::{ProblemResponse, TestApp, leg_between, spawn_app, spawn_app_on};
+use crate::support::{ProblemResponse, TempDir, TestApp, leg_between, spawn_app, spawn_app_on};
 
 const BIN: &str = env!("CARGO_BIN_EXE_rssi-locator");
 const SOURCE: Point3 = Point3::new(-150.0, 220.0, 0.0);
 const FORMAT: &str = "rssi-locator.session-export/1";
-
-/// A fresh temporary directory, removed on drop.
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(tag: &str) -> Self {
-        let dir = std::env::temp_dir().join(format!(
-            "rssi-locator-export-{tag}-{}-{:016x}",
-            std::process::id(),
-            rssi_locator::storage::random_u64()
-        ));
-        std::fs::create_dir_all(&dir).unwrap();
-        Self(dir)
-    }
-
-    fn sqlite_url(&self) -> String {
-        format!("sqlite://{}", self.0.join("rssi-locator.db").display())
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
 
 fn point(p: &rssi_locator::api::dto::Position) -> Point3 {
     Point3::new(p.x_m, p.y_m, p.z_m)

@@ -5,6 +5,7 @@
 use std::sync::Arc;
 use std::time::Instant;
 
+use rssi_locator::api::ServiceConfig;
 use rssi_locator::api::dto::{EstimatorDto, LegOutcomeView, SessionStatusDto};
 use rssi_locator::cli::fly::{FlightResult, FlightSpec, RetryPolicy, fly};
 use rssi_locator::core::config::{EstimatorKind, SessionConfig};
@@ -12,9 +13,10 @@ use rssi_locator::core::geometry::Point3;
 use rssi_locator::core::rng::SeededRng;
 use rssi_locator::core::session::{LegOutcome, Session, SessionStatus};
 use rssi_locator::core::simulator::{FlightRecord, World, WorldConfig, fly_closed_loop};
+use rssi_locator::storage::{SessionStore, SqliteStore};
 use tokio::task::JoinSet;
 
-use crate::support::{TestApp, spawn_app};
+use crate::support::{TempDir, TestApp, spawn_app, spawn_app_on};
 
 /// The seed of `tests/core_statistics.rs`: trial t here is trial t there.
 const SEED: u64 = 2026;
@@ -291,5 +293,65 @@ async fn concurrent_uavs_do_not_interfere() {
             legs.items.last().map(|l| &l.estimate),
             flight.outcomes.last().map(|o| &o.estimate)
         );
+    }
+}
+
+/// The value of the counter line `name` in a Prometheus text page.
+fn counter(metrics: &str, name: &str) -> u64 {
+    metrics
+        .lines()
+        .find_map(|l| l.strip_prefix(name)?.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no {name} in {metrics}"))
+}
+
+/// On SQLite a session is read back from the file for every leg, without
+/// the batch grid sums; the service keeps them in memory between legs. The
+/// flights are the in-process ones bit for bit with the cache and without it,
+/// and every leg after a flight's first finds its sums.
+#[tokio::test]
+async fn batch_flights_on_sqlite_keep_their_grid_sums_and_equal_the_in_process_ones() {
+    let trials: Vec<u64> = (0..3).collect();
+    for sessions_kept in [
+        rssi_locator::api::grid_caches::DEFAULT_GRID_CACHE_SESSIONS,
+        0,
+    ] {
+        let dir = TempDir::new("grid-cache");
+        let store: Arc<dyn SessionStore> =
+            Arc::new(SqliteStore::connect(&dir.sqlite_url()).await.unwrap());
+        let config = ServiceConfig {
+            grid_cache_sessions: sessions_kept,
+            ..ServiceConfig::default()
+        };
+        let app = spawn_app_on(config, store).await;
+        let flights = fly_many(&app, EstimatorDto::BatchMl, &trials).await;
+        let mut legs = 0u64;
+        for (t, flight) in &flights {
+            let core = core_flight(EstimatorKind::BatchMl, *t);
+            assert_same_flight(
+                flight,
+                &core,
+                &format!("sqlite, {sessions_kept} kept, trial {t}"),
+            );
+            legs += flight.outcomes.len() as u64;
+        }
+        let metrics = app.get("/metrics").await.text().await.unwrap();
+        let hits = counter(
+            &metrics,
+            "rssi_locator_grid_cache_lookups_total{result=\"hit\"}",
+        );
+        let misses = counter(
+            &metrics,
+            "rssi_locator_grid_cache_lookups_total{result=\"miss\"}",
+        );
+        assert_eq!(hits + misses, legs);
+        if sessions_kept > 0 {
+            assert_eq!(
+                misses,
+                trials.len() as u64,
+                "one miss per flight, its first leg"
+            );
+        } else {
+            assert_eq!(hits, 0);
+        }
     }
 }

@@ -183,3 +183,7 @@ pub fn leg_between(
             .collect(),
     }
 }
+
+#[path = "../common/temp_dir.rs"]
+mod temp_dir;
+pub use temp_dir::TempDir;

@@ -2,7 +2,6 @@
 //! over HTTP leg by leg, and bit-level comparison of leg answers.
 
 use std::io::{BufRead, BufReader};
-use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -14,31 +13,6 @@ use rssi_locator::core::simulator::World;
 use serde_json::Value;
 
 pub const BIN: &str = env!("CARGO_BIN_EXE_rssi-locator");
-
-/// A fresh temporary directory, removed on drop.
-pub struct TempDir(pub PathBuf);
-
-impl TempDir {
-    pub fn new(tag: &str) -> Self {
-        let dir = std::env::temp_dir().join(format!(
-            "rssi-locator-{tag}-{}-{:016x}",
-            std::process::id(),
-            rssi_locator::storage::random_u64()
-        ));
-        std::fs::create_dir_all(&dir).unwrap();
-        Self(dir)
-    }
-
-    pub fn sqlite_url(&self) -> String {
-        format!("sqlite://{}", self.0.join("rssi-locator.db").display())
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
 
 /// `rssi-locator serve` on a free loopback port.
 pub struct Server {
@@ -314,3 +288,7 @@ pub fn run_tag() -> String {
     TAG.get_or_init(|| format!("{:08x}", rssi_locator::storage::random_u64() as u32))
         .clone()
 }
+
+#[path = "../common/temp_dir.rs"]
+mod temp_dir;
+pub use temp_dir::TempDir;
