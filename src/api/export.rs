@@ -11,7 +11,7 @@ use tracing::Instrument as _;
 use utoipa::IntoParams;
 
 use super::AppState;
-use super::dto::{EstimatorDto, SessionExport, SessionView};
+use super::dto::{EstimatorDto, SessionExport, SessionStatusDto, SessionView};
 use super::extract::{ApiPath, ApiQuery, json_body_with_limit};
 use super::legs::{fingerprint, solve_kind};
 use super::problem::Problem;
@@ -22,7 +22,8 @@ use super::sessions::{
 };
 use super::time::now_ms;
 use crate::core::geometry::Sample;
-use crate::storage::{LegRecord, SessionId, SessionRecord};
+use crate::core::session::SessionStatus;
+use crate::storage::{LegRecord, ListQuery, SessionId, SessionRecord, StoreError};
 
 /// Default largest body of `POST /v1/sessions/import`: 32 MiB, a
 /// 10 000-leg session of 11-sample legs with its answers.
@@ -162,6 +163,36 @@ pub async fn session_import(
         .await
 }
 
+/// An export of an active session cannot be imported under a UAV that has an
+/// active session: say so before replaying its legs. (The store's create is
+/// still the rule's authority, should a session start in between.)
+async fn refuse_busy_uav(
+    state: &AppState,
+    doc: &ExportDocument,
+    uav_id: &str,
+) -> Result<(), Problem> {
+    if doc.export().result.status != SessionStatusDto::Active {
+        return Ok(());
+    }
+    let busy = state
+        .store()
+        .list(ListQuery {
+            uav_id: Some(uav_id.to_owned()),
+            status: Some(SessionStatus::Active),
+            limit: 1,
+            offset: 0,
+        })
+        .await
+        .map_err(store_problem)?;
+    match busy.items.into_iter().next() {
+        Some(existing) => Err(store_problem(StoreError::ActiveSessionExists {
+            uav_id: uav_id.to_owned(),
+            existing: existing.id,
+        })),
+        None => Ok(()),
+    }
+}
+
 async fn import(
     state: &AppState,
     id: SessionId,
@@ -170,6 +201,8 @@ async fn import(
     uav_id: Option<String>,
 ) -> Result<(StatusCode, HeaderMap, Json<SessionView>), Problem> {
     let mut replay = Replay::start(&doc, verify, uav_id.as_deref())?;
+    let uav_id = uav_id.unwrap_or_else(|| doc.export().request.uav_id.clone());
+    refuse_busy_uav(state, &doc, &uav_id).await?;
     let estimator = EstimatorDto::from(replay.session().config().estimator);
     let kind = solve_kind(estimator);
     for index in 0..doc.leg_count() {
@@ -204,7 +237,6 @@ async fn import(
             }
         })
         .collect::<Vec<_>>();
-    let uav_id = uav_id.unwrap_or_else(|| doc.export().request.uav_id.clone());
     let mut record = SessionRecord::new(id, uav_id, replay.into_session(), now);
     // One write per leg after the create, as if they had been posted.
     record.version += legs.len() as u64;

@@ -16,7 +16,9 @@ use rssi_locator::core::geometry::Point3;
 use rssi_locator::storage::{SessionStore, SqliteStore};
 use serde_json::Value;
 
-use crate::support::{ProblemResponse, TempDir, TestApp, leg_between, spawn_app, spawn_app_on};
+use crate::support::{
+    ProblemResponse, TempDir, TestApp, counter, leg_between, spawn_app, spawn_app_on,
+};
 
 const BIN: &str = env!("CARGO_BIN_EXE_rssi-locator");
 const SOURCE: Point3 = Point3::new(-150.0, 220.0, 0.0);
@@ -298,8 +300,16 @@ async fn a_finished_session_imports_under_its_own_uav() {
 #[tokio::test]
 async fn an_active_original_keeps_its_uav_from_an_import() {
     let app = spawn_app().await;
-    let original = flown_session(&app, &request("uav-busy", EstimatorDto::BatchMl, 14), 1).await;
+    let original = flown_session(&app, &request("uav-busy", EstimatorDto::BatchMl, 14), 3).await;
     let doc = export_json(&app, &original.id).await;
+    let solves = || async {
+        let metrics = app.get("/metrics").await.text().await.unwrap();
+        counter(
+            &metrics,
+            "rssi_locator_solve_duration_seconds_count{kind=\"leg_batch_ml\"}",
+        )
+    };
+    let before = solves().await;
     let p = ProblemResponse::from(import(&app, "", &doc).await).await;
     let body = p.assert(409, "uav_has_active_session");
     assert_eq!(
@@ -307,6 +317,7 @@ async fn an_active_original_keeps_its_uav_from_an_import() {
         format!("/v1/sessions/{}", original.id)
     );
     assert_eq!(session_count(&app).await, 1);
+    assert_eq!(solves().await, before, "refused before replaying any leg");
 }
 
 /// Import `doc` and expect a 422 with `code` at `field`; nothing is stored.

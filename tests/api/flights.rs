@@ -16,7 +16,7 @@ use rssi_locator::core::simulator::{FlightRecord, World, WorldConfig, fly_closed
 use rssi_locator::storage::{SessionStore, SqliteStore};
 use tokio::task::JoinSet;
 
-use crate::support::{TempDir, TestApp, spawn_app, spawn_app_on};
+use crate::support::{TempDir, TestApp, counter, spawn_app, spawn_app_on};
 
 /// The seed of `tests/core_statistics.rs`: trial t here is trial t there.
 const SEED: u64 = 2026;
@@ -294,14 +294,6 @@ async fn concurrent_uavs_do_not_interfere() {
             flight.outcomes.last().map(|o| &o.estimate)
         );
     }
-}
-
-/// The value of the counter line `name` in a Prometheus text page.
-fn counter(metrics: &str, name: &str) -> u64 {
-    metrics
-        .lines()
-        .find_map(|l| l.strip_prefix(name)?.trim().parse().ok())
-        .unwrap_or_else(|| panic!("no {name} in {metrics}"))
 }
 
 /// On SQLite a session is read back from the file for every leg, without

@@ -184,6 +184,14 @@ pub fn leg_between(
     }
 }
 
+/// The value of the counter line `name` (labels included) in a Prometheus text page.
+pub fn counter(metrics: &str, name: &str) -> u64 {
+    metrics
+        .lines()
+        .find_map(|l| l.strip_prefix(name)?.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no {name} in {metrics}"))
+}
+
 #[path = "../common/temp_dir.rs"]
 mod temp_dir;
 pub use temp_dir::TempDir;
