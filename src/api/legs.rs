@@ -254,12 +254,14 @@ async fn ingest(
         let estimator = EstimatorDto::from(config.estimator);
         let kind = solve_kind(estimator);
         let mut session = record.session.clone();
-        let cached = state.grid_caches().take(sid);
-        if config.estimator == EstimatorKind::BatchMl {
+        // Only batch sessions have grid sums: others must not take cache slots.
+        let batch = config.estimator == EstimatorKind::BatchMl;
+        if batch {
+            let cached = state.grid_caches().take(sid);
             state.metrics().grid_cache_lookup(cached.is_some());
-        }
-        if let Some(cache) = cached {
-            session.restore_grid_cache(cache);
+            if let Some(cache) = cached {
+                session.restore_grid_cache(cache);
+            }
         }
         let leg_samples = samples.clone();
         let (mut session, result) = state
@@ -271,9 +273,11 @@ async fn ingest(
             .await?;
         // The sums go back to the process's cache whatever happens next (they
         // check themselves against the legs); the store keeps the session alone.
-        state
-            .grid_caches()
-            .put(sid.clone(), session.take_grid_cache());
+        if batch {
+            state
+                .grid_caches()
+                .put(sid.clone(), session.take_grid_cache());
+        }
         result.map_err(|e| leg_problem(&e))?;
 
         let now = now_ms();

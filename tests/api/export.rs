@@ -10,57 +10,25 @@ use std::sync::Arc;
 
 use rssi_locator::api::ServiceConfig;
 use rssi_locator::api::dto::{
-    EstimatorDto, LegCreate, NoFlyZone, SessionCreate, SessionExport, SessionStatusDto, SessionView,
+    EstimatorDto, NoFlyZone, SessionCreate, SessionExport, SessionStatusDto, SessionView,
 };
 use rssi_locator::core::geometry::Point3;
 use rssi_locator::storage::{SessionStore, SqliteStore};
 use serde_json::Value;
 
 use crate::support::{
-    ProblemResponse, TempDir, TestApp, counter, leg_between, spawn_app, spawn_app_on,
+    ProblemResponse, TempDir, TestApp, counter, next_leg, spawn_app, spawn_app_on,
 };
 
 const BIN: &str = env!("CARGO_BIN_EXE_rssi-locator");
 const SOURCE: Point3 = Point3::new(-150.0, 220.0, 0.0);
 const FORMAT: &str = "rssi-locator.session-export/1";
 
-fn point(p: &rssi_locator::api::dto::Position) -> Point3 {
-    Point3::new(p.x_m, p.y_m, p.z_m)
-}
-
-/// Where the next leg of `id` starts and ends.
-async fn next_leg(app: &TestApp, id: &str) -> LegCreate {
-    let s = app.api.get_session(id).await.unwrap();
-    let legs = app.api.list_legs(id).await.unwrap();
-    let from = match legs.items.last() {
-        None => point(&s.start),
-        Some(_) => {
-            let detail: Value = app
-                .get(&format!("/v1/sessions/{id}/legs/{}", legs.items.len()))
-                .await
-                .json()
-                .await
-                .unwrap();
-            let last = detail["samples"]
-                .as_array()
-                .unwrap()
-                .last()
-                .unwrap()
-                .clone();
-            let p: rssi_locator::api::dto::Position =
-                serde_json::from_value(last["position"].clone()).unwrap();
-            point(&p)
-        }
-    };
-    let to = point(s.next_waypoint.as_ref().expect("an active session"));
-    leg_between(s.next_sequence, from, to, SOURCE, 1000 + s.next_sequence)
-}
-
 /// Create a session and fly `legs` legs of it.
 async fn flown_session(app: &TestApp, req: &SessionCreate, legs: u64) -> SessionView {
     let s = app.create_session(req).await;
     for _ in 0..legs {
-        let leg = next_leg(app, &s.id).await;
+        let leg = next_leg(app, &s.id, SOURCE).await;
         app.api.post_leg(&s.id, &leg).await.unwrap();
     }
     app.api.get_session(&s.id).await.unwrap()
@@ -198,8 +166,8 @@ async fn round_trip(app: &TestApp, req: &SessionCreate, legs: u64) {
 
     // The same continuation: one more leg, posted to both.
     if original.status == SessionStatusDto::Active {
-        let leg = next_leg(app, &original.id).await;
-        assert_eq!(leg, next_leg(app, &imported.id).await);
+        let leg = next_leg(app, &original.id, SOURCE).await;
+        assert_eq!(leg, next_leg(app, &imported.id, SOURCE).await);
         let x = app.api.post_leg(&original.id, &leg).await.unwrap();
         let y = app.api.post_leg(&imported.id, &leg).await.unwrap();
         assert_eq!((x.status.as_u16(), y.status.as_u16()), (201, 201));

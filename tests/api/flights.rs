@@ -6,7 +6,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use rssi_locator::api::ServiceConfig;
-use rssi_locator::api::dto::{EstimatorDto, LegOutcomeView, SessionStatusDto};
+use rssi_locator::api::dto::{EstimatorDto, LegOutcomeView, SessionCreate, SessionStatusDto};
 use rssi_locator::cli::fly::{FlightResult, FlightSpec, RetryPolicy, fly};
 use rssi_locator::core::config::{EstimatorKind, SessionConfig};
 use rssi_locator::core::geometry::Point3;
@@ -16,7 +16,9 @@ use rssi_locator::core::simulator::{FlightRecord, World, WorldConfig, fly_closed
 use rssi_locator::storage::{SessionStore, SqliteStore};
 use tokio::task::JoinSet;
 
-use crate::support::{TempDir, TestApp, counter, spawn_app, spawn_app_on};
+use crate::support::{
+    TempDir, TestApp, counter, next_leg, spawn_app, spawn_app_on, spawn_app_with,
+};
 
 /// The seed of `tests/core_statistics.rs`: trial t here is trial t there.
 const SEED: u64 = 2026;
@@ -346,4 +348,42 @@ async fn batch_flights_on_sqlite_keep_their_grid_sums_and_equal_the_in_process_o
             assert_eq!(hits, 0);
         }
     }
+}
+
+/// Sessions of the other estimators have no grid sums and take no cache
+/// slot: with room for one session, a batch session keeps its sums while a
+/// progressive session flies in between.
+#[tokio::test]
+async fn only_batch_sessions_take_a_grid_cache_slot() {
+    let app = spawn_app_with(ServiceConfig {
+        grid_cache_sessions: 1,
+        ..ServiceConfig::default()
+    })
+    .await;
+    let source = Point3::new(150.0, -100.0, 0.0);
+    let session = |uav: &str, estimator| {
+        let mut req = SessionCreate::new(uav, -200.0, 250.0);
+        req.estimator = estimator;
+        req.seed = Some(5);
+        req
+    };
+    let batch = app
+        .create_session(&session("uav-batch", EstimatorDto::BatchMl))
+        .await;
+    let other = app
+        .create_session(&session("uav-paper", EstimatorDto::Progressive))
+        .await;
+    for id in [&batch.id, &other.id, &batch.id] {
+        let leg = next_leg(&app, id, source).await;
+        app.api.post_leg(id, &leg).await.unwrap();
+    }
+    let metrics = app.get("/metrics").await.text().await.unwrap();
+    let lookups = |result: &str| {
+        counter(
+            &metrics,
+            &format!("rssi_locator_grid_cache_lookups_total{{result=\"{result}\"}}"),
+        )
+    };
+    assert_eq!(lookups("miss"), 1, "the batch session's first leg");
+    assert_eq!(lookups("hit"), 1, "its second leg found its sums");
 }

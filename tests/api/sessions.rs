@@ -12,16 +12,12 @@ use rssi_locator::core::config::PlannerConfig;
 use rssi_locator::core::geometry::Point3;
 use serde_json::{Value, json};
 
-use crate::support::{ProblemResponse, TestApp, leg_between, spawn_app, spawn_app_with};
+use crate::support::{ProblemResponse, TestApp, leg_between, point, spawn_app, spawn_app_with};
 
 /// Samples of a default first leg: 200 m every 10 m, both ends.
 const FIRST_LEG_SAMPLES: u64 = 21;
 
 const SOURCE: Point3 = Point3::new(200.0, 150.0, 0.0);
-
-fn point(p: &rssi_locator::api::dto::Position) -> Point3 {
-    Point3::new(p.x_m, p.y_m, p.z_m)
-}
 
 /// Leg 1 of `session`: from its start to its first waypoint.
 fn first_leg(session: &SessionView) -> LegCreate {

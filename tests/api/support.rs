@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use reqwest::{Response, StatusCode};
 use rssi_locator::api::client::ApiClient;
-use rssi_locator::api::dto::{LegCreate, SampleDto, SessionCreate, SessionView};
+use rssi_locator::api::dto::{LegCreate, Position, SampleDto, SessionCreate, SessionView};
 use rssi_locator::api::{self, AppState, ServiceConfig};
 use rssi_locator::core::geometry::Point3;
 use rssi_locator::core::simulator::{World, WorldConfig};
@@ -182,6 +182,38 @@ pub fn leg_between(
             .map(SampleDto::from)
             .collect(),
     }
+}
+
+pub fn point(p: &Position) -> Point3 {
+    Point3::new(p.x_m, p.y_m, p.z_m)
+}
+
+/// The next leg of session `id` (a source at `source`): from where its last
+/// leg ended (its start before leg 1) to its next waypoint.
+pub async fn next_leg(app: &TestApp, id: &str, source: Point3) -> LegCreate {
+    let s = app.api.get_session(id).await.unwrap();
+    let legs = app.api.list_legs(id).await.unwrap();
+    let from = match legs.items.last() {
+        None => point(&s.start),
+        Some(_) => {
+            let detail: Value = app
+                .get(&format!("/v1/sessions/{id}/legs/{}", legs.items.len()))
+                .await
+                .json()
+                .await
+                .unwrap();
+            let last = detail["samples"]
+                .as_array()
+                .unwrap()
+                .last()
+                .unwrap()
+                .clone();
+            let p: Position = serde_json::from_value(last["position"].clone()).unwrap();
+            point(&p)
+        }
+    };
+    let to = point(s.next_waypoint.as_ref().expect("an active session"));
+    leg_between(s.next_sequence, from, to, source, 1000 + s.next_sequence)
 }
 
 /// The value of the counter line `name` (labels included) in a Prometheus text page.
