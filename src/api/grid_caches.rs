@@ -14,8 +14,9 @@ use std::sync::{Mutex, MutexGuard, PoisonError};
 use crate::core::batch::GridCache;
 use crate::storage::SessionId;
 
-/// Default number of sessions whose grid sums are kept (about 150 KiB each
-/// with the default 48 × 48 grid: 40 MiB at most).
+/// Default number of sessions whose grid sums are kept. Each holds 64 bytes
+/// per grid cell: 144 KiB with the default 2-D 48 × 48 grid, 36 MiB for 256
+/// sessions (a 3-D ROI has a grid per altitude layer).
 pub const DEFAULT_GRID_CACHE_SESSIONS: usize = 256;
 
 #[derive(Default)]

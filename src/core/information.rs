@@ -6,7 +6,8 @@
 //! `∂μ/∂θ = (−κ(h)/ln10 · (θ − p)/d², 1)`. Under correlated (AR(1) along the
 //! flight) shadowing the rows are whitened as the estimator whitens its
 //! residuals, so `FIM = GᵀΣ⁻¹G` (tests/core_oracles.rs checks it against the
-//! dense covariance).
+//! dense covariance). Every sample counts as a measurement: sensor-floor
+//! censoring, which the estimator handles, is not modelled here.
 
 use nalgebra::DMatrix;
 

@@ -336,12 +336,8 @@ pub fn run_trial(
         ..WorldConfig::default()
     };
     world_config.channel.shadowing_sigma_db = noise.sigma_db;
-    // The bound of an estimator that knows the truth: the world's exponent and
-    // correlation, the σ the estimators are told (it folds in the SNR noise).
-    let bound_channel = ChannelConfig {
-        shadowing_sigma_db: config.channel.shadowing_sigma_db,
-        ..world_config.true_channel()
-    };
+    let (bound_channel, bound_decorrelation_m) =
+        known_world(&world_config, config.channel.shadowing_sigma_db);
     let mut world = World::new(world_config, draw.world_seed);
     let mut session =
         Session::new(config, start, draw.session_seed).context("scenario configuration")?;
@@ -365,7 +361,7 @@ pub fn run_trial(
                 &draw.source,
                 &bound_channel,
                 config.roi.search_dims(),
-                noise.shadowing.decorrelation_m(),
+                bound_decorrelation_m,
             )
             .unwrap_or(f64::INFINITY),
         );
@@ -955,13 +951,11 @@ pub fn ideal_circle_bound_m(
     let config = base_config(scenario, options);
     let spacing_m = config.planner.sample_spacing_m;
     let world = WorldConfig {
+        shadowing: scenario.noise.shadowing,
         exponent_scale: scenario.noise.exponent_scale,
         ..WorldConfig::default()
     };
-    let channel = ChannelConfig {
-        shadowing_sigma_db: config.channel.shadowing_sigma_db,
-        ..world.true_channel()
-    };
+    let (channel, decorrelation_m) = known_world(&world, config.channel.shadowing_sigma_db);
     let samples: Vec<Sample> = (0..=(flight_m / spacing_m).round() as usize)
         .map(|k| {
             let angle = k as f64 * spacing_m / IDEAL_CIRCLE_RADIUS_M;
@@ -978,7 +972,19 @@ pub fn ideal_circle_bound_m(
         &world.source,
         &channel,
         config.roi.search_dims(),
-        scenario.noise.shadowing.decorrelation_m(),
+        decorrelation_m,
     )
     .unwrap_or(f64::INFINITY)
+}
+
+/// What the Cramér–Rao bound of an estimator that knows `world` is computed
+/// with: the world's channel (its true exponent) with the σ the estimators
+/// are told (`told_sigma_db`, which folds in the SNR noise), and the world's
+/// decorrelation distance.
+fn known_world(world: &WorldConfig, told_sigma_db: f64) -> (ChannelConfig, Option<f64>) {
+    let channel = ChannelConfig {
+        shadowing_sigma_db: told_sigma_db,
+        ..world.true_channel()
+    };
+    (channel, world.shadowing.decorrelation_m())
 }
