@@ -5,13 +5,13 @@
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use rssi_locator::core::batch::{BatchSolverConfig, estimate_batch};
-use rssi_locator::core::config::{EstimatorKind, PlanningMode, SessionConfig};
-use rssi_locator::core::geometry::{Point3, Sample};
-use rssi_locator::core::leg::{LegSolverConfig, estimate_leg};
-use rssi_locator::core::rng::SeededRng;
-use rssi_locator::core::session::Session;
-use rssi_locator::core::simulator::{World, WorldConfig, fly_closed_loop};
+use rssi_core::batch::{BatchSolverConfig, estimate_batch};
+use rssi_core::config::{EstimatorKind, PlanningMode, SessionConfig};
+use rssi_core::geometry::{Point3, Sample};
+use rssi_core::leg::{LegSolverConfig, estimate_leg};
+use rssi_core::rng::SeededRng;
+use rssi_core::session::Session;
+use rssi_locator::simulation::{World, WorldConfig, fly_closed_loop};
 
 fn world() -> WorldConfig {
     WorldConfig {

@@ -1,10 +1,10 @@
 //! Batch ML against the physical limit, and the choice of its global start.
 
-use rssi_locator::core::batch::{BatchSolverConfig, cramer_rao_bound_m, estimate_batch};
-use rssi_locator::core::config::{GlobalStart, SessionConfig};
-use rssi_locator::core::geometry::{Point3, Sample};
-use rssi_locator::core::rng::SeededRng;
-use rssi_locator::core::simulator::{World, WorldConfig};
+use rssi_core::batch::{BatchSolverConfig, cramer_rao_bound_m, estimate_batch};
+use rssi_core::config::{GlobalStart, SessionConfig};
+use rssi_core::geometry::{Point3, Sample};
+use rssi_core::rng::SeededRng;
+use rssi_locator::simulation::{World, WorldConfig};
 
 fn solver(config: &SessionConfig) -> BatchSolverConfig<'_> {
     BatchSolverConfig::from_session(config)

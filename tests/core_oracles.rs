@@ -3,18 +3,16 @@
 //! each invalid-leg error.
 
 use nalgebra::DMatrix;
-use rssi_locator::core::batch::{
+use rssi_core::batch::{
     BatchSolverConfig, ProfiledMlProblem, cramer_rao_bound_m, estimate_batch, ml_covariance,
 };
-use rssi_locator::core::config::{ChannelConfig, EstimatorKind, GlobalStart, SessionConfig};
-use rssi_locator::core::geometry::{Point3, RegionOfInterest, Sample};
-use rssi_locator::core::leg::{
-    DistanceRatioProblem, LegSolverConfig, estimate_leg, mirror_across_track,
-};
-use rssi_locator::core::lm::{ResidualModel, numerical_jacobian};
-use rssi_locator::core::rng::SeededRng;
-use rssi_locator::core::session::{LegError, Session, SessionStatus};
-use rssi_locator::core::simulator::{World, WorldConfig, fly_closed_loop};
+use rssi_core::config::{ChannelConfig, EstimatorKind, GlobalStart, SessionConfig};
+use rssi_core::geometry::{Point3, RegionOfInterest, Sample, leg_positions};
+use rssi_core::leg::{DistanceRatioProblem, LegSolverConfig, estimate_leg, mirror_across_track};
+use rssi_core::lm::{ResidualModel, numerical_jacobian};
+use rssi_core::rng::SeededRng;
+use rssi_core::session::{LegError, Session, SessionStatus};
+use rssi_locator::simulation::{World, WorldConfig, fly_closed_loop};
 
 const P_DBM: f64 = -20.0;
 
@@ -27,7 +25,7 @@ fn noise_free(source: &Point3, positions: &[Point3]) -> Vec<Sample> {
 }
 
 fn straight_leg(from: (f64, f64), to: (f64, f64), altitude: f64) -> Vec<Point3> {
-    World::leg_positions(
+    leg_positions(
         &Point3::new(from.0, from.1, altitude),
         &Point3::new(to.0, to.1, altitude),
         10.0,
@@ -340,7 +338,7 @@ fn correlated_cramer_rao_bound_equals_the_dense_covariance_form() {
 fn flight(
     estimator: EstimatorKind,
     seed: u64,
-) -> (Session, rssi_locator::core::simulator::FlightRecord) {
+) -> (Session, rssi_locator::simulation::FlightRecord) {
     let config = SessionConfig {
         estimator,
         ..SessionConfig::default()

@@ -4,12 +4,11 @@
 //! `cargo test --release --test core_planning -- --ignored --nocapture`.
 //! The figures it printed are in docs/RESULTS.md.
 
-use rssi_locator::core::config::{EstimatorKind, PlanningMode, SessionConfig};
-use rssi_locator::core::geometry::Point3;
-use rssi_locator::core::rng::SeededRng;
-use rssi_locator::core::session::Session;
-use rssi_locator::core::simulator::{World, WorldConfig, fly_closed_loop};
+use rssi_core::config::{EstimatorKind, PlanningMode, SessionConfig};
+use rssi_core::geometry::Point3;
+use rssi_core::session::Session;
 use rssi_locator::experiments::summary::ErrorSummary;
+use rssi_locator::simulation::{Trial, World, WorldConfig, fly_closed_loop};
 
 fn closed_loop(mode: PlanningMode, sigma_db: f64, flights: u64) -> ErrorSummary {
     closed_loop_with(2026, sigma_db, flights, |c| c.planner.mode = mode)
@@ -24,30 +23,21 @@ fn closed_loop_with(
 ) -> ErrorSummary {
     let mut errors = Vec::new();
     for t in 0..flights {
-        let mut trial = SeededRng::for_stream(seed, t);
-        let source = Point3::new(
-            trial.uniform_in(-625.0, 625.0),
-            trial.uniform_in(-625.0, 625.0),
-            0.0,
-        );
-        let start = Point3::new(
-            trial.uniform_in(-625.0, 625.0),
-            trial.uniform_in(-625.0, 625.0),
-            0.0,
-        );
+        let trial = Trial::draw(seed, t, &SessionConfig::default().roi);
+        let (source, start) = (trial.source, trial.random_start);
         let mut config = SessionConfig {
             estimator: EstimatorKind::BatchMl,
             ..SessionConfig::default()
         };
         config.channel.shadowing_sigma_db = sigma_db;
         configure(&mut config);
-        let mut session = Session::new(config, start, trial.next_seed()).unwrap();
+        let mut session = trial.session(config, start).unwrap();
         let mut world_config = WorldConfig {
             source,
             ..WorldConfig::default()
         };
         world_config.channel.shadowing_sigma_db = sigma_db;
-        let mut world = World::new(world_config, trial.next_seed());
+        let mut world = trial.world(world_config);
         errors.push(
             fly_closed_loop(&mut session, &mut world)
                 .unwrap()
@@ -119,7 +109,7 @@ fn information_driven_flights_stay_in_the_airspace_and_find_an_easy_source() {
     let mut config = SessionConfig::default();
     config.planner.mode = PlanningMode::InformationDriven;
     let source = Point3::new(100.0, -50.0, 0.0);
-    let zones = vec![rssi_locator::core::planner::Polygon {
+    let zones = vec![rssi_core::planner::Polygon {
         vertices_m: vec![[150.0, 50.0], [300.0, 50.0], [300.0, 200.0], [150.0, 200.0]],
     }];
     let mut hits = 0;

@@ -1,12 +1,12 @@
 //! Estimators that survive model error (issue 5): robust loss, exponent
 //! estimation, whitening, and the coverage of the reported 95 % ellipse.
 
-use rssi_locator::core::batch::{BatchSolverConfig, estimate_batch};
-use rssi_locator::core::config::{RobustLoss, SessionConfig};
-use rssi_locator::core::geometry::{Point3, Sample};
-use rssi_locator::core::rng::SeededRng;
-use rssi_locator::core::session::ELLIPSE_PROBABILITY;
-use rssi_locator::core::simulator::{ShadowingModel, World, WorldConfig};
+use rssi_core::batch::{BatchSolverConfig, estimate_batch};
+use rssi_core::config::{RobustLoss, SessionConfig};
+use rssi_core::geometry::{Point3, Sample};
+use rssi_core::rng::SeededRng;
+use rssi_core::session::ELLIPSE_PROBABILITY;
+use rssi_locator::simulation::{ShadowingModel, World, WorldConfig};
 
 fn solver(config: &SessionConfig) -> BatchSolverConfig<'_> {
     BatchSolverConfig::from_session(config)

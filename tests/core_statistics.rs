@@ -2,12 +2,9 @@
 //! Thresholds are a little beyond what was measured (the constants at the
 //! bottom, also in README.md's table), so a regression fails.
 
-use rssi_locator::core::config::{EstimatorKind, PlanningMode, SessionConfig};
-use rssi_locator::core::geometry::Point3;
-use rssi_locator::core::rng::SeededRng;
-use rssi_locator::core::session::Session;
-use rssi_locator::core::simulator::{ShadowingModel, World, WorldConfig, fly_closed_loop};
+use rssi_core::config::{EstimatorKind, PlanningMode, SessionConfig};
 use rssi_locator::experiments::summary::ErrorSummary;
+use rssi_locator::simulation::{ShadowingModel, Trial, WorldConfig, fly_closed_loop};
 
 struct Stats {
     median_m: f64,
@@ -33,31 +30,22 @@ fn closed_loop_in(
     let mut legs = 0usize;
     let mut covered = 0usize;
     for t in 0..flights {
-        let mut trial = SeededRng::for_stream(seed, t);
-        let source = Point3::new(
-            trial.uniform_in(-625.0, 625.0),
-            trial.uniform_in(-625.0, 625.0),
-            0.0,
-        );
-        let start = Point3::new(
-            trial.uniform_in(-625.0, 625.0),
-            trial.uniform_in(-625.0, 625.0),
-            0.0,
-        );
+        let trial = Trial::draw(seed, t, &SessionConfig::default().roi);
+        let (source, start) = (trial.source, trial.random_start);
         let mut config = SessionConfig {
             estimator,
             ..SessionConfig::default()
         };
         config.planner.mode = PlanningMode::for_simulated_flight(estimator);
         config.channel.shadowing_sigma_db = sigma_db;
-        let mut session = Session::new(config, start, trial.next_seed()).unwrap();
+        let mut session = trial.session(config, start).unwrap();
         let mut world_config = WorldConfig {
             source,
             shadowing,
             ..WorldConfig::default()
         };
         world_config.channel.shadowing_sigma_db = sigma_db;
-        let mut world = World::new(world_config, trial.next_seed());
+        let mut world = trial.world(world_config);
         let record = fly_closed_loop(&mut session, &mut world).unwrap();
         errors.push(record.final_error_m.unwrap());
         legs += record.legs.len();

@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use rssi_locator::core::config::PlannerConfig;
+use rssi_core::config::PlannerConfig;
 use rssi_locator::experiments::{self, ALL_METHODS, ExperimentOptions, PLANNING_METHODS};
 
 fn out_dir(name: &str) -> PathBuf {

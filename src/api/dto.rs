@@ -10,17 +10,17 @@
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
-use crate::core::batch::BatchEstimate;
-use crate::core::config::{
+use rssi_core::batch::BatchEstimate;
+use rssi_core::config::{
     BatchConfig, ChannelConfig, ConfidenceConfig, ConfidenceMode, EstimatorKind, FusionConfig,
     FusionWeighting, GlobalStart, LegEstimatorConfig, LmConfig, PlannerConfig, PlanningMode,
     PsoConfig, ReferenceCovariance, RobustLoss, SessionConfig, TerminationConfig,
 };
-use crate::core::geometry::{Covariance, ErrorEllipse, Point3, RegionOfInterest, Sample};
-use crate::core::leg::LegEstimate;
-use crate::core::planner::LegPlan;
-use crate::core::pso::PsoStop;
-use crate::core::session::{LegOutcome, SessionStatus, StopReason};
+use rssi_core::geometry::{Covariance, ErrorEllipse, Point3, RegionOfInterest, Sample};
+use rssi_core::leg::LegEstimate;
+use rssi_core::planner::LegPlan;
+use rssi_core::pso::PsoStop;
+use rssi_core::session::{LegOutcome, SessionStatus, StopReason};
 
 // ---------------------------------------------------------------- geometry
 
@@ -1481,7 +1481,7 @@ impl LegEstimateView {
             pso_iterations: leg.pso_iterations as u64,
             pso_stop: leg.pso_stop.into(),
             lm_evaluations: leg.lm_evaluations as u64,
-            lm_termination: leg.lm_termination.clone(),
+            lm_termination: leg.lm_termination.as_text(),
             mirror_ambiguous: leg.mirror_ambiguous,
             ambiguity_resolved: leg.ambiguity_resolved,
             covariance: leg.covariance.as_ref().map(Into::into),
@@ -1746,8 +1746,8 @@ pub struct ExportResult {
     pub next_waypoint: Option<Position>,
 }
 
-impl From<&crate::core::session::Session> for ExportResult {
-    fn from(s: &crate::core::session::Session) -> Self {
+impl From<&rssi_core::session::Session> for ExportResult {
+    fn from(s: &rssi_core::session::Session) -> Self {
         let last = s.last_outcome();
         Self {
             status: s.status().into(),
@@ -1763,7 +1763,7 @@ impl SessionCreate {
     /// The request that re-creates `session` for `uav_id`: its configuration
     /// with every default filled in, its start, seed and no-fly zones.
     /// `None` when the session holds a setting the API cannot express.
-    pub fn recreating(uav_id: &str, session: &crate::core::session::Session) -> Option<Self> {
+    pub fn recreating(uav_id: &str, session: &rssi_core::session::Session) -> Option<Self> {
         let view = SessionConfigView::from(session.config());
         let request = Self {
             uav_id: uav_id.to_owned(),
@@ -1916,7 +1916,7 @@ mod tests {
 
     #[test]
     fn a_session_is_recreated_by_its_export_request() {
-        use crate::core::session::Session;
+        use rssi_core::session::Session;
         let mut req = SessionCreate::new("u", 10.0, -20.0);
         req.estimator = EstimatorDto::Progressive;
         req.flight.leg_length_m = 80.0;
@@ -1930,7 +1930,7 @@ mod tests {
         let zones = req
             .no_fly_zones
             .iter()
-            .map(|z| crate::core::planner::Polygon {
+            .map(|z| rssi_core::planner::Polygon {
                 vertices_m: z.vertices_m.clone(),
             })
             .collect();

@@ -21,9 +21,9 @@ use super::sessions::{
     valid_uav_id,
 };
 use super::time::now_ms;
-use crate::core::geometry::Sample;
-use crate::core::session::SessionStatus;
 use crate::storage::{LegRecord, ListQuery, SessionId, SessionRecord, StoreError};
+use rssi_core::geometry::Sample;
+use rssi_core::session::SessionStatus;
 
 /// Default largest body of `POST /v1/sessions/import`: 32 MiB, a
 /// 10 000-leg session of 11-sample legs with its answers.

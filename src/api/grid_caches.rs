@@ -11,8 +11,8 @@
 use std::collections::HashMap;
 use std::sync::{Mutex, MutexGuard, PoisonError};
 
-use crate::core::batch::GridCache;
 use crate::storage::SessionId;
+use rssi_core::batch::GridCache;
 
 /// Default number of sessions whose grid sums are kept. Each holds 64 bytes
 /// per grid cell: 144 KiB with the default 2-D 48 × 48 grid, 36 MiB for 256

@@ -13,10 +13,10 @@ use super::extract::{ApiJson, ApiPath};
 use super::problem::{Problem, ProblemCode};
 use super::sessions::{load_session, location_headers, parse_session_id, store_problem};
 use super::time::{now_ms, rfc3339_utc};
-use crate::core::config::EstimatorKind;
-use crate::core::geometry::Sample;
-use crate::core::session::{LegError, SessionStatus, validate_leg};
 use crate::storage::{LegAppend, LegRecord, SessionId, SessionRecord, StoreError};
+use rssi_core::config::EstimatorKind;
+use rssi_core::geometry::Sample;
+use rssi_core::session::{LegError, SessionStatus, validate_leg};
 
 /// How often a leg post re-reads the session after losing a compare-and-swap.
 const MAX_CAS_ATTEMPTS: usize = 4;
@@ -389,7 +389,7 @@ pub async fn leg_get(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::core::geometry::Point3;
+    use rssi_core::geometry::Point3;
 
     #[test]
     fn fingerprint_sees_every_bit() {

@@ -12,19 +12,19 @@ use super::extract::ApiJson;
 use super::legs::leg_problem;
 use super::problem::{Problem, ProblemCode};
 use super::sessions::{check_batch_settings, check_solver_limits};
-use crate::core::baselines::{trilateration, weighted_centroid};
-use crate::core::batch::{BatchSolverConfig, estimate_batch};
-use crate::core::confidence::leg_confidence;
-use crate::core::config::SessionConfig;
-use crate::core::geometry::{Covariance, Sample};
-use crate::core::leg::{LegSolverConfig, estimate_leg};
-use crate::core::rng::SeededRng;
-use crate::core::session::{ELLIPSE_PROBABILITY, validate_config, validate_leg};
 use crate::storage::random_u64;
+use rssi_core::baselines::{trilateration, weighted_centroid};
+use rssi_core::batch::{BatchSolverConfig, estimate_batch};
+use rssi_core::confidence::leg_confidence;
+use rssi_core::config::SessionConfig;
+use rssi_core::geometry::{Covariance, Sample};
+use rssi_core::leg::{LegSolverConfig, estimate_leg};
+use rssi_core::rng::SeededRng;
+use rssi_core::session::{ELLIPSE_PROBABILITY, validate_config, validate_leg};
 
 fn estimate_with_covariance(
     method: LocateMethod,
-    estimate: crate::core::geometry::Point3,
+    estimate: rssi_core::geometry::Point3,
     covariance: Option<&Covariance>,
     sample_count: usize,
     seed: u64,

@@ -23,9 +23,9 @@ use super::legs::{fingerprint, leg_problem, outcome_view};
 use super::problem::{Problem, ProblemCode};
 use super::sessions::session_from_request;
 use super::time::rfc3339_utc;
-use crate::core::geometry::Sample;
-use crate::core::session::{LegError, Session};
 use crate::storage::SessionRecord;
+use rssi_core::geometry::Sample;
+use rssi_core::session::{LegError, Session};
 
 /// The export document of a stored session.
 pub fn export_session(record: &SessionRecord, now_ms: u64) -> Result<SessionExport, Problem> {

@@ -14,10 +14,10 @@ use super::dto::{MAX_NO_FLY_VERTICES, MAX_NO_FLY_ZONES};
 use super::extract::{ApiJson, ApiPath, ApiQuery};
 use super::problem::{Problem, ProblemCode};
 use super::time::{now_ms, rfc3339_utc};
-use crate::core::geometry::Point3;
-use crate::core::planner::Polygon;
-use crate::core::session::Session;
 use crate::storage::{ListQuery, SessionId, SessionRecord, StoreError, random_u64};
+use rssi_core::geometry::Point3;
+use rssi_core::planner::Polygon;
+use rssi_core::session::Session;
 
 /// Largest accepted `flight.heading_candidates` (the planner loops over them).
 pub const MAX_HEADING_CANDIDATES: u32 = 3600;

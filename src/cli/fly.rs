@@ -7,10 +7,9 @@ use crate::api::dto::{
     EstimatorDto, LegCreate, LegOutcomeView, PlanningModeDto, Position, RegionSettings, SampleDto,
     SessionCreate, SessionStatusDto, SessionView,
 };
-use crate::core::config::PlanningMode;
-use crate::core::geometry::Point3;
-use crate::core::rng::SeededRng;
-use crate::core::simulator::{World, WorldConfig};
+use crate::simulation::{Trial, World, WorldConfig};
+use rssi_core::config::{PlanningMode, SessionConfig};
+use rssi_core::geometry::Point3;
 
 /// A simulated flight: the hidden truth and everything the session is created with.
 #[derive(Debug, Clone, PartialEq)]
@@ -39,35 +38,23 @@ pub struct FlightSpec {
 }
 
 impl FlightSpec {
-    /// Flight `trial` of an experiment seeded with `seed`, drawn exactly as
-    /// `tests/core_statistics.rs` draws its trials (source, start, session
-    /// seed, world seed from `SeededRng::for_stream(seed, trial)`), so the
-    /// flight over HTTP equals the in-process one bit for bit.
+    /// Flight `trial` of an experiment seeded with `seed`: the source, the
+    /// random start and both seeds of [`Trial::draw`] over the default ROI,
+    /// so the flight over HTTP equals the in-process one bit for bit.
     pub fn trial(seed: u64, trial: u64, estimator: EstimatorDto, sigma_db: f64) -> Self {
-        let half = 625.0;
-        let mut rng = SeededRng::for_stream(seed, trial);
-        let source = Point3::new(
-            rng.uniform_in(-half, half),
-            rng.uniform_in(-half, half),
-            0.0,
-        );
-        let start = Point3::new(
-            rng.uniform_in(-half, half),
-            rng.uniform_in(-half, half),
-            0.0,
-        );
-        let session_seed = rng.next_seed();
-        let world_seed = rng.next_seed();
+        let roi = SessionConfig::default().roi;
+        let half = roi.x_max_m;
+        let draw = Trial::draw(seed, trial, &roi);
         Self {
             uav_id: format!("sim-{seed}-{trial}"),
             estimator,
             roi_half_width_m: half,
-            source,
-            start,
+            source: draw.source,
+            start: draw.random_start,
             sigma_db,
             eirp_dbm: WorldConfig::default().eirp_dbm,
-            session_seed,
-            world_seed,
+            session_seed: draw.session_seed,
+            world_seed: draw.world_seed,
             max_legs: 30,
             leg_length_m: 100.0,
             sample_spacing_m: 10.0,

@@ -15,9 +15,9 @@ use clap::{Parser, Subcommand, ValueEnum};
 use crate::api::client::ApiClient;
 use crate::api::dto::{EstimatorDto, SessionStatusDto};
 use crate::api::{self, AppState, ServiceConfig};
-use crate::core::geometry::Point3;
 use crate::storage::DatabaseUrl;
 use fly::{FlightSpec, RetryPolicy};
+use rssi_core::geometry::Point3;
 
 #[derive(Debug, Parser)]
 #[command(

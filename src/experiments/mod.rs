@@ -1,4 +1,4 @@
-//! Monte Carlo reproduction of the paper's evaluation (issue 4): seeded
+//! Monte Carlo reproduction of the paper's evaluation: seeded
 //! trials in parallel, CSV tables and SVG/PNG plots.
 //!
 //! Common random numbers: trial `t` draws its source, start, the session's
@@ -18,15 +18,14 @@ use std::time::Instant;
 use anyhow::Context;
 use rayon::prelude::*;
 
-use crate::core::batch::cramer_rao_bound_m;
-use crate::core::config::{
+use crate::simulation::{NlosModel, ShadowingModel, SnrNoise, SnrReading, Trial, WorldConfig};
+use rssi_core::batch::cramer_rao_bound_m;
+use rssi_core::config::{
     ChannelConfig, ConfidenceMode, EstimatorKind, FusionWeighting, PlanningMode, RobustLoss,
     SessionConfig,
 };
-use crate::core::geometry::{Point3, Sample};
-use crate::core::rng::SeededRng;
-use crate::core::session::{LegOutcome, Session};
-use crate::core::simulator::{NlosModel, ShadowingModel, SnrNoise, SnrReading, World, WorldConfig};
+use rssi_core::geometry::{Point3, Sample};
+use rssi_core::session::LegOutcome;
 use summary::ErrorSummary;
 
 /// The methods of the paper's comparison, plus the ablation and batch ML.
@@ -39,14 +38,14 @@ pub enum Method {
     Trilateration,
     WeightedCentroid,
     BatchMl,
-    /// Batch ML flown by the information-driven planner (issue 5).
+    /// Batch ML flown by the information-driven planner.
     BatchMlInformation,
     /// Batch ML with the Cauchy loss and joint exponent estimation, flown by
     /// the information-driven planner.
     BatchMlRobust,
 }
 
-/// The methods of the issue-5 planning comparison.
+/// The methods of the planning comparison.
 pub const PLANNING_METHODS: [Method; 4] = [
     Method::ProgressiveTwoSided,
     Method::BatchMl,
@@ -92,7 +91,7 @@ impl Method {
                 EstimatorKind::BatchMl
             }
         };
-        // The information-driven methods fly the planner of issue 5; every
+        // The information-driven methods fly the information planner; every
         // other method heads toward its own estimate (the paper's flight),
         // whatever the session default is.
         config.planner.mode = match self {
@@ -166,7 +165,7 @@ impl Noise {
     }
 
     /// The σ the estimators are told, dB: the shadowing σ, or the noise an SNR
-    /// implies at the nominal RSSI (ALGORITHM.md §8; `dbm`: `|R|/10^(snr/20)`,
+    /// implies at the nominal RSSI (docs/METHOD.md §8; `dbm`: `|R|/10^(snr/20)`,
     /// `linear`: `(10/ln 10)·10^(−snr/20)`, the small-noise dB equivalent).
     pub fn estimator_sigma_db(&self, options: &ExperimentOptions) -> f64 {
         let sigma = match self.snr {
@@ -247,48 +246,6 @@ pub struct TrialOutcome {
     pub covered: Option<bool>,
 }
 
-/// The truth, start and seeds of trial `t`, identical for every method and noise.
-struct TrialDraw {
-    source: Point3,
-    random_start: Point3,
-    near_start: Point3,
-    session_seed: u64,
-    world_seed: u64,
-}
-
-fn draw_trial(seed: u64, t: usize, config: &SessionConfig) -> TrialDraw {
-    let roi = &config.roi;
-    let mut rng = SeededRng::for_stream(seed, t as u64);
-    let source = Point3::new(
-        rng.uniform_in(roi.x_min_m, roi.x_max_m),
-        rng.uniform_in(roi.y_min_m, roi.y_max_m),
-        roi.z_min_m,
-    );
-    let random_start = Point3::new(
-        rng.uniform_in(roi.x_min_m, roi.x_max_m),
-        rng.uniform_in(roi.y_min_m, roi.y_max_m),
-        0.0,
-    );
-    let r = rng.uniform_in(NEAR_START_MIN_M, NEAR_START_MAX_M);
-    let phi = rng.uniform_in(0.0, std::f64::consts::TAU);
-    let near_start = roi.clamp(&Point3::new(
-        source.x_m + r * phi.cos(),
-        source.y_m + r * phi.sin(),
-        0.0,
-    ));
-    TrialDraw {
-        source,
-        random_start,
-        near_start: Point3::new(near_start.x_m, near_start.y_m, 0.0),
-        session_seed: rng.next_seed(),
-        world_seed: rng.next_seed(),
-    }
-}
-
-/// Distance range of a "near" start from the source, m.
-pub const NEAR_START_MIN_M: f64 = 100.0;
-pub const NEAR_START_MAX_M: f64 = 200.0;
-
 /// The session configuration of a scenario (before the method's own settings).
 pub fn base_config(scenario: &Scenario, options: &ExperimentOptions) -> SessionConfig {
     let mut config = SessionConfig::default();
@@ -316,7 +273,7 @@ pub fn run_trial(
     t: usize,
 ) -> anyhow::Result<TrialOutcome> {
     let mut config = base_config(scenario, options);
-    let draw = draw_trial(options.seed, t, &config);
+    let draw = Trial::draw(options.seed, t as u64, &config.roi);
     method.configure(&mut config);
     let start = match scenario.start {
         StartKind::Random => draw.random_start,
@@ -328,7 +285,6 @@ pub fn run_trial(
         scenario.noise
     };
     let mut world_config = WorldConfig {
-        source: draw.source,
         shadowing: noise.shadowing,
         nlos: noise.nlos,
         exponent_scale: noise.exponent_scale,
@@ -338,9 +294,10 @@ pub fn run_trial(
     world_config.channel.shadowing_sigma_db = noise.sigma_db;
     let (bound_channel, bound_decorrelation_m) =
         known_world(&world_config, config.channel.shadowing_sigma_db);
-    let mut world = World::new(world_config, draw.world_seed);
-    let mut session =
-        Session::new(config, start, draw.session_seed).context("scenario configuration")?;
+    let mut world = draw.world(world_config);
+    let mut session = draw
+        .session(config, start)
+        .context("scenario configuration")?;
 
     let spacing = config.planner.sample_spacing_m;
     let mut position = session.start();
@@ -706,7 +663,7 @@ fn noise_rows(sigma_levels_db: &[f64]) -> Vec<(&'static str, Noise)> {
         .collect()
 }
 
-/// The model-error rows of the σ experiment (ALGORITHM.md §7).
+/// The model-error rows of the σ experiment (docs/METHOD.md §7).
 pub fn model_error_noises() -> Vec<(&'static str, Noise)> {
     vec![
         (
@@ -820,16 +777,14 @@ fn trajectory_experiment(options: &ExperimentOptions) -> anyhow::Result<Vec<Path
         let mut config = base_config(&scenario, options);
         config.estimator = estimator;
         config.planner.mode = PlanningMode::for_simulated_flight(estimator);
-        let draw = draw_trial(options.seed, 0, &config);
-        let mut world_config = WorldConfig {
-            source: draw.source,
-            ..WorldConfig::default()
-        };
+        let draw = Trial::draw(options.seed, 0, &config.roi);
+        let mut world_config = WorldConfig::default();
         world_config.channel.shadowing_sigma_db = scenario.noise.sigma_db;
-        let mut world = World::new(world_config, draw.world_seed);
-        let mut session = Session::new(config, draw.random_start, draw.session_seed)
+        let mut world = draw.world(world_config);
+        let mut session = draw
+            .session(config, draw.random_start)
             .context("trajectory configuration")?;
-        let record = crate::core::simulator::fly_closed_loop(&mut session, &mut world)
+        let record = crate::simulation::fly_closed_loop(&mut session, &mut world)
             .context("trajectory flight")?;
         let name = match estimator {
             EstimatorKind::Progressive => "progressive",

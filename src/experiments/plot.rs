@@ -8,9 +8,9 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::{FontStyle, register_font};
 
-use crate::core::geometry::{Point3, RegionOfInterest};
-use crate::core::session::ELLIPSE_PROBABILITY;
-use crate::core::simulator::FlightRecord;
+use crate::simulation::FlightRecord;
+use rssi_core::geometry::{Point3, RegionOfInterest};
+use rssi_core::session::ELLIPSE_PROBABILITY;
 
 const FONT: &str = "sans-serif";
 const FIGURE_PX: (u32, u32) = (1000, 700);

@@ -8,7 +8,7 @@ use super::{
     LegAppend, ListQuery, Page, SessionId, SessionRecord, SessionStore, StatusCounts, StoreError,
     StoreFuture,
 };
-use crate::core::session::SessionStatus;
+use rssi_core::session::SessionStatus;
 
 #[derive(Debug, Default)]
 struct Inner {
@@ -210,11 +210,11 @@ impl SessionStore for MemoryStore {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::core::config::SessionConfig;
-    use crate::core::geometry::Point3;
-    use crate::core::session::Session;
     use crate::storage::LegRecord;
     use crate::storage::test_support::leg;
+    use rssi_core::config::SessionConfig;
+    use rssi_core::geometry::Point3;
+    use rssi_core::session::Session;
 
     fn record(uav: &str, seed: u64) -> SessionRecord {
         let session = Session::new(SessionConfig::default(), Point3::new(0.0, 0.0, 0.0), seed)

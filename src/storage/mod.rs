@@ -25,7 +25,7 @@ use std::pin::Pin;
 
 use thiserror::Error;
 
-use crate::core::session::{Session, SessionStatus};
+use rssi_core::session::{Session, SessionStatus};
 
 pub use memory::MemoryStore;
 pub use sql::{DatabaseUrl, PostgresStore, SqliteStore};
@@ -290,7 +290,7 @@ pub async fn sweep_stale_sessions(
 /// Helpers of the engines' unit tests.
 #[cfg(test)]
 pub(crate) mod test_support {
-    use crate::core::geometry::{Point3, Sample};
+    use rssi_core::geometry::{Point3, Sample};
 
     /// Eleven noise-free samples from `from` to `to` at 100 m, a source at (0, 300).
     pub fn leg(from: Point3, to: Point3) -> Vec<Sample> {

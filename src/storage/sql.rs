@@ -33,7 +33,7 @@ use super::{
     LegAppend, LegRecord, ListQuery, Page, SessionId, SessionRecord, SessionStore, StatusCounts,
     StoreError, StoreFuture,
 };
-use crate::core::session::{Session, SessionStatus};
+use rssi_core::session::{Session, SessionStatus};
 
 /// How long a connection waits for SQLite's write lock before a write fails.
 const SQLITE_BUSY_TIMEOUT: Duration = Duration::from_secs(10);
@@ -517,9 +517,9 @@ sql_engine!(PostgresStore, "postgres");
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::core::config::SessionConfig;
-    use crate::core::geometry::Point3;
     use crate::storage::test_support::leg;
+    use rssi_core::config::SessionConfig;
+    use rssi_core::geometry::Point3;
 
     #[tokio::test]
     async fn sqlite_file_keeps_sessions_and_compares_and_swaps_versions() {
@@ -650,7 +650,7 @@ mod tests {
                 .fetch_all(&store.pool)
                 .await
                 .unwrap();
-        let outcomes: Vec<crate::core::session::LegOutcome> = outcomes
+        let outcomes: Vec<rssi_core::session::LegOutcome> = outcomes
             .iter()
             .map(|o| serde_json::from_str(o).unwrap())
             .collect();

@@ -8,11 +8,11 @@ use std::path::PathBuf;
 use std::process::Command;
 use std::sync::Arc;
 
+use rssi_core::geometry::Point3;
 use rssi_locator::api::ServiceConfig;
 use rssi_locator::api::dto::{
     EstimatorDto, NoFlyZone, SessionCreate, SessionExport, SessionStatusDto, SessionView,
 };
-use rssi_locator::core::geometry::Point3;
 use rssi_locator::storage::{SessionStore, SqliteStore};
 use serde_json::Value;
 

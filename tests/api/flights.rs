@@ -5,14 +5,13 @@
 use std::sync::Arc;
 use std::time::Instant;
 
+use rssi_core::config::{EstimatorKind, SessionConfig};
+use rssi_core::geometry::Point3;
+use rssi_core::session::{LegOutcome, SessionStatus};
 use rssi_locator::api::ServiceConfig;
 use rssi_locator::api::dto::{EstimatorDto, LegOutcomeView, SessionCreate, SessionStatusDto};
 use rssi_locator::cli::fly::{FlightResult, FlightSpec, RetryPolicy, fly};
-use rssi_locator::core::config::{EstimatorKind, SessionConfig};
-use rssi_locator::core::geometry::Point3;
-use rssi_locator::core::rng::SeededRng;
-use rssi_locator::core::session::{LegOutcome, Session, SessionStatus};
-use rssi_locator::core::simulator::{FlightRecord, World, WorldConfig, fly_closed_loop};
+use rssi_locator::simulation::{FlightRecord, Trial, WorldConfig, fly_closed_loop};
 use rssi_locator::storage::{SessionStore, SqliteStore};
 use tokio::task::JoinSet;
 
@@ -38,31 +37,22 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
 /// `tests/core_statistics.rs` does it (not through `FlightSpec`, so that a
 /// mapping slip in the CLI's spec would show up as a mismatch).
 fn core_flight(estimator: EstimatorKind, t: u64) -> FlightRecord {
-    let mut trial = SeededRng::for_stream(SEED, t);
-    let source = Point3::new(
-        trial.uniform_in(-625.0, 625.0),
-        trial.uniform_in(-625.0, 625.0),
-        0.0,
-    );
-    let start = Point3::new(
-        trial.uniform_in(-625.0, 625.0),
-        trial.uniform_in(-625.0, 625.0),
-        0.0,
-    );
+    let trial = Trial::draw(SEED, t, &SessionConfig::default().roi);
+    let (source, start) = (trial.source, trial.random_start);
     let mut config = SessionConfig {
         estimator,
         ..SessionConfig::default()
     };
     // As FlightSpec::trial.
-    config.planner.mode = rssi_locator::core::config::PlanningMode::for_simulated_flight(estimator);
+    config.planner.mode = rssi_core::config::PlanningMode::for_simulated_flight(estimator);
     config.channel.shadowing_sigma_db = SIGMA_DB;
-    let mut session = Session::new(config, start, trial.next_seed()).unwrap();
+    let mut session = trial.session(config, start).unwrap();
     let mut world_config = WorldConfig {
         source,
         ..WorldConfig::default()
     };
     world_config.channel.shadowing_sigma_db = SIGMA_DB;
-    let mut world = World::new(world_config, trial.next_seed());
+    let mut world = trial.world(world_config);
     fly_closed_loop(&mut session, &mut world).unwrap()
 }
 

@@ -4,12 +4,12 @@
 
 use std::time::Duration;
 
+use rssi_core::config::PlannerConfig;
+use rssi_core::geometry::Point3;
 use rssi_locator::api::ServiceConfig;
 use rssi_locator::api::dto::{
     LegCreate, LegOutcomeView, RobustLossDto, SessionCreate, SessionStatusDto, SessionView,
 };
-use rssi_locator::core::config::PlannerConfig;
-use rssi_locator::core::geometry::Point3;
 use serde_json::{Value, json};
 
 use crate::support::{ProblemResponse, TestApp, leg_between, point, spawn_app, spawn_app_with};

@@ -5,11 +5,11 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use reqwest::{Response, StatusCode};
+use rssi_core::geometry::Point3;
 use rssi_locator::api::client::ApiClient;
 use rssi_locator::api::dto::{LegCreate, Position, SampleDto, SessionCreate, SessionView};
 use rssi_locator::api::{self, AppState, ServiceConfig};
-use rssi_locator::core::geometry::Point3;
-use rssi_locator::core::simulator::{World, WorldConfig};
+use rssi_locator::simulation::{World, WorldConfig};
 use rssi_locator::storage::{MemoryStore, SessionStore};
 use serde_json::Value;
 

@@ -6,10 +6,10 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use reqwest::StatusCode;
+use rssi_core::geometry::Point3;
 use rssi_locator::api::dto::{LegCreate, SampleDto, SessionCreate, SessionView};
 use rssi_locator::cli::fly::FlightSpec;
-use rssi_locator::core::geometry::Point3;
-use rssi_locator::core::simulator::World;
+use rssi_locator::simulation::World;
 use serde_json::Value;
 
 pub const BIN: &str = env!("CARGO_BIN_EXE_rssi-locator");

@@ -1,12 +1,11 @@
-//! Where to fly next (ALGORITHM.md §5, and the information-driven planner of issue 5).
+//! Where to fly next: the paper's rule (docs/METHOD.md §5) and the information-driven planner (docs/ALGORITHM_CHOICES.md).
 
 use serde::{Deserialize, Serialize};
 
 use super::config::{ChannelConfig, PlannerConfig};
-use super::geometry::{Covariance, Point3, RegionOfInterest, Sample};
+use super::geometry::{Covariance, Point3, RegionOfInterest, Sample, leg_positions};
 use super::information::FisherInformation;
 use super::rng::SeededRng;
-use super::simulator::World;
 
 /// How the next waypoint was chosen.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -156,7 +155,7 @@ pub fn first_waypoint(
 }
 
 /// The waypoint after a leg that ended at `current`, flown along
-/// `previous_heading_rad`, given the current `estimate` (ALGORITHM.md §5).
+/// `previous_heading_rad`, given the current `estimate` (docs/METHOD.md §5).
 pub fn next_waypoint(
     current: &Point3,
     previous_heading_rad: f64,
@@ -280,7 +279,7 @@ fn posterior_points(
     points
 }
 
-/// The next leg by expected information (issue 5): after the opening pattern,
+/// The next leg by expected information: after the opening pattern,
 /// each allowed candidate (headings × lengths) is scored by the mean, over the
 /// posterior points, of the horizontal CRB variance of all samples plus the
 /// candidate's; the lowest wins. `None` when the airspace allows no candidate.
@@ -345,7 +344,7 @@ pub fn information_waypoint(
                 continue;
             }
             let start = Point3::new(current.x_m, current.y_m, config.altitude_m);
-            let positions = World::leg_positions(&start, &end, config.sample_spacing_m);
+            let positions = leg_positions(&start, &end, config.sample_spacing_m);
             let score = base
                 .iter()
                 .map(|information| {
@@ -472,9 +471,9 @@ mod tests {
             }
             let cfg = PlannerConfig {
                 mode: if i % 2 == 0 {
-                    crate::core::config::PlanningMode::TowardEstimate
+                    crate::config::PlanningMode::TowardEstimate
                 } else {
-                    crate::core::config::PlanningMode::InformationDriven
+                    crate::config::PlanningMode::InformationDriven
                 },
                 ..PlannerConfig::default()
             };
@@ -582,7 +581,7 @@ mod tests {
             decorrelation_m: None,
         };
         let cfg = PlannerConfig {
-            mode: crate::core::config::PlanningMode::InformationDriven,
+            mode: crate::config::PlanningMode::InformationDriven,
             ..PlannerConfig::default()
         };
         let (w, plan) = information_waypoint(

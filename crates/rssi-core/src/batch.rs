@@ -1,4 +1,4 @@
-//! Maximum likelihood over every sample of a session (ALGORITHM.md §7), its
+//! Maximum likelihood over every sample of a session (docs/METHOD.md §7), its
 //! covariance, and the Cramér–Rao bound.
 //!
 //! `min_{θ,P} Σ_k (R_k − P + κ_k·log10 d_k(θ))²` with `P` profiled out:
@@ -13,7 +13,7 @@ use super::channel::{MIN_DISTANCE_M, innovation_std, shadowing_correlation};
 use super::config::{BatchConfig, ChannelConfig, GlobalStart, LmConfig, PsoConfig, RobustLoss};
 use super::geometry::{Covariance, Point3, RegionOfInterest, Sample};
 use super::information::FisherInformation;
-use super::lm::{self, ResidualModel};
+use super::lm::{self, LmStop, ResidualModel};
 use super::pso;
 use super::rng::SeededRng;
 
@@ -360,6 +360,10 @@ pub struct BatchEstimate {
     pub starts: usize,
     /// Cost evaluations of the global start plus LM evaluations.
     pub evaluations: usize,
+    /// Why the last LM run of the chosen start stopped (`None` only in
+    /// estimates stored before the reason was recorded).
+    #[serde(default)]
+    pub lm_termination: Option<LmStop>,
 }
 
 /// Everything the batch solver needs from a session's configuration.
@@ -448,6 +452,8 @@ struct Fit {
     objective: f64,
     irls_iterations: usize,
     evaluations: usize,
+    /// Why the last LM run of this start stopped.
+    termination: LmStop,
 }
 
 /// LM (and IRLS, for a robust loss) from one start.
@@ -496,6 +502,7 @@ fn fit_from(
         objective,
         irls_iterations: rounds,
         evaluations,
+        termination: r.termination,
     }
 }
 
@@ -691,6 +698,7 @@ pub fn estimate_batch_with_cache(
         irls_iterations: fit.irls_iterations,
         starts: starts.len(),
         evaluations,
+        lm_termination: Some(fit.termination.clone()),
     }
 }
 
@@ -1082,7 +1090,7 @@ pub fn cramer_rao_bound_m(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::core::config::SessionConfig;
+    use crate::config::SessionConfig;
 
     /// The grid sums give the profiled cost of [`ProfiledMlProblem`] at every
     /// cell, i.i.d. and whitened, and the same bits whether summed at once or

@@ -1,6 +1,6 @@
-//! The paper's comparison methods (ALGORITHM.md §6): RSSI-difference
+//! The paper's comparison methods (docs/METHOD.md §6): RSSI-difference
 //! trilateration and the (iterative) weighted centroid. Single-shot PSO-LM is
-//! [`crate::core::leg::estimate_leg`] on the first leg alone.
+//! [`crate::leg::estimate_leg`] on the first leg alone.
 
 use super::config::{BaselineConfig, ChannelConfig};
 use super::geometry::{Point3, RegionOfInterest, Sample};

@@ -1,16 +1,14 @@
-//! A synthetic world and a virtual UAV, standing in for the paper's
-//! ray-traced campus (ALGORITHM.md §8).
+//! The synthetic world: the hidden truth a virtual UAV samples.
 //!
 //! Truth: `R = P − κ_true(h)·log10(d) + shadowing (+ NLOS loss) (+ awgn)`, with
 //! `κ_true = exponent_scale·κ(h)` so the estimator's model can be wrong.
 
 use serde::{Deserialize, Serialize};
 
-use super::channel::shadowing_correlation;
-use super::config::ChannelConfig;
-use super::geometry::{Point3, Sample};
-use super::rng::SeededRng;
-use super::session::{LegError, LegOutcome, Session, SessionStatus};
+use rssi_core::channel::shadowing_correlation;
+use rssi_core::config::ChannelConfig;
+use rssi_core::geometry::{Point3, Sample, leg_positions};
+use rssi_core::rng::SeededRng;
 
 /// Shadowing of the world (σ is the truth channel's `shadowing_sigma_db`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
@@ -41,7 +39,7 @@ pub struct NlosModel {
     pub extra_loss_db: f64,
 }
 
-/// Which vector MATLAB's `awgn(x, snr, 'measured')` is applied to (ALGORITHM.md §8).
+/// Which vector MATLAB's `awgn(x, snr, 'measured')` is applied to (docs/METHOD.md §8).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum SnrReading {
@@ -130,7 +128,7 @@ impl World {
             .config
             .source
             .distance_m(sensor)
-            .max(super::channel::MIN_DISTANCE_M);
+            .max(rssi_core::channel::MIN_DISTANCE_M);
         p - self.config.exponent_scale * ch.kappa_db(sensor.z_m) * d.log10()
     }
 
@@ -166,25 +164,9 @@ impl World {
         r
     }
 
-    /// Sample positions of a leg from `from` to `to`: every `spacing_m`, both ends included.
-    pub fn leg_positions(from: &Point3, to: &Point3, spacing_m: f64) -> Vec<Point3> {
-        let length = from.distance_m(to);
-        let intervals = ((length / spacing_m).round() as usize).max(1);
-        (0..=intervals)
-            .map(|k| {
-                let t = k as f64 / intervals as f64;
-                Point3::new(
-                    from.x_m + t * (to.x_m - from.x_m),
-                    from.y_m + t * (to.y_m - from.y_m),
-                    from.z_m + t * (to.z_m - from.z_m),
-                )
-            })
-            .collect()
-    }
-
     /// Fly a leg and return its samples.
     pub fn fly_leg(&mut self, from: &Point3, to: &Point3, spacing_m: f64) -> Vec<Sample> {
-        let positions = Self::leg_positions(from, to, spacing_m);
+        let positions = leg_positions(from, to, spacing_m);
         let mut rssi: Vec<f64> = positions.iter().map(|p| self.measure(p)).collect();
         if let Some(snr) = self.config.snr {
             apply_awgn_measured(&mut rssi, snr, &mut self.rng);
@@ -226,37 +208,4 @@ pub fn apply_awgn_measured(rssi_dbm: &mut [f64], snr: SnrNoise, rng: &mut Seeded
             }
         }
     }
-}
-
-/// The record of a closed-loop flight.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct FlightRecord {
-    pub legs: Vec<Vec<Sample>>,
-    pub outcomes: Vec<LegOutcome>,
-    pub final_estimate: Option<Point3>,
-    pub final_error_m: Option<f64>,
-    pub status: SessionStatus,
-}
-
-/// Fly `session` in `world` until it stops: each leg from where the last one
-/// ended to the waypoint the session returned.
-pub fn fly_closed_loop(session: &mut Session, world: &mut World) -> Result<FlightRecord, LegError> {
-    let spacing = session.config().planner.sample_spacing_m;
-    let mut position = session.start();
-    let mut legs = Vec::new();
-    while let (SessionStatus::Active, Some(waypoint)) = (session.status(), session.next_waypoint())
-    {
-        let samples = world.fly_leg(&position, &waypoint, spacing);
-        session.ingest_leg(&samples)?;
-        position = waypoint;
-        legs.push(samples);
-    }
-    let final_estimate = session.last_outcome().map(|o| o.estimate);
-    Ok(FlightRecord {
-        legs,
-        outcomes: session.outcomes().to_vec(),
-        final_estimate,
-        final_error_m: final_estimate.map(|e| e.distance_m(&world.config().source)),
-        status: session.status(),
-    })
 }

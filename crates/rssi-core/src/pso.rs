@@ -1,4 +1,4 @@
-//! Particle swarm optimisation in a box (ALGORITHM.md §2).
+//! Particle swarm optimisation in a box (docs/METHOD.md §2).
 
 use serde::{Deserialize, Serialize};
 

@@ -1,5 +1,5 @@
 //! The paper's per-leg estimate: distance ratios solved by PSO then LM
-//! (ALGORITHM.md §2), with the mirror ambiguity resolved against a prior.
+//! (docs/METHOD.md §2), with the mirror ambiguity resolved against a prior.
 
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 use super::channel::MIN_DISTANCE_M;
 use super::config::{ChannelConfig, LegEstimatorConfig, LmConfig, PsoConfig};
 use super::geometry::{Covariance, Point3, RegionOfInterest, Sample};
-use super::lm::{self, ResidualModel};
+use super::lm::{self, LmStop, ResidualModel};
 use super::pso::{self, PsoStop};
 use super::rng::SeededRng;
 
@@ -124,12 +124,12 @@ pub struct LegEstimate {
     pub pso_iterations: usize,
     pub pso_stop: PsoStop,
     pub lm_evaluations: usize,
-    pub lm_termination: String,
+    pub lm_termination: LmStop,
     /// The estimate's mirror image across the leg fits (nearly) as well.
     pub mirror_ambiguous: bool,
     /// The ambiguity was settled by keeping the image nearer the prior (fused) estimate.
     pub ambiguity_resolved: bool,
-    /// Covariance of the estimate from the ratio Jacobian and σ (ALGORITHM.md §4's
+    /// Covariance of the estimate from the ratio Jacobian and σ (docs/METHOD.md §4's
     /// "per-leg error variance implied by σ and the geometry"); `None` when singular.
     pub covariance: Option<Covariance>,
 }

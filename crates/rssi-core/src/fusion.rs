@@ -1,4 +1,4 @@
-//! Confidence-weighted Kalman fusion of the per-leg estimates (ALGORITHM.md §4).
+//! Confidence-weighted Kalman fusion of the per-leg estimates (docs/METHOD.md §4).
 
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
@@ -87,7 +87,7 @@ pub fn fuse(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::core::rng::SeededRng;
+    use crate::rng::SeededRng;
 
     #[test]
     fn equals_confidence_weighted_mean_when_q_is_zero() {

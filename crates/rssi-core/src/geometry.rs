@@ -50,6 +50,22 @@ impl Point3 {
     }
 }
 
+/// Sample positions of a leg from `from` to `to`: every `spacing_m`, both ends included.
+pub fn leg_positions(from: &Point3, to: &Point3, spacing_m: f64) -> Vec<Point3> {
+    let length = from.distance_m(to);
+    let intervals = ((length / spacing_m).round() as usize).max(1);
+    (0..=intervals)
+        .map(|k| {
+            let t = k as f64 / intervals as f64;
+            Point3::new(
+                from.x_m + t * (to.x_m - from.x_m),
+                from.y_m + t * (to.y_m - from.y_m),
+                from.z_m + t * (to.z_m - from.z_m),
+            )
+        })
+        .collect()
+}
+
 /// One RSSI measurement: where the UAV was and what it received.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Sample {

@@ -1,4 +1,4 @@
-//! The UAV-to-ground path-loss model (ALGORITHM.md §1).
+//! The UAV-to-ground path-loss model (docs/METHOD.md §1).
 
 use super::config::ChannelConfig;
 use super::geometry::Point3;

@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 
 use super::geometry::RegionOfInterest;
 
-/// The UAV-to-ground channel (ALGORITHM.md §1): `R = P − κ(h)·log10(d) + ε`.
+/// The UAV-to-ground channel (docs/METHOD.md §1): `R = P − κ(h)·log10(d) + ε`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct ChannelConfig {
@@ -30,7 +30,7 @@ impl Default for ChannelConfig {
     }
 }
 
-/// Particle swarm optimisation (ALGORITHM.md §2).
+/// Particle swarm optimisation (docs/METHOD.md §2).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct PsoConfig {
@@ -93,7 +93,7 @@ impl Default for LmConfig {
     }
 }
 
-/// How a leg's fit is scored (ALGORITHM.md §3).
+/// How a leg's fit is scored (docs/METHOD.md §3).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum ConfidenceMode {
@@ -121,7 +121,7 @@ impl Default for ConfidenceConfig {
     }
 }
 
-/// The reference measurement covariance `p0` of the Kalman fusion (ALGORITHM.md §4).
+/// The reference measurement covariance `p0` of the Kalman fusion (docs/METHOD.md §4).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case", tag = "kind")]
 pub enum ReferenceCovariance {
@@ -169,7 +169,7 @@ impl Default for FusionConfig {
     }
 }
 
-/// Flight geometry of the progressive search (ALGORITHM.md §5).
+/// Flight geometry of the progressive search (docs/METHOD.md §5).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct PlannerConfig {
@@ -294,7 +294,7 @@ impl Default for TerminationConfig {
 pub enum EstimatorKind {
     /// The paper: per-leg PSO-LM on distance ratios, confidence-weighted Kalman fusion.
     Progressive,
-    /// Maximum likelihood over every sample of the session (ALGORITHM.md §7).
+    /// Maximum likelihood over every sample of the session (docs/METHOD.md §7).
     #[default]
     BatchMl,
     /// Iterative weighted centroid (baseline of §6), flown as its own policy.
@@ -453,7 +453,7 @@ impl Default for LegEstimatorConfig {
     }
 }
 
-/// The baselines of the paper's comparison (ALGORITHM.md §6).
+/// The baselines of the paper's comparison (docs/METHOD.md §6).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct BaselineConfig {

@@ -1,4 +1,4 @@
-//! Confidence of a leg estimate (ALGORITHM.md §3).
+//! Confidence of a leg estimate (docs/METHOD.md §3).
 
 use super::config::{ConfidenceConfig, ConfidenceMode};
 use super::geometry::{Point3, Sample};
