@@ -3,12 +3,18 @@
 //! - `rssi_core` (crate `crates/rssi-core`): the numerics (no HTTP, JSON, async or storage).
 //! - [`simulation`]: the synthetic world, the virtual UAV and the one trial draw.
 //! - [`experiments`]: the Monte Carlo evaluation (CSV tables, plots).
+//! - [`wire`]: the JSON contract (shapes, OpenAPI schemas, problem documents).
+//! - [`service`]: the use cases (sessions, legs, locate, export/import/replay), no HTTP.
+//! - [`http`]: the axum server over the use cases (router, extractors, middleware).
+//! - [`client`]: a typed client of the API (used by `rssi-locator fly` and the tests).
 //! - [`storage`]: the session store trait and its engines.
-//! - [`api`]: the HTTP service (axum, utoipa) and a typed client.
 //! - [`cli`]: the `rssi-locator` command line.
 
-pub mod api;
 pub mod cli;
+pub mod client;
 pub mod experiments;
+pub mod http;
+pub mod service;
 pub mod simulation;
 pub mod storage;
+pub mod wire;

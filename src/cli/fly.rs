@@ -2,12 +2,12 @@
 
 use std::time::Duration;
 
-use crate::api::client::{ApiClient, ClientError};
-use crate::api::dto::{
+use crate::client::{ApiClient, ClientError};
+use crate::simulation::{Trial, World, WorldConfig};
+use crate::wire::{
     EstimatorDto, LegCreate, LegOutcomeView, PlanningModeDto, Position, RegionSettings, SampleDto,
     SessionCreate, SessionStatusDto, SessionView,
 };
-use crate::simulation::{Trial, World, WorldConfig};
 use rssi_core::config::{PlanningMode, SessionConfig};
 use rssi_core::geometry::Point3;
 

@@ -12,10 +12,11 @@ use std::time::Duration;
 use anyhow::Context as _;
 use clap::{Parser, Subcommand, ValueEnum};
 
-use crate::api::client::ApiClient;
-use crate::api::dto::{EstimatorDto, SessionStatusDto};
-use crate::api::{self, AppState, ServiceConfig};
+use crate::client::ApiClient;
+use crate::http::{self, AppState};
+use crate::service::{self, ServiceConfig};
 use crate::storage::DatabaseUrl;
+use crate::wire::{EstimatorDto, SessionStatusDto};
 use fly::{FlightSpec, RetryPolicy};
 use rssi_core::geometry::Point3;
 
@@ -65,14 +66,14 @@ pub struct ServeArgs {
     #[arg(long, env = "RSSI_LOCATOR_LOG", default_value = "info")]
     pub log: String,
     /// Largest accepted request body, bytes (413 beyond).
-    #[arg(long, env = "RSSI_LOCATOR_MAX_BODY_BYTES", default_value_t = api::DEFAULT_MAX_BODY_BYTES)]
+    #[arg(long, env = "RSSI_LOCATOR_MAX_BODY_BYTES", default_value_t = service::DEFAULT_MAX_BODY_BYTES)]
     pub max_body_bytes: usize,
     /// Largest accepted body of `POST /v1/sessions/import` (a session export), bytes (413 beyond).
-    #[arg(long, env = "RSSI_LOCATOR_MAX_IMPORT_BYTES", default_value_t = api::export::DEFAULT_MAX_IMPORT_BYTES)]
+    #[arg(long, env = "RSSI_LOCATOR_MAX_IMPORT_BYTES", default_value_t = service::export::DEFAULT_MAX_IMPORT_BYTES)]
     pub max_import_bytes: usize,
     /// Sessions whose batch grid sums are kept in memory between legs, so a
     /// batch leg costs only its own samples on the grid (0: re-sum every leg; 144 KiB each with the default 2-D grid).
-    #[arg(long, env = "RSSI_LOCATOR_GRID_CACHE_SESSIONS", default_value_t = api::grid_caches::DEFAULT_GRID_CACHE_SESSIONS)]
+    #[arg(long, env = "RSSI_LOCATOR_GRID_CACHE_SESSIONS", default_value_t = service::grid_caches::DEFAULT_GRID_CACHE_SESSIONS)]
     pub grid_cache_sessions: usize,
     /// Time limit of one solve (a leg or a locate), ms; 503 beyond, nothing stored.
     #[arg(long, env = "RSSI_LOCATOR_SOLVE_TIMEOUT_MS", default_value_t = 10_000,
@@ -137,7 +138,7 @@ pub struct FlyArgs {
     /// Experiment seed: with --trial it fixes the source, the start, the session seed and the noise.
     #[arg(long, env = "RSSI_LOCATOR_FLY_SEED", default_value_t = 2026)]
     pub seed: u64,
-    /// Trial number within the experiment (flight t of tests/core_statistics.rs).
+    /// Trial number within the experiment (trial t of `Trial::draw`, as in the experiments and tests).
     #[arg(long, env = "RSSI_LOCATOR_FLY_TRIAL", default_value_t = 0)]
     pub trial: u64,
     /// Source east coordinate, m [default: drawn from seed and trial].
@@ -215,7 +216,7 @@ pub fn main() -> ExitCode {
         Command::Fly(args) => run_fly(args),
         Command::Replay(args) => replay::run(&args),
         Command::Openapi => {
-            print!("{}", api::openapi_json());
+            print!("{}", http::openapi_json());
             Ok(())
         }
         Command::Healthcheck(args) => run_healthcheck(args),
@@ -283,7 +284,7 @@ fn run_serve(args: ServeArgs) -> anyhow::Result<()> {
         solve_timeout: Duration::from_millis(args.solve_timeout_ms),
         solve_concurrency: args
             .solve_concurrency
-            .map_or_else(api::available_cpus, |n| n as usize),
+            .map_or_else(service::available_cpus, |n| n as usize),
         max_import_bytes: args.max_import_bytes,
         grid_cache_sessions: args.grid_cache_sessions,
     };
@@ -307,7 +308,7 @@ fn run_serve(args: ServeArgs) -> anyhow::Result<()> {
             ));
         }
         let state = AppState::new(&config, store);
-        let router = api::app(&config, state.clone());
+        let router = http::app(&config, state.clone());
         let listener = tokio::net::TcpListener::bind(args.listen)
             .await
             .with_context(|| format!("cannot listen on {}", args.listen))?;
@@ -324,7 +325,7 @@ fn run_serve(args: ServeArgs) -> anyhow::Result<()> {
             version = env!("CARGO_PKG_VERSION"),
             "rssi-locator serving"
         );
-        api::serve(listener, router, state, shutdown_signal(), drain)
+        http::serve(listener, router, state, shutdown_signal(), drain)
             .await
             .context("server failed")
     });

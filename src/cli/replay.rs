@@ -7,9 +7,9 @@ use std::path::PathBuf;
 
 use anyhow::Context as _;
 
-use crate::api::dto::{EstimatorDto, LegOutcomeView};
-use crate::api::problem::Problem;
-use crate::api::replay::{ExportDocument, LegReplay, replay_all};
+use crate::service::replay::{ExportDocument, LegReplay, replay_all};
+use crate::wire::problem::Problem;
+use crate::wire::{EstimatorDto, LegOutcomeView};
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct ReplayArgs {
@@ -65,7 +65,7 @@ fn row(leg: &LegReplay, verify: bool) -> String {
 }
 
 fn o_status(o: &LegOutcomeView) -> &'static str {
-    use crate::api::dto::SessionStatusDto;
+    use crate::wire::SessionStatusDto;
     match o.status {
         SessionStatusDto::Active => "active",
         SessionStatusDto::Converged => "converged",

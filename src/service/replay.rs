@@ -14,16 +14,16 @@
 
 use serde_json::{Number, Value};
 
-use super::dto::{
-    ExportResult, ExportSource, ExportedLeg, LegOutcomeView, SESSION_EXPORT_FORMAT, SampleDto,
-    SessionCreate, SessionExport,
-};
-use super::extract::{parse_json, parse_value};
 use super::legs::{fingerprint, leg_problem, outcome_view};
-use super::problem::{Problem, ProblemCode};
 use super::sessions::session_from_request;
 use super::time::rfc3339_utc;
 use crate::storage::SessionRecord;
+use crate::wire::json::{parse_json, parse_value};
+use crate::wire::problem::{Problem, ProblemCode};
+use crate::wire::{
+    ExportResult, ExportSource, ExportedLeg, LegOutcomeView, SESSION_EXPORT_FORMAT, SampleDto,
+    SessionCreate, SessionExport,
+};
 use rssi_core::geometry::Sample;
 use rssi_core::session::{LegError, Session};
 

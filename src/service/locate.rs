@@ -1,18 +1,14 @@
-//! `POST /v1/locate`: one estimate from one set of samples, no session.
+//! One-shot locate: one estimate from one set of samples, no session.
 
-use axum::Json;
-use axum::extract::State;
-
-use super::AppState;
-use super::dto::{
+use super::legs::leg_problem;
+use super::sessions::{check_batch_settings, check_solver_limits};
+use super::{Service, ServiceError};
+use crate::storage::random_u64;
+use crate::wire::problem::{Problem, ProblemCode};
+use crate::wire::{
     BatchView, CovarianceDto, ErrorEllipseDto, LegEstimateView, LocateMethod, LocateRequest,
     LocateResponse, config_field_pointer,
 };
-use super::extract::ApiJson;
-use super::legs::leg_problem;
-use super::problem::{Problem, ProblemCode};
-use super::sessions::{check_batch_settings, check_solver_limits};
-use crate::storage::random_u64;
 use rssi_core::baselines::{trilateration, weighted_centroid};
 use rssi_core::batch::{BatchSolverConfig, estimate_batch};
 use rssi_core::confidence::leg_confidence;
@@ -92,30 +88,12 @@ fn solve(
     }
 }
 
-/// Estimate the source from one set of samples with the chosen method.
-///
-/// `pso_lm` is the paper's per-leg estimator (with the leg confidence and a
-/// geometry covariance), `batch_ml` the maximum-likelihood estimate over all
-/// samples (with covariance), `trilateration` and `weighted_centroid` the
-/// paper's baselines (no covariance).
-#[utoipa::path(
-    post,
-    path = "/v1/locate",
-    tag = "locate",
-    request_body = LocateRequest,
-    responses(
-        (status = 200, description = "The estimate.", body = LocateResponse),
-        (status = 400, description = "Malformed JSON (`malformed_json`).", body = Problem, content_type = "application/problem+json"),
-        (status = 413, description = "Body too large (`payload_too_large`).", body = Problem, content_type = "application/problem+json"),
-        (status = 415, description = "Not `application/json` (`unsupported_media_type`).", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "Samples or settings rejected, or no estimate found (`no_estimate`); `field` names the input.", body = Problem, content_type = "application/problem+json"),
-        (status = 503, description = "The solve outlasted the time limit (`solve_timeout`).", body = Problem, content_type = "application/problem+json"),
-    )
-)]
+/// One estimate from one set of samples with the chosen method (a
+/// server-drawn seed when the request has none).
 pub async fn locate(
-    State(state): State<AppState>,
-    ApiJson(body): ApiJson<LocateRequest>,
-) -> Result<Json<LocateResponse>, Problem> {
+    service: &Service,
+    body: LocateRequest,
+) -> Result<LocateResponse, ServiceError> {
     check_solver_limits(
         body.solver.pso.particles,
         body.solver.pso.max_iterations,
@@ -147,11 +125,11 @@ pub async fn locate(
         LocateMethod::Trilateration => "locate_trilateration",
         LocateMethod::WeightedCentroid => "locate_weighted_centroid",
     };
-    let response = state
+    let response = service
         .solver()
         .run(kind, move || solve(method, &config, &samples, seed))
         .await?;
-    response.map(Json).ok_or_else(|| {
+    response.ok_or_else(|| {
         Problem::new(
             ProblemCode::NoEstimate,
             format!(
@@ -160,5 +138,6 @@ pub async fn locate(
             ),
         )
         .with_field("/samples")
+        .into()
     })
 }

@@ -6,8 +6,8 @@ use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 
 use super::AppState;
-use super::dto::Health;
-use super::problem::{Problem, ProblemCode};
+use crate::wire::Health;
+use crate::wire::problem::{Problem, ProblemCode};
 
 fn health_body(state: &AppState, status: &str) -> Health {
     Health {

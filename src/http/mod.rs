@@ -1,31 +1,29 @@
-//! The HTTP service: axum routes over the core, documented with utoipa.
+//! The HTTP layer: axum routes over the use cases of [`crate::service`],
+//! documented with utoipa. Handlers are thin: they take the request apart
+//! (extractors that reject with problems), call one use case and answer its
+//! result or the problem of its error.
 //!
-//! - [`dto`]: JSON shapes and their mapping to core types.
-//! - [`problem`]: RFC 9457 errors; [`extract`]: extractors that reject with them.
 //! - [`sessions`], [`legs`], [`export`], [`locate`], [`ops`]: handlers (`<resource>_<action>`).
-//! - [`replay`]: session exports and their verified replay (shared with `rssi-locator replay`).
-//! - [`solve`]: the bounded blocking pool; [`metrics`]: Prometheus text.
-//! - [`client`]: a typed client of this API (used by `rssi-locator fly` and the tests).
+//! - [`problem`]: problems as responses, and `From<ServiceError> for Problem`.
+//! - [`extract`]: extractors whose rejections are problems.
+//! - [`middleware`]: request ids, access logs, request metrics, problem fallbacks.
+#![allow(
+    clippy::result_large_err,
+    reason = "a Problem is the cold path: one ~180-byte move per rejected request, next to the JSON it becomes"
+)]
 #![expect(
     clippy::result_large_err,
     reason = "a Problem is the cold path: one ~170-byte move per rejected request, next to the JSON it becomes"
 )]
 
-pub mod client;
-pub mod dto;
 pub mod export;
 pub mod extract;
-pub mod grid_caches;
 pub mod legs;
 pub mod locate;
-pub mod metrics;
 mod middleware;
 pub mod ops;
 pub mod problem;
-pub mod replay;
 pub mod sessions;
-pub mod solve;
-pub mod time;
 
 use std::future::{Future, IntoFuture};
 use std::sync::Arc;
@@ -38,106 +36,49 @@ use utoipa::OpenApi;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
+use crate::service::Service;
+use crate::service::metrics::Metrics;
+pub use crate::service::{
+    DEFAULT_MAX_BODY_BYTES, DEFAULT_SOLVE_TIMEOUT, ServiceConfig, available_cpus,
+};
 use crate::storage::SessionStore;
-use grid_caches::GridCaches;
-use metrics::Metrics;
-use problem::{Problem, ProblemCode};
-use solve::SolvePool;
+use crate::wire::problem::{Problem, ProblemCode};
 
-/// Service settings (the `serve` flags).
-#[derive(Debug, Clone)]
-pub struct ServiceConfig {
-    /// Largest accepted request body, bytes (413 beyond).
-    pub max_body_bytes: usize,
-    /// Time limit of one solve, including the wait for a permit.
-    pub solve_timeout: Duration,
-    /// Solves that may run at once.
-    pub solve_concurrency: usize,
-    /// Largest accepted body of `POST /v1/sessions/import`, bytes (413 beyond).
-    pub max_import_bytes: usize,
-    /// Sessions whose batch grid sums are kept in memory between legs (0: none).
-    pub grid_cache_sessions: usize,
-}
-
-/// Default body limit: 2 MiB, about 20 000 samples.
-pub const DEFAULT_MAX_BODY_BYTES: usize = 2 * 1024 * 1024;
-/// Default solve time limit.
-pub const DEFAULT_SOLVE_TIMEOUT: Duration = Duration::from_secs(10);
-
-/// Number of CPUs the process may use (1 when unknown).
-pub fn available_cpus() -> usize {
-    std::thread::available_parallelism().map_or(1, |n| n.get())
-}
-
-impl Default for ServiceConfig {
-    fn default() -> Self {
-        Self {
-            max_body_bytes: DEFAULT_MAX_BODY_BYTES,
-            solve_timeout: DEFAULT_SOLVE_TIMEOUT,
-            solve_concurrency: available_cpus(),
-            max_import_bytes: export::DEFAULT_MAX_IMPORT_BYTES,
-            grid_cache_sessions: grid_caches::DEFAULT_GRID_CACHE_SESSIONS,
-        }
-    }
-}
-
-/// Shared state of every handler.
+/// Shared state of every handler: the service, and what only HTTP needs
+/// (the drain flag behind `/readyz`, the served OpenAPI document).
 #[derive(Clone)]
 pub struct AppState {
     inner: Arc<AppInner>,
 }
 
 struct AppInner {
-    store: Arc<dyn SessionStore>,
-    solver: SolvePool,
-    metrics: Arc<Metrics>,
+    service: Service,
     draining: AtomicBool,
     openapi_json: String,
-    max_import_bytes: usize,
-    grid_caches: GridCaches,
 }
 
 impl AppState {
     pub fn new(config: &ServiceConfig, store: Arc<dyn SessionStore>) -> Self {
-        let metrics = Arc::new(Metrics::new());
-        let solver = SolvePool::new(
-            config.solve_concurrency,
-            config.solve_timeout,
-            Arc::clone(&metrics),
-        );
         Self {
             inner: Arc::new(AppInner {
-                store,
-                solver,
-                metrics,
+                service: Service::new(config, store),
                 draining: AtomicBool::new(false),
                 openapi_json: openapi_json(),
-                max_import_bytes: config.max_import_bytes,
-                grid_caches: GridCaches::new(config.grid_cache_sessions),
             }),
         }
     }
 
-    pub fn store(&self) -> &dyn SessionStore {
-        self.inner.store.as_ref()
+    /// The use cases.
+    pub fn service(&self) -> &Service {
+        &self.inner.service
     }
 
-    pub fn solver(&self) -> &SolvePool {
-        &self.inner.solver
+    pub fn store(&self) -> &dyn SessionStore {
+        self.inner.service.store()
     }
 
     pub fn metrics(&self) -> &Metrics {
-        &self.inner.metrics
-    }
-
-    /// The batch grid sums of recently flown sessions.
-    pub fn grid_caches(&self) -> &GridCaches {
-        &self.inner.grid_caches
-    }
-
-    /// Largest accepted body of `POST /v1/sessions/import`, bytes.
-    pub fn max_import_bytes(&self) -> usize {
-        self.inner.max_import_bytes
+        self.inner.service.metrics()
     }
 
     /// The served OpenAPI document.
@@ -154,6 +95,11 @@ impl AppState {
         self.inner.draining.load(Ordering::SeqCst)
     }
 }
+
+/// Version of the API contract (`info.version` of the OpenAPI document):
+/// bumped on every change of the contract and recorded in CHANGELOG.md,
+/// independent of the crate's version.
+pub const API_VERSION: &str = "0.1.0";
 
 #[derive(OpenApi)]
 #[openapi(
@@ -195,7 +141,7 @@ pub fn api_router() -> OpenApiRouter<AppState> {
 /// The OpenAPI document the code generates.
 pub fn openapi() -> utoipa::openapi::OpenApi {
     let (_, mut doc) = api_router().split_for_parts();
-    doc.info.version = env!("CARGO_PKG_VERSION").to_owned();
+    doc.info.version = API_VERSION.to_owned();
     doc
 }
 

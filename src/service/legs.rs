@@ -1,28 +1,20 @@
-//! `/v1/sessions/{id}/legs`: post a leg (idempotent by sequence number), list and get legs.
+//! Legs: ingest one (idempotent by sequence number, committed by
+//! compare-and-swap, with the batch grid cache around the solve), list and get.
 
-use axum::Json;
-use axum::extract::State;
-use axum::http::{HeaderMap, HeaderName, HeaderValue, StatusCode};
 use tracing::Instrument as _;
 
-use super::AppState;
-use super::dto::{
-    EstimatorDto, LegCreate, LegDetail, LegList, LegOutcomeView, SampleDto, SessionStatusDto,
-};
-use super::extract::{ApiJson, ApiPath};
-use super::problem::{Problem, ProblemCode};
-use super::sessions::{load_session, location_headers, parse_session_id, store_problem};
+use super::sessions::{load_session, parse_session_id};
 use super::time::{now_ms, rfc3339_utc};
+use super::{Service, ServiceError};
 use crate::storage::{LegAppend, LegRecord, SessionId, SessionRecord, StoreError};
+use crate::wire::problem::{Problem, ProblemCode};
+use crate::wire::{EstimatorDto, LegDetail, LegList, LegOutcomeView, SampleDto, SessionStatusDto};
 use rssi_core::config::EstimatorKind;
 use rssi_core::geometry::Sample;
 use rssi_core::session::{LegError, SessionStatus, validate_leg};
 
 /// How often a leg post re-reads the session after losing a compare-and-swap.
 const MAX_CAS_ATTEMPTS: usize = 4;
-
-/// Set on a 200 answer that replays a stored leg.
-pub const IDEMPOTENT_REPLAY: HeaderName = HeaderName::from_static("idempotent-replay");
 
 /// Fingerprint of a leg's samples: FNV-1a (64 bit) over the exact bits of
 /// every number, stable across processes and versions (it is stored).
@@ -110,10 +102,6 @@ pub(crate) fn outcome_view(record: &SessionRecord, index: usize) -> Option<LegOu
     ))
 }
 
-fn leg_location(id: &SessionId, sequence: u64) -> HeaderMap {
-    location_headers(&format!("/v1/sessions/{id}/legs/{sequence}"))
-}
-
 /// The `kind` label of a leg solve (metrics, logs).
 pub(crate) fn solve_kind(estimator: EstimatorDto) -> &'static str {
     match estimator {
@@ -176,74 +164,50 @@ fn plan(record: &SessionRecord, sequence: u64, fingerprint: &str) -> Result<Plan
     Ok(Plan::Ingest)
 }
 
-/// Post the next leg of a session.
-///
-/// Fly from where the previous leg ended (the session's `start` for leg 1)
-/// to the `next_waypoint` you were given and post the samples with the next
-/// `sequence` number. The answer (201) has the leg's own estimate and
-/// confidence, the session's estimate with covariance and 95 % ellipse, the
-/// next waypoint, and the status with its reason.
-///
-/// Retries are safe: the same `sequence` with the same samples returns the
-/// stored answer with 200 and `Idempotent-Replay: true`, and counts nothing
-/// twice. The same `sequence` with other samples is 409 `leg_conflict`, a
-/// skipped number 409 `sequence_gap` (both say `expected_sequence`), and a
-/// converged or terminated session answers 409 `session_closed`. A solve
-/// that outlasts the time limit answers 503 `solve_timeout` and stores nothing.
-#[utoipa::path(
-    post,
-    path = "/v1/sessions/{id}/legs",
-    tag = "legs",
-    params(("id" = String, Path, description = "Session id (32 hex digits).")),
-    request_body = LegCreate,
-    responses(
-        (status = 201, description = "Leg ingested.", body = LegOutcomeView,
-            headers(("Location" = String, description = "Path of the stored leg"))),
-        (status = 200, description = "Retry of a stored leg: the stored answer.", body = LegOutcomeView,
-            headers(("Idempotent-Replay" = String, description = "`true`"))),
-        (status = 400, description = "Malformed JSON (`malformed_json`).", body = Problem, content_type = "application/problem+json"),
-        (status = 404, description = "No such session (`session_not_found`).", body = Problem, content_type = "application/problem+json"),
-        (status = 409, description = "`sequence_gap`, `leg_conflict`, `session_closed` or `concurrent_update`.", body = Problem, content_type = "application/problem+json"),
-        (status = 413, description = "Body too large (`payload_too_large`).", body = Problem, content_type = "application/problem+json"),
-        (status = 415, description = "Not `application/json` (`unsupported_media_type`).", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "Samples rejected (`invalid_body`, `non_finite_number`, `too_few_samples`, `too_many_samples`, `altitude_not_positive`, `out_of_range`, `degenerate_leg`); `field` names the sample.", body = Problem, content_type = "application/problem+json"),
-        (status = 503, description = "The solve outlasted the time limit (`solve_timeout`); nothing was stored.", body = Problem, content_type = "application/problem+json"),
-    )
-)]
-pub async fn leg_create(
-    State(state): State<AppState>,
-    ApiPath(id): ApiPath<String>,
-    ApiJson(body): ApiJson<LegCreate>,
-) -> Result<(StatusCode, HeaderMap, Json<LegOutcomeView>), Problem> {
-    let sid = parse_session_id(&id)?;
-    let samples: Vec<Sample> = body.samples.into_iter().map(Into::into).collect();
-    let sequence = body.sequence;
+/// What a post of a leg did.
+#[derive(Debug, Clone)]
+pub enum Ingested {
+    /// The leg was solved and committed: its answer.
+    Created(LegOutcomeView),
+    /// A retry of a stored leg: the answer stored with it.
+    Replayed(LegOutcomeView),
+}
+
+/// Ingest leg `sequence` of session `id` (as the client wrote it): a retry
+/// of a stored leg (same sequence, same samples) is answered from the store;
+/// otherwise the leg is checked, solved on the pool and committed by
+/// compare-and-swap, re-reading the session when another writer won.
+pub async fn ingest(
+    service: &Service,
+    id: &str,
+    sequence: u64,
+    samples: Vec<Sample>,
+) -> Result<Ingested, ServiceError> {
+    let sid = parse_session_id(id)?;
     let print = fingerprint(&samples);
     let span = tracing::info_span!("leg", session.id = %sid, leg.sequence = sequence);
-    ingest(&state, &sid, &id, sequence, samples, print)
+    ingest_with_retries(service, &sid, id, sequence, samples, print)
         .instrument(span)
         .await
 }
 
-async fn ingest(
-    state: &AppState,
+async fn ingest_with_retries(
+    service: &Service,
     sid: &SessionId,
     id: &str,
     sequence: u64,
     samples: Vec<Sample>,
     print: String,
-) -> Result<(StatusCode, HeaderMap, Json<LegOutcomeView>), Problem> {
+) -> Result<Ingested, ServiceError> {
     for _attempt in 0..MAX_CAS_ATTEMPTS {
-        let record = load_session(state, sid, id).await?;
+        let record = load_session(service, sid, id).await?;
         match plan(&record, sequence, &print)? {
             Plan::Replay(index) => {
-                state.metrics().leg_replayed();
+                service.metrics().leg_replayed();
                 tracing::info!("leg retry answered from the store");
                 let view = outcome_view(&record, index)
-                    .ok_or_else(|| Problem::internal("stored leg without an outcome"))?;
-                let mut headers = HeaderMap::new();
-                headers.insert(IDEMPOTENT_REPLAY, HeaderValue::from_static("true"));
-                return Ok((StatusCode::OK, headers, Json(view)));
+                    .ok_or_else(|| ServiceError::internal("stored leg without an outcome"))?;
+                return Ok(Ingested::Replayed(view));
             }
             Plan::Ingest => {}
         }
@@ -257,14 +221,14 @@ async fn ingest(
         // Only batch sessions have grid sums: others must not take cache slots.
         let batch = config.estimator == EstimatorKind::BatchMl;
         if batch {
-            let cached = state.grid_caches().take(sid);
-            state.metrics().grid_cache_lookup(cached.is_some());
+            let cached = service.grid_caches().take(sid);
+            service.metrics().grid_cache_lookup(cached.is_some());
             if let Some(cache) = cached {
                 session.restore_grid_cache(cache);
             }
         }
         let leg_samples = samples.clone();
-        let (mut session, result) = state
+        let (mut session, result) = service
             .solver()
             .run(kind, move || {
                 let result = session.ingest_leg(&leg_samples);
@@ -274,7 +238,7 @@ async fn ingest(
         // The sums go back to the process's cache whatever happens next (they
         // check themselves against the legs); the store keeps the session alone.
         if batch {
-            state
+            service
                 .grid_caches()
                 .put(sid.clone(), session.take_grid_cache());
         }
@@ -290,81 +254,52 @@ async fn ingest(
                 received_at_ms: now,
             },
         };
-        match state.store().append_leg(sid, append, now).await {
+        match service.store().append_leg(sid, append, now).await {
             Ok(updated) => {
-                state.metrics().leg_ingested(estimator.as_str());
+                service.metrics().leg_ingested(estimator.as_str());
                 let index = (sequence - 1) as usize;
                 let view = outcome_view(&updated, index)
-                    .ok_or_else(|| Problem::internal("committed leg without an outcome"))?;
+                    .ok_or_else(|| ServiceError::internal("committed leg without an outcome"))?;
                 tracing::info!(
                     session.status = updated.status().as_str(),
                     estimate.x_m = view.estimate.position.x_m,
                     estimate.y_m = view.estimate.position.y_m,
                     "leg ingested"
                 );
-                return Ok((StatusCode::CREATED, leg_location(sid, sequence), Json(view)));
+                return Ok(Ingested::Created(view));
             }
             Err(StoreError::VersionConflict { .. } | StoreError::LegOutOfOrder { .. }) => {
                 // Someone else committed first: re-read and decide again (it
                 // may have been this very leg, posted twice at once).
                 tracing::debug!("lost a compare-and-swap; re-reading the session");
             }
-            Err(e) => return Err(store_problem(e)),
+            Err(e) => return Err(e.into()),
         }
     }
     Err(Problem::new(
         ProblemCode::ConcurrentUpdate,
         "the session kept changing while this leg was solved; retry the same request",
-    ))
+    )
+    .into())
 }
 
-/// List a session's legs with their outcomes, in order.
-#[utoipa::path(
-    get,
-    path = "/v1/sessions/{id}/legs",
-    tag = "legs",
-    params(("id" = String, Path, description = "Session id (32 hex digits).")),
-    responses(
-        (status = 200, description = "The legs.", body = LegList),
-        (status = 404, description = "No such session (`session_not_found`).", body = Problem, content_type = "application/problem+json"),
-    )
-)]
-pub async fn leg_list(
-    State(state): State<AppState>,
-    ApiPath(id): ApiPath<String>,
-) -> Result<Json<LegList>, Problem> {
-    let sid = parse_session_id(&id)?;
-    let record = load_session(&state, &sid, &id).await?;
+/// Every leg of session `id` with its outcome, in order.
+pub async fn list(service: &Service, id: &str) -> Result<LegList, ServiceError> {
+    let sid = parse_session_id(id)?;
+    let record = load_session(service, &sid, id).await?;
     let items = (0..record.session.outcomes().len())
         .filter_map(|k| outcome_view(&record, k))
         .collect();
-    Ok(Json(LegList {
-        session_id: id,
+    Ok(LegList {
+        session_id: id.to_owned(),
         items,
-    }))
+    })
 }
 
-/// Get one leg: its samples and its outcome.
-#[utoipa::path(
-    get,
-    path = "/v1/sessions/{id}/legs/{sequence}",
-    tag = "legs",
-    params(
-        ("id" = String, Path, description = "Session id (32 hex digits)."),
-        ("sequence" = u64, Path, description = "Leg sequence number (1-based)."),
-    ),
-    responses(
-        (status = 200, description = "The leg.", body = LegDetail),
-        (status = 400, description = "`sequence` is not a number (`invalid_parameter`).", body = Problem, content_type = "application/problem+json"),
-        (status = 404, description = "No such session or leg (`session_not_found`, `leg_not_found`).", body = Problem, content_type = "application/problem+json"),
-    )
-)]
-pub async fn leg_get(
-    State(state): State<AppState>,
-    ApiPath((id, sequence)): ApiPath<(String, u64)>,
-) -> Result<Json<LegDetail>, Problem> {
-    let sid = parse_session_id(&id)?;
-    let record = load_session(&state, &sid, &id).await?;
+/// Leg `sequence` (1-based) of session `id`: its samples and its outcome.
+pub async fn get(service: &Service, id: &str, sequence: u64) -> Result<LegDetail, ServiceError> {
+    let sid = parse_session_id(id)?;
+    let record = load_session(service, &sid, id).await?;
     let not_found = || {
         Problem::new(
             ProblemCode::LegNotFound,
@@ -383,7 +318,7 @@ pub async fn leg_get(
         .get(index)
         .map(|leg| leg.iter().map(SampleDto::from).collect())
         .unwrap_or_default();
-    Ok(Json(LegDetail { outcome, samples }))
+    Ok(LegDetail { outcome, samples })
 }
 
 #[cfg(test)]

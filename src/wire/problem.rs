@@ -6,12 +6,10 @@
 //! into the request body (`/samples/3/rssi_dbm`) or the name of a query or
 //! path parameter (`limit`).
 
-use axum::http::{HeaderValue, StatusCode, header};
-use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
-use super::dto::SessionStatusDto;
+use super::SessionStatusDto;
 
 /// Media type of every error body.
 pub const PROBLEM_JSON: &str = "application/problem+json";
@@ -114,10 +112,11 @@ impl ProblemCode {
         }
     }
 
-    pub fn status(self) -> StatusCode {
+    /// The HTTP status of this code (part of the contract: a code keeps its status).
+    pub fn status(self) -> u16 {
         match self {
-            Self::MalformedJson | Self::InvalidParameter => StatusCode::BAD_REQUEST,
-            Self::UnsupportedMediaType => StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            Self::MalformedJson | Self::InvalidParameter => 400,
+            Self::UnsupportedMediaType => 415,
             Self::InvalidBody
             | Self::NonFiniteNumber
             | Self::InvalidConfig
@@ -128,17 +127,17 @@ impl ProblemCode {
             | Self::DegenerateLeg
             | Self::NoEstimate
             | Self::UnsupportedExportFormat
-            | Self::ReplayMismatch => StatusCode::UNPROCESSABLE_ENTITY,
-            Self::NotFound | Self::SessionNotFound | Self::LegNotFound => StatusCode::NOT_FOUND,
-            Self::MethodNotAllowed => StatusCode::METHOD_NOT_ALLOWED,
-            Self::PayloadTooLarge => StatusCode::PAYLOAD_TOO_LARGE,
+            | Self::ReplayMismatch => 422,
+            Self::NotFound | Self::SessionNotFound | Self::LegNotFound => 404,
+            Self::MethodNotAllowed => 405,
+            Self::PayloadTooLarge => 413,
             Self::UavHasActiveSession
             | Self::SequenceGap
             | Self::LegConflict
             | Self::SessionClosed
-            | Self::ConcurrentUpdate => StatusCode::CONFLICT,
-            Self::SolveTimeout | Self::NotReady => StatusCode::SERVICE_UNAVAILABLE,
-            Self::InternalError => StatusCode::INTERNAL_SERVER_ERROR,
+            | Self::ConcurrentUpdate => 409,
+            Self::SolveTimeout | Self::NotReady => 503,
+            Self::InternalError => 500,
         }
     }
 
@@ -176,21 +175,6 @@ impl ProblemCode {
 
     pub fn type_uri(self) -> String {
         format!("{PROBLEM_TYPE_PREFIX}{}", self.as_str())
-    }
-
-    /// The generic code of a bare HTTP status (the safety net for responses
-    /// that did not come from a handler).
-    pub fn for_status(status: StatusCode) -> Self {
-        match status {
-            StatusCode::NOT_FOUND => Self::NotFound,
-            StatusCode::METHOD_NOT_ALLOWED => Self::MethodNotAllowed,
-            StatusCode::PAYLOAD_TOO_LARGE => Self::PayloadTooLarge,
-            StatusCode::UNSUPPORTED_MEDIA_TYPE => Self::UnsupportedMediaType,
-            StatusCode::UNPROCESSABLE_ENTITY => Self::InvalidBody,
-            StatusCode::SERVICE_UNAVAILABLE => Self::NotReady,
-            s if s.is_client_error() => Self::InvalidParameter,
-            _ => Self::InternalError,
-        }
     }
 }
 
@@ -249,7 +233,7 @@ impl Problem {
             problem_type: code.type_uri(),
             code,
             title: code.title().to_owned(),
-            status: code.status().as_u16(),
+            status: code.status(),
             detail: detail.into(),
             instance: None,
             field: None,
@@ -289,56 +273,10 @@ impl Problem {
             "the server failed to handle the request; the cause is logged",
         )
     }
-
-    pub fn status_code(&self) -> StatusCode {
-        StatusCode::from_u16(self.status).unwrap_or(StatusCode::INTERNAL_SERVER_ERROR)
-    }
 }
 
 impl std::fmt::Display for Problem {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(f, "{} {}: {}", self.status, self.code.as_str(), self.detail)
-    }
-}
-
-impl IntoResponse for Problem {
-    /// Logs the problem once, here (an internal error was logged with its
-    /// cause by [`Problem::internal`]), then renders it.
-    fn into_response(self) -> Response {
-        match self.code {
-            ProblemCode::InternalError => {}
-            _ if self.status_code().is_server_error() => {
-                tracing::warn!(problem.code = self.code.as_str(), problem.detail = %self.detail, "request failed");
-            }
-            _ => {
-                tracing::debug!(problem.code = self.code.as_str(), problem.detail = %self.detail, "request rejected");
-            }
-        }
-        self.render()
-    }
-}
-
-impl Problem {
-    /// The response, without logging (for a problem already logged).
-    pub fn render(&self) -> Response {
-        let status = self.status_code();
-        let body = match serde_json::to_vec(self) {
-            Ok(body) => body,
-            Err(_) => br#"{"type":"urn:rssi-locator:problem:internal_error","code":"internal_error","title":"Internal error","status":500,"detail":"problem serialisation failed"}"#.to_vec(),
-        };
-        let mut response = (status, body).into_response();
-        let headers = response.headers_mut();
-        headers.insert(header::CONTENT_TYPE, HeaderValue::from_static(PROBLEM_JSON));
-        if self.code == ProblemCode::SolveTimeout {
-            headers.insert(header::RETRY_AFTER, HeaderValue::from_static("1"));
-        }
-        if let Some(existing) = self
-            .existing_session
-            .as_deref()
-            .and_then(|e| HeaderValue::from_str(e).ok())
-        {
-            headers.insert(header::LOCATION, existing);
-        }
-        response
     }
 }

@@ -1,5 +1,9 @@
 //! A typed client of the API over plain HTTP (reqwest), used by
 //! `rssi-locator fly`, `rssi-locator healthcheck` and the end-to-end tests.
+#![allow(
+    clippy::result_large_err,
+    reason = "a Problem is the cold path: one ~180-byte move per rejected request, next to the JSON it becomes"
+)]
 
 use std::time::Duration;
 
@@ -7,11 +11,11 @@ use reqwest::StatusCode;
 use serde::de::DeserializeOwned;
 use thiserror::Error;
 
-use super::dto::{
+use crate::wire::problem::Problem;
+use crate::wire::{
     Health, LegCreate, LegList, LegOutcomeView, LocateRequest, LocateResponse, SessionCreate,
     SessionView,
 };
-use super::problem::Problem;
 
 #[derive(Debug, Error)]
 pub enum ClientError {

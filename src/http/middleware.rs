@@ -10,7 +10,8 @@ use axum::response::Response;
 use tracing::Instrument as _;
 
 use super::AppState;
-use super::problem::{PROBLEM_JSON, Problem, ProblemCode};
+use super::problem::{code_for_status, render};
+use crate::wire::problem::{PROBLEM_JSON, Problem, ProblemCode};
 
 const REQUEST_ID: &str = "x-request-id";
 /// Largest error body read back by the safety net, bytes.
@@ -114,14 +115,14 @@ async fn ensure_problem(response: Response, path: &str) -> Response {
         } else {
             text
         };
-        let mut p = Problem::new(ProblemCode::for_status(status), detail);
+        let mut p = Problem::new(code_for_status(status), detail);
         p.status = status.as_u16();
         p
     };
     if problem.instance.is_none() {
         problem.instance = Some(path.to_owned());
     }
-    let mut rebuilt = problem.render();
+    let mut rebuilt = render(&problem);
     // Keep what the original response said beyond its body (Allow, Retry-After, Location).
     for (name, value) in &parts.headers {
         if name != header::CONTENT_TYPE && name != header::CONTENT_LENGTH {

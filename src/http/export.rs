@@ -1,33 +1,18 @@
 //! `GET /v1/sessions/{id}/export` and `POST /v1/sessions/import`: a session
-//! as one JSON document, and a new session replayed from one (see
-//! [`super::replay`] for what is replayed and compared).
-
-use std::sync::Arc;
+//! as one JSON document, and a new session replayed from one.
 
 use axum::Json;
 use axum::extract::{Request, State};
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
-use tracing::Instrument as _;
 use utoipa::IntoParams;
 
 use super::AppState;
-use super::dto::{EstimatorDto, SessionExport, SessionStatusDto, SessionView};
 use super::extract::{ApiPath, ApiQuery, json_body_with_limit};
-use super::legs::{fingerprint, solve_kind};
-use super::problem::Problem;
-use super::replay::{ExportDocument, Replay, export_session};
-use super::sessions::{
-    UAV_ID_RULE, load_session, location_headers, parse_session_id, session_view, store_problem,
-    valid_uav_id,
-};
-use super::time::now_ms;
-use crate::storage::{LegRecord, ListQuery, SessionId, SessionRecord, StoreError};
-use rssi_core::geometry::Sample;
-use rssi_core::session::SessionStatus;
-
-/// Default largest body of `POST /v1/sessions/import`: 32 MiB, a
-/// 10 000-leg session of 11-sample legs with its answers.
-pub const DEFAULT_MAX_IMPORT_BYTES: usize = 32 * 1024 * 1024;
+use super::sessions::location_headers;
+use crate::service::export as use_case;
+use crate::service::sessions::{UAV_ID_RULE, valid_uav_id};
+use crate::wire::problem::Problem;
+use crate::wire::{SessionExport, SessionView};
 
 /// Export a session: its creation request, every leg as posted with the
 /// answer it got, and its final status and estimate, as one JSON document
@@ -48,11 +33,9 @@ pub async fn session_export(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<String>,
 ) -> Result<(HeaderMap, Json<SessionExport>), Problem> {
-    let sid = parse_session_id(&id)?;
-    let record = load_session(&state, &sid, &id).await?;
-    let export = export_session(&record, now_ms())?;
+    let export = use_case::export(state.service(), &id).await?;
     let mut headers = HeaderMap::new();
-    if let Ok(v) = HeaderValue::from_str(&format!("attachment; filename=\"session-{sid}.json\"")) {
+    if let Ok(v) = HeaderValue::from_str(&format!("attachment; filename=\"session-{id}.json\"")) {
         headers.insert(header::CONTENT_DISPOSITION, v);
     }
     Ok((headers, Json(export)))
@@ -144,112 +127,13 @@ pub async fn session_import(
 ) -> Result<(StatusCode, HeaderMap, Json<SessionView>), Problem> {
     let params = parse_import_query(pairs)?;
     let verify = params.verify.unwrap_or(true);
-    let bytes =
-        json_body_with_limit(request, state.max_import_bytes(), "--max-import-bytes").await?;
-    // Up to --max-import-bytes of JSON: parsed off the async threads.
-    let doc = tokio::task::spawn_blocking(move || ExportDocument::parse(&bytes))
-        .await
-        .map_err(|e| Problem::internal(format!("export parse task failed: {e}")))??;
-    let doc = Arc::new(doc);
-    let id = SessionId::generate();
-    let span = tracing::info_span!(
-        "import",
-        session.id = %id,
-        source.session_id = %doc.export().source.session_id,
-        import.verify = verify
-    );
-    import(&state, id, doc, verify, params.uav_id)
-        .instrument(span)
-        .await
-}
-
-/// An export of an active session cannot be imported under a UAV that has an
-/// active session: say so before replaying its legs. (The store's create is
-/// still the rule's authority, should a session start in between.)
-async fn refuse_busy_uav(
-    state: &AppState,
-    doc: &ExportDocument,
-    uav_id: &str,
-) -> Result<(), Problem> {
-    if doc.export().result.status != SessionStatusDto::Active {
-        return Ok(());
-    }
-    let busy = state
-        .store()
-        .list(ListQuery {
-            uav_id: Some(uav_id.to_owned()),
-            status: Some(SessionStatus::Active),
-            limit: 1,
-            offset: 0,
-        })
-        .await
-        .map_err(store_problem)?;
-    match busy.items.into_iter().next() {
-        Some(existing) => Err(store_problem(StoreError::ActiveSessionExists {
-            uav_id: uav_id.to_owned(),
-            existing: existing.id,
-        })),
-        None => Ok(()),
-    }
-}
-
-async fn import(
-    state: &AppState,
-    id: SessionId,
-    doc: Arc<ExportDocument>,
-    verify: bool,
-    uav_id: Option<String>,
-) -> Result<(StatusCode, HeaderMap, Json<SessionView>), Problem> {
-    let mut replay = Replay::start(&doc, verify, uav_id.as_deref())?;
-    let uav_id = uav_id.unwrap_or_else(|| doc.export().request.uav_id.clone());
-    refuse_busy_uav(state, &doc, &uav_id).await?;
-    let estimator = EstimatorDto::from(replay.session().config().estimator);
-    let kind = solve_kind(estimator);
-    for index in 0..doc.leg_count() {
-        let leg_doc = Arc::clone(&doc);
-        let (back, result) = state
-            .solver()
-            .run(kind, move || {
-                let result = replay.step(&leg_doc, index);
-                (replay, result)
-            })
-            .await?;
-        replay = back;
-        if let Some(mismatch) = result?.mismatch {
-            return Err(mismatch.problem());
-        }
-    }
-    if let Some(mismatch) = replay.check_result(&doc)? {
-        return Err(mismatch.problem());
-    }
-
-    let now = now_ms();
-    let legs = doc
-        .export()
-        .legs
-        .iter()
-        .map(|leg| {
-            let samples: Vec<Sample> = leg.samples.iter().copied().map(Into::into).collect();
-            LegRecord {
-                sequence: leg.sequence,
-                fingerprint: fingerprint(&samples),
-                received_at_ms: now,
-            }
-        })
-        .collect::<Vec<_>>();
-    let mut record = SessionRecord::new(id, uav_id, replay.into_session(), now);
-    // One write per leg after the create, as if they had been posted.
-    record.version += legs.len() as u64;
-    record.legs = legs;
-    let record = state.store().create(record).await.map_err(store_problem)?;
-    let view = session_view(&record);
-    state.metrics().session_created(estimator.as_str());
-    tracing::info!(
-        uav.id = %record.uav_id,
-        session.legs = record.legs.len(),
-        session.status = record.status().as_str(),
-        "session imported"
-    );
+    let bytes = json_body_with_limit(
+        request,
+        state.service().max_import_bytes(),
+        "--max-import-bytes",
+    )
+    .await?;
+    let view = use_case::import(state.service(), bytes, verify, params.uav_id).await?;
     let headers = location_headers(&view.links.self_);
     Ok((StatusCode::CREATED, headers, Json(view)))
 }

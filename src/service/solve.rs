@@ -13,8 +13,9 @@ use std::time::{Duration, Instant};
 use tokio::sync::Semaphore;
 use tracing::Instrument as _;
 
+use super::ServiceError;
 use super::metrics::Metrics;
-use super::problem::{Problem, ProblemCode};
+use crate::wire::problem::{Problem, ProblemCode};
 
 #[derive(Debug, Clone)]
 pub struct SolvePool {
@@ -33,7 +34,7 @@ impl SolvePool {
     }
 
     /// Run `work` on the blocking pool within the time limit, in the current tracing span.
-    pub async fn run<T, F>(&self, kind: &'static str, work: F) -> Result<T, Problem>
+    pub async fn run<T, F>(&self, kind: &'static str, work: F) -> Result<T, ServiceError>
     where
         F: FnOnce() -> T + Send + 'static,
         T: Send + 'static,
@@ -45,7 +46,7 @@ impl SolvePool {
             let permit = permits
                 .acquire_owned()
                 .await
-                .map_err(|e| Problem::internal(format!("solve semaphore closed: {e}")))?;
+                .map_err(|e| ServiceError::internal(format!("solve semaphore closed: {e}")))?;
             tokio::task::spawn_blocking(move || {
                 let _permit = permit;
                 span.in_scope(|| {
@@ -62,7 +63,7 @@ impl SolvePool {
                 })
             })
             .await
-            .map_err(|e| Problem::internal(format!("solve task failed: {e}")))
+            .map_err(|e| ServiceError::internal(format!("solve task failed: {e}")))
         };
         match tokio::time::timeout(self.timeout, job.in_current_span()).await {
             Ok(result) => result,
@@ -75,7 +76,8 @@ impl SolvePool {
                         "the {kind} solve did not finish within {} ms; nothing was stored, retry later",
                         self.timeout.as_millis()
                     ),
-                ))
+                )
+                .into())
             }
         }
     }

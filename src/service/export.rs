@@ -1,0 +1,144 @@
+//! Export and import: a session as one JSON document, and a new session
+//! replayed from one (see [`super::replay`] for what is replayed and compared).
+
+use std::sync::Arc;
+
+use tracing::Instrument as _;
+
+use super::legs::{fingerprint, solve_kind};
+use super::replay::{ExportDocument, Replay, export_session};
+use super::sessions::{load_session, parse_session_id, session_view};
+use super::time::now_ms;
+use super::{Service, ServiceError};
+use crate::storage::{LegRecord, ListQuery, SessionId, SessionRecord, StoreError};
+use crate::wire::{EstimatorDto, SessionExport, SessionStatusDto, SessionView};
+use rssi_core::geometry::Sample;
+use rssi_core::session::SessionStatus;
+
+/// Default largest body of `POST /v1/sessions/import`: 32 MiB, a
+/// 10 000-leg session of 11-sample legs with its answers.
+pub const DEFAULT_MAX_IMPORT_BYTES: usize = 32 * 1024 * 1024;
+
+/// An export of an active session cannot be imported under a UAV that has an
+/// active session: say so before replaying its legs. (The store's create is
+/// still the rule's authority, should a session start in between.)
+async fn refuse_busy_uav(
+    service: &Service,
+    doc: &ExportDocument,
+    uav_id: &str,
+) -> Result<(), ServiceError> {
+    if doc.export().result.status != SessionStatusDto::Active {
+        return Ok(());
+    }
+    let busy = service
+        .store()
+        .list(ListQuery {
+            uav_id: Some(uav_id.to_owned()),
+            status: Some(SessionStatus::Active),
+            limit: 1,
+            offset: 0,
+        })
+        .await?;
+    match busy.items.into_iter().next() {
+        Some(existing) => Err(StoreError::ActiveSessionExists {
+            uav_id: uav_id.to_owned(),
+            existing: existing.id,
+        }
+        .into()),
+        None => Ok(()),
+    }
+}
+
+async fn import_replayed(
+    service: &Service,
+    id: SessionId,
+    doc: Arc<ExportDocument>,
+    verify: bool,
+    uav_id: Option<String>,
+) -> Result<SessionView, ServiceError> {
+    let mut replay = Replay::start(&doc, verify, uav_id.as_deref())?;
+    let uav_id = uav_id.unwrap_or_else(|| doc.export().request.uav_id.clone());
+    refuse_busy_uav(service, &doc, &uav_id).await?;
+    let estimator = EstimatorDto::from(replay.session().config().estimator);
+    let kind = solve_kind(estimator);
+    for index in 0..doc.leg_count() {
+        let leg_doc = Arc::clone(&doc);
+        let (back, result) = service
+            .solver()
+            .run(kind, move || {
+                let result = replay.step(&leg_doc, index);
+                (replay, result)
+            })
+            .await?;
+        replay = back;
+        if let Some(mismatch) = result?.mismatch {
+            return Err(mismatch.problem().into());
+        }
+    }
+    if let Some(mismatch) = replay.check_result(&doc)? {
+        return Err(mismatch.problem().into());
+    }
+
+    let now = now_ms();
+    let legs = doc
+        .export()
+        .legs
+        .iter()
+        .map(|leg| {
+            let samples: Vec<Sample> = leg.samples.iter().copied().map(Into::into).collect();
+            LegRecord {
+                sequence: leg.sequence,
+                fingerprint: fingerprint(&samples),
+                received_at_ms: now,
+            }
+        })
+        .collect::<Vec<_>>();
+    let mut record = SessionRecord::new(id, uav_id, replay.into_session(), now);
+    // One write per leg after the create, as if they had been posted.
+    record.version += legs.len() as u64;
+    record.legs = legs;
+    let record = service.store().create(record).await?;
+    let view = session_view(&record);
+    service.metrics().session_created(estimator.as_str());
+    tracing::info!(
+        uav.id = %record.uav_id,
+        session.legs = record.legs.len(),
+        session.status = record.status().as_str(),
+        "session imported"
+    );
+    Ok(view)
+}
+
+/// The export document of session `id`.
+pub async fn export(service: &Service, id: &str) -> Result<SessionExport, ServiceError> {
+    let sid = parse_session_id(id)?;
+    let record = load_session(service, &sid, id).await?;
+    Ok(export_session(&record, now_ms())?)
+}
+
+/// Import an export document (up to `--max-import-bytes` of JSON, parsed
+/// off the async threads) as a new session: replay every leg through the
+/// solver (comparing each answer with the recorded one when `verify`), then
+/// store the session and all its legs at once, under `uav_id` or the
+/// export's UAV.
+pub async fn import(
+    service: &Service,
+    bytes: Vec<u8>,
+    verify: bool,
+    uav_id: Option<String>,
+) -> Result<SessionView, ServiceError> {
+    let doc = tokio::task::spawn_blocking(move || ExportDocument::parse(&bytes))
+        .await
+        .map_err(|e| ServiceError::internal(format!("export parse task failed: {e}")))??;
+    let doc = Arc::new(doc);
+    let id = SessionId::generate();
+    let span = tracing::info_span!(
+        "import",
+        session.id = %id,
+        source.session_id = %doc.export().source.session_id,
+        import.verify = verify
+    );
+    import_replayed(service, id, doc, verify, uav_id)
+        .instrument(span)
+        .await
+}

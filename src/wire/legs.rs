@@ -1,0 +1,251 @@
+//! Legs: the posted leg, its outcome and the solver reports.
+
+use super::*;
+
+/// Body of `POST /v1/sessions/{id}/legs`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[schema(example = json!({
+    "sequence": 1,
+    "samples": [
+        {"position": {"x_m": -300.0, "y_m": 250.0, "z_m": 100.0}, "rssi_dbm": -68.1},
+        {"position": {"x_m": -290.0, "y_m": 250.0, "z_m": 100.0}, "rssi_dbm": -67.4},
+        {"position": {"x_m": -280.0, "y_m": 250.0, "z_m": 100.0}, "rssi_dbm": -67.9},
+        {"position": {"x_m": -270.0, "y_m": 250.0, "z_m": 100.0}, "rssi_dbm": -66.2}
+    ]
+}))]
+pub struct LegCreate {
+    /// 1-based number of this leg. Posting a stored number again with the
+    /// same samples returns the stored answer; anything else but the next number is a 409.
+    pub sequence: u64,
+    /// The leg's samples in flight order (at least 3 for a ground source, 4 when the height is searched).
+    pub samples: Vec<SampleDto>,
+}
+
+/// The per-leg PSO-LM estimate and its solver report.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({
+    "position": {"x_m": -312.55, "y_m": 359.16, "z_m": 0.0},
+    "confidence": 0.6585, "cost": 0.0618, "kappa_db": 22.30,
+    "pso_iterations": 62, "pso_stop": "stagnation", "lm_evaluations": 3,
+    "lm_termination": "Converged { ftol: true, xtol: false }",
+    "mirror_ambiguous": false, "ambiguity_resolved": false,
+    "covariance": {"axes": ["x", "y"], "matrix_m2": [[46934.8, -67219.6], [-67219.6, 105833.8]]}
+}))]
+pub struct LegEstimateView {
+    /// The leg's own estimate of the source, m.
+    pub position: Position,
+    /// Confidence `l_i` of this leg's estimate, in [min_confidence, 1].
+    pub confidence: f64,
+    /// `½ Σ r_j²` of the distance-ratio residuals, dimensionless.
+    pub cost: f64,
+    /// Path-loss slope κ for the leg's mean altitude, dB/decade.
+    pub kappa_db: f64,
+    /// Swarm iterations run.
+    pub pso_iterations: u64,
+    /// Why the swarm stopped.
+    pub pso_stop: PsoStopDto,
+    /// Residual evaluations of the LM refinement.
+    pub lm_evaluations: u64,
+    /// Why LM stopped.
+    pub lm_termination: String,
+    /// The estimate's mirror image across the leg fits as well.
+    pub mirror_ambiguous: bool,
+    /// The ambiguity was settled against the previous estimate.
+    pub ambiguity_resolved: bool,
+    /// Covariance of the leg estimate from its geometry and σ, m² (absent when singular).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub covariance: Option<CovarianceDto>,
+}
+
+impl LegEstimateView {
+    pub fn new(leg: &LegEstimate, confidence: f64) -> Self {
+        Self {
+            position: leg.estimate.into(),
+            confidence,
+            cost: leg.cost,
+            kappa_db: leg.kappa_db,
+            pso_iterations: leg.pso_iterations as u64,
+            pso_stop: leg.pso_stop.into(),
+            lm_evaluations: leg.lm_evaluations as u64,
+            lm_termination: leg.lm_termination.as_text(),
+            mirror_ambiguous: leg.mirror_ambiguous,
+            ambiguity_resolved: leg.ambiguity_resolved,
+            covariance: leg.covariance.as_ref().map(Into::into),
+        }
+    }
+}
+
+/// Details of a batch maximum-likelihood solve.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct BatchView {
+    /// Estimated source position, m.
+    pub position: Position,
+    /// Profiled lumped power `P*` at 1 m, dBm.
+    pub power_dbm: f64,
+    /// `½ Σ e_k²` at the estimate, dB².
+    pub cost_db2: f64,
+    /// Residual standard deviation, dB (absent without spare samples).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub residual_sigma_db: Option<f64>,
+    /// σ of the reported covariance, dB: the configured σ, or the residual
+    /// σ̂ when larger and `inflate_covariance` is on.
+    pub covariance_sigma_db: f64,
+    /// The estimated path-loss exponent scale, when `estimate_exponent` was
+    /// on and the geometry determined it (absent otherwise).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub exponent: Option<ExponentView>,
+    /// `estimate_exponent` was on but the scale was too uncertain: the fit used `s = 1`.
+    pub exponent_fallback: bool,
+    /// Indices of the samples flagged as outliers (standardised residual above
+    /// `outlier_threshold_sigma`), 0-based over every sample of the session
+    /// in flight order (leg 1's samples first).
+    pub outliers: Vec<u64>,
+    /// Samples at or below `sensor_floor_dbm`, fitted as censored.
+    pub censored: u64,
+    /// Decorrelation distance the residuals were whitened with, m (`null`: i.i.d.).
+    #[schema(nullable = true)]
+    pub decorrelation_m: Option<f64>,
+    /// `decorrelation_m` was estimated from the residuals (`estimate_decorrelation`).
+    pub decorrelation_estimated: bool,
+    /// IRLS reweighting rounds of the chosen start (0 for least squares).
+    pub irls_iterations: u64,
+    /// LM runs made.
+    pub starts: u64,
+    /// Cost evaluations in all.
+    pub evaluations: u64,
+}
+
+/// A jointly estimated path-loss exponent scale `s` (`κ = s·κ(h)`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ExponentView {
+    /// `s`, dimensionless; 1 is the configured channel model.
+    pub scale: f64,
+    /// Standard deviation of `s`, dimensionless.
+    pub scale_std: f64,
+}
+
+impl From<&BatchEstimate> for BatchView {
+    fn from(b: &BatchEstimate) -> Self {
+        Self {
+            position: b.estimate.into(),
+            power_dbm: b.power_dbm,
+            cost_db2: b.cost,
+            residual_sigma_db: b.residual_sigma_db,
+            covariance_sigma_db: b.covariance_sigma_db,
+            exponent: b.exponent.map(|e| ExponentView {
+                scale: e.scale,
+                scale_std: e.scale_std,
+            }),
+            exponent_fallback: b.exponent_fallback,
+            outliers: b.outliers.iter().map(|&i| i as u64).collect(),
+            censored: b.censored as u64,
+            decorrelation_m: b.decorrelation_m,
+            decorrelation_estimated: b.decorrelation_estimated,
+            irls_iterations: b.irls_iterations as u64,
+            starts: b.starts as u64,
+            evaluations: b.evaluations as u64,
+        }
+    }
+}
+
+/// The answer to one leg.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[schema(example = json!({
+    "session_id": "6119ee47a2572aa6404643439a5b4fc5",
+    "sequence": 1,
+    "sample_count": 6,
+    "received_at": "2026-12-13T20:36:33.093Z",
+    "leg_estimate": {
+        "position": {"x_m": -312.55, "y_m": 359.16, "z_m": 0.0},
+        "confidence": 0.6585, "cost": 0.0618, "kappa_db": 22.30,
+        "pso_iterations": 62, "pso_stop": "stagnation", "lm_evaluations": 3,
+        "lm_termination": "Converged { ftol: true, xtol: false }",
+        "mirror_ambiguous": false, "ambiguity_resolved": false,
+        "covariance": {"axes": ["x", "y"], "matrix_m2": [[46934.8, -67219.6], [-67219.6, 105833.8]]}
+    },
+    "estimate": {
+        "position": {"x_m": -333.39, "y_m": 366.62, "z_m": 0.0},
+        "estimator": "batch_ml",
+        "confidence": 0.6445,
+        "covariance": {"axes": ["x", "y"], "matrix_m2": [[92487.1, -103426.7], [-103426.7, 125523.1]]},
+        "error_ellipse": {"probability": 0.95, "semi_major_m": 1131.6, "semi_minor_m": 159.9, "orientation_deg": -49.5}
+    },
+    "batch": {
+        "position": {"x_m": -333.39, "y_m": 366.62, "z_m": 0.0},
+        "power_dbm": -31.73, "cost_db2": 6.06, "residual_sigma_db": 2.01, "starts": 8, "evaluations": 2421
+    },
+    "next_waypoint": {"x_m": -301.09, "y_m": 348.74, "z_m": 100.0},
+    "next_leg_plan": "toward_estimate",
+    "status": "active"
+}))]
+pub struct LegOutcomeView {
+    /// The session's id.
+    pub session_id: String,
+    /// The leg's sequence number.
+    pub sequence: u64,
+    /// Samples in the leg.
+    pub sample_count: u64,
+    /// When the leg was committed, RFC 3339 UTC.
+    pub received_at: String,
+    /// The leg's own PSO-LM estimate and confidence.
+    pub leg_estimate: LegEstimateView,
+    /// The session's estimate after this leg (fused, batch or centroid),
+    /// with covariance and 95 % ellipse.
+    pub estimate: EstimateView,
+    /// Batch ML details (`batch_ml` sessions).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub batch: Option<BatchView>,
+    /// Where to fly the next leg to, from the end of this one, m (absent once stopped).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub next_waypoint: Option<Position>,
+    /// How the next waypoint was chosen.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub next_leg_plan: Option<LegPlanDto>,
+    /// Session status after this leg.
+    pub status: SessionStatusDto,
+    /// Why the session stopped (when this leg stopped it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stop_reason: Option<StopReasonDto>,
+}
+
+impl LegOutcomeView {
+    pub fn new(
+        session_id: &str,
+        outcome: &LegOutcome,
+        sample_count: usize,
+        received_at: String,
+    ) -> Self {
+        Self {
+            session_id: session_id.to_owned(),
+            sequence: outcome.leg_number as u64,
+            sample_count: sample_count as u64,
+            received_at,
+            leg_estimate: LegEstimateView::new(&outcome.leg, outcome.leg_confidence),
+            estimate: outcome.into(),
+            batch: outcome.batch.as_ref().map(Into::into),
+            next_waypoint: outcome.next_waypoint.map(Into::into),
+            next_leg_plan: outcome.next_leg_plan.map(Into::into),
+            status: outcome.status.into(),
+            stop_reason: outcome.stop_reason.as_ref().map(Into::into),
+        }
+    }
+}
+
+/// A session's legs with their outcomes, in order.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct LegList {
+    /// The session's id.
+    pub session_id: String,
+    /// One answer per leg, leg 1 first.
+    pub items: Vec<LegOutcomeView>,
+}
+
+/// One stored leg: its samples and its outcome.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct LegDetail {
+    /// The answer the leg got.
+    pub outcome: LegOutcomeView,
+    /// The samples as posted.
+    pub samples: Vec<SampleDto>,
+}
