@@ -11,7 +11,8 @@ use crate::wire::problem::{Problem, ProblemCode};
 use crate::wire::{EstimatorDto, LegDetail, LegList, LegOutcomeView, SampleDto, SessionStatusDto};
 use rssi_core::config::EstimatorKind;
 use rssi_core::geometry::Sample;
-use rssi_core::session::{LegError, SessionStatus, validate_leg};
+use rssi_core::session::{LegError, SessionStatus};
+use rssi_core::validation::ValidLeg;
 
 /// How often a leg post re-reads the session after losing a compare-and-swap.
 const MAX_CAS_ATTEMPTS: usize = 4;
@@ -212,8 +213,7 @@ async fn ingest_with_retries(
             Plan::Ingest => {}
         }
         let config = *record.session.config();
-        validate_leg(&samples, &config.limits, config.roi.search_dims())
-            .map_err(|e| leg_problem(&e))?;
+        let leg = ValidLeg::for_session(samples.clone(), &config).map_err(|e| leg_problem(&e))?;
 
         let estimator = EstimatorDto::from(config.estimator);
         let kind = solve_kind(estimator);
@@ -227,11 +227,10 @@ async fn ingest_with_retries(
                 session.restore_grid_cache(cache);
             }
         }
-        let leg_samples = samples.clone();
         let (mut session, result) = service
             .solver()
             .run(kind, move || {
-                let result = session.ingest_leg(&leg_samples);
+                let result = session.ingest_valid_leg(&leg);
                 (session, result)
             })
             .await?;

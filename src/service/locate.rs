@@ -1,13 +1,13 @@
 //! One-shot locate: one estimate from one set of samples, no session.
 
 use super::legs::leg_problem;
-use super::sessions::{check_batch_settings, check_solver_limits};
+use super::sessions::config_problem;
 use super::{Service, ServiceError};
 use crate::storage::random_u64;
 use crate::wire::problem::{Problem, ProblemCode};
 use crate::wire::{
     BatchView, CovarianceDto, ErrorEllipseDto, LegEstimateView, LocateMethod, LocateRequest,
-    LocateResponse, config_field_pointer,
+    LocateResponse,
 };
 use rssi_core::baselines::{trilateration, weighted_centroid};
 use rssi_core::batch::{BatchSolverConfig, estimate_batch};
@@ -16,7 +16,8 @@ use rssi_core::config::SessionConfig;
 use rssi_core::geometry::{Covariance, Sample};
 use rssi_core::leg::{LegSolverConfig, estimate_leg};
 use rssi_core::rng::SeededRng;
-use rssi_core::session::{ELLIPSE_PROBABILITY, validate_config, validate_leg};
+use rssi_core::session::ELLIPSE_PROBABILITY;
+use rssi_core::validation::ValidLeg;
 
 fn estimate_with_covariance(
     method: LocateMethod,
@@ -94,12 +95,6 @@ pub async fn locate(
     service: &Service,
     body: LocateRequest,
 ) -> Result<LocateResponse, ServiceError> {
-    check_solver_limits(
-        body.solver.pso.particles,
-        body.solver.pso.max_iterations,
-        body.solver.lm.patience,
-    )?;
-    check_batch_settings(&body.solver.batch)?;
     let mut config = SessionConfig {
         roi: body.roi.to_core(),
         ..SessionConfig::default()
@@ -107,16 +102,9 @@ pub async fn locate(
     body.channel.apply(&mut config.channel);
     body.confidence.apply(&mut config.confidence);
     body.solver.apply(&mut config);
-    validate_config(&config, &config.roi.centre()).map_err(|e| {
-        Problem::new(
-            ProblemCode::InvalidConfig,
-            format!("{}: {}", e.field, e.message),
-        )
-        .with_field(config_field_pointer(&e.field))
-    })?;
+    config.validate().map_err(|e| config_problem(&e))?;
     let samples: Vec<Sample> = body.samples.into_iter().map(Into::into).collect();
-    validate_leg(&samples, &config.limits, config.roi.search_dims())
-        .map_err(|e| leg_problem(&e))?;
+    let leg = ValidLeg::for_session(samples, &config).map_err(|e| leg_problem(&e))?;
     let seed = body.seed.unwrap_or_else(|| random_u64() & ((1 << 53) - 1));
     let method = body.method;
     let kind = match method {
@@ -127,7 +115,7 @@ pub async fn locate(
     };
     let response = service
         .solver()
-        .run(kind, move || solve(method, &config, &samples, seed))
+        .run(kind, move || solve(method, &config, leg.samples(), seed))
         .await?;
     response.ok_or_else(|| {
         Problem::new(

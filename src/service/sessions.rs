@@ -5,19 +5,14 @@ use super::{Service, ServiceError};
 use crate::storage::{ListQuery, SessionId, SessionRecord, random_u64};
 use crate::wire::problem::{Problem, ProblemCode};
 use crate::wire::{
-    BatchSettings, MAX_NO_FLY_VERTICES, MAX_NO_FLY_ZONES, SessionConfigView, SessionCreate,
-    SessionLinks, SessionPage, SessionSummary, SessionView, config_field_pointer,
+    SessionConfigView, SessionCreate, SessionLinks, SessionPage, SessionSummary, SessionView,
+    config_field_pointer,
 };
 use rssi_core::geometry::Point3;
 use rssi_core::planner::Polygon;
 use rssi_core::session::Session;
+use rssi_core::validation::ConfigError;
 
-/// Largest accepted `flight.heading_candidates` (the planner loops over them).
-pub const MAX_HEADING_CANDIDATES: u32 = 3600;
-/// Largest accepted `solver.lm.patience`.
-pub const MAX_LM_PATIENCE: u32 = 10_000;
-/// Largest accepted `solver.pso.particles × solver.pso.max_iterations`.
-pub const MAX_PSO_EVALUATIONS: u64 = 2_000_000;
 /// Default and largest page size of a listing.
 pub const DEFAULT_PAGE_LIMIT: usize = 50;
 pub const MAX_PAGE_LIMIT: usize = 500;
@@ -65,38 +60,13 @@ pub fn session_not_found(id: &str) -> Problem {
     )
 }
 
-/// Solver limits the core does not bound but the API must (a solve cannot
-/// be interrupted once started).
-pub(crate) fn check_solver_limits(
-    pso_particles: u32,
-    pso_iterations: u32,
-    lm_patience: u32,
-) -> Result<(), Problem> {
-    if u64::from(pso_particles) * u64::from(pso_iterations) > MAX_PSO_EVALUATIONS {
-        return Err(Problem::new(
-            ProblemCode::InvalidConfig,
-            format!(
-                "solver.pso.particles × solver.pso.max_iterations must be at most {MAX_PSO_EVALUATIONS}"
-            ),
-        )
-        .with_field("/solver/pso/max_iterations"));
-    }
-    if lm_patience > MAX_LM_PATIENCE {
-        return Err(Problem::new(
-            ProblemCode::InvalidConfig,
-            format!("solver.lm.patience must be at most {MAX_LM_PATIENCE}"),
-        )
-        .with_field("/solver/lm/patience"));
-    }
-    Ok(())
-}
-
-/// The robust batch-fit knobs (`BatchSettings::check`) as a 422 `invalid_config`.
-pub(crate) fn check_batch_settings(batch: &BatchSettings) -> Result<(), Problem> {
-    batch.check().map_err(|(pointer, message)| {
-        let name = pointer.trim_start_matches('/').replace('/', ".");
-        Problem::new(ProblemCode::InvalidConfig, format!("{name} {message}")).with_field(pointer)
-    })
+/// A configuration the core rejects, as the 422 `invalid_config` naming the
+/// request's field (`/flight/sample_spacing_m`) in `field` and, dotted, in
+/// the detail.
+pub(crate) fn config_problem(e: &ConfigError) -> Problem {
+    let pointer = config_field_pointer(&e.field);
+    let name = pointer.trim_start_matches('/').replace('/', ".");
+    Problem::new(ProblemCode::InvalidConfig, format!("{name}: {}", e.message)).with_field(pointer)
 }
 
 pub(crate) fn session_view(record: &SessionRecord) -> SessionView {
@@ -143,39 +113,8 @@ pub(crate) fn session_from_request(body: &SessionCreate, seed: u64) -> Result<Se
     if !valid_uav_id(&body.uav_id) {
         return Err(Problem::new(ProblemCode::InvalidBody, UAV_ID_RULE).with_field("/uav_id"));
     }
-    if body.flight.heading_candidates == 0
-        || body.flight.heading_candidates > MAX_HEADING_CANDIDATES
-    {
-        return Err(Problem::new(
-            ProblemCode::InvalidConfig,
-            format!("flight.heading_candidates must be between 1 and {MAX_HEADING_CANDIDATES}"),
-        )
-        .with_field("/flight/heading_candidates"));
-    }
-    check_solver_limits(
-        body.solver.pso.particles,
-        body.solver.pso.max_iterations,
-        body.solver.lm.patience,
-    )?;
-    check_batch_settings(&body.solver.batch)?;
     let config = body.to_config();
     let start = Point3::new(body.start.x_m, body.start.y_m, 0.0);
-    if body.no_fly_zones.len() > MAX_NO_FLY_ZONES {
-        return Err(Problem::new(
-            ProblemCode::InvalidConfig,
-            format!("at most {MAX_NO_FLY_ZONES} no-fly zones"),
-        )
-        .with_field("/no_fly_zones"));
-    }
-    for (i, zone) in body.no_fly_zones.iter().enumerate() {
-        if zone.vertices_m.len() < 3 || zone.vertices_m.len() > MAX_NO_FLY_VERTICES {
-            return Err(Problem::new(
-                ProblemCode::InvalidConfig,
-                format!("a no-fly zone needs 3 to {MAX_NO_FLY_VERTICES} vertices"),
-            )
-            .with_field(format!("/no_fly_zones/{i}/vertices_m")));
-        }
-    }
     let zones: Vec<Polygon> = body
         .no_fly_zones
         .iter()
@@ -183,13 +122,7 @@ pub(crate) fn session_from_request(body: &SessionCreate, seed: u64) -> Result<Se
             vertices_m: z.vertices_m.clone(),
         })
         .collect();
-    Session::with_no_fly_zones(config, start, seed, zones).map_err(|e| {
-        Problem::new(
-            ProblemCode::InvalidConfig,
-            format!("{}: {}", e.field, e.message),
-        )
-        .with_field(config_field_pointer(&e.field))
-    })
+    Session::with_no_fly_zones(config, start, seed, zones).map_err(|e| config_problem(&e))
 }
 
 /// Create a session (a server-drawn seed when the request has none).

@@ -7,7 +7,8 @@
 use rssi_core::config::SessionConfig;
 use rssi_core::geometry::{Point3, RegionOfInterest};
 use rssi_core::rng::SeededRng;
-use rssi_core::session::{ConfigError, Session};
+use rssi_core::session::Session;
+use rssi_core::validation::ConfigError;
 
 use super::world::{World, WorldConfig};
 

@@ -59,11 +59,6 @@ pub struct NoFlyZone {
     pub vertices_m: Vec<[f64; 2]>,
 }
 
-/// Most no-fly zones a session takes.
-pub const MAX_NO_FLY_ZONES: usize = 64;
-/// Most vertices a no-fly zone takes.
-pub const MAX_NO_FLY_VERTICES: usize = 256;
-
 impl SessionCreate {
     /// A request for `uav_id` starting at `(x_m, y_m)` with every default.
     pub fn new(uav_id: impl Into<String>, x_m: f64, y_m: f64) -> Self {

@@ -485,55 +485,7 @@ impl BatchSettings {
         b.exponent_scale_max = self.exponent_scale_max;
         b.inflate_covariance = self.inflate_covariance;
     }
-
-    /// The checks the core does not make of the robust-fit knobs: the JSON
-    /// pointer (under `/solver/batch`) and message of the first violation.
-    pub fn check(&self) -> Result<(), (&'static str, &'static str)> {
-        let positive = |v: f64| v.is_finite() && v > 0.0;
-        match self.loss {
-            RobustLossDto::Huber { threshold } if !positive(threshold) => {
-                return Err(("/solver/batch/loss/threshold", "must be positive"));
-            }
-            RobustLossDto::Cauchy { scale } if !positive(scale) => {
-                return Err(("/solver/batch/loss/scale", "must be positive"));
-            }
-            _ => {}
-        }
-        if self.irls_iterations > MAX_IRLS_ITERATIONS {
-            return Err(("/solver/batch/irls_iterations", "must be at most 1000"));
-        }
-        if !positive(self.outlier_threshold_sigma) {
-            return Err(("/solver/batch/outlier_threshold_sigma", "must be positive"));
-        }
-        if self.robust_starts == 0 || self.robust_starts > MAX_ROBUST_STARTS {
-            return Err(("/solver/batch/robust_starts", "must be between 1 and 100"));
-        }
-        if self.decorrelation_m.is_some_and(|d| !positive(d)) {
-            return Err(("/solver/batch/decorrelation_m", "must be positive"));
-        }
-        if self.sensor_floor_dbm.is_some_and(|f| !f.is_finite()) {
-            return Err(("/solver/batch/sensor_floor_dbm", "must be a finite number"));
-        }
-        if !positive(self.exponent_max_std) {
-            return Err(("/solver/batch/exponent_max_std", "must be positive"));
-        }
-        if !(self.exponent_scale_min > 0.0 && self.exponent_scale_min < 1.0) {
-            return Err(("/solver/batch/exponent_scale_min", "must be in (0, 1)"));
-        }
-        if !(self.exponent_scale_max > 1.0 && self.exponent_scale_max.is_finite()) {
-            return Err((
-                "/solver/batch/exponent_scale_max",
-                "must be a finite number above 1",
-            ));
-        }
-        Ok(())
-    }
 }
-
-/// Largest accepted `solver.batch.irls_iterations`.
-pub const MAX_IRLS_ITERATIONS: u32 = 1000;
-/// Largest accepted `solver.batch.robust_starts`.
-pub const MAX_ROBUST_STARTS: u32 = 100;
 
 /// Per-leg estimator knobs beyond PSO and LM.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ToSchema)]

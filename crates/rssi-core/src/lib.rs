@@ -21,3 +21,4 @@ pub mod planner;
 pub mod pso;
 pub mod rng;
 pub mod session;
+pub mod validation;

@@ -12,12 +12,13 @@ use super::baselines::{trilateration, weighted_centroid};
 use super::batch::{BatchEstimate, BatchSolverConfig, GridCache, estimate_batch_with_cache};
 use super::confidence::{leg_confidence, pair_confidence, pair_residuals};
 use super::config::PlanningMode;
-use super::config::{EstimatorKind, SampleLimits, SessionConfig};
+use super::config::{EstimatorKind, SessionConfig};
 use super::fusion::{FusionState, fuse, measurement_covariance};
 use super::geometry::{Covariance, ErrorEllipse, Point3, Sample};
 use super::leg::{LegEstimate, LegSolverConfig, estimate_leg, mean_altitude_m};
 use super::planner::{self, Airspace, LegPlan, Polygon, Posterior};
 use super::rng::SeededRng;
+use super::validation::{ConfigError, ValidLeg, config_error, validate_no_fly_zones};
 
 /// Probability of the reported error ellipse.
 pub const ELLIPSE_PROBABILITY: f64 = 0.95;
@@ -136,332 +137,14 @@ pub enum LegError {
     Degenerate { span_m: f64, min_span_m: f64 },
 }
 
-/// A configuration that cannot start a session.
-#[derive(Debug, Clone, PartialEq, Error)]
-#[error("{field}: {message}")]
-pub struct ConfigError {
-    /// Dotted path of the offending setting, e.g. `planner.leg_length_m`.
-    pub field: String,
-    pub message: String,
-}
-
-fn config_error(field: &str, message: impl Into<String>) -> ConfigError {
-    ConfigError {
-        field: field.to_owned(),
-        message: message.into(),
-    }
-}
-
-/// Most headings a planner may compare per leg.
-pub const MAX_PLANNER_CANDIDATES: usize = 3600;
-/// Most leg lengths the information-driven planner may compare per heading.
-pub const MAX_PLANNER_LENGTHS: usize = 100;
-
 /// Check a configuration and a start point before a session is made of them.
 pub fn validate_config(config: &SessionConfig, start: &Point3) -> Result<(), ConfigError> {
-    let roi = &config.roi;
-    let finite_pos = |v: f64| v.is_finite() && v > 0.0;
-    for (name, v) in [
-        ("roi.x_min_m", roi.x_min_m),
-        ("roi.x_max_m", roi.x_max_m),
-        ("roi.y_min_m", roi.y_min_m),
-        ("roi.y_max_m", roi.y_max_m),
-        ("roi.z_min_m", roi.z_min_m),
-        ("roi.z_max_m", roi.z_max_m),
-    ] {
-        if !v.is_finite() || v.abs() > config.limits.max_abs_coordinate_m {
-            return Err(config_error(
-                name,
-                "must be a finite coordinate within the sample limits",
-            ));
-        }
-    }
-    if roi.x_max_m <= roi.x_min_m {
-        return Err(config_error(
-            "roi.x_max_m",
-            "must be greater than roi.x_min_m",
-        ));
-    }
-    if roi.y_max_m <= roi.y_min_m {
-        return Err(config_error(
-            "roi.y_max_m",
-            "must be greater than roi.y_min_m",
-        ));
-    }
-    if roi.z_max_m < roi.z_min_m {
-        return Err(config_error("roi.z_max_m", "must not be below roi.z_min_m"));
-    }
-    if !start.is_finite() || !roi.contains_horizontal(start) {
+    config.validate()?;
+    if !start.is_finite() || !config.roi.contains_horizontal(start) {
         return Err(config_error(
             "start",
             "must be a finite point inside the region of interest",
         ));
-    }
-    let ch = &config.channel;
-    if !finite_pos(ch.frequency_ghz) {
-        return Err(config_error("channel.frequency_ghz", "must be positive"));
-    }
-    if !ch.a.is_finite() || ch.a <= 0.0 {
-        return Err(config_error("channel.a", "must be positive"));
-    }
-    if !ch.b.is_finite() {
-        return Err(config_error("channel.b", "must be finite"));
-    }
-    if !finite_pos(ch.shadowing_sigma_db) {
-        return Err(config_error(
-            "channel.shadowing_sigma_db",
-            "must be positive",
-        ));
-    }
-    let pl = &config.planner;
-    if !finite_pos(pl.leg_length_m) {
-        return Err(config_error("planner.leg_length_m", "must be positive"));
-    }
-    if !finite_pos(pl.sample_spacing_m) || pl.sample_spacing_m > pl.leg_length_m {
-        return Err(config_error(
-            "planner.sample_spacing_m",
-            "must be positive and at most the leg length",
-        ));
-    }
-    if !finite_pos(pl.altitude_m) || pl.altitude_m > config.limits.max_altitude_m {
-        return Err(config_error(
-            "planner.altitude_m",
-            "must be positive and within the altitude limit",
-        ));
-    }
-    if !finite_pos(pl.max_leg_length_m) {
-        return Err(config_error(
-            "planner.max_leg_length_m",
-            "must be a positive length",
-        ));
-    }
-    if !finite_pos(pl.min_leg_length_m) || pl.min_leg_length_m > pl.max_leg_length_m {
-        return Err(config_error(
-            "planner.min_leg_length_m",
-            "must be positive and at most max_leg_length_m",
-        ));
-    }
-    if !(pl.approach_distance_m.is_finite() && pl.approach_distance_m >= 0.0) {
-        return Err(config_error(
-            "planner.approach_distance_m",
-            "must be a finite distance of at least 0",
-        ));
-    }
-    if pl.heading_candidates == 0 || pl.heading_candidates > MAX_PLANNER_CANDIDATES {
-        return Err(config_error(
-            "planner.heading_candidates",
-            format!("must be between 1 and {MAX_PLANNER_CANDIDATES}"),
-        ));
-    }
-    if pl.information_headings == 0 || pl.information_headings > MAX_PLANNER_CANDIDATES {
-        return Err(config_error(
-            "planner.information_headings",
-            format!("must be between 1 and {MAX_PLANNER_CANDIDATES}"),
-        ));
-    }
-    if pl.information_lengths == 0 || pl.information_lengths > MAX_PLANNER_LENGTHS {
-        return Err(config_error(
-            "planner.information_lengths",
-            format!("must be between 1 and {MAX_PLANNER_LENGTHS}"),
-        ));
-    }
-    let pso = &config.pso;
-    if pso.particles == 0 || pso.particles > 10_000 {
-        return Err(config_error("pso.particles", "must be between 1 and 10000"));
-    }
-    if pso.max_iterations > 100_000 {
-        return Err(config_error("pso.max_iterations", "must be at most 100000"));
-    }
-    for (name, v) in [
-        ("pso.inertia", pso.inertia),
-        ("pso.cognitive", pso.cognitive),
-        ("pso.social", pso.social),
-    ] {
-        if !v.is_finite() || v < 0.0 {
-            return Err(config_error(name, "must be a non-negative number"));
-        }
-    }
-    if config.batch.grid_points_per_axis < 2 || config.batch.grid_points_per_axis > 1000 {
-        return Err(config_error(
-            "batch.grid_points_per_axis",
-            "must be between 2 and 1000",
-        ));
-    }
-    if config.batch.multistarts == 0 || config.batch.multistarts > 100 {
-        return Err(config_error(
-            "batch.multistarts",
-            "must be between 1 and 100",
-        ));
-    }
-    if config.batch.robust_starts == 0 || config.batch.robust_starts > 100 {
-        return Err(config_error(
-            "batch.robust_starts",
-            "must be between 1 and 100",
-        ));
-    }
-    if config
-        .batch
-        .sensor_floor_dbm
-        .is_some_and(|f| !f.is_finite())
-    {
-        return Err(config_error(
-            "batch.sensor_floor_dbm",
-            "must be a finite number",
-        ));
-    }
-    let (lo, hi) = config.batch.decorrelation_range_m;
-    if !(finite_pos(lo)
-        && finite_pos(hi)
-        && lo <= hi
-        && finite_pos(config.batch.decorrelation_max_lag_m))
-    {
-        return Err(config_error(
-            "batch.decorrelation_range_m",
-            "needs 0 < min ≤ max and a positive decorrelation_max_lag_m",
-        ));
-    }
-    let conf = &config.confidence;
-    if !(conf.min_confidence > 0.0 && conf.min_confidence <= 1.0) {
-        return Err(config_error(
-            "confidence.min_confidence",
-            "must be in (0, 1]",
-        ));
-    }
-    if let super::config::ReferenceCovariance::Fixed { p0_m2 } = config.fusion.reference_covariance
-        && !finite_pos(p0_m2)
-    {
-        return Err(config_error(
-            "fusion.reference_covariance.p0_m2",
-            "must be positive",
-        ));
-    }
-    if !config.fusion.process_noise_m2.is_finite() || config.fusion.process_noise_m2 < 0.0 {
-        return Err(config_error(
-            "fusion.process_noise_m2",
-            "must be non-negative",
-        ));
-    }
-    let t = &config.termination;
-    if t.max_legs == 0 || t.max_legs > 10_000 {
-        return Err(config_error(
-            "termination.max_legs",
-            "must be between 1 and 10000",
-        ));
-    }
-    if t.converge_window_legs == 0 {
-        return Err(config_error(
-            "termination.converge_window_legs",
-            "must be at least 1",
-        ));
-    }
-    if !t.converge_move_m.is_finite() || t.converge_move_m < 0.0 {
-        return Err(config_error(
-            "termination.converge_move_m",
-            "must be non-negative",
-        ));
-    }
-    if let Some(target) = t.target_radius95_m
-        && !finite_pos(target)
-    {
-        return Err(config_error(
-            "termination.target_radius95_m",
-            "must be positive",
-        ));
-    }
-    Ok(())
-}
-
-/// Reject a leg that no estimator can use, naming the first sample at fault.
-pub fn validate_leg(
-    samples: &[Sample],
-    limits: &SampleLimits,
-    search_dims: usize,
-) -> Result<(), LegError> {
-    let min = if search_dims > 2 { 4 } else { 3 };
-    if samples.len() < min {
-        return Err(LegError::TooFewSamples {
-            got: samples.len(),
-            min,
-        });
-    }
-    if samples.len() > limits.max_samples_per_leg {
-        return Err(LegError::TooManySamples {
-            got: samples.len(),
-            max: limits.max_samples_per_leg,
-        });
-    }
-    for (index, s) in samples.iter().enumerate() {
-        let fields = [
-            ("position.x_m", s.position.x_m),
-            ("position.y_m", s.position.y_m),
-            ("position.z_m", s.position.z_m),
-            ("rssi_dbm", s.rssi_dbm),
-        ];
-        for (field, v) in fields {
-            if !v.is_finite() {
-                return Err(LegError::NonFinite {
-                    index,
-                    field: field.to_owned(),
-                });
-            }
-        }
-        if let Some(t) = s.timestamp_s
-            && !t.is_finite()
-        {
-            return Err(LegError::NonFinite {
-                index,
-                field: "timestamp_s".to_owned(),
-            });
-        }
-        for (field, v) in [
-            ("position.x_m", s.position.x_m),
-            ("position.y_m", s.position.y_m),
-        ] {
-            if v.abs() > limits.max_abs_coordinate_m {
-                return Err(LegError::OutOfRange {
-                    index,
-                    field: field.to_owned(),
-                    value: v,
-                    min: -limits.max_abs_coordinate_m,
-                    max: limits.max_abs_coordinate_m,
-                });
-            }
-        }
-        if s.position.z_m <= 0.0 {
-            return Err(LegError::AltitudeNotPositive {
-                index,
-                altitude_m: s.position.z_m,
-            });
-        }
-        if s.position.z_m > limits.max_altitude_m {
-            return Err(LegError::OutOfRange {
-                index,
-                field: "position.z_m".to_owned(),
-                value: s.position.z_m,
-                min: 0.0,
-                max: limits.max_altitude_m,
-            });
-        }
-        if s.rssi_dbm < limits.min_rssi_dbm || s.rssi_dbm > limits.max_rssi_dbm {
-            return Err(LegError::OutOfRange {
-                index,
-                field: "rssi_dbm".to_owned(),
-                value: s.rssi_dbm,
-                min: limits.min_rssi_dbm,
-                max: limits.max_rssi_dbm,
-            });
-        }
-    }
-    let first = samples[0].position;
-    let span_m = samples
-        .iter()
-        .map(|s| s.position.distance_m(&first))
-        .fold(0.0, f64::max);
-    if span_m < limits.min_leg_span_m {
-        return Err(LegError::Degenerate {
-            span_m,
-            min_span_m: limits.min_leg_span_m,
-        });
     }
     Ok(())
 }
@@ -513,17 +196,7 @@ impl Session {
         no_fly_zones: Vec<Polygon>,
     ) -> Result<Self, ConfigError> {
         validate_config(&config, &start)?;
-        for (i, zone) in no_fly_zones.iter().enumerate() {
-            if !zone.is_valid() {
-                return Err(config_error(
-                    &format!("no_fly_zones.{i}"),
-                    "a polygon needs at least 3 finite vertices",
-                ));
-            }
-            if zone.contains(start.x_m, start.y_m) {
-                return Err(config_error("start", "lies inside a no-fly zone"));
-            }
-        }
+        validate_no_fly_zones(&no_fly_zones, &start)?;
         let mut rng = SeededRng::from_seed(seed);
         let start = Point3::new(start.x_m, start.y_m, config.planner.altitude_m);
         let airspace = Airspace {
@@ -609,16 +282,34 @@ impl Session {
         self.legs.iter().flatten().copied().collect()
     }
 
-    /// Ingest one leg. On error nothing changes.
+    /// Ingest one leg, checking its samples first. On error nothing changes.
     pub fn ingest_leg(&mut self, samples: &[Sample]) -> Result<LegOutcome, LegError> {
-        if self.status != SessionStatus::Active {
-            return Err(LegError::SessionClosed {
-                status: self.status,
-            });
+        self.ensure_active()?;
+        let leg = ValidLeg::for_session(samples.to_vec(), &self.config)?;
+        self.ingest_valid_leg(&leg)
+    }
+
+    fn ensure_active(&self) -> Result<(), LegError> {
+        match self.status {
+            SessionStatus::Active => Ok(()),
+            status => Err(LegError::SessionClosed { status }),
         }
+    }
+
+    /// Ingest a leg already checked (against this session's limits; one
+    /// checked against others is checked again). On error nothing changes.
+    pub fn ingest_valid_leg(&mut self, leg: &ValidLeg) -> Result<LegOutcome, LegError> {
+        self.ensure_active()?;
+        if !leg.checked_for(&self.config) {
+            let again = ValidLeg::for_session(leg.samples().to_vec(), &self.config)?;
+            return self.ingest_checked(again.samples());
+        }
+        self.ingest_checked(leg.samples())
+    }
+
+    fn ingest_checked(&mut self, samples: &[Sample]) -> Result<LegOutcome, LegError> {
         let config = self.config;
         let dims = config.roi.search_dims();
-        validate_leg(samples, &config.limits, dims)?;
 
         let mut rng = self.rng.clone();
         let prior = self.outcomes.last().map(|o| o.estimate);
