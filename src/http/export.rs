@@ -6,11 +6,10 @@ use axum::extract::{Request, State};
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use utoipa::IntoParams;
 
-use super::AppState;
 use super::extract::{ApiPath, ApiQuery, json_body_with_limit};
-use super::sessions::location_headers;
+use super::{AppState, location_headers};
+use crate::service::checks::{UAV_ID_RULE, valid_uav_id};
 use crate::service::export as use_case;
-use crate::service::sessions::{UAV_ID_RULE, valid_uav_id};
 use crate::wire::problem::Problem;
 use crate::wire::{SessionExport, SessionView};
 

@@ -4,9 +4,8 @@ use axum::Json;
 use axum::extract::State;
 use axum::http::{HeaderMap, HeaderName, HeaderValue, StatusCode};
 
-use super::AppState;
 use super::extract::{ApiJson, ApiPath};
-use super::sessions::location_headers;
+use super::{AppState, location_headers};
 use crate::service::legs::{self as use_case, Ingested};
 use crate::wire::problem::Problem;
 use crate::wire::{LegCreate, LegDetail, LegList, LegOutcomeView};

@@ -162,6 +162,15 @@ pub fn bare_router(state: AppState) -> Router {
     router.with_state(state)
 }
 
+/// Headers of a 201: `Location` of what was created.
+pub(crate) fn location_headers(path: &str) -> axum::http::HeaderMap {
+    let mut headers = axum::http::HeaderMap::new();
+    if let Ok(location) = axum::http::HeaderValue::from_str(path) {
+        headers.insert(axum::http::header::LOCATION, location);
+    }
+    headers
+}
+
 /// The complete application: routes, problem fallbacks, body limit, metrics and logs.
 pub fn app(config: &ServiceConfig, state: AppState) -> Router {
     let (router, _) = api_router().split_for_parts();

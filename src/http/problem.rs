@@ -33,7 +33,7 @@ impl From<ServiceError> for Problem {
         match error {
             ServiceError::Rejected(problem) => *problem,
             ServiceError::Store(StoreError::NotFound(id)) => {
-                crate::service::sessions::session_not_found(id.as_str())
+                crate::service::records::session_not_found(id.as_str())
             }
             ServiceError::Store(StoreError::ActiveSessionExists { uav_id, existing }) => {
                 let mut p = Problem::new(
@@ -43,8 +43,7 @@ impl From<ServiceError> for Problem {
                     ),
                 )
                 .with_field("/uav_id");
-                p.existing_session =
-                    Some(crate::service::sessions::session_path(existing.as_str()));
+                p.existing_session = Some(crate::service::records::session_path(existing.as_str()));
                 p
             }
             ServiceError::Store(other) => Problem::internal(other),

@@ -2,26 +2,16 @@
 
 use axum::Json;
 use axum::extract::State;
-use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
+use axum::http::{HeaderMap, StatusCode};
 use utoipa::IntoParams;
 
-use super::AppState;
 use super::extract::{ApiJson, ApiPath, ApiQuery};
-use crate::service::sessions::{
-    self as use_case, DEFAULT_PAGE_LIMIT, MAX_PAGE_LIMIT, UAV_ID_RULE, valid_uav_id,
-};
+use super::{AppState, location_headers};
+use crate::service::checks::{UAV_ID_RULE, valid_uav_id};
+use crate::service::sessions::{self as use_case, DEFAULT_PAGE_LIMIT, MAX_PAGE_LIMIT};
 use crate::storage::ListQuery;
 use crate::wire::problem::Problem;
 use crate::wire::{SessionCreate, SessionPage, SessionStatusDto, SessionView};
-
-/// Headers of a 201: `Location` of what was created.
-pub(crate) fn location_headers(path: &str) -> HeaderMap {
-    let mut headers = HeaderMap::new();
-    if let Ok(location) = HeaderValue::from_str(path) {
-        headers.insert(header::LOCATION, location);
-    }
-    headers
-}
 
 /// Create a session for a UAV.
 ///

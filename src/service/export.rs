@@ -5,9 +5,9 @@ use std::sync::Arc;
 
 use tracing::Instrument as _;
 
-use super::legs::{fingerprint, solve_kind};
+use super::records::{fingerprint, load_session, parse_session_id, session_view};
 use super::replay::{ExportDocument, Replay, export_session};
-use super::sessions::{load_session, parse_session_id, session_view};
+use super::solve::solve_kind;
 use super::time::now_ms;
 use super::{Service, ServiceError};
 use crate::storage::{LegRecord, ListQuery, SessionId, SessionRecord, StoreError};

@@ -1,7 +1,6 @@
 //! One-shot locate: one estimate from one set of samples, no session.
 
-use super::legs::leg_problem;
-use super::sessions::config_problem;
+use super::checks::{config_problem, leg_problem};
 use super::{Service, ServiceError};
 use crate::storage::random_u64;
 use crate::wire::problem::{Problem, ProblemCode};

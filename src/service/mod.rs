@@ -4,7 +4,10 @@
 //! They speak the JSON contract's types ([`crate::wire`]) and the core's,
 //! and answer [`ServiceError`]s, which the HTTP layer renders.
 //!
-//! - [`sessions`], [`legs`], [`locate`], [`export`]: the use cases per resource.
+//! - [`sessions`], [`legs`], [`locate`], [`export`]: the use cases per
+//!   resource; they share [`records`] (stored sessions and their views),
+//!   [`checks`] (requests into core values, refusals into problems),
+//!   [`solve`] and, for import, [`replay`]; never each other.
 //! - [`replay`]: export documents and their verified replay (also `rssi-locator replay`).
 //! - [`solve`]: the bounded blocking pool the solves run on.
 //! - [`grid_caches`]: batch grid sums kept in memory between legs.
@@ -15,12 +18,14 @@
     reason = "a Problem is the cold path: one ~180-byte move per rejected request, next to the JSON it becomes"
 )]
 
+pub mod checks;
 pub mod error;
 pub mod export;
 pub mod grid_caches;
 pub mod legs;
 pub mod locate;
 pub mod metrics;
+pub mod records;
 pub mod replay;
 pub mod sessions;
 pub mod solve;

@@ -14,8 +14,8 @@
 
 use serde_json::{Number, Value};
 
-use super::legs::{fingerprint, leg_problem, outcome_view};
-use super::sessions::session_from_request;
+use super::checks::{leg_problem, session_from_request};
+use super::records::{fingerprint, outcome_view};
 use super::time::rfc3339_utc;
 use crate::storage::SessionRecord;
 use crate::wire::json::{parse_json, parse_value};

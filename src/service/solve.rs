@@ -15,6 +15,7 @@ use tracing::Instrument as _;
 
 use super::ServiceError;
 use super::metrics::Metrics;
+use crate::wire::EstimatorDto;
 use crate::wire::problem::{Problem, ProblemCode};
 
 #[derive(Debug, Clone)]
@@ -80,5 +81,15 @@ impl SolvePool {
                 .into())
             }
         }
+    }
+}
+
+/// The `kind` label of a leg solve (metrics, logs).
+pub fn solve_kind(estimator: EstimatorDto) -> &'static str {
+    match estimator {
+        EstimatorDto::Progressive => "leg_progressive",
+        EstimatorDto::BatchMl => "leg_batch_ml",
+        EstimatorDto::WeightedCentroid => "leg_weighted_centroid",
+        EstimatorDto::Trilateration => "leg_trilateration",
     }
 }

@@ -1,0 +1,138 @@
+//! Stored sessions as the use cases read them: the id a client writes, the
+//! record behind it (or its 404), its views on the wire, and the fingerprint
+//! that recognises a retried leg.
+
+use rssi_core::geometry::Sample;
+
+use super::time::rfc3339_utc;
+use super::{Service, ServiceError};
+use crate::storage::{SessionId, SessionRecord};
+use crate::wire::problem::{Problem, ProblemCode};
+use crate::wire::{LegOutcomeView, SessionConfigView, SessionLinks, SessionSummary, SessionView};
+
+pub fn session_path(id: &str) -> String {
+    format!("/v1/sessions/{id}")
+}
+
+/// Path parameter `id`: an unknown or malformed id is the same 404.
+pub(crate) fn parse_session_id(id: &str) -> Result<SessionId, Problem> {
+    SessionId::parse(id).ok_or_else(|| session_not_found(id))
+}
+
+/// The stored session `sid` (`id` as the client wrote it), or its 404.
+pub(crate) async fn load_session(
+    service: &Service,
+    sid: &SessionId,
+    id: &str,
+) -> Result<SessionRecord, ServiceError> {
+    service
+        .store()
+        .get(sid)
+        .await?
+        .ok_or_else(|| session_not_found(id).into())
+}
+
+/// The 404 of session `id`.
+pub fn session_not_found(id: &str) -> Problem {
+    Problem::new(
+        ProblemCode::SessionNotFound,
+        format!("there is no session {id}"),
+    )
+}
+
+pub(crate) fn session_view(record: &SessionRecord) -> SessionView {
+    let s = &record.session;
+    let last = s.last_outcome();
+    SessionView {
+        id: record.id.to_string(),
+        uav_id: record.uav_id.clone(),
+        status: s.status().into(),
+        stop_reason: last.and_then(|o| o.stop_reason.as_ref()).map(Into::into),
+        seed: s.seed(),
+        version: record.version,
+        created_at: rfc3339_utc(record.created_at_ms),
+        updated_at: rfc3339_utc(record.updated_at_ms),
+        start: s.start().into(),
+        first_waypoint: s.first_waypoint().into(),
+        next_waypoint: s.next_waypoint().map(Into::into),
+        next_sequence: record.next_sequence(),
+        legs_ingested: s.legs().len() as u64,
+        estimate: last.map(Into::into),
+        config: SessionConfigView::from(s.config()),
+        links: SessionLinks::for_id(record.id.as_str()),
+    }
+}
+
+pub(crate) fn session_summary(record: &SessionRecord) -> SessionSummary {
+    let s = &record.session;
+    SessionSummary {
+        id: record.id.to_string(),
+        uav_id: record.uav_id.clone(),
+        status: s.status().into(),
+        estimator: s.config().estimator.into(),
+        legs_ingested: s.legs().len() as u64,
+        estimate: s.last_outcome().map(|o| o.estimate.into()),
+        created_at: rfc3339_utc(record.created_at_ms),
+        updated_at: rfc3339_utc(record.updated_at_ms),
+        links: SessionLinks::for_id(record.id.as_str()),
+    }
+}
+
+/// Fingerprint of a leg's samples: FNV-1a (64 bit) over the exact bits of
+/// every number, stable across processes and versions (it is stored).
+pub fn fingerprint(samples: &[Sample]) -> String {
+    const OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
+    const PRIME: u64 = 0x0000_0100_0000_01b3;
+    let mut h = OFFSET;
+    let mut eat = |bytes: &[u8]| {
+        for b in bytes {
+            h ^= u64::from(*b);
+            h = h.wrapping_mul(PRIME);
+        }
+    };
+    eat(&(samples.len() as u64).to_le_bytes());
+    for s in samples {
+        for v in [s.position.x_m, s.position.y_m, s.position.z_m, s.rssi_dbm] {
+            eat(&v.to_bits().to_le_bytes());
+        }
+        match s.timestamp_s {
+            Some(t) => {
+                eat(&[1]);
+                eat(&t.to_bits().to_le_bytes());
+            }
+            None => eat(&[0]),
+        }
+    }
+    format!("fnv1a64:{h:016x}")
+}
+
+pub(crate) fn outcome_view(record: &SessionRecord, index: usize) -> Option<LegOutcomeView> {
+    let outcome = record.session.outcomes().get(index)?;
+    let samples = record.session.legs().get(index)?;
+    let received = record.legs.get(index).map_or(0, |l| l.received_at_ms);
+    Some(LegOutcomeView::new(
+        record.id.as_str(),
+        outcome,
+        samples.len(),
+        rfc3339_utc(received),
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rssi_core::geometry::Point3;
+
+    #[test]
+    fn fingerprint_sees_every_bit() {
+        let a = vec![Sample::new(Point3::new(1.0, 2.0, 100.0), -60.0); 3];
+        let mut b = a.clone();
+        assert_eq!(fingerprint(&a), fingerprint(&b));
+        b[2].rssi_dbm = f64::from_bits((-60.0f64).to_bits() + 1);
+        assert_ne!(fingerprint(&a), fingerprint(&b));
+        let mut c = a.clone();
+        c[0].timestamp_s = Some(0.0);
+        assert_ne!(fingerprint(&a), fingerprint(&c));
+        assert!(fingerprint(&[]).starts_with("fnv1a64:"));
+    }
+}
