@@ -24,17 +24,7 @@ where
     type Rejection = Problem;
 
     async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
-        let declared_json = req
-            .headers()
-            .get(header::CONTENT_TYPE)
-            .and_then(|v| v.to_str().ok())
-            .is_some_and(is_json_media_type);
-        if !declared_json {
-            return Err(Problem::new(
-                ProblemCode::UnsupportedMediaType,
-                "send the body with the header `Content-Type: application/json`",
-            ));
-        }
+        require_json(&req)?;
         let bytes = Bytes::from_request(req, state)
             .await
             .map_err(body_rejection)?;
@@ -51,17 +41,7 @@ pub async fn json_body_with_limit(
     limit_flag: &str,
 ) -> Result<Vec<u8>, Problem> {
     use axum::body::HttpBody as _;
-    let declared_json = req
-        .headers()
-        .get(header::CONTENT_TYPE)
-        .and_then(|v| v.to_str().ok())
-        .is_some_and(is_json_media_type);
-    if !declared_json {
-        return Err(Problem::new(
-            ProblemCode::UnsupportedMediaType,
-            "send the body with the header `Content-Type: application/json`",
-        ));
-    }
+    require_json(&req)?;
     let too_large = || {
         Problem::new(
             ProblemCode::PayloadTooLarge,
@@ -99,6 +79,23 @@ pub async fn json_body_with_limit(
                 }
             }
         }
+    }
+}
+
+/// The `415 unsupported_media_type` of a body not declared as JSON.
+fn require_json(req: &Request) -> Result<(), Problem> {
+    let declared_json = req
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(is_json_media_type);
+    if declared_json {
+        Ok(())
+    } else {
+        Err(Problem::new(
+            ProblemCode::UnsupportedMediaType,
+            "send the body with the header `Content-Type: application/json`",
+        ))
     }
 }
 
