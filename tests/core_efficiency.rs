@@ -1,44 +1,20 @@
 //! Batch ML against the physical limit, and the choice of its global start.
 
-use rssi_core::batch::{BatchSolverConfig, cramer_rao_bound_m, estimate_batch};
+#![allow(clippy::unwrap_used, reason = "tests panic on purpose")]
+
+#[path = "common/batch_solver.rs"]
+mod batch_solver;
+#[path = "common/square.rs"]
+mod square;
+
+use rssi_core::batch::{cramer_rao_bound_m, estimate_batch};
 use rssi_core::config::{GlobalStart, SessionConfig};
 use rssi_core::geometry::{Point3, Sample};
 use rssi_core::rng::SeededRng;
 use rssi_locator::simulation::{World, WorldConfig};
 
-fn solver(config: &SessionConfig) -> BatchSolverConfig<'_> {
-    BatchSolverConfig::from_session(config)
-}
-
-/// A closed square flown at `altitude_m` with corners `(±half, ±half)` around `centre`.
-fn square(world: &mut World, centre: &Point3, half_m: f64, altitude_m: f64) -> Vec<Sample> {
-    let corners = [
-        (-1.0, -1.0),
-        (1.0, -1.0),
-        (1.0, 1.0),
-        (-1.0, 1.0),
-        (-1.0, -1.0),
-    ];
-    let mut samples = Vec::new();
-    for w in corners.windows(2) {
-        let a = Point3::new(
-            centre.x_m + half_m * w[0].0,
-            centre.y_m + half_m * w[0].1,
-            altitude_m,
-        );
-        let b = Point3::new(
-            centre.x_m + half_m * w[1].0,
-            centre.y_m + half_m * w[1].1,
-            altitude_m,
-        );
-        let mut leg = world.fly_leg(&a, &b, 10.0);
-        if !samples.is_empty() {
-            leg.remove(0); // the corner was sampled at the end of the previous side
-        }
-        samples.extend(leg);
-    }
-    samples
-}
+use batch_solver::solver;
+use square::square;
 
 #[test]
 fn batch_ml_rmse_is_within_15_percent_of_the_cramer_rao_bound() {
@@ -77,16 +53,12 @@ fn batch_ml_rmse_is_within_15_percent_of_the_cramer_rao_bound() {
     );
 }
 
-/// Half the cases: a random partial flight (1–6 straight legs of 100 m in
-/// random directions from a random start); the other half: a closed square of
-/// side 100–600 m flown around a random point near the source. σ = 2–6 dB.
-fn random_case(rng: &mut SeededRng, case: u64) -> (Vec<Sample>, Point3) {
-    if case.is_multiple_of(2) {
-        return random_flight(rng);
-    }
+/// A world with a source uniform in `[-half_width_m, half_width_m]²` and
+/// σ uniform in 2–6 dB, seeded from `rng`.
+fn random_world(rng: &mut SeededRng, half_width_m: f64) -> (World, Point3) {
     let source = Point3::new(
-        rng.uniform_in(-400.0, 400.0),
-        rng.uniform_in(-400.0, 400.0),
+        rng.uniform_in(-half_width_m, half_width_m),
+        rng.uniform_in(-half_width_m, half_width_m),
         0.0,
     );
     let mut world_config = WorldConfig {
@@ -94,7 +66,17 @@ fn random_case(rng: &mut SeededRng, case: u64) -> (Vec<Sample>, Point3) {
         ..WorldConfig::default()
     };
     world_config.channel.shadowing_sigma_db = rng.uniform_in(2.0, 6.0);
-    let mut world = World::new(world_config, rng.next_seed());
+    (World::new(world_config, rng.next_seed()), source)
+}
+
+/// Half the cases: a random partial flight (1–6 straight legs of 100 m in
+/// random directions from a random start); the other half: a closed square of
+/// side 100–600 m flown around a random point near the source. σ = 2–6 dB.
+fn random_case(rng: &mut SeededRng, case: u64) -> (Vec<Sample>, Point3) {
+    if case.is_multiple_of(2) {
+        return random_flight(rng);
+    }
+    let (mut world, source) = random_world(rng, 400.0);
     let centre = Point3::new(
         source.x_m + rng.uniform_in(-100.0, 100.0),
         source.y_m + rng.uniform_in(-100.0, 100.0),
@@ -107,17 +89,7 @@ fn random_case(rng: &mut SeededRng, case: u64) -> (Vec<Sample>, Point3) {
 /// A random partial flight: 1–6 straight legs of 100 m in random directions
 /// from a random start, σ = 2–6 dB, over the default ROI.
 fn random_flight(rng: &mut SeededRng) -> (Vec<Sample>, Point3) {
-    let source = Point3::new(
-        rng.uniform_in(-625.0, 625.0),
-        rng.uniform_in(-625.0, 625.0),
-        0.0,
-    );
-    let mut world_config = WorldConfig {
-        source,
-        ..WorldConfig::default()
-    };
-    world_config.channel.shadowing_sigma_db = rng.uniform_in(2.0, 6.0);
-    let mut world = World::new(world_config, rng.next_seed());
+    let (mut world, source) = random_world(rng, 625.0);
     let legs = 1 + (rng.uniform() * 6.0) as usize;
     let mut at = Point3::new(
         rng.uniform_in(-500.0, 500.0),
@@ -205,7 +177,7 @@ fn along(path: &[(f64, f64)], spacing_m: f64, flight_m: f64, altitude_m: f64) ->
     samples
 }
 
-/// The floor under correlated shadowing (issue 5's "no worse than twice the
+/// The floor under correlated shadowing (against the goal "no worse than twice the
 /// clean error"): 6 km of ideal flight over the source, as circles, rose
 /// curves and a lawnmower, at 4 dB. Correlated samples (50 m) add little
 /// beyond the change of the mean RSSI along the path, so no pattern comes

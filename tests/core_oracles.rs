@@ -2,10 +2,13 @@
 //! analytic Jacobians against finite differences, replay from a seed, and
 //! each invalid-leg error.
 
+#![allow(clippy::unwrap_used, reason = "tests panic on purpose")]
+
+#[path = "common/batch_solver.rs"]
+mod batch_solver;
+
 use nalgebra::DMatrix;
-use rssi_core::batch::{
-    BatchSolverConfig, ProfiledMlProblem, cramer_rao_bound_m, estimate_batch, ml_covariance,
-};
+use rssi_core::batch::{ProfiledMlProblem, cramer_rao_bound_m, estimate_batch, ml_covariance};
 use rssi_core::config::{ChannelConfig, EstimatorKind, GlobalStart, SessionConfig};
 use rssi_core::geometry::{Point3, RegionOfInterest, Sample, leg_positions};
 use rssi_core::leg::{DistanceRatioProblem, LegSolverConfig, estimate_leg, mirror_across_track};
@@ -13,6 +16,8 @@ use rssi_core::lm::{ResidualModel, numerical_jacobian};
 use rssi_core::rng::SeededRng;
 use rssi_core::session::{LegError, Session, SessionStatus};
 use rssi_locator::simulation::{World, WorldConfig, fly_closed_loop};
+
+use batch_solver::solver;
 
 const P_DBM: f64 = -20.0;
 
@@ -34,10 +39,6 @@ fn straight_leg(from: (f64, f64), to: (f64, f64), altitude: f64) -> Vec<Point3> 
 
 fn leg_config(config: &SessionConfig) -> LegSolverConfig<'_> {
     LegSolverConfig::from_session(config)
-}
-
-fn batch_config(config: &SessionConfig) -> BatchSolverConfig<'_> {
-    BatchSolverConfig::from_session(config)
 }
 
 #[test]
@@ -115,7 +116,7 @@ fn a_bent_trajectory_recovers_the_source_exactly() {
     for start in [GlobalStart::GridMultistart, GlobalStart::Pso] {
         let mut c = config;
         c.batch.global_start = start;
-        let b = estimate_batch(&samples, batch_config(&c), &[], &mut rng);
+        let b = estimate_batch(&samples, solver(&c), &[], &mut rng);
         assert!(
             b.estimate.distance_m(&source) < 0.01,
             "batch {start:?}: {:?}",
@@ -146,8 +147,42 @@ fn three_d_search_recovers_an_elevated_source() {
     positions.extend(straight_leg((100.0, -150.0), (-50.0, -150.0), 100.0));
     let samples = noise_free(&source, &positions);
     let mut rng = SeededRng::from_seed(3);
-    let b = estimate_batch(&samples, batch_config(&config), &[], &mut rng);
+    let b = estimate_batch(&samples, solver(&config), &[], &mut rng);
     assert!(b.estimate.distance_m(&source) < 0.01, "{:?}", b.estimate);
+}
+
+/// `noise_free` samples with N(0, 2 dB) shadowing drawn from `rng`.
+fn noisy(source: &Point3, positions: &[Point3], rng: &mut SeededRng) -> Vec<Sample> {
+    let mut samples = noise_free(source, positions);
+    for s in samples.iter_mut() {
+        s.rssi_dbm += rng.normal(0.0, 2.0);
+    }
+    samples
+}
+
+/// The analytic Jacobian of `problem` at `x` equals central differences of `step`.
+fn assert_jacobian_exact(problem: &impl ResidualModel, x: &[f64], step: f64, what: &str) {
+    let analytic = problem.jacobian(x);
+    let numeric = numerical_jacobian(problem, x, step);
+    let scale = analytic.amax().max(1e-12);
+    assert!(
+        (analytic - numeric).amax() / scale < 1e-6,
+        "{what} at {x:?}"
+    );
+}
+
+/// A ground point uniform in `[-half_m, half_m]²`.
+fn ground_point(rng: &mut SeededRng, half_m: f64) -> Point3 {
+    Point3::new(
+        rng.uniform_in(-half_m, half_m),
+        rng.uniform_in(-half_m, half_m),
+        0.0,
+    )
+}
+
+/// A point uniform in `[-400, 400]^dims`.
+fn random_point(rng: &mut SeededRng, dims: usize) -> Vec<f64> {
+    (0..dims).map(|_| rng.uniform_in(-400.0, 400.0)).collect()
 }
 
 #[test]
@@ -155,27 +190,18 @@ fn ratio_jacobian_matches_central_differences() {
     let mut rng = SeededRng::from_seed(4);
     for dims in [2, 3] {
         for _ in 0..50 {
-            let source = Point3::new(
-                rng.uniform_in(-500.0, 500.0),
-                rng.uniform_in(-500.0, 500.0),
-                0.0,
-            );
+            let source = ground_point(&mut rng, 500.0);
             let a = (rng.uniform_in(-300.0, 300.0), rng.uniform_in(-300.0, 300.0));
             let h = rng.uniform_in(30.0, 150.0);
-            let mut s = noise_free(&source, &straight_leg(a, (a.0 + 70.0, a.1 + 70.0), h));
-            for x in s.iter_mut() {
-                x.rssi_dbm += rng.normal(0.0, 2.0);
-            }
+            let s = noisy(
+                &source,
+                &straight_leg(a, (a.0 + 70.0, a.1 + 70.0), h),
+                &mut rng,
+            );
             let problem =
                 DistanceRatioProblem::new(&s, ChannelConfig::default().kappa_db(h), dims, 0.0);
-            let x: Vec<f64> = (0..dims).map(|_| rng.uniform_in(-400.0, 400.0)).collect();
-            let analytic = problem.jacobian(&x);
-            let numeric = numerical_jacobian(&problem, &x, 1e-4);
-            let scale = analytic.amax().max(1e-12);
-            assert!(
-                (analytic - numeric).amax() / scale < 1e-6,
-                "dims {dims} at {x:?}"
-            );
+            let x = random_point(&mut rng, dims);
+            assert_jacobian_exact(&problem, &x, 1e-4, &format!("dims {dims}"));
         }
     }
 }
@@ -185,11 +211,7 @@ fn profiled_ml_jacobian_matches_central_differences() {
     let mut rng = SeededRng::from_seed(5);
     for dims in [2, 3] {
         for _ in 0..50 {
-            let source = Point3::new(
-                rng.uniform_in(-500.0, 500.0),
-                rng.uniform_in(-500.0, 500.0),
-                0.0,
-            );
+            let source = ground_point(&mut rng, 500.0);
             let mut positions =
                 straight_leg((-50.0, 0.0), (50.0, 0.0), rng.uniform_in(50.0, 120.0));
             positions.extend(straight_leg(
@@ -197,19 +219,10 @@ fn profiled_ml_jacobian_matches_central_differences() {
                 (50.0, 100.0),
                 rng.uniform_in(50.0, 120.0),
             ));
-            let mut s = noise_free(&source, &positions);
-            for x in s.iter_mut() {
-                x.rssi_dbm += rng.normal(0.0, 2.0);
-            }
+            let s = noisy(&source, &positions, &mut rng);
             let problem = ProfiledMlProblem::new(&s, &ChannelConfig::default(), dims, 0.0);
-            let x: Vec<f64> = (0..dims).map(|_| rng.uniform_in(-400.0, 400.0)).collect();
-            let analytic = problem.jacobian(&x);
-            let numeric = numerical_jacobian(&problem, &x, 1e-4);
-            let scale = analytic.amax().max(1e-12);
-            assert!(
-                (analytic - numeric).amax() / scale < 1e-6,
-                "dims {dims} at {x:?}"
-            );
+            let x = random_point(&mut rng, dims);
+            assert_jacobian_exact(&problem, &x, 1e-4, &format!("dims {dims}"));
         }
     }
 }
@@ -224,17 +237,10 @@ fn censored_whitened_profiled_ml_jacobian_matches_central_differences() {
         |r: &nalgebra::DVector<f64>| -> Vec<bool> { r.iter().map(|v| *v == 0.0).collect() };
     let mut mixed_points = 0;
     for _ in 0..60 {
-        let source = Point3::new(
-            rng.uniform_in(-300.0, 300.0),
-            rng.uniform_in(-300.0, 300.0),
-            0.0,
-        );
+        let source = ground_point(&mut rng, 300.0);
         let mut positions = straight_leg((-150.0, 0.0), (150.0, 0.0), 100.0);
         positions.extend(straight_leg((150.0, 0.0), (150.0, 300.0), 100.0));
-        let mut s = noise_free(&source, &positions);
-        for x in s.iter_mut() {
-            x.rssi_dbm += rng.normal(0.0, 2.0);
-        }
+        let s = noisy(&source, &positions, &mut rng);
         let mut readings: Vec<f64> = s.iter().map(|x| x.rssi_dbm).collect();
         readings.sort_by(f64::total_cmp);
         let floor = readings[readings.len() / 3];
@@ -256,13 +262,7 @@ fn censored_whitened_profiled_ml_jacobian_matches_central_differences() {
             continue;
         }
         mixed_points += 1;
-        let analytic = problem.jacobian(&x);
-        let numeric = numerical_jacobian(&problem, &x, step);
-        let scale = analytic.amax().max(1e-12);
-        assert!(
-            (analytic - numeric).amax() / scale < 1e-6,
-            "at {x:?} with {inactive} inactive hinges"
-        );
+        assert_jacobian_exact(&problem, &x, step, &format!("{inactive} inactive hinges"));
     }
     assert!(
         mixed_points >= 20,

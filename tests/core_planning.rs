@@ -1,14 +1,21 @@
 //! Information-driven planning against heading toward the estimate
-//! (issue 5), on identical seeded flights. A measurement, not a gate: it
+//! on identical seeded flights. A measurement, not a gate: it
 //! takes about three minutes, so it is `#[ignore]`d and run by hand:
 //! `cargo test --release --test core_planning -- --ignored --nocapture`.
 //! The figures it printed are in docs/RESULTS.md.
+
+#![allow(clippy::unwrap_used, reason = "tests panic on purpose")]
+
+#[path = "common/trial_flight.rs"]
+mod trial_flight;
 
 use rssi_core::config::{EstimatorKind, PlanningMode, SessionConfig};
 use rssi_core::geometry::Point3;
 use rssi_core::session::Session;
 use rssi_locator::experiments::summary::ErrorSummary;
-use rssi_locator::simulation::{Trial, World, WorldConfig, fly_closed_loop};
+use rssi_locator::simulation::{ShadowingModel, World, WorldConfig, fly_closed_loop};
+
+use trial_flight::fly_trial;
 
 fn closed_loop(mode: PlanningMode, sigma_db: f64, flights: u64) -> ErrorSummary {
     closed_loop_with(2026, sigma_db, flights, |c| c.planner.mode = mode)
@@ -21,30 +28,15 @@ fn closed_loop_with(
     flights: u64,
     configure: impl Fn(&mut SessionConfig),
 ) -> ErrorSummary {
-    let mut errors = Vec::new();
-    for t in 0..flights {
-        let trial = Trial::draw(seed, t, &SessionConfig::default().roi);
-        let (source, start) = (trial.source, trial.random_start);
-        let mut config = SessionConfig {
-            estimator: EstimatorKind::BatchMl,
-            ..SessionConfig::default()
-        };
-        config.channel.shadowing_sigma_db = sigma_db;
-        configure(&mut config);
-        let mut session = trial.session(config, start).unwrap();
-        let mut world_config = WorldConfig {
-            source,
-            ..WorldConfig::default()
-        };
-        world_config.channel.shadowing_sigma_db = sigma_db;
-        let mut world = trial.world(world_config);
-        errors.push(
-            fly_closed_loop(&mut session, &mut world)
-                .unwrap()
-                .final_error_m
-                .unwrap(),
-        );
-    }
+    let errors: Vec<f64> = (0..flights)
+        .map(|t| {
+            let (_, record) = fly_trial(seed, t, sigma_db, ShadowingModel::Iid, |config| {
+                config.estimator = EstimatorKind::BatchMl;
+                configure(config);
+            });
+            record.final_error_m.unwrap()
+        })
+        .collect();
     ErrorSummary::from_errors(&errors)
 }
 

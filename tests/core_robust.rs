@@ -1,46 +1,22 @@
-//! Estimators that survive model error (issue 5): robust loss, exponent
+//! Estimators that survive model error: robust loss, exponent
 //! estimation, whitening, and the coverage of the reported 95 % ellipse.
 
-use rssi_core::batch::{BatchSolverConfig, estimate_batch};
+#![allow(clippy::unwrap_used, reason = "tests panic on purpose")]
+
+#[path = "common/batch_solver.rs"]
+mod batch_solver;
+#[path = "common/square.rs"]
+mod square;
+
+use rssi_core::batch::estimate_batch;
 use rssi_core::config::{RobustLoss, SessionConfig};
 use rssi_core::geometry::{Point3, Sample};
 use rssi_core::rng::SeededRng;
 use rssi_core::session::ELLIPSE_PROBABILITY;
 use rssi_locator::simulation::{ShadowingModel, World, WorldConfig};
 
-fn solver(config: &SessionConfig) -> BatchSolverConfig<'_> {
-    BatchSolverConfig::from_session(config)
-}
-
-/// A closed square of side `2·half_m` at `altitude_m` around `centre`, flown in `world`.
-fn square(world: &mut World, centre: &Point3, half_m: f64, altitude_m: f64) -> Vec<Sample> {
-    let corners = [
-        (-1.0, -1.0),
-        (1.0, -1.0),
-        (1.0, 1.0),
-        (-1.0, 1.0),
-        (-1.0, -1.0),
-    ];
-    let mut samples: Vec<Sample> = Vec::new();
-    for w in corners.windows(2) {
-        let a = Point3::new(
-            centre.x_m + half_m * w[0].0,
-            centre.y_m + half_m * w[0].1,
-            altitude_m,
-        );
-        let b = Point3::new(
-            centre.x_m + half_m * w[1].0,
-            centre.y_m + half_m * w[1].1,
-            altitude_m,
-        );
-        let mut leg = world.fly_leg(&a, &b, 10.0);
-        if !samples.is_empty() {
-            leg.remove(0);
-        }
-        samples.extend(leg);
-    }
-    samples
-}
+use batch_solver::solver;
+use square::square;
 
 fn noise_free_world(source: Point3) -> WorldConfig {
     let mut w = WorldConfig {
@@ -103,6 +79,15 @@ fn a_robust_loss_recovers_the_source_where_least_squares_does_not() {
     );
 }
 
+/// Two squares of different sizes around the origin, at 100 m: ranges from
+/// ~100 m to ~400 m.
+fn two_squares(world: &mut World) -> Vec<Sample> {
+    let centre = Point3::new(0.0, 0.0, 0.0);
+    let mut samples = square(world, &centre, 100.0, 100.0);
+    samples.extend(square(world, &centre, 300.0, 100.0));
+    samples
+}
+
 #[test]
 fn the_path_loss_exponent_is_recovered_from_an_informative_geometry() {
     let source = Point3::new(-40.0, 25.0, 0.0);
@@ -110,14 +95,7 @@ fn the_path_loss_exponent_is_recovered_from_an_informative_geometry() {
     let mut truth = noise_free_world(source);
     truth.exponent_scale = 1.1;
     let mut world = World::new(truth, 2);
-    // Two squares of different sizes: ranges from ~100 m to ~400 m.
-    let mut samples = square(&mut world, &Point3::new(0.0, 0.0, 0.0), 100.0, 100.0);
-    samples.extend(square(
-        &mut world,
-        &Point3::new(0.0, 0.0, 0.0),
-        300.0,
-        100.0,
-    ));
+    let samples = two_squares(&mut world);
     let mut config = SessionConfig::default();
     config.batch.estimate_exponent = true;
     let mut rng = SeededRng::from_seed(3);
@@ -142,13 +120,7 @@ fn the_path_loss_exponent_is_recovered_from_an_informative_geometry() {
     let (mut fixed_sq, mut joint_sq) = (0.0, 0.0);
     for t in 0..trials {
         let mut world = World::new(noisy, 100 + t);
-        let mut s = square(&mut world, &Point3::new(0.0, 0.0, 0.0), 100.0, 100.0);
-        s.extend(square(
-            &mut world,
-            &Point3::new(0.0, 0.0, 0.0),
-            300.0,
-            100.0,
-        ));
+        let s = two_squares(&mut world);
         let r = estimate_batch(&s, solver(&config), &[], &mut rng);
         if let Some(e) = r.exponent
             && (e.scale - 1.1).abs() < 3.0 * e.scale_std

@@ -1,6 +1,8 @@
 //! `rssi-locator experiment` with a small trial count: CSV columns, a row for
 //! every method, and near-zero error on noise-free trials.
 
+#![allow(clippy::unwrap_used, reason = "tests panic on purpose")]
+
 use std::path::PathBuf;
 
 use rssi_core::config::PlannerConfig;

@@ -2,45 +2,24 @@
 //! answers and exits 0 on SIGTERM, `fly` flies a whole session and prints
 //! the final error, `healthcheck` exits 0/1, `openapi` prints the document.
 
-use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 
-use crate::support::spawn_app;
-
-const BIN: &str = env!("CARGO_BIN_EXE_rssi-locator");
+use crate::support::{BIN, COMMITTED_OPENAPI, Server, committed_openapi_json, spawn_app};
 
 /// The data directory of this test process's servers (under the system temp dir).
 fn data_dir() -> std::path::PathBuf {
     std::env::temp_dir().join(format!("rssi-locator-cli-{}", std::process::id()))
 }
 
-/// `rssi-locator serve` on a free loopback port; returns the child and its base URL.
-fn start_server() -> (Child, String) {
-    let mut child = Command::new(BIN)
-        .args(["serve", "--listen", "127.0.0.1:0", "--log-format", "json"])
-        .env_remove("RSSI_LOCATOR_LISTEN")
-        // No flags but the port: the default SQLite file under the data directory.
-        .env_remove("RSSI_LOCATOR_DATABASE_URL")
-        .env("RSSI_LOCATOR_DATA_DIR", data_dir())
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let stderr = child.stderr.take().unwrap();
-    let mut lines = BufReader::new(stderr).lines();
-    let deadline = Instant::now() + Duration::from_secs(20);
-    let listen = loop {
-        assert!(Instant::now() < deadline, "serve did not log its address");
-        let line = lines.next().expect("serve exited early").unwrap();
-        let log: serde_json::Value = serde_json::from_str(&line).unwrap();
-        if log["message"] == "rssi-locator serving" {
-            break log["listen"].as_str().unwrap().to_owned();
-        }
-    };
-    // Keep draining stderr so that the child never blocks on a full pipe.
-    std::thread::spawn(move || for _ in lines {});
-    (child, format!("http://{listen}"))
+/// `rssi-locator serve` with no flags but the port: the default SQLite file
+/// under the data directory.
+fn start_server() -> Server {
+    Server::spawn(&[], |command| {
+        command
+            .env_remove("RSSI_LOCATOR_DATABASE_URL")
+            .env("RSSI_LOCATOR_DATA_DIR", data_dir());
+    })
 }
 
 fn sigterm(child: &Child) {
@@ -67,7 +46,8 @@ fn wait_with_timeout(child: &mut Child, limit: Duration) -> std::process::ExitSt
 
 #[test]
 fn serve_fly_and_a_clean_sigterm_exit() {
-    let (mut server, base) = start_server();
+    let mut server = start_server();
+    let base = server.base.clone();
     let health = Command::new(BIN)
         .args(["healthcheck", "--url", &format!("{base}/healthz")])
         .status()
@@ -101,8 +81,8 @@ fn serve_fly_and_a_clean_sigterm_exit() {
         "{stdout}"
     );
 
-    sigterm(&server);
-    let status = wait_with_timeout(&mut server, Duration::from_secs(10));
+    sigterm(&server.child);
+    let status = wait_with_timeout(&mut server.child, Duration::from_secs(10));
     assert_eq!(status.code(), Some(0), "serve must exit 0 on SIGTERM");
     // With no database flag, the session went to the default SQLite file.
     assert!(data_dir().join("rssi-locator.db").is_file());
@@ -126,7 +106,7 @@ fn serve_fly_and_a_clean_sigterm_exit() {
 async fn fly_exits_non_zero_on_an_http_failure() {
     let app = spawn_app().await;
     // The flight's UAV already flies a session: the create answers 409.
-    let mut req = rssi_locator::api::dto::SessionCreate::new("busy-uav", 0.0, 0.0);
+    let mut req = rssi_locator::wire::SessionCreate::new("busy-uav", 0.0, 0.0);
     req.seed = Some(1);
     app.create_session(&req).await;
     let base = app.base.clone();
@@ -147,8 +127,8 @@ async fn fly_exits_non_zero_on_an_http_failure() {
 fn openapi_prints_the_committed_document() {
     let out = Command::new(BIN).arg("openapi").output().unwrap();
     assert!(out.status.success());
-    assert_eq!(
-        String::from_utf8(out.stdout).unwrap(),
-        rssi_locator::api::openapi_json()
+    assert!(
+        String::from_utf8(out.stdout).unwrap() == committed_openapi_json(),
+        "`rssi-locator openapi` differs from {COMMITTED_OPENAPI}"
     );
 }

@@ -15,7 +15,7 @@ use rssi_locator::simulation::{World, WorldConfig};
 use rssi_locator::wire::{LegCreate, SampleDto, SessionCreate};
 use serde_json::Value;
 
-use crate::support::{next_leg, spawn_app};
+use crate::support::{next_leg, spawn_app, without_ids_and_times};
 
 /// An export of a 4-leg `batch_ml` session (source at [`SOURCE`]).
 const EXPORT_0_1_0: &str = include_str!("../fixtures/export-0.1.0.json");
@@ -23,33 +23,6 @@ const EXPORT_0_1_0: &str = include_str!("../fixtures/export-0.1.0.json");
 const STORED_0_1_0: &str = include_str!("../fixtures/stored-session-0.1.0.json");
 /// The hidden source both fixtures were flown around.
 const SOURCE: Point3 = Point3::new(-150.0, 220.0, 0.0);
-
-/// `value` without the members that name a session or a time.
-fn without_ids_and_times(mut value: Value) -> Value {
-    fn strip(v: &mut Value) {
-        match v {
-            Value::Object(map) => {
-                for key in [
-                    "id",
-                    "session_id",
-                    "uav_id",
-                    "created_at",
-                    "updated_at",
-                    "received_at",
-                    "exported_at",
-                    "links",
-                ] {
-                    map.remove(key);
-                }
-                map.values_mut().for_each(strip);
-            }
-            Value::Array(items) => items.iter_mut().for_each(strip),
-            _ => {}
-        }
-    }
-    strip(&mut value);
-    value
-}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_export_written_by_0_1_0_imports_verified_and_flies_on_like_a_live_session() {

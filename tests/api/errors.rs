@@ -2,11 +2,11 @@
 //! code, the offending field named for validation errors; never a 500 or
 //! one of axum's plain-text rejections.
 
-use rssi_locator::api::ServiceConfig;
-use rssi_locator::api::dto::SessionCreate;
+use rssi_locator::service::ServiceConfig;
+use rssi_locator::wire::SessionCreate;
 use serde_json::{Value, json};
 
-use crate::support::{ProblemResponse, TestApp, spawn_app, spawn_app_with};
+use crate::support::{ProblemResponse, TestApp, spawn_app, spawn_app_with, split_response};
 
 fn sample(x: f64, rssi: Value) -> Value {
     json!({"position": {"x_m": x, "y_m": 0.0, "z_m": 100.0}, "rssi_dbm": rssi})
@@ -424,14 +424,7 @@ fn chunked_post_blocking(addr: &str, path: &str, body: &[u8]) -> (u16, String, S
     let _ = stream.write_all(&request);
     let mut response = Vec::new();
     let _ = stream.read_to_end(&mut response);
-    let text = String::from_utf8_lossy(&response).into_owned();
-    let (head, rest) = text.split_once("\r\n\r\n").unwrap_or((&text, ""));
-    let status = head
-        .split_whitespace()
-        .nth(1)
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(0);
-    (status, head.to_owned(), rest.to_owned())
+    split_response(&response)
 }
 
 #[tokio::test]
@@ -474,19 +467,22 @@ async fn locate_answers_every_method_and_no_estimate_is_422() {
     .await;
     assert_eq!(p.assert(422, "invalid_body")["field"], "/method");
 
-    // Equal RSSI everywhere on a line: no Apollonius circles intersect.
+    // Equal RSSI everywhere: every distance ratio is exactly 1, so each
+    // triple's two Apollonius loci are the perpendicular bisectors of two
+    // pairs of samples on one line, parallel lines that never meet. No triple
+    // has a solution: trilateration must answer 422, never an estimate.
     let flat: Vec<Value> = (0..6)
         .map(|k| sample(10.0 * k as f64, json!(-60.0)))
         .collect();
-    let r = app
-        .post_json(
+    let p = problem(
+        app.post_json(
             "/v1/locate",
             &json!({"method": "trilateration", "samples": flat}),
         )
-        .await;
-    if r.status() != 200 {
-        problem(r).await.assert(422, "no_estimate");
-    }
+        .await,
+    )
+    .await;
+    assert_eq!(p.assert(422, "no_estimate")["field"], "/samples");
 }
 
 #[tokio::test]

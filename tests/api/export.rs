@@ -1,4 +1,4 @@
-//! Session export and import (issue 6): `GET /v1/sessions/{id}/export`,
+//! Session export and import: `GET /v1/sessions/{id}/export`,
 //! `POST /v1/sessions/import` on the in-memory store and on a SQLite file,
 //! bit-identical continuation of an imported session, tampered and invalid
 //! exports rejected with the pointer of the fault and nothing stored, and
@@ -9,18 +9,18 @@ use std::process::Command;
 use std::sync::Arc;
 
 use rssi_core::geometry::Point3;
-use rssi_locator::api::ServiceConfig;
-use rssi_locator::api::dto::{
+use rssi_locator::service::ServiceConfig;
+use rssi_locator::storage::{SessionStore, SqliteStore};
+use rssi_locator::wire::{
     EstimatorDto, NoFlyZone, SessionCreate, SessionExport, SessionStatusDto, SessionView,
 };
-use rssi_locator::storage::{SessionStore, SqliteStore};
 use serde_json::Value;
 
 use crate::support::{
-    ProblemResponse, TempDir, TestApp, counter, next_leg, spawn_app, spawn_app_on,
+    BIN, ProblemResponse, TempDir, TestApp, counter, next_leg, spawn_app, spawn_app_on,
+    without_ids_and_times,
 };
 
-const BIN: &str = env!("CARGO_BIN_EXE_rssi-locator");
 const SOURCE: Point3 = Point3::new(-150.0, 220.0, 0.0);
 const FORMAT: &str = "rssi-locator.session-export/1";
 
@@ -54,33 +54,6 @@ async fn session_count(app: &TestApp) -> u64 {
     page["total"].as_u64().unwrap()
 }
 
-/// `value` without the members that name a session or a time.
-fn without_ids_and_times(mut value: Value) -> Value {
-    fn strip(v: &mut Value) {
-        match v {
-            Value::Object(map) => {
-                for key in [
-                    "id",
-                    "session_id",
-                    "uav_id",
-                    "created_at",
-                    "updated_at",
-                    "received_at",
-                    "exported_at",
-                    "links",
-                ] {
-                    map.remove(key);
-                }
-                map.values_mut().for_each(strip);
-            }
-            Value::Array(items) => items.iter_mut().for_each(strip),
-            _ => {}
-        }
-    }
-    strip(&mut value);
-    value
-}
-
 /// The JSON text of `value` without ids and times: equal texts are equal
 /// numbers bit for bit (serde_json writes the shortest round-tripping form).
 fn text(value: Value) -> String {
@@ -90,8 +63,15 @@ fn text(value: Value) -> String {
 /// Export → import → the imported session equals the original, its export
 /// equals the original's, and the next leg posted to both answers the same.
 async fn round_trip(app: &TestApp, req: &SessionCreate, legs: u64) {
+    // The continuation below needs a session that cannot stop within `legs` legs.
+    let stops_after = req.termination.min_legs.min(req.termination.max_legs);
+    assert!(
+        u64::from(stops_after) > legs,
+        "a round trip of {legs} legs needs a session that cannot stop by then"
+    );
     let original = flown_session(app, req, legs).await;
     assert_eq!(original.legs_ingested, legs);
+    assert_eq!(original.status, SessionStatusDto::Active);
     let doc = export_json(app, &original.id).await;
 
     // The document: format, source, the request that re-creates the
@@ -165,23 +145,21 @@ async fn round_trip(app: &TestApp, req: &SessionCreate, legs: u64) {
     assert_eq!(text(a), text(b), "the imported session exports the same");
 
     // The same continuation: one more leg, posted to both.
-    if original.status == SessionStatusDto::Active {
-        let leg = next_leg(app, &original.id, SOURCE).await;
-        assert_eq!(leg, next_leg(app, &imported.id, SOURCE).await);
-        let x = app.api.post_leg(&original.id, &leg).await.unwrap();
-        let y = app.api.post_leg(&imported.id, &leg).await.unwrap();
-        assert_eq!((x.status.as_u16(), y.status.as_u16()), (201, 201));
-        assert_eq!(
-            text(serde_json::to_value(&x.body).unwrap()),
-            text(serde_json::to_value(&y.body).unwrap())
-        );
-        assert_eq!(y.body.session_id, imported.id);
-        let after = |s: SessionView| text(serde_json::to_value(s).unwrap());
-        assert_eq!(
-            after(app.api.get_session(&original.id).await.unwrap()),
-            after(app.api.get_session(&imported.id).await.unwrap())
-        );
-    }
+    let leg = next_leg(app, &original.id, SOURCE).await;
+    assert_eq!(leg, next_leg(app, &imported.id, SOURCE).await);
+    let x = app.api.post_leg(&original.id, &leg).await.unwrap();
+    let y = app.api.post_leg(&imported.id, &leg).await.unwrap();
+    assert_eq!((x.status.as_u16(), y.status.as_u16()), (201, 201));
+    assert_eq!(
+        text(serde_json::to_value(&x.body).unwrap()),
+        text(serde_json::to_value(&y.body).unwrap())
+    );
+    assert_eq!(y.body.session_id, imported.id);
+    let after = |s: SessionView| text(serde_json::to_value(s).unwrap());
+    assert_eq!(
+        after(app.api.get_session(&original.id).await.unwrap()),
+        after(app.api.get_session(&imported.id).await.unwrap())
+    );
 }
 
 fn request(uav: &str, estimator: EstimatorDto, seed: u64) -> SessionCreate {
@@ -189,6 +167,8 @@ fn request(uav: &str, estimator: EstimatorDto, seed: u64) -> SessionCreate {
     req.estimator = estimator;
     req.seed = Some(seed);
     req.termination.max_legs = 10;
+    // No convergence before the last leg: the session stays active until then.
+    req.termination.min_legs = 10;
     req
 }
 

@@ -5,55 +5,38 @@
 use std::sync::Arc;
 use std::time::Instant;
 
-use rssi_core::config::{EstimatorKind, SessionConfig};
-use rssi_core::geometry::Point3;
+use rssi_core::config::EstimatorKind;
+use rssi_core::geometry::{ErrorEllipse, Point3};
 use rssi_core::session::{LegOutcome, SessionStatus};
-use rssi_locator::api::ServiceConfig;
-use rssi_locator::api::dto::{EstimatorDto, LegOutcomeView, SessionCreate, SessionStatusDto};
 use rssi_locator::cli::fly::{FlightResult, FlightSpec, RetryPolicy, fly};
-use rssi_locator::simulation::{FlightRecord, Trial, WorldConfig, fly_closed_loop};
+use rssi_locator::service::ServiceConfig;
+use rssi_locator::simulation::{FlightRecord, ShadowingModel, Trial};
 use rssi_locator::storage::{SessionStore, SqliteStore};
+use rssi_locator::wire::{EstimatorDto, LegOutcomeView, SessionCreate, SessionStatusDto};
 use tokio::task::JoinSet;
 
 use crate::support::{
-    TempDir, TestApp, counter, next_leg, spawn_app, spawn_app_on, spawn_app_with,
+    TempDir, TestApp, counter, next_leg, point, spawn_app, spawn_app_on, spawn_app_with,
 };
 
-/// The seed of `tests/core_statistics.rs`: trial t here is trial t there.
-const SEED: u64 = 2026;
+#[path = "../common/trial_flight.rs"]
+mod trial_flight;
+
+#[path = "../common/statistics.rs"]
+mod statistics;
+
+use statistics::{FLIGHTS, FlightEnd, SEED, Stats, bounds};
+
+/// σ of the flights over HTTP (a row of the core's statistics).
 const SIGMA_DB: f64 = 2.0;
-const FLIGHTS: u64 = 50;
 /// Flights in the air at once.
 const CONCURRENT_FLIGHTS: usize = 6;
 
-fn percentile(sorted: &[f64], q: f64) -> f64 {
-    let pos = q * (sorted.len() - 1) as f64;
-    let lo = pos.floor() as usize;
-    let hi = pos.ceil() as usize;
-    sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
-}
-
-/// The in-process flight of trial `t`, written out exactly as
-/// `tests/core_statistics.rs` does it (not through `FlightSpec`, so that a
-/// mapping slip in the CLI's spec would show up as a mismatch).
-fn core_flight(estimator: EstimatorKind, t: u64) -> FlightRecord {
-    let trial = Trial::draw(SEED, t, &SessionConfig::default().roi);
-    let (source, start) = (trial.source, trial.random_start);
-    let mut config = SessionConfig {
-        estimator,
-        ..SessionConfig::default()
-    };
-    // As FlightSpec::trial.
-    config.planner.mode = rssi_core::config::PlanningMode::for_simulated_flight(estimator);
-    config.channel.shadowing_sigma_db = SIGMA_DB;
-    let mut session = trial.session(config, start).unwrap();
-    let mut world_config = WorldConfig {
-        source,
-        ..WorldConfig::default()
-    };
-    world_config.channel.shadowing_sigma_db = SIGMA_DB;
-    let mut world = trial.world(world_config);
-    fly_closed_loop(&mut session, &mut world).unwrap()
+/// The in-process flight of trial `t`, flown by the very function of
+/// `tests/core_statistics.rs` (not through `FlightSpec`, so that a mapping
+/// slip in the CLI's spec would show up as a mismatch).
+fn core_flight(estimator: EstimatorKind, t: u64) -> (Trial, FlightRecord) {
+    statistics::flight(estimator, SIGMA_DB, ShadowingModel::Iid, t)
 }
 
 fn kind(e: EstimatorDto) -> EstimatorKind {
@@ -76,7 +59,7 @@ fn status(s: SessionStatus) -> SessionStatusDto {
 /// Every number the HTTP answer shares with the core outcome, bit for bit.
 fn assert_same_outcome(http: &LegOutcomeView, core: &LegOutcome, what: &str) {
     let bits =
-        |p: &rssi_locator::api::dto::Position| [p.x_m.to_bits(), p.y_m.to_bits(), p.z_m.to_bits()];
+        |p: &rssi_locator::wire::Position| [p.x_m.to_bits(), p.y_m.to_bits(), p.z_m.to_bits()];
     let core_bits = |p: &Point3| [p.x_m.to_bits(), p.y_m.to_bits(), p.z_m.to_bits()];
     assert_eq!(http.sequence, core.leg_number as u64, "{what}");
     assert_eq!(
@@ -160,78 +143,73 @@ async fn fly_many(
     out
 }
 
-struct Stats {
-    median_m: f64,
-    p90_m: f64,
-    success: f64,
+/// How a flight over HTTP ended: its final error, whether its final 95 %
+/// ellipse holds the source, its legs.
+fn http_end(spec: &FlightSpec, flight: &FlightResult) -> FlightEnd {
+    let last = flight.outcomes.last().unwrap();
+    let estimate = point(&last.estimate.position);
+    FlightEnd {
+        error_m: flight.final_error_m.unwrap(),
+        covered: last.estimate.error_ellipse.is_some_and(|e| {
+            ErrorEllipse {
+                probability: e.probability,
+                semi_major_m: e.semi_major_m,
+                semi_minor_m: e.semi_minor_m,
+                orientation_deg: e.orientation_deg,
+            }
+            .contains(&estimate, &spec.source)
+        }),
+        legs: flight.outcomes.len(),
+    }
 }
 
+/// The flights of the core's statistics over HTTP: every one equals its
+/// in-process flight bit for bit, so their figures are the core's, and the
+/// core's bounds (one set, tests/common/statistics.rs) hold for them.
 async fn closed_loop_over_http(estimator: EstimatorDto) -> Stats {
     let app = spawn_app().await;
     let started = Instant::now();
     let trials: Vec<u64> = (0..FLIGHTS).collect();
     let flights = fly_many(&app, estimator, &trials).await;
-    let mut errors: Vec<f64> = flights
-        .iter()
-        .map(|(_, f)| f.final_error_m.unwrap())
-        .collect();
-    errors.sort_by(f64::total_cmp);
-    let stats = Stats {
-        median_m: percentile(&errors, 0.5),
-        p90_m: percentile(&errors, 0.9),
-        success: errors.iter().filter(|e| **e < 20.0).count() as f64 / errors.len() as f64,
-    };
     let legs: usize = flights.iter().map(|(_, f)| f.outcomes.len()).sum();
     println!(
-        "HTTP {} σ={SIGMA_DB} dB, {FLIGHTS} flights ({legs} legs) in {:.1} s: median {:.1} m, p90 {:.1} m, success {:.1} %",
+        "HTTP {} σ={SIGMA_DB} dB, {FLIGHTS} flights ({legs} legs) in {:.1} s",
         estimator.as_str(),
         started.elapsed().as_secs_f64(),
-        stats.median_m,
-        stats.p90_m,
-        100.0 * stats.success
     );
-    // The first flights must equal the in-process flights bit for bit.
-    for (t, flight) in flights.iter().take(5) {
-        let core = core_flight(kind(estimator), *t);
-        assert_same_flight(flight, &core, &format!("{} trial {t}", estimator.as_str()));
-    }
+    let (ends, centre): (Vec<FlightEnd>, Vec<FlightEnd>) = flights
+        .iter()
+        .map(|(t, flight)| {
+            let spec = FlightSpec::trial(SEED, *t, estimator, SIGMA_DB);
+            let (trial, core) = core_flight(kind(estimator), *t);
+            let what = format!("{} trial {t}", estimator.as_str());
+            assert_same_flight(flight, &core, &what);
+            let end = http_end(&spec, flight);
+            assert_eq!(end, FlightEnd::of(&trial, &core), "{what}");
+            (end, FlightEnd::roi_centre(&trial.source))
+        })
+        .unzip();
+    let stats = Stats::of(&ends);
+    bounds(kind(estimator), SIGMA_DB, ShadowingModel::Iid).assert_holds(
+        &format!(
+            "HTTP {} σ={SIGMA_DB} dB, {FLIGHTS} flights",
+            estimator.as_str()
+        ),
+        &stats,
+        &Stats::of(&centre),
+    );
     stats
 }
-
-// The core's closed-loop test (tests/core_statistics.rs) measured, over 100
-// flights of the same seed, (median m, p90 m): its bounds are these × 1.2 /
-// × 1.3 (batch ML) and × 1.15 (progressive). The first 50 of those flights
-// are flown here, bit-identical to the core's, so the same bounds apply; the
-// success bound is 92 % rather than the core's 95 % because 50 flights
-// resolve a success rate only to ±3 %.
-const MEASURED_BATCH_2DB: (f64, f64) = (4.8, 9.2);
-const MEASURED_PROGRESSIVE_2DB: (f64, f64) = (449.2, 870.5);
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
 async fn batch_ml_flights_over_http_localise_like_the_core() {
     let s = closed_loop_over_http(EstimatorDto::BatchMl).await;
-    assert!(s.success >= 0.92, "success {:.1} %", 100.0 * s.success);
-    assert!(
-        s.median_m < MEASURED_BATCH_2DB.0 * 1.2,
-        "median {:.1} m",
-        s.median_m
-    );
-    assert!(s.p90_m < MEASURED_BATCH_2DB.1 * 1.3, "p90 {:.1} m", s.p90_m);
+    assert!(s.success >= 0.95, "success {:.1} %", 100.0 * s.success);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
 async fn progressive_flights_over_http_localise_like_the_core() {
-    let s = closed_loop_over_http(EstimatorDto::Progressive).await;
-    assert!(
-        s.median_m < MEASURED_PROGRESSIVE_2DB.0 * 1.15,
-        "median {:.1} m",
-        s.median_m
-    );
-    assert!(
-        s.p90_m < MEASURED_PROGRESSIVE_2DB.1 * 1.15,
-        "p90 {:.1} m",
-        s.p90_m
-    );
+    closed_loop_over_http(EstimatorDto::Progressive).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
@@ -276,7 +254,7 @@ async fn concurrent_uavs_do_not_interfere() {
                 a.sequence
             );
         }
-        let core = core_flight(kind(*estimator), *t);
+        let (_, core) = core_flight(kind(*estimator), *t);
         assert_same_flight(flight, &core, &format!("concurrent trial {t}"));
         // The store holds each session's own legs.
         let legs = app.api.list_legs(&flight.session.id).await.unwrap();
@@ -296,7 +274,7 @@ async fn concurrent_uavs_do_not_interfere() {
 async fn batch_flights_on_sqlite_keep_their_grid_sums_and_equal_the_in_process_ones() {
     let trials: Vec<u64> = (0..3).collect();
     for sessions_kept in [
-        rssi_locator::api::grid_caches::DEFAULT_GRID_CACHE_SESSIONS,
+        rssi_locator::service::grid_caches::DEFAULT_GRID_CACHE_SESSIONS,
         0,
     ] {
         let dir = TempDir::new("grid-cache");
@@ -310,7 +288,7 @@ async fn batch_flights_on_sqlite_keep_their_grid_sums_and_equal_the_in_process_o
         let flights = fly_many(&app, EstimatorDto::BatchMl, &trials).await;
         let mut legs = 0u64;
         for (t, flight) in &flights {
-            let core = core_flight(EstimatorKind::BatchMl, *t);
+            let (_, core) = core_flight(EstimatorKind::BatchMl, *t);
             assert_same_flight(
                 flight,
                 &core,

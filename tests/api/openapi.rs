@@ -4,26 +4,25 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::sync::Arc;
 
-use rssi_locator::api::{self, AppState, ServiceConfig};
+use rssi_locator::http::{self, AppState};
+use rssi_locator::service::ServiceConfig;
 use rssi_locator::storage::MemoryStore;
 use serde_json::Value;
 
-use crate::support::spawn_app;
-
-const COMMITTED: &str = "openapi/openapi.json";
+use crate::support::{
+    COMMITTED_OPENAPI, committed_openapi_json, committed_openapi_path, spawn_app,
+};
 
 #[test]
 fn generated_openapi_json_is_up_to_date() {
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(COMMITTED);
-    let generated = api::openapi_json();
-    let committed = std::fs::read_to_string(&path).unwrap_or_default();
-    if committed != generated {
+    let generated = http::openapi_json();
+    if committed_openapi_json() != generated {
         if std::env::var_os("UPDATE_OPENAPI").is_some() {
-            std::fs::write(&path, &generated).unwrap();
+            std::fs::write(committed_openapi_path(), &generated).unwrap();
             return;
         }
         panic!(
-            "{COMMITTED} is stale. Regenerate it with\n\n    cargo run -- openapi > {COMMITTED}\n\n(or run this test with UPDATE_OPENAPI=1) and commit the result."
+            "{COMMITTED_OPENAPI} is stale. Regenerate it with\n\n    cargo run -- openapi > {COMMITTED_OPENAPI}\n\n(or run this test with UPDATE_OPENAPI=1) and commit the result."
         );
     }
 }
@@ -33,7 +32,7 @@ fn generated_openapi_json_is_up_to_date() {
 /// public route listing, and `Debug` prints each route id's path and `Allow` header.
 fn router_routes() -> BTreeMap<String, BTreeSet<String>> {
     let state = AppState::new(&ServiceConfig::default(), Arc::new(MemoryStore::new()));
-    let full = format!("{:?}", api::bare_router(state));
+    let full = format!("{:?}", http::bare_router(state));
     // Only the main path router; the fallback router has route ids of its own.
     let start = full
         .find("path_router: PathRouter")
@@ -78,8 +77,9 @@ fn router_routes() -> BTreeMap<String, BTreeSet<String>> {
         .collect()
 }
 
+/// (path, methods) of every operation in the committed document.
 fn documented_routes() -> BTreeMap<String, BTreeSet<String>> {
-    let doc: Value = serde_json::from_str(&api::openapi_json()).unwrap();
+    let doc: Value = serde_json::from_str(&committed_openapi_json()).unwrap();
     doc["paths"]
         .as_object()
         .unwrap()
@@ -125,11 +125,13 @@ fn every_route_in_the_router_is_in_the_document() {
 #[tokio::test]
 async fn every_documented_operation_is_routed_and_documented_with_problems() {
     let app = spawn_app().await;
-    let doc: Value = app.get("/openapi.json").await.json().await.unwrap();
-    assert_eq!(
-        doc,
-        serde_json::from_str::<Value>(&api::openapi_json()).unwrap()
+    // The served document is the committed file, to the byte.
+    let served = app.get("/openapi.json").await.text().await.unwrap();
+    assert!(
+        served == committed_openapi_json(),
+        "GET /openapi.json differs from {COMMITTED_OPENAPI}"
     );
+    let doc: Value = serde_json::from_str(&served).unwrap();
     for (path, methods) in documented_routes() {
         let concrete = path
             .replace("{id}", "0123456789abcdef0123456789abcdef")

@@ -6,13 +6,16 @@ use std::time::Duration;
 
 use rssi_core::config::PlannerConfig;
 use rssi_core::geometry::Point3;
-use rssi_locator::api::ServiceConfig;
-use rssi_locator::api::dto::{
+use rssi_locator::service::ServiceConfig;
+use rssi_locator::wire::{
     LegCreate, LegOutcomeView, RobustLossDto, SessionCreate, SessionStatusDto, SessionView,
 };
 use serde_json::{Value, json};
 
-use crate::support::{ProblemResponse, TestApp, leg_between, point, spawn_app, spawn_app_with};
+use crate::support::{
+    HeldRequest, ProblemResponse, TestApp, leg_between, point, spawn_app, spawn_app_with,
+    wait_until,
+};
 
 /// Samples of a default first leg: 200 m every 10 m, both ends.
 const FIRST_LEG_SAMPLES: u64 = 21;
@@ -494,37 +497,46 @@ async fn a_solve_over_the_time_limit_is_503_and_stores_nothing() {
     );
 }
 
-#[tokio::test]
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn graceful_shutdown_finishes_the_request_in_flight() {
     let app = spawn_app().await;
-    // A heavy one-shot solve (~1e6 grid evaluations) is in flight when the shutdown starts.
-    let samples: Vec<Value> = (0..200)
+    let samples: Vec<Value> = (0..21)
         .map(|k| {
-            let x = -500.0 + 5.0 * k as f64;
-            json!({"position": {"x_m": x, "y_m": 10.0, "z_m": 100.0}, "rssi_dbm": -60.0 - (x - 100.0).abs() / 50.0})
+            let x = -100.0 + 10.0 * k as f64;
+            json!({"position": {"x_m": x, "y_m": 10.0, "z_m": 100.0}, "rssi_dbm": -60.0 - (x - 50.0).abs() / 50.0})
         })
         .collect();
-    let body = json!({"method": "batch_ml", "samples": samples, "solver": {"batch": {"grid_points_per_axis": 400}}});
-    let http = app.http.clone();
-    let url = app.url("/v1/locate");
-    let request = tokio::spawn(async move {
-        http.post(url)
-            .header("content-type", "application/json")
-            .body(body.to_string())
-            .send()
-            .await
+    let body = json!({"method": "batch_ml", "samples": samples}).to_string();
+    let addr = app.base.trim_start_matches("http://").to_owned();
+    // The request is in flight at the server from its `100 Continue` on, and
+    // cannot complete before its body is sent (`go`), whatever the timing.
+    let (in_flight_tx, in_flight) = tokio::sync::oneshot::channel();
+    let (go, go_rx) = tokio::sync::oneshot::channel::<()>();
+    let request = tokio::task::spawn_blocking(move || {
+        let held = HeldRequest::open(&addr, "POST", "/v1/locate", body.into_bytes());
+        in_flight_tx.send(()).unwrap();
+        go_rx.blocking_recv().unwrap();
+        held.finish()
     });
-    tokio::time::sleep(Duration::from_millis(50)).await;
+    in_flight.await.expect("the server reads the request");
+
     let base = app.base.clone();
     let state = app.state.clone();
     let stopped = tokio::spawn(app.shutdown());
-    tokio::time::sleep(Duration::from_millis(20)).await;
-    assert!(state.is_draining(), "readiness must drop at once");
-    let answer = request
-        .await
-        .unwrap()
-        .expect("the in-flight request gets its answer");
-    assert_eq!(answer.status(), 200);
+    // Readiness drops while the request is in flight (its body is not sent yet).
+    wait_until("the service drains", Duration::from_secs(10), || {
+        state.is_draining()
+    })
+    .await;
+    assert!(!request.is_finished() && !stopped.is_finished());
+    go.send(()).unwrap();
+    let (status, head, text) = request.await.unwrap();
+    assert_eq!(
+        status, 200,
+        "the in-flight request gets its answer: {head}\n{text}"
+    );
+    let answer: Value = serde_json::from_str(&text).unwrap();
+    assert!(answer["estimate"]["x_m"].is_f64(), "{answer}");
     stopped.await.unwrap().unwrap();
     // New connections are refused once the server has stopped.
     assert!(reqwest::get(format!("{base}/healthz")).await.is_err());

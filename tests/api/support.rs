@@ -6,11 +6,12 @@ use std::time::Duration;
 
 use reqwest::{Response, StatusCode};
 use rssi_core::geometry::Point3;
-use rssi_locator::api::client::ApiClient;
-use rssi_locator::api::dto::{LegCreate, Position, SampleDto, SessionCreate, SessionView};
-use rssi_locator::api::{self, AppState, ServiceConfig};
+use rssi_locator::client::ApiClient;
+use rssi_locator::http::{self, AppState};
+use rssi_locator::service::ServiceConfig;
 use rssi_locator::simulation::{World, WorldConfig};
 use rssi_locator::storage::{MemoryStore, SessionStore};
+use rssi_locator::wire::{LegCreate, Position, SampleDto, SessionCreate, SessionView};
 use serde_json::Value;
 
 pub struct TestApp {
@@ -44,11 +45,11 @@ pub async fn spawn_app_with(config: ServiceConfig) -> TestApp {
 pub async fn spawn_app_on(config: ServiceConfig, store: Arc<dyn SessionStore>) -> TestApp {
     init_logs();
     let state = AppState::new(&config, store);
-    let router = api::app(&config, state.clone());
+    let router = http::app(&config, state.clone());
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
     let (tx, rx) = tokio::sync::oneshot::channel::<()>();
-    let server = tokio::spawn(api::serve(
+    let server = tokio::spawn(http::serve(
         listener,
         router,
         state.clone(),
@@ -223,6 +224,66 @@ pub fn counter(metrics: &str, name: &str) -> u64 {
         .find_map(|l| l.strip_prefix(name)?.trim().parse().ok())
         .unwrap_or_else(|| panic!("no {name} in {metrics}"))
 }
+
+/// Wait until `condition` (a state of the server) holds; panics after `limit`.
+pub async fn wait_until(what: &str, limit: Duration, condition: impl Fn() -> bool) {
+    let deadline = tokio::time::Instant::now() + limit;
+    while !condition() {
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "waited {limit:?} in vain: {what}"
+        );
+        tokio::time::sleep(Duration::from_millis(2)).await;
+    }
+}
+
+/// `value` without the members that name a session or a time.
+pub fn without_ids_and_times(mut value: Value) -> Value {
+    fn strip(v: &mut Value) {
+        match v {
+            Value::Object(map) => {
+                for key in [
+                    "id",
+                    "session_id",
+                    "uav_id",
+                    "created_at",
+                    "updated_at",
+                    "received_at",
+                    "exported_at",
+                    "links",
+                ] {
+                    map.remove(key);
+                }
+                map.values_mut().for_each(strip);
+            }
+            Value::Array(items) => items.iter_mut().for_each(strip),
+            _ => {}
+        }
+    }
+    strip(&mut value);
+    value
+}
+
+/// The committed OpenAPI document, relative to the package root.
+pub const COMMITTED_OPENAPI: &str = "openapi/openapi.json";
+
+pub fn committed_openapi_path() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(COMMITTED_OPENAPI)
+}
+
+/// The text of the committed OpenAPI document.
+pub fn committed_openapi_json() -> String {
+    std::fs::read_to_string(committed_openapi_path())
+        .unwrap_or_else(|e| panic!("cannot read {COMMITTED_OPENAPI}: {e}"))
+}
+
+#[path = "../common/raw_http.rs"]
+mod raw_http;
+pub use raw_http::{HeldRequest, split_response};
+
+#[path = "../common/serve.rs"]
+mod serve;
+pub use serve::{BIN, Server};
 
 #[path = "../common/temp_dir.rs"]
 mod temp_dir;

@@ -11,8 +11,8 @@
 
 use std::time::{Duration, Instant};
 
-use rssi_locator::api::dto::EstimatorDto;
 use rssi_locator::cli::fly::FlightSpec;
+use rssi_locator::wire::EstimatorDto;
 use sqlx::Connection as _;
 
 use crate::support::{Flight, Server, TempDir, http, post_leg, run_tag};

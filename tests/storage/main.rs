@@ -1,8 +1,10 @@
-//! Sessions that survive restarts (issue 6): the real `rssi-locator serve`
+//! Sessions that survive restarts: the real `rssi-locator serve`
 //! binary on SQLite files in temporary directories, killed with SIGKILL in
 //! the middle of a flight under load and restarted on the same file; and the
 //! same against PostgreSQL (`#[ignore]`d, run by `.ci/run`, which starts a
 //! server and sets `RSSI_LOCATOR_TEST_POSTGRES_URL`).
+
+#![allow(clippy::unwrap_used, reason = "tests panic on purpose")]
 
 mod bench;
 mod expiry;

@@ -1,6 +1,13 @@
 //! SIGKILL in the middle of a flight under concurrent load, restart on the
 //! same database: every acknowledged leg is there, and the flight goes on
 //! bit-identically to an uninterrupted reference flight.
+//!
+//! The kill comes at points the server itself marks, not after a sleep: with
+//! the next leg in flight and not committed (the server has asked for its
+//! body, which never comes), and with the next leg committed (the server has
+//! logged it ingested) and its answer lost. Each point has one outcome, so
+//! both retries of the recovery (201: the leg was lost; 200: it was stored)
+//! run on every run.
 
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -8,8 +15,8 @@ use std::time::Duration;
 use serde_json::Value;
 
 use crate::support::{
-    Flight, Server, TempDir, assert_same_flight, fingerprint, get_json, http, post_leg, run_tag,
-    spec,
+    Flight, HeldRequest, Server, TempDir, assert_same_flight, fingerprint, get_json, http,
+    post_leg, run_tag, spec,
 };
 
 /// Legs of the interrupted flight acknowledged before the kill.
@@ -17,21 +24,45 @@ const LEGS_BEFORE_KILL: u64 = 3;
 const MAX_LEGS: u32 = 8;
 /// Background flights posting legs while the main flight is killed.
 const LOAD_FLIGHTS: u64 = 3;
+/// How long a server-side signal may take to come.
+const SIGNAL_LIMIT: Duration = Duration::from_secs(60);
+
+/// Where the server is killed, relative to leg `LEGS_BEFORE_KILL + 1`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum KillPoint {
+    /// The server has answered `100 Continue` to the leg's request (its
+    /// handler is reading the body) and the body is never sent: the leg is
+    /// in flight and cannot have been committed.
+    InFlight,
+    /// The server has logged the leg as ingested, after its commit: the leg
+    /// is stored, and the client never reads its answer.
+    Committed,
+}
+
+impl KillPoint {
+    fn tag(self) -> &'static str {
+        match self {
+            Self::InFlight => "in-flight",
+            Self::Committed => "committed",
+        }
+    }
+}
 
 /// (session id, acknowledged answer) of every 2xx a load flight got.
 type Acks = Arc<Mutex<Vec<(String, Value)>>>;
 
 /// Fly `spec`s in the background until the server stops answering.
-fn start_load(base: &str, acks: &Acks) -> Vec<tokio::task::JoinHandle<()>> {
+fn start_load(base: &str, tag: &str, acks: &Acks) -> Vec<tokio::task::JoinHandle<()>> {
     (0..LOAD_FLIGHTS)
         .map(|k| {
             let base = base.to_owned();
+            let uav = format!("load-{k}-{tag}");
             let acks = Arc::clone(acks);
             tokio::spawn(async move {
                 let http = http();
                 // The kill may cut the create itself off: then this load flight is over.
                 let Some(mut flight) =
-                    Flight::try_create(&http, &base, spec(&format!("load-{k}"), 100 + k, 30)).await
+                    Flight::try_create(&http, &base, spec(&uav, 100 + k, 30)).await
                 else {
                     return;
                 };
@@ -49,6 +80,18 @@ fn start_load(base: &str, acks: &Acks) -> Vec<tokio::task::JoinHandle<()>> {
             })
         })
         .collect()
+}
+
+/// Wait until the load has got `n` legs acknowledged.
+async fn wait_for_load(acks: &Acks, n: usize) {
+    let deadline = tokio::time::Instant::now() + SIGNAL_LIMIT;
+    while acks.lock().unwrap().len() < n {
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "the load got fewer than {n} legs acknowledged"
+        );
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
 }
 
 /// Every acknowledged answer is stored, unchanged, under its sequence number.
@@ -72,11 +115,19 @@ async fn assert_acknowledged_legs_stored(base: &str, acks: &[(String, Value)]) {
     }
 }
 
-/// The restart test on any database URL (`sqlite://…` or `postgres://…`).
+/// The restart test on any database URL (`sqlite://…` or `postgres://…`),
+/// at every kill point.
 pub async fn killed_mid_flight_under_load_resumes_bit_identically(url: &str) {
+    for point in [KillPoint::InFlight, KillPoint::Committed] {
+        killed_at(url, point).await;
+    }
+}
+
+async fn killed_at(url: &str, point: KillPoint) {
     let http = http();
-    // UAV ids of this run only: a PostgreSQL database may hold earlier runs.
-    let uav = format!("uav-restart-{}", run_tag());
+    // UAV ids of this run and point only: the database may hold earlier ones.
+    let tag = format!("{}-{}", run_tag(), point.tag());
+    let uav = format!("uav-restart-{tag}");
     // The uninterrupted reference, in memory.
     let reference = {
         let server = Server::start("memory:");
@@ -91,7 +142,7 @@ pub async fn killed_mid_flight_under_load_resumes_bit_identically(url: &str) {
 
     let server = Server::start(url);
     let acks: Acks = Arc::default();
-    let load = start_load(&server.base, &acks);
+    let load = start_load(&server.base, &tag, &acks);
     let mut flight = Flight::create(&http, &server.base, spec(&uav, 7, MAX_LEGS)).await;
     for _ in 0..LEGS_BEFORE_KILL {
         let leg = flight.next_leg().unwrap();
@@ -99,25 +150,37 @@ pub async fn killed_mid_flight_under_load_resumes_bit_identically(url: &str) {
             .post_until_acknowledged(&http, &server.base, &leg)
             .await;
     }
-    // The next leg is in flight when the process dies: it may or may not commit.
+    // The load is in the air: some of its legs are in, more are coming.
+    wait_for_load(&acks, LOAD_FLIGHTS as usize).await;
+    // Leg LEGS_BEFORE_KILL + 1, held at the server until the kill point.
     let in_flight = flight.next_leg().unwrap();
-    let post = {
-        let (http, base, id, leg) = (
-            http.clone(),
-            server.base.clone(),
-            flight.session_id.clone(),
-            in_flight.clone(),
-        );
-        tokio::spawn(async move { post_leg(&http, &base, &id, &leg).await })
-    };
-    tokio::time::sleep(Duration::from_millis(3)).await;
-    server.kill();
+    let addr = server.base.trim_start_matches("http://").to_owned();
+    let path = format!("/v1/sessions/{}/legs", flight.session_id);
+    let body = serde_json::to_vec(&in_flight).unwrap();
+    let (id, sequence) = (flight.session_id.clone(), in_flight.sequence);
+    tokio::task::spawn_blocking(move || {
+        let mut held = HeldRequest::open(&addr, "POST", &path, body);
+        if point == KillPoint::Committed {
+            held.send_body();
+            server.wait_for_log("the leg is ingested", SIGNAL_LIMIT, |l| {
+                l["message"] == "leg ingested"
+                    && l["span"]["session.id"] == id.as_str()
+                    && l["span"]["leg.sequence"] == sequence
+            });
+            server.kill();
+            // Its answer, if it was written at all, is never read.
+            return;
+        }
+        server.kill();
+        let (status, head, _) = held.finish();
+        assert_eq!(status, 0, "a killed server answered: {head}");
+    })
+    .await
+    .unwrap();
     for task in load {
         task.await.unwrap();
     }
-    let answered = post.await.unwrap().ok().filter(|(s, _)| s.is_success());
     let acks = acks.lock().unwrap().clone();
-    assert!(!acks.is_empty(), "the load got no leg in before the kill");
 
     let server = Server::start(url);
     assert_acknowledged_legs_stored(&server.base, &acks).await;
@@ -133,33 +196,18 @@ pub async fn killed_mid_flight_under_load_resumes_bit_identically(url: &str) {
     )
     .await;
     let stored_legs = session["legs_ingested"].as_u64().unwrap();
-    match &answered {
-        Some((_, body)) => {
-            assert_eq!(
-                stored_legs,
-                LEGS_BEFORE_KILL + 1,
-                "an acknowledged leg is missing"
-            );
-            flight.acknowledge(body.clone());
-        }
-        None => {
-            assert!(
-                stored_legs == LEGS_BEFORE_KILL || stored_legs == LEGS_BEFORE_KILL + 1,
-                "{stored_legs} legs stored"
-            );
-            // The client's retry of the unanswered leg: 201 when it was lost
-            // with the process, 200 (the stored answer) when it had committed.
-            let status = flight
-                .post_until_acknowledged(&http, &server.base, &in_flight)
-                .await;
-            let expected = if stored_legs == LEGS_BEFORE_KILL {
-                201
-            } else {
-                200
-            };
-            assert_eq!(status, expected);
-        }
-    }
+    let committed = point == KillPoint::Committed;
+    assert_eq!(
+        stored_legs,
+        LEGS_BEFORE_KILL + u64::from(committed),
+        "{point:?}: legs stored"
+    );
+    // The client's retry of the unanswered leg: 201 when it was lost with
+    // the process, 200 (the stored answer) when it had committed.
+    let status = flight
+        .post_until_acknowledged(&http, &server.base, &in_flight)
+        .await;
+    assert_eq!(status, if committed { 200 } else { 201 }, "{point:?}");
     flight.fly_to_end(&http, &server.base).await;
     assert_same_flight(&reference, &flight.answers);
     // And the stored legs are the acknowledged ones, no more, no fewer.
@@ -171,15 +219,9 @@ pub async fn killed_mid_flight_under_load_resumes_bit_identically(url: &str) {
     let stored: Vec<Value> = legs["items"].as_array().unwrap().clone();
     assert_same_flight(&flight.answers, &stored);
     eprintln!(
-        "restart test ({}): {} load legs acknowledged before the kill; leg {} {}",
+        "restart test ({}, {point:?}): {} load legs acknowledged before the kill",
         url.split(':').next().unwrap_or_default(),
         acks.len(),
-        LEGS_BEFORE_KILL + 1,
-        if answered.is_some() {
-            "answered before the kill"
-        } else {
-            "unanswered, retried after the restart"
-        }
     );
     server.kill();
 }

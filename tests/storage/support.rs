@@ -1,24 +1,19 @@
-//! The real `rssi-locator serve` binary as a child process, a flight driven
-//! over HTTP leg by leg, and bit-level comparison of leg answers.
+//! The real `rssi-locator serve` binary (tests/common/serve.rs) on a
+//! database URL, a flight driven over HTTP leg by leg, and bit-level
+//! comparison of leg answers.
 
-use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use reqwest::StatusCode;
 use rssi_core::geometry::Point3;
-use rssi_locator::api::dto::{LegCreate, SampleDto, SessionCreate, SessionView};
 use rssi_locator::cli::fly::FlightSpec;
 use rssi_locator::simulation::World;
+use rssi_locator::wire::{LegCreate, SampleDto, SessionCreate, SessionView};
 use serde_json::Value;
 
-pub const BIN: &str = env!("CARGO_BIN_EXE_rssi-locator");
-
-/// `rssi-locator serve` on a free loopback port.
-pub struct Server {
-    pub child: Child,
-    pub base: String,
-}
+/// The log filter of the servers: info of the service (its commits and
+/// sweeps), warnings of the rest.
+const LOG: &str = "warn,rssi_locator=info";
 
 impl Server {
     /// Start `serve --database-url <url>` and wait until it logs its address.
@@ -28,55 +23,15 @@ impl Server {
 
     /// The same with more `serve` flags.
     pub fn start_with(database_url: &str, flags: &[&str]) -> Self {
-        let mut child = Command::new(BIN)
-            .args([
-                "serve",
-                "--listen",
-                "127.0.0.1:0",
-                "--log-format",
-                "json",
-                "--log",
-                "warn,rssi_locator=info",
-                "--database-url",
-                database_url,
-            ])
-            .args(flags)
-            .env_remove("RSSI_LOCATOR_LISTEN")
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
-        let stderr = child.stderr.take().unwrap();
-        let mut lines = BufReader::new(stderr).lines();
-        let deadline = Instant::now() + Duration::from_secs(30);
-        let listen = loop {
-            assert!(Instant::now() < deadline, "serve did not log its address");
-            let line = lines.next().expect("serve exited early").unwrap();
-            let Ok(log) = serde_json::from_str::<Value>(&line) else {
-                continue;
-            };
-            if log["message"] == "rssi-locator serving" {
-                break log["listen"].as_str().unwrap().to_owned();
-            }
-        };
-        std::thread::spawn(move || for _ in lines {});
-        Self {
-            child,
-            base: format!("http://{listen}"),
-        }
+        let mut args = vec!["--log", LOG, "--database-url", database_url];
+        args.extend_from_slice(flags);
+        Self::spawn(&args, |_| {})
     }
 
     /// SIGKILL: no drain, no flush, nothing but what was committed survives.
     pub fn kill(mut self) {
         self.child.kill().unwrap();
         self.child.wait().unwrap();
-    }
-}
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
     }
 }
 
@@ -271,12 +226,7 @@ pub fn assert_same_flight(reference: &[Value], flight: &[Value]) {
 
 /// The flight every restart test flies (batch ML, σ 2 dB, at most `max_legs` legs).
 pub fn spec(uav: &str, trial: u64, max_legs: u32) -> FlightSpec {
-    let mut spec = FlightSpec::trial(
-        2026,
-        trial,
-        rssi_locator::api::dto::EstimatorDto::BatchMl,
-        2.0,
-    );
+    let mut spec = FlightSpec::trial(2026, trial, rssi_locator::wire::EstimatorDto::BatchMl, 2.0);
     spec.uav_id = uav.to_owned();
     spec.max_legs = max_legs;
     spec
@@ -288,6 +238,14 @@ pub fn run_tag() -> String {
     TAG.get_or_init(|| format!("{:08x}", rssi_locator::storage::random_u64() as u32))
         .clone()
 }
+
+#[path = "../common/raw_http.rs"]
+mod raw_http;
+pub use raw_http::HeldRequest;
+
+#[path = "../common/serve.rs"]
+mod serve;
+pub use serve::Server;
 
 #[path = "../common/temp_dir.rs"]
 mod temp_dir;
