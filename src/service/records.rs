@@ -10,6 +10,7 @@ use crate::storage::{SessionId, SessionRecord};
 use crate::wire::problem::{Problem, ProblemCode};
 use crate::wire::{LegOutcomeView, SessionConfigView, SessionLinks, SessionSummary, SessionView};
 
+/// The path of session `id` on the API.
 pub fn session_path(id: &str) -> String {
     format!("/v1/sessions/{id}")
 }

@@ -98,7 +98,7 @@ pub fn random_u64() -> u64 {
 pub struct LegRecord {
     /// 1-based sequence number of the leg.
     pub sequence: u64,
-    /// Fingerprint of the leg's samples (see `api::fingerprint`): a retry with
+    /// Fingerprint of the leg's samples (see `service::records::fingerprint`): a retry with
     /// the same sequence and fingerprint gets the stored answer.
     pub fingerprint: String,
     /// When the leg was committed, milliseconds since the Unix epoch.
