@@ -1,6 +1,8 @@
 //! Legs: ingest one (idempotent by sequence number, committed by
 //! compare-and-swap, with the batch grid cache around the solve), list and get.
 
+use std::sync::Arc;
+
 use tracing::Instrument as _;
 
 use super::checks::{leg_problem, session_closed};
@@ -104,9 +106,10 @@ async fn ingest_with_retries(
     sid: &SessionId,
     id: &str,
     sequence: u64,
-    samples: Vec<Sample>,
+    mut samples: Vec<Sample>,
     print: String,
 ) -> Result<Ingested, ServiceError> {
+    let mut checked: Option<Arc<ValidLeg>> = None;
     for _attempt in 0..MAX_CAS_ATTEMPTS {
         let record = load_session(service, sid, id).await?;
         if let Plan::Replay(index) = plan(&record, sequence, &print)? {
@@ -116,8 +119,17 @@ async fn ingest_with_retries(
                 .ok_or_else(|| ServiceError::internal("stored leg without an outcome"))?;
             return Ok(Ingested::Replayed(view));
         }
-        let leg = ValidLeg::for_session(samples.clone(), record.session.config())
-            .map_err(|e| leg_problem(&e))?;
+        // A session's limits never change: the samples are checked once,
+        // on the first attempt that gets this far, and shared after that.
+        let leg = match &checked {
+            Some(leg) => Arc::clone(leg),
+            None => {
+                let leg =
+                    ValidLeg::for_session(std::mem::take(&mut samples), record.session.config())
+                        .map_err(|e| leg_problem(&e))?;
+                Arc::clone(checked.insert(Arc::new(leg)))
+            }
+        };
         let session = solve_leg(service, sid, &record, leg).await?;
         let leg_record = LegRecord {
             sequence,
@@ -144,7 +156,7 @@ async fn solve_leg(
     service: &Service,
     sid: &SessionId,
     record: &SessionRecord,
-    leg: ValidLeg,
+    leg: Arc<ValidLeg>,
 ) -> Result<Session, ServiceError> {
     let estimator = record.session.config().estimator;
     let kind = solve_kind(estimator.into());

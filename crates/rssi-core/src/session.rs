@@ -18,7 +18,9 @@ use super::geometry::{Covariance, ErrorEllipse, Point3, Sample};
 use super::leg::{LegEstimate, LegSolverConfig, estimate_leg, mean_altitude_m};
 use super::planner::{self, Airspace, LegPlan, Polygon, Posterior};
 use super::rng::SeededRng;
-use super::validation::{ConfigError, ValidLeg, config_error, validate_no_fly_zones};
+use super::validation::{
+    ConfigError, ValidLeg, check_leg_for, config_error, validate_no_fly_zones,
+};
 
 /// Probability of the reported error ellipse.
 pub const ELLIPSE_PROBABILITY: f64 = 0.95;
@@ -285,15 +287,8 @@ impl Session {
     /// Ingest one leg, checking its samples first. On error nothing changes.
     pub fn ingest_leg(&mut self, samples: &[Sample]) -> Result<LegOutcome, LegError> {
         self.ensure_active()?;
-        let leg = ValidLeg::for_session(samples.to_vec(), &self.config)?;
-        self.ingest_valid_leg(&leg)
-    }
-
-    fn ensure_active(&self) -> Result<(), LegError> {
-        match self.status {
-            SessionStatus::Active => Ok(()),
-            status => Err(LegError::SessionClosed { status }),
-        }
+        check_leg_for(samples, &self.config)?;
+        self.ingest_checked(samples)
     }
 
     /// Ingest a leg already checked (against this session's limits; one
@@ -301,10 +296,16 @@ impl Session {
     pub fn ingest_valid_leg(&mut self, leg: &ValidLeg) -> Result<LegOutcome, LegError> {
         self.ensure_active()?;
         if !leg.checked_for(&self.config) {
-            let again = ValidLeg::for_session(leg.samples().to_vec(), &self.config)?;
-            return self.ingest_checked(again.samples());
+            check_leg_for(leg.samples(), &self.config)?;
         }
         self.ingest_checked(leg.samples())
+    }
+
+    fn ensure_active(&self) -> Result<(), LegError> {
+        match self.status {
+            SessionStatus::Active => Ok(()),
+            status => Err(LegError::SessionClosed { status }),
+        }
     }
 
     fn ingest_checked(&mut self, samples: &[Sample]) -> Result<LegOutcome, LegError> {

@@ -388,6 +388,12 @@ impl ValidLeg {
     }
 }
 
+/// The checks of [`ValidLeg::for_session`] on borrowed samples, for a
+/// session that ingests them at once (no copy into a `ValidLeg`).
+pub(crate) fn check_leg_for(samples: &[Sample], config: &SessionConfig) -> Result<(), LegError> {
+    check_leg(samples, &config.limits, config.roi.search_dims())
+}
+
 fn check_leg(
     samples: &[Sample],
     limits: &SampleLimits,
@@ -487,6 +493,9 @@ mod tests {
     use super::*;
     use crate::geometry::Point3;
 
+    /// A change of the default configuration.
+    type Change = fn(&mut SessionConfig);
+
     /// The field of the first rule `change` breaks.
     fn rejected(change: impl Fn(&mut SessionConfig)) -> String {
         let mut config = SessionConfig::default();
@@ -504,57 +513,53 @@ mod tests {
 
     #[test]
     fn every_solver_rule_lives_in_the_core() {
-        assert_eq!(
-            rejected(|c| c.batch.loss = RobustLoss::Huber { threshold: -1.0 }),
-            "batch.loss.threshold"
-        );
-        assert_eq!(
-            rejected(|c| c.batch.loss = RobustLoss::Cauchy { scale: 0.0 }),
-            "batch.loss.scale"
-        );
-        assert_eq!(
-            rejected(|c| c.batch.irls_iterations = MAX_IRLS_ITERATIONS + 1),
-            "batch.irls_iterations"
-        );
-        assert_eq!(
-            rejected(|c| c.batch.outlier_threshold_sigma = f64::NAN),
-            "batch.outlier_threshold_sigma"
-        );
-        assert_eq!(
-            rejected(|c| c.batch.robust_starts = 0),
-            "batch.robust_starts"
-        );
-        assert_eq!(
-            rejected(|c| c.batch.decorrelation_m = Some(-5.0)),
-            "batch.decorrelation_m"
-        );
-        assert_eq!(
-            rejected(|c| c.batch.exponent_scale_min = 1.0),
-            "batch.exponent_scale_min"
-        );
-        assert_eq!(
-            rejected(|c| c.batch.exponent_scale_max = f64::INFINITY),
-            "batch.exponent_scale_max"
-        );
-        assert_eq!(
-            rejected(|c| c.batch.exponent_max_std = 0.0),
-            "batch.exponent_max_std"
-        );
-        assert_eq!(
-            rejected(|c| {
-                c.pso.particles = 2000;
-                c.pso.max_iterations = 1001;
-            }),
-            "pso.max_iterations"
-        );
-        assert_eq!(
-            rejected(|c| c.lm.patience = MAX_LM_PATIENCE + 1),
-            "lm.patience"
-        );
-        assert_eq!(
-            rejected(|c| c.planner.heading_candidates = MAX_PLANNER_CANDIDATES + 1),
-            "planner.heading_candidates"
-        );
+        let cases: [(Change, &str); 12] = [
+            (
+                |c| c.batch.loss = RobustLoss::Huber { threshold: -1.0 },
+                "batch.loss.threshold",
+            ),
+            (
+                |c| c.batch.loss = RobustLoss::Cauchy { scale: 0.0 },
+                "batch.loss.scale",
+            ),
+            (
+                |c| c.batch.irls_iterations = MAX_IRLS_ITERATIONS + 1,
+                "batch.irls_iterations",
+            ),
+            (
+                |c| c.batch.outlier_threshold_sigma = f64::NAN,
+                "batch.outlier_threshold_sigma",
+            ),
+            (|c| c.batch.robust_starts = 0, "batch.robust_starts"),
+            (
+                |c| c.batch.decorrelation_m = Some(-5.0),
+                "batch.decorrelation_m",
+            ),
+            (
+                |c| c.batch.exponent_scale_min = 1.0,
+                "batch.exponent_scale_min",
+            ),
+            (
+                |c| c.batch.exponent_scale_max = f64::INFINITY,
+                "batch.exponent_scale_max",
+            ),
+            (|c| c.batch.exponent_max_std = 0.0, "batch.exponent_max_std"),
+            (
+                |c| {
+                    c.pso.particles = 2000;
+                    c.pso.max_iterations = 1001;
+                },
+                "pso.max_iterations",
+            ),
+            (|c| c.lm.patience = MAX_LM_PATIENCE + 1, "lm.patience"),
+            (
+                |c| c.planner.heading_candidates = MAX_PLANNER_CANDIDATES + 1,
+                "planner.heading_candidates",
+            ),
+        ];
+        for (change, field) in cases {
+            assert_eq!(rejected(change), field);
+        }
     }
 
     #[test]
