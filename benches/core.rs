@@ -28,7 +28,7 @@ fn start() -> Point3 {
 /// paper's path (100 m legs of 11 samples, so the sizes stay fixed).
 fn flown_samples(legs: usize) -> Vec<Sample> {
     let mut config = SessionConfig::default();
-    config.termination.max_legs = legs;
+    config.termination.set_max_legs(legs);
     config.planner.mode = PlanningMode::TowardEstimate;
     let mut session = Session::new(config, start(), 7).expect("valid config");
     let mut w = World::new(world(), 8);

@@ -515,7 +515,7 @@ fn three_d_sessions_need_four_samples() {
 #[test]
 fn a_stopped_session_refuses_legs() {
     let mut config = SessionConfig::default();
-    config.termination.max_legs = 2;
+    config.termination.set_max_legs(2);
     let mut session = Session::new(config, Point3::new(0.0, 0.0, 0.0), 1).unwrap();
     session.ingest_leg(&leg_at(11)).unwrap();
     let o = session.ingest_leg(&leg_at(11)).unwrap();

@@ -102,7 +102,7 @@ impl Method {
             Self::ProgressivePaperCdf => config.confidence.mode = ConfidenceMode::PaperCdf,
             Self::ProgressiveEqualWeights => config.fusion.weighting = FusionWeighting::Equal,
             // Single-shot: the first leg alone, no iteration, no fusion.
-            Self::SingleShotPsoLm => config.termination.max_legs = 1,
+            Self::SingleShotPsoLm => config.termination.set_max_legs(1),
             Self::BatchMlRobust => {
                 config.batch.loss = RobustLoss::Cauchy {
                     scale: CAUCHY_SCALE,
@@ -251,7 +251,7 @@ pub fn base_config(scenario: &Scenario, options: &ExperimentOptions) -> SessionC
     let mut config = SessionConfig::default();
     config.planner.altitude_m = options.altitude_m;
     config.channel.shadowing_sigma_db = scenario.noise.estimator_sigma_db(options);
-    config.termination.max_legs = scenario.legs;
+    config.termination.set_max_legs(scenario.legs);
     // Every trial flies all its legs, so each leg count has every trial.
     config.termination.converge_move_m = 0.0;
     config.termination.target_radius95_m = scenario.target_radius95_m;

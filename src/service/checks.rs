@@ -75,6 +75,8 @@ pub(crate) fn leg_problem(e: &LegError) -> Problem {
         LegError::Degenerate { .. } => {
             Problem::new(ProblemCode::DegenerateLeg, detail).with_field("/samples")
         }
+        LegError::FarOutsideRoi { index, .. } => Problem::new(ProblemCode::OutOfRange, detail)
+            .with_field(format!("/samples/{index}/position")),
     }
 }
 

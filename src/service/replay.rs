@@ -386,7 +386,9 @@ fn same_number(a: &Number, b: &Number) -> bool {
 
 /// The first place (pointer, recorded, replayed) where two JSON values
 /// differ: members in the replayed value's order, then members only the
-/// recording has; numbers compared bit for bit.
+/// recording has; numbers compared bit for bit. A member only the replay has
+/// is no difference: it is a field added to the answers after the recording
+/// was written (every value the recording holds is still checked).
 fn first_difference(
     recorded: Option<&Value>,
     replayed: Option<&Value>,
@@ -395,8 +397,11 @@ fn first_difference(
     match (recorded, replayed) {
         (Some(Value::Object(a)), Some(Value::Object(b))) => {
             for (key, value) in b {
+                let Some(recorded_value) = a.get(key) else {
+                    continue;
+                };
                 let at = format!("{pointer}/{}", escape_token(key));
-                if let Some(d) = first_difference(a.get(key), Some(value), at) {
+                if let Some(d) = first_difference(Some(recorded_value), Some(value), at) {
                     return Some(d);
                 }
             }
@@ -445,6 +450,8 @@ mod tests {
             first_difference(Some(&d), Some(&a), String::new()),
             Some(("/extra~11".to_owned(), Some(json!(0)), None))
         );
+        // A field the recording predates is no difference.
+        assert_eq!(first_difference(Some(&a), Some(&d), String::new()), None);
         let e = json!({"x": 1.0, "y": [1, 2], "w": true});
         assert_eq!(
             first_difference(Some(&a), Some(&e), String::new()).map(|d| (d.0, d.2)),

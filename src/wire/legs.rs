@@ -88,8 +88,10 @@ pub struct BatchView {
     /// Residual standard deviation, dB (absent without spare samples).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub residual_sigma_db: Option<f64>,
-    /// σ of the reported covariance, dB: the configured σ, or the residual
-    /// σ̂ when larger and `inflate_covariance` is on.
+    /// σ of the reported covariance, dB: for least squares the configured σ,
+    /// or the residual σ̂ when larger and `inflate_covariance` is on; for a
+    /// robust loss the effective σ of Huber's sandwich covariance
+    /// (`s·sqrt(mean ψ²)/mean ψ'`, `s` the robust scale or the configured σ, the larger).
     pub covariance_sigma_db: f64,
     /// The estimated path-loss exponent scale, when `estimate_exponent` was
     /// on and the geometry determined it (absent otherwise).
@@ -97,8 +99,9 @@ pub struct BatchView {
     pub exponent: Option<ExponentView>,
     /// `estimate_exponent` was on but the scale was too uncertain: the fit used `s = 1`.
     pub exponent_fallback: bool,
-    /// Indices of the samples flagged as outliers (standardised residual above
-    /// `outlier_threshold_sigma`), 0-based over every sample of the session
+    /// Indices of the samples flagged as outliers (residual above
+    /// `outlier_threshold_sigma` times the larger of `robust_scale_db` and
+    /// the configured σ), 0-based over every sample of the session
     /// in flight order (leg 1's samples first).
     pub outliers: Vec<u64>,
     /// Samples at or below `sensor_floor_dbm`, fitted as censored.
@@ -106,8 +109,20 @@ pub struct BatchView {
     /// Decorrelation distance the residuals were whitened with, m (`null`: i.i.d.).
     #[schema(nullable = true)]
     pub decorrelation_m: Option<f64>,
+    /// White ("nugget") share of the shadowing variance the whitening
+    /// assumed, 0–1 (`null`: i.i.d.).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub nugget_fraction: Option<f64>,
     /// `decorrelation_m` was estimated from the residuals (`estimate_decorrelation`).
     pub decorrelation_estimated: bool,
+    /// Plain spread of the unweighted residuals at the estimate, dB (for a
+    /// robust loss: what its reweighted `residual_sigma_db` hides).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub residual_spread_db: Option<f64>,
+    /// Robust scale (1.4826·MAD) of the residuals, dB: what the robust loss
+    /// and the `outliers` flags judge residuals on.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub robust_scale_db: Option<f64>,
     /// IRLS reweighting rounds of the chosen start (0 for least squares).
     pub irls_iterations: u64,
     /// LM runs made.
@@ -141,7 +156,10 @@ impl From<&BatchEstimate> for BatchView {
             outliers: b.outliers.iter().map(|&i| i as u64).collect(),
             censored: b.censored as u64,
             decorrelation_m: b.decorrelation_m,
+            nugget_fraction: b.nugget_fraction,
             decorrelation_estimated: b.decorrelation_estimated,
+            residual_spread_db: b.residual_spread_db,
+            robust_scale_db: b.robust_scale_db,
             irls_iterations: b.irls_iterations as u64,
             starts: b.starts as u64,
             evaluations: b.evaluations as u64,

@@ -145,7 +145,23 @@ pub struct EstimateView {
     /// 95 % horizontal error ellipse (absent without a covariance).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub error_ellipse: Option<ErrorEllipseDto>,
+    /// `progressive` only: the paper's Kalman covariance `P` (from the
+    /// reference covariance `p0` or the leg geometry), m². It says how the
+    /// legs were weighted, not how far off the estimate is: `covariance`
+    /// and `error_ellipse` are the honest ones.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reference_covariance: Option<CovarianceDto>,
+    /// The estimate lies on the ROI's boundary: the source may be outside
+    /// the search area (see `warnings`).
+    #[serde(default)]
+    pub on_roi_boundary: bool,
+    /// Plain-language cautions about this estimate (empty when none).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub warnings: Vec<String>,
 }
+
+/// The caution of an estimate held on the ROI's boundary.
+pub const ON_ROI_BOUNDARY_WARNING: &str = "the estimate lies on the boundary of the region of interest: the source may be outside the search area; widen the ROI to search beyond it";
 
 impl From<&LegOutcome> for EstimateView {
     fn from(o: &LegOutcome) -> Self {
@@ -155,6 +171,13 @@ impl From<&LegOutcome> for EstimateView {
             confidence: o.estimate_confidence,
             covariance: o.covariance.as_ref().map(Into::into),
             error_ellipse: o.error_ellipse.as_ref().map(Into::into),
+            reference_covariance: o.reference_covariance.as_ref().map(Into::into),
+            on_roi_boundary: o.on_roi_boundary,
+            warnings: if o.on_roi_boundary {
+                vec![ON_ROI_BOUNDARY_WARNING.to_owned()]
+            } else {
+                Vec::new()
+            },
         }
     }
 }

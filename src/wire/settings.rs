@@ -239,8 +239,11 @@ impl ConfidenceSettings {
 pub struct TerminationSettings {
     /// Terminated after this many legs, 1–10000 (default 30).
     pub max_legs: u32,
-    /// No convergence is declared before this many legs (default 5).
-    pub min_legs: u32,
+    /// No convergence is declared before this many legs, at most
+    /// `max_legs` (a larger value is a contradiction, 422). Absent: 5, or
+    /// `max_legs` when that is smaller.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min_legs: Option<u32>,
     /// Converged when the estimate moved less than this over the window, m (default 0.5).
     pub converge_move_m: f64,
     /// The convergence window, legs (default 3).
@@ -248,11 +251,20 @@ pub struct TerminationSettings {
     /// Converged when the 95 % ellipse's semi-major axis falls below this, m (default: off).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub target_radius95_m: Option<f64>,
+    /// A still estimate counts as converged only when its 95 % ellipse's
+    /// semi-major axis is at most this, m, > 0 (default 100): the
+    /// uncertainty must agree, not only the movement. Estimators without an
+    /// ellipse (weighted centroid, trilateration) are judged on movement alone.
+    pub converge_max_radius95_m: f64,
 }
 
 impl Default for TerminationSettings {
+    /// The defaults, with `min_legs` left to follow `max_legs`.
     fn default() -> Self {
-        (&TerminationConfig::default()).into()
+        Self {
+            min_legs: None,
+            ..(&TerminationConfig::default()).into()
+        }
     }
 }
 
@@ -264,21 +276,26 @@ impl From<&TerminationConfig> for TerminationSettings {
     fn from(t: &TerminationConfig) -> Self {
         Self {
             max_legs: to_u32(t.max_legs),
-            min_legs: to_u32(t.min_legs),
+            min_legs: Some(to_u32(t.min_legs)),
             converge_move_m: t.converge_move_m,
             converge_window_legs: to_u32(t.converge_window_legs),
             target_radius95_m: t.target_radius95_m,
+            converge_max_radius95_m: t.converge_max_radius95_m,
         }
     }
 }
 
 impl TerminationSettings {
     pub fn apply(&self, t: &mut TerminationConfig) {
-        t.max_legs = self.max_legs as usize;
-        t.min_legs = self.min_legs as usize;
+        t.min_legs = TerminationConfig::default().min_legs;
+        t.set_max_legs(self.max_legs as usize);
+        if let Some(legs) = self.min_legs {
+            t.min_legs = legs as usize;
+        }
         t.converge_move_m = self.converge_move_m;
         t.converge_window_legs = self.converge_window_legs as usize;
         t.target_radius95_m = self.target_radius95_m;
+        t.converge_max_radius95_m = self.converge_max_radius95_m;
     }
 }
 
@@ -418,6 +435,13 @@ pub struct BatchSettings {
     /// whitened with it when they show one (default true). The distance used
     /// is reported in the leg's `batch.decorrelation_m`.
     pub estimate_decorrelation: bool,
+    /// With `estimate_decorrelation`, also estimate the white ("nugget")
+    /// share of the shadowing from a binned correlogram of the residuals
+    /// (pairs up to 50 m apart, co-located ones included) and whiten with
+    /// both (default false: the lag-one rule for the distance, with a 5 %
+    /// white share so readings repeated at one spot are amplified at most
+    /// 4.5 times).
+    pub estimate_nugget: bool,
     /// Estimate a scale `s` of the path-loss exponent (`κ = s·κ(h)`) jointly
     /// with the source (default false).
     pub estimate_exponent: bool,
@@ -455,6 +479,7 @@ impl From<&BatchConfig> for BatchSettings {
             decorrelation_m: b.decorrelation_m,
             sensor_floor_dbm: b.sensor_floor_dbm,
             estimate_decorrelation: b.estimate_decorrelation,
+            estimate_nugget: b.estimate_nugget,
             estimate_exponent: b.estimate_exponent,
             exponent_max_std: b.exponent_max_std,
             exponent_scale_min: b.exponent_scale_min,
@@ -479,6 +504,7 @@ impl BatchSettings {
         b.decorrelation_m = self.decorrelation_m;
         b.sensor_floor_dbm = self.sensor_floor_dbm;
         b.estimate_decorrelation = self.estimate_decorrelation;
+        b.estimate_nugget = self.estimate_nugget;
         b.estimate_exponent = self.estimate_exponent;
         b.exponent_max_std = self.exponent_max_std;
         b.exponent_scale_min = self.exponent_scale_min;

@@ -51,7 +51,10 @@ async fn an_export_written_by_0_1_0_imports_verified_and_flies_on_like_a_live_se
         };
         let answer = app.api.post_leg(&live.id, &post).await.unwrap();
         assert_eq!(
-            without_ids_and_times(serde_json::to_value(&answer.body).unwrap()),
+            recorded_fields_only(
+                without_ids_and_times(serde_json::to_value(&answer.body).unwrap()),
+                &leg["outcome"]
+            ),
             without_ids_and_times(leg["outcome"].clone()),
             "leg {}",
             post.sequence
@@ -67,6 +70,26 @@ async fn an_export_written_by_0_1_0_imports_verified_and_flies_on_like_a_live_se
         without_ids_and_times(serde_json::to_value(&from_import.body).unwrap()),
         without_ids_and_times(serde_json::to_value(&from_live.body).unwrap())
     );
+}
+
+/// `value` with only the members `recorded` has (recursively): the answer as
+/// the 0.1.0 format could hold it, without the fields added since.
+fn recorded_fields_only(value: Value, recorded: &Value) -> Value {
+    match (value, recorded) {
+        (Value::Object(map), Value::Object(old)) => Value::Object(
+            map.into_iter()
+                .filter_map(|(k, v)| old.get(&k).map(|o| (k.clone(), recorded_fields_only(v, o))))
+                .collect(),
+        ),
+        (Value::Array(items), Value::Array(old)) => Value::Array(
+            items
+                .into_iter()
+                .zip(old)
+                .map(|(v, o)| recorded_fields_only(v, o))
+                .collect(),
+        ),
+        (v, _) => v,
+    }
 }
 
 /// The legs of `session` flown again into a new session of its config, start and seed.
@@ -96,9 +119,12 @@ fn a_session_stored_by_0_1_0_reads_back_and_continues_bit_identically() {
     // the old format did not have.
     let mut recomputed = fresh.outcomes().to_vec();
     for o in &mut recomputed {
+        o.on_roi_boundary = false;
         let batch = o.batch.as_mut().unwrap();
         assert!(batch.lm_termination.as_ref().unwrap().is_success());
         batch.lm_termination = None;
+        batch.residual_spread_db = None;
+        batch.robust_scale_db = None;
     }
     assert_eq!(stored.outcomes(), recomputed.as_slice());
 
@@ -123,6 +149,9 @@ fn a_session_stored_by_0_1_0_reads_back_and_continues_bit_identically() {
         let mut v = serde_json::to_value(s).unwrap();
         for o in v["outcomes"].as_array_mut().unwrap().iter_mut().take(4) {
             o["batch"]["lm_termination"] = Value::Null;
+            o["batch"]["residual_spread_db"] = Value::Null;
+            o["batch"]["robust_scale_db"] = Value::Null;
+            o["on_roi_boundary"] = Value::Bool(false);
         }
         v.to_string()
     };

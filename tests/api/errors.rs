@@ -182,6 +182,21 @@ async fn samples_the_core_rejects_are_422_naming_the_sample() {
         "/samples/6/rssi_dbm"
     );
 
+    // A sample two ROI diagonals (3.5 km) outside the default 1250 m box:
+    // a frame mix-up, not a flight.
+    let mut samples = good_samples();
+    samples[2]["position"]["x_m"] = json!(5000.0);
+    let p = problem(app.post_json(&path, &leg(samples)).await).await;
+    let body = p.assert(422, "out_of_range");
+    assert_eq!(body["field"], "/samples/2/position");
+    assert!(
+        body["detail"]
+            .as_str()
+            .unwrap()
+            .contains("outside the region of interest"),
+        "{body}"
+    );
+
     let still: Vec<Value> = (0..5).map(|_| sample(3.0, json!(-60.0))).collect();
     let p = problem(app.post_json(&path, &leg(still)).await).await;
     p.assert(422, "degenerate_leg");
@@ -265,6 +280,19 @@ async fn invalid_configuration_is_422_naming_the_setting() {
         (
             json!({"solver": {"batch": {"exponent_scale_max": 1.0}}}),
             "/solver/batch/exponent_scale_max",
+        ),
+        // Contradictory settings: no convergence could ever be declared.
+        (
+            json!({"termination": {"max_legs": 4, "min_legs": 6}}),
+            "/termination/min_legs",
+        ),
+        (
+            json!({"flight": {"min_leg_length_m": 300.0, "max_leg_length_m": 100.0}}),
+            "/flight/min_leg_length_m",
+        ),
+        (
+            json!({"termination": {"converge_max_radius95_m": 0.0}}),
+            "/termination/converge_max_radius95_m",
         ),
     ];
     for (patch, field) in cases {

@@ -64,7 +64,11 @@ fn text(value: Value) -> String {
 /// equals the original's, and the next leg posted to both answers the same.
 async fn round_trip(app: &TestApp, req: &SessionCreate, legs: u64) {
     // The continuation below needs a session that cannot stop within `legs` legs.
-    let stops_after = req.termination.min_legs.min(req.termination.max_legs);
+    let stops_after = req
+        .termination
+        .min_legs
+        .unwrap_or(5)
+        .min(req.termination.max_legs);
     assert!(
         u64::from(stops_after) > legs,
         "a round trip of {legs} legs needs a session that cannot stop by then"
@@ -168,7 +172,7 @@ fn request(uav: &str, estimator: EstimatorDto, seed: u64) -> SessionCreate {
     req.seed = Some(seed);
     req.termination.max_legs = 10;
     // No convergence before the last leg: the session stays active until then.
-    req.termination.min_legs = 10;
+    req.termination.min_legs = Some(10);
     req
 }
 
@@ -232,6 +236,7 @@ async fn a_finished_session_imports_under_its_own_uav() {
     let app = spawn_app().await;
     let mut req = request("uav-done", EstimatorDto::BatchMl, 13);
     req.termination.max_legs = 3;
+    req.termination.min_legs = Some(3);
     let original = flown_session(&app, &req, 3).await;
     assert_eq!(original.status, SessionStatusDto::Terminated);
     let doc = export_json(&app, &original.id).await;
@@ -417,6 +422,7 @@ async fn wrong_formats_and_invalid_exports_are_422_with_the_field() {
     // recorded `active` would already differ).
     let mut after_stop = doc.clone();
     after_stop["request"]["termination"]["max_legs"] = Value::from(2);
+    after_stop["request"]["termination"]["min_legs"] = Value::from(2);
     assert_rejected(
         &app,
         &after_stop,

@@ -343,7 +343,7 @@ async fn a_converged_session_refuses_further_legs() {
     let app = spawn_app().await;
     let mut req = SessionCreate::new("uav-1", 0.0, 0.0);
     // Converged as soon as the 95 % ellipse is under 10 km, after 2 legs.
-    req.termination.min_legs = 2;
+    req.termination.min_legs = Some(2);
     req.termination.target_radius95_m = Some(10_000.0);
     let s = app.create_session(&req).await;
     let (last, _) = fly_until_stopped(&app, &s).await;

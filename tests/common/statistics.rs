@@ -211,12 +211,12 @@ pub const ROWS: [Row; 7] = [
     row((BatchMl, 4.0, Iid), (5.8, 7.6), (10.2, 13.3), (0.95, 1.0), (0.90, 1.0)),
     // measured: median 10.8 m, p90 19.7 m, success 90 %, coverage 95 %
     row((BatchMl, 6.0, Iid), (9.5, 12.4), (17.3, 22.7), (0.84, 0.96), (0.89, 1.0)),
-    // measured: median 21.4 m, p90 47.8 m, success 46 %, coverage 92 %
+    // measured: median 21.6 m, p90 44.1 m, success 47 %, coverage 87 %
     row((BatchMl, 4.0, CORRELATED_50M), (18.8, 24.6), (42.1, 55.0), (0.38, 0.54), (0.85, 0.99)),
-    // measured: median 510.3 m, p90 818.4 m, success 0 %, coverage 3 %
-    row((Progressive, 2.0, Iid), (460.0, 560.0), (750.0, 900.0), (0.0, 0.03), (0.0, 0.08)),
-    // measured: median 577.6 m, p90 882.2 m, success 0 %, coverage 1 %
-    row((Progressive, 4.0, Iid), (520.0, 635.0), (810.0, 970.0), (0.0, 0.03), (0.0, 0.06)),
-    // measured: median 577.0 m, p90 958.4 m, success 0 %, coverage 2 %
-    row((Progressive, 6.0, Iid), (520.0, 635.0), (880.0, 1055.0), (0.0, 0.03), (0.0, 0.07)),
+    // measured: median 510.3 m, p90 818.4 m, success 0 %, coverage 100 %
+    row((Progressive, 2.0, Iid), (460.0, 560.0), (750.0, 900.0), (0.0, 0.03), (0.90, 1.0)),
+    // measured: median 577.6 m, p90 882.2 m, success 0 %, coverage 100 %
+    row((Progressive, 4.0, Iid), (520.0, 635.0), (810.0, 970.0), (0.0, 0.03), (0.90, 1.0)),
+    // measured: median 577.0 m, p90 958.4 m, success 0 %, coverage 100 %
+    row((Progressive, 6.0, Iid), (520.0, 635.0), (880.0, 1055.0), (0.0, 0.03), (0.90, 1.0)),
 ];

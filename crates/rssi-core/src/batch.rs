@@ -37,6 +37,13 @@ pub struct ProfiledMlProblem {
     correlation: Option<Vec<(usize, f64)>>,
     /// Decorrelation distance the whitening was built with, m.
     decorrelation_m: Option<f64>,
+    /// Share of the shadowing variance that is white (the "nugget"), 0–1:
+    /// 0 is the pure AR(1) model; above 0 the residuals are whitened by the
+    /// innovations of a Kalman filter of the correlated part seen in white
+    /// noise, which never amplifies a difference by more than `1/√nugget`.
+    nugget_fraction: f64,
+    /// Per observed sample `(ρ, 1/√S, K)` of that filter (`None`: AR(1) or i.i.d.).
+    innovations: Option<Vec<(f64, f64, f64)>>,
     /// Samples at or below the sensor floor: they only say `R_k ≤ floor`,
     /// held as the hinge `(P − c_k)₊` with `c_k` the implied power of a
     /// reading at the floor (their `rssi_dbm` is the floor).
@@ -61,6 +68,8 @@ impl ProfiledMlProblem {
             z_fixed_m,
             correlation: None,
             decorrelation_m: None,
+            nugget_fraction: 0.0,
+            innovations: None,
             censored: vec![false; samples.len()],
             weights: vec![1.0; samples.len()],
             estimate_exponent: false,
@@ -73,8 +82,24 @@ impl ProfiledMlProblem {
     /// (not censored) sample.
     pub fn with_decorrelation(mut self, decorrelation_m: Option<f64>) -> Self {
         self.decorrelation_m = decorrelation_m.filter(|d| *d > 0.0);
+        self.nugget_fraction = 0.0;
         self.refresh_whitening();
         self
+    }
+
+    /// Whiten for shadowing of covariance `σ²(τ δ_ij + (1 − τ) exp(−d_ij/d_c))`
+    /// along the flight: a white share `τ = nugget_fraction` (0–1) beside the
+    /// exponentially correlated part. `τ = 0` is [`Self::with_decorrelation`].
+    pub fn with_correlation(mut self, decorrelation_m: Option<f64>, nugget_fraction: f64) -> Self {
+        self.decorrelation_m = decorrelation_m.filter(|d| *d > 0.0);
+        self.nugget_fraction = nugget_fraction.clamp(0.0, 1.0);
+        self.refresh_whitening();
+        self
+    }
+
+    /// The white share of the shadowing variance the whitening assumes.
+    pub fn nugget_fraction(&self) -> f64 {
+        self.nugget_fraction
     }
 
     /// Treat readings at or below `floor_dbm` as censored (`None`: none are).
@@ -116,6 +141,32 @@ impl ProfiledMlProblem {
                 })
                 .collect()
         });
+        let tau = self.nugget_fraction;
+        self.innovations = match &self.correlation {
+            Some(links) if tau > 0.0 => {
+                // Scalar Kalman filter of the correlated part (variance 1 − τ)
+                // observed in white noise (variance τ); the gains depend on the
+                // positions only, so they are computed once.
+                let mut posterior = 0.0;
+                Some(
+                    links
+                        .iter()
+                        .enumerate()
+                        .map(|(k, &(_, rho))| {
+                            if self.censored[k] {
+                                return (0.0, 1.0, 0.0);
+                            }
+                            let prior = rho * rho * posterior + (1.0 - rho * rho) * (1.0 - tau);
+                            let innovation = prior + tau;
+                            let gain = prior / innovation;
+                            posterior = (1.0 - gain) * prior;
+                            (rho, 1.0 / innovation.sqrt(), gain)
+                        })
+                        .collect(),
+                )
+            }
+            _ => None,
+        };
         self.unit = self.transform(DVector::from_element(self.positions.len(), 1.0));
     }
 
@@ -169,6 +220,19 @@ impl ProfiledMlProblem {
     /// `W·v`: the AR(1) whitening of the observed samples (identity for
     /// i.i.d. shadowing and for censored samples).
     fn whiten(&self, v: &mut DVector<f64>) {
+        if let Some(steps) = &self.innovations {
+            let mut state = 0.0;
+            for (k, &(rho, inverse_std, gain)) in steps.iter().enumerate() {
+                if self.censored[k] {
+                    continue;
+                }
+                let predicted = rho * state;
+                let innovation = v[k] - predicted;
+                state = predicted + gain * innovation;
+                v[k] = innovation * inverse_std;
+            }
+            return;
+        }
         if let Some(links) = &self.correlation {
             for k in (1..v.len()).rev() {
                 let (j, rho) = links[k];
@@ -351,9 +415,20 @@ pub struct BatchEstimate {
     /// Decorrelation distance the residuals were whitened with, m (`None`: i.i.d.).
     #[serde(default)]
     pub decorrelation_m: Option<f64>,
+    /// White share of the shadowing variance the whitening assumed (`None`: i.i.d.).
+    #[serde(default)]
+    pub nugget_fraction: Option<f64>,
     /// `decorrelation_m` was estimated from the residuals of an i.i.d. fit.
     #[serde(default)]
     pub decorrelation_estimated: bool,
+    /// Plain spread `sqrt(Σe²/(n − p))` of the unweighted residuals at the
+    /// estimate, dB (equal to `residual_sigma_db` for least squares).
+    #[serde(default)]
+    pub residual_spread_db: Option<f64>,
+    /// Robust scale `1.4826·MAD` of those residuals, dB: the σ the robust
+    /// loss and the outlier flags judge residuals on.
+    #[serde(default)]
+    pub robust_scale_db: Option<f64>,
     /// IRLS reweighting rounds of the chosen start (0 for least squares).
     pub irls_iterations: usize,
     /// LM starts tried.
@@ -405,6 +480,24 @@ impl RobustLoss {
         }
     }
 
+    /// `ψ'(z)`, the derivative of the influence `ψ(z) = w(z)·z`.
+    pub fn psi_derivative(&self, z: f64) -> f64 {
+        match *self {
+            RobustLoss::LeastSquares => 1.0,
+            RobustLoss::Huber { threshold } => {
+                if z.abs() <= threshold {
+                    1.0
+                } else {
+                    0.0
+                }
+            }
+            RobustLoss::Cauchy { scale } => {
+                let u = (z / scale).powi(2);
+                (1.0 - u) / (1.0 + u).powi(2)
+            }
+        }
+    }
+
     /// The loss `ρ(z)` whose minimisation IRLS performs.
     pub fn rho(&self, z: f64) -> f64 {
         match *self {
@@ -421,9 +514,11 @@ impl RobustLoss {
     }
 }
 
-/// The scale of the robust loss: `1.4826·MAD` of the residuals (σ for
-/// Gaussian data), at most the configured σ so outliers never pass as noise,
-/// and at least [`MIN_ROBUST_SCALE_FRACTION`] of it so noise-free data stay finite.
+/// The residuals' own scale: `1.4826·MAD` (σ for Gaussian data; the MAD
+/// ignores up to half of the samples as outliers, so they never pass as
+/// noise), at least [`MIN_ROBUST_SCALE_FRACTION`] of the configured σ so
+/// noise-free data stay finite. The configured σ is a prior only: real
+/// shadowing of 8–17 dB is judged on its own scale, not on 2 dB.
 pub fn robust_scale_db(residuals: &[f64], sigma_db: f64) -> f64 {
     let mut v = residuals.to_vec();
     if v.is_empty() {
@@ -434,7 +529,7 @@ pub fn robust_scale_db(residuals: &[f64], sigma_db: f64) -> f64 {
     let mut dev: Vec<f64> = v.iter().map(|x| (x - median).abs()).collect();
     dev.sort_by(f64::total_cmp);
     let mad = dev[dev.len() / 2];
-    (MAD_TO_SIGMA * mad).clamp(MIN_ROBUST_SCALE_FRACTION * sigma_db, sigma_db)
+    (MAD_TO_SIGMA * mad).max(MIN_ROBUST_SCALE_FRACTION * sigma_db)
 }
 
 /// `σ = 1.4826·MAD` for Gaussian data.
@@ -444,6 +539,8 @@ pub const MIN_ROBUST_SCALE_FRACTION: f64 = 1e-3;
 
 /// Change in IRLS weights below which reweighting stops.
 const IRLS_WEIGHT_TOLERANCE: f64 = 1e-4;
+/// Relative change of the robust scale below which reweighting stops.
+const IRLS_SCALE_TOLERANCE: f64 = 1e-3;
 
 /// One fitted start: the parameters, the problem with its final weights, the objective.
 struct Fit {
@@ -454,6 +551,8 @@ struct Fit {
     evaluations: usize,
     /// Why the last LM run of this start stopped.
     termination: LmStop,
+    /// The robust scale of the last reweighting round, dB (the start's for least squares).
+    scale_db: f64,
 }
 
 /// LM (and IRLS, for a robust loss) from one start.
@@ -463,27 +562,36 @@ fn fit_from(
     lower: &[f64],
     upper: &[f64],
     config: &BatchSolverConfig<'_>,
+    scale_db: f64,
 ) -> Fit {
-    let sigma = config.channel.shadowing_sigma_db;
     let loss = config.batch.loss;
-    let mut r = lm::refine(&problem, start, lower, upper, config.lm);
+    let sigma = config.channel.shadowing_sigma_db;
+    let mut scale_db = scale_db;
+    let mut r = lm::refine_in_box(&problem, start, lower, upper, config.lm);
     let mut evaluations = r.evaluations;
     let mut rounds = 0;
     if loss != RobustLoss::LeastSquares {
         for _ in 0..config.batch.irls_iterations {
             let e = problem.whitened_residuals(&r.estimate);
-            let scale = robust_scale_db(e.as_slice(), sigma);
-            let weights: Vec<f64> = e.iter().map(|v| loss.weight(v / scale)).collect();
+            // The scale follows the residuals round by round (outliers
+            // pull the first fit, so its scale is too wide).
+            let previous_scale_db = scale_db;
+            scale_db = robust_scale_db(e.as_slice(), sigma);
+            let weights: Vec<f64> = e.iter().map(|v| loss.weight(v / scale_db)).collect();
             let change = weights
                 .iter()
                 .zip(&problem.weights)
                 .map(|(a, b)| (a - b).abs())
                 .fold(0.0, f64::max);
-            if change < IRLS_WEIGHT_TOLERANCE {
+            // Weights can settle while the scale (and with it the fit) still
+            // shrinks round by round: stop only when both have settled.
+            let scale_settled =
+                (scale_db - previous_scale_db).abs() <= IRLS_SCALE_TOLERANCE * previous_scale_db;
+            if change < IRLS_WEIGHT_TOLERANCE && scale_settled {
                 break;
             }
             problem.set_weights(weights);
-            r = lm::refine(&problem, &r.estimate, lower, upper, config.lm);
+            r = lm::refine_in_box(&problem, &r.estimate, lower, upper, config.lm);
             evaluations += r.evaluations;
             rounds += 1;
         }
@@ -493,7 +601,7 @@ fn fit_from(
         _ => problem
             .whitened_residuals(&r.estimate)
             .iter()
-            .map(|v| loss.rho(v / sigma))
+            .map(|v| loss.rho(v / scale_db))
             .sum(),
     };
     Fit {
@@ -503,6 +611,7 @@ fn fit_from(
         irls_iterations: rounds,
         evaluations,
         termination: r.termination,
+        scale_db,
     }
 }
 
@@ -530,24 +639,32 @@ fn best_fit(
         batch: &least_squares,
         ..*config
     };
+    let sigma = config.channel.shadowing_sigma_db;
     let mut evaluations = 0;
     let mut fits: Vec<Fit> = Vec::with_capacity(starts.len());
     for start in starts {
         let mut x = start.clone();
         x.resize(problem.parameters(), 1.0);
-        let fit = fit_from(problem.clone(), &x, &lower, &upper, &ls_config);
+        let fit = fit_from(problem.clone(), &x, &lower, &upper, &ls_config, sigma);
         evaluations += fit.evaluations;
         fits.push(fit);
     }
     let loss = config.batch.loss;
+    let mut scale_db = sigma;
     if loss != RobustLoss::LeastSquares {
-        let sigma = config.channel.shadowing_sigma_db;
-        // On the configured σ, as the final objective, so fits compare.
+        // One scale for every start, from the residuals of the best
+        // least-squares fit, so the robust objectives compare.
+        if let Some(best) = fits
+            .iter()
+            .min_by(|a, b| a.objective.total_cmp(&b.objective))
+        {
+            scale_db = robust_scale_db(best.problem.whitened_residuals(&best.x).as_slice(), sigma);
+        }
         let robust_objective = |fit: &Fit| {
             fit.problem
                 .whitened_residuals(&fit.x)
                 .iter()
-                .map(|v| loss.rho(v / sigma))
+                .map(|v| loss.rho(v / scale_db))
                 .sum::<f64>()
         };
         let mut ranked: Vec<(f64, Fit)> = fits
@@ -559,11 +676,28 @@ fn best_fit(
             .into_iter()
             .take(config.batch.robust_starts.max(1))
             .map(|(_, ls)| {
-                let fit = fit_from(problem.clone(), &ls.x, &lower, &upper, config);
+                let fit = fit_from(problem.clone(), &ls.x, &lower, &upper, config, scale_db);
                 evaluations += fit.evaluations;
                 fit
             })
             .collect();
+    }
+    if loss != RobustLoss::LeastSquares {
+        // Objectives compare on one scale: the narrowest the fits reached.
+        let common = fits
+            .iter()
+            .map(|f| f.scale_db)
+            .fold(f64::INFINITY, f64::min);
+        if common.is_finite() {
+            for fit in &mut fits {
+                fit.objective = fit
+                    .problem
+                    .whitened_residuals(&fit.x)
+                    .iter()
+                    .map(|v| loss.rho(v / common))
+                    .sum();
+            }
+        }
     }
     let best = fits.into_iter().reduce(|best, fit| {
         if fit.objective < best.objective {
@@ -581,7 +715,7 @@ fn best_fit(
             .copied()
             .collect();
         centre.resize(problem.parameters(), 1.0);
-        fit_from(problem.clone(), &centre, &lower, &upper, config)
+        fit_from(problem.clone(), &centre, &lower, &upper, config, scale_db)
     });
     (fit, evaluations)
 }
@@ -640,15 +774,31 @@ pub fn estimate_batch_with_cache(
     let mut model = fit_model(&problem, &starts, &config);
     evaluations += model.evaluations;
     let mut decorrelation_estimated = false;
-    if config.batch.estimate_decorrelation
-        && config.batch.decorrelation_m.is_none()
-        && let Some(d) = estimate_decorrelation_m(&model.fit.problem, &model.fit.x, config.batch)
-    {
-        let whitened = problem.clone().with_decorrelation(Some(d));
-        starts.push(model.fit.x[..dims].to_vec());
-        model = fit_model(&whitened, &starts, &config);
-        evaluations += model.evaluations;
-        decorrelation_estimated = true;
+    if config.batch.estimate_decorrelation && config.batch.decorrelation_m.is_none() {
+        let structure = if config.batch.estimate_nugget {
+            estimate_shadowing_structure(&model.fit.problem, &model.fit.x, config.batch)
+        } else {
+            estimate_decorrelation_m(&model.fit.problem, &model.fit.x, config.batch).map(|d| {
+                ShadowingStructure {
+                    decorrelation_m: d,
+                    nugget_fraction: colocated_nugget_fraction(
+                        &model.fit.problem,
+                        &model.fit.x,
+                        config.batch,
+                    )
+                    .unwrap_or(config.batch.min_nugget_fraction),
+                }
+            })
+        };
+        if let Some(structure) = structure {
+            let whitened = problem
+                .clone()
+                .with_correlation(Some(structure.decorrelation_m), structure.nugget_fraction);
+            starts.push(model.fit.x[..dims].to_vec());
+            model = fit_model(&whitened, &starts, &config);
+            evaluations += model.evaluations;
+            decorrelation_estimated = true;
+        }
     }
     let FittedModel {
         fit,
@@ -661,22 +811,40 @@ pub fn estimate_batch_with_cache(
     let free = fit.problem.parameters() + 1;
     let cost = fit.problem.cost(x);
     let residual_sigma_db = (n > free).then(|| (2.0 * cost / (n - free) as f64).sqrt());
-    let covariance_sigma_db = match (config.batch.inflate_covariance, residual_sigma_db) {
-        (true, Some(s)) => sigma.max(s),
-        _ => sigma,
+    // The unweighted residuals at the estimate: their plain spread (what a
+    // robust fit's reweighted cost hides) and their robust scale.
+    let plain = fit.problem.whitened_residuals(x);
+    let residual_spread_db = (n > free).then(|| (plain.norm_squared() / (n - free) as f64).sqrt());
+    let observed: Vec<f64> = plain
+        .iter()
+        .zip(&fit.problem.censored)
+        .filter(|(_, c)| !**c)
+        .map(|(e, _)| *e)
+        .collect();
+    let robust_scale = robust_scale_db(&observed, sigma);
+    let loss = config.batch.loss;
+    let (covariance_sigma_db, covariance) = if loss == RobustLoss::LeastSquares {
+        let s = match (config.batch.inflate_covariance, residual_sigma_db) {
+            (true, Some(s)) => sigma.max(s),
+            _ => sigma,
+        };
+        (s, parameter_covariance(&fit.problem, x, s))
+    } else {
+        robust_covariance(&fit.problem, x, loss, robust_scale, sigma, config.batch)
     };
-    let covariance = parameter_covariance(&fit.problem, x, covariance_sigma_db).and_then(|c| {
+    let covariance = covariance.and_then(|c| {
         let block = c.view((0, 0), (dims, dims)).into_owned();
         let cov = Covariance::from_matrix(&block);
         (cov.is_finite() && (0..dims).all(|d| block[(d, d)] > 0.0)).then_some(cov)
     });
+    // Judged on the data's own (robust) scale wherever it is wider than the
+    // configured σ: 8–17 dB shadowing is not 60 % outliers at a 2 dB prior.
+    let outlier_scale_db = robust_scale.max(sigma);
     let threshold = config.batch.outlier_threshold_sigma;
-    let outliers = fit
-        .problem
-        .whitened_residuals(x)
+    let outliers = plain
         .iter()
         .enumerate()
-        .filter(|(_, e)| (*e / sigma).abs() > threshold)
+        .filter(|(_, e)| (*e / outlier_scale_db).abs() > threshold)
         .map(|(k, _)| k)
         .collect();
     BatchEstimate {
@@ -694,7 +862,13 @@ pub fn estimate_batch_with_cache(
         outliers,
         censored: fit.problem.censored_count(),
         decorrelation_m: fit.problem.decorrelation_m,
+        nugget_fraction: fit
+            .problem
+            .decorrelation_m
+            .map(|_| fit.problem.nugget_fraction),
         decorrelation_estimated,
+        residual_spread_db,
+        robust_scale_db: Some(robust_scale),
         irls_iterations: fit.irls_iterations,
         starts: starts.len(),
         evaluations,
@@ -798,6 +972,187 @@ pub fn estimate_decorrelation_m(
 
 /// `ρ̂` above this is taken as this (`ln ρ̂ → 0` would give an infinite distance).
 const MAX_ESTIMATED_CORRELATION: f64 = 0.999;
+
+/// The shadowing's spatial structure: decorrelation distance and white share.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ShadowingStructure {
+    pub decorrelation_m: f64,
+    /// White ("nugget") share of the variance, `batch.min_nugget_fraction`–1.
+    pub nugget_fraction: f64,
+}
+
+/// The white share of the shadowing told by readings repeated at one spot:
+/// `1 − ρ̂₀`, `ρ̂₀` the correlation of the i.i.d. fit's residuals over
+/// consecutive readings at most `colocated_within_m` apart (a hover; a spot
+/// revisited later says as much about time as about space), at least
+/// `min_nugget_fraction`. `None` with fewer than
+/// `correlogram_min_bin_pairs` such pairs or negligible residuals.
+pub fn colocated_nugget_fraction(
+    problem: &ProfiledMlProblem,
+    x: &[f64],
+    config: &BatchConfig,
+) -> Option<f64> {
+    let e = problem
+        .clone()
+        .with_decorrelation(None)
+        .whitened_residuals(x);
+    let observed: Vec<usize> = (0..e.len()).filter(|k| !problem.censored[*k]).collect();
+    if observed.is_empty() {
+        return None;
+    }
+    let variance = observed.iter().map(|k| e[*k] * e[*k]).sum::<f64>() / observed.len() as f64;
+    if variance <= config.decorrelation_min_residual_db.powi(2) {
+        return None;
+    }
+    let (mut product, mut pairs) = (0.0, 0usize);
+    for w in observed.windows(2) {
+        let (i, j) = (w[0], w[1]);
+        if problem.positions[i].distance_m(&problem.positions[j]) <= config.colocated_within_m {
+            product += e[i] * e[j];
+            pairs += 1;
+        }
+    }
+    if pairs < config.correlogram_min_bin_pairs.max(1) {
+        return None;
+    }
+    let correlation = product / pairs as f64 / variance;
+    Some((1.0 - correlation).clamp(config.min_nugget_fraction, 1.0))
+}
+
+/// Distance candidates of the correlogram fit, log-spaced over the range.
+const CORRELOGRAM_DISTANCE_CANDIDATES: usize = 64;
+
+/// The geostatistical model `ρ(d) = (1 − τ)·exp(−d/d_c)` fitted to the
+/// residuals of `problem` at `x` (i.i.d. residuals, exponent scale included
+/// when estimated): the empirical correlation of residual pairs at most
+/// `decorrelation_max_lag_m` apart (within `correlogram_window_samples` of
+/// each other in flight order), in `correlogram_bins` distance bins from 0
+/// (co-located and repeated positions fall in the first), fitted by weighted
+/// least squares (pair counts as weights; `1 − τ` in closed form for each
+/// distance on a log grid). `None` (i.i.d.) when the data cannot tell: fewer
+/// than `decorrelation_min_pairs` pairs, fewer than two bins of at least
+/// `correlogram_min_bin_pairs` pairs (distance and nugget are then not
+/// separable), negligible residuals, or a correlated share below
+/// `decorrelation_min_correlation`.
+pub fn estimate_shadowing_structure(
+    problem: &ProfiledMlProblem,
+    x: &[f64],
+    config: &BatchConfig,
+) -> Option<ShadowingStructure> {
+    let e = problem
+        .clone()
+        .with_decorrelation(None)
+        .whitened_residuals(x);
+    let observed: Vec<usize> = (0..e.len()).filter(|k| !problem.censored[*k]).collect();
+    if observed.len() < 3 {
+        return None;
+    }
+    let variance = observed.iter().map(|k| e[*k] * e[*k]).sum::<f64>() / observed.len() as f64;
+    if variance <= config.decorrelation_min_residual_db.powi(2) {
+        return None;
+    }
+    let bins = config.correlogram_bins.max(1);
+    let max_lag_m = config.decorrelation_max_lag_m;
+    let width_m = max_lag_m / bins as f64;
+    let mut products = vec![0.0; bins];
+    let mut distances = vec![0.0; bins];
+    let mut counts = vec![0usize; bins];
+    let window = config.correlogram_window_samples.max(1);
+    for (a, &i) in observed.iter().enumerate() {
+        for &j in observed.iter().skip(a + 1).take(window) {
+            let d = problem.positions[i].distance_m(&problem.positions[j]);
+            if d > max_lag_m {
+                continue;
+            }
+            let b = ((d / width_m) as usize).min(bins - 1);
+            products[b] += e[i] * e[j];
+            distances[b] += d;
+            counts[b] += 1;
+        }
+    }
+    let pairs: usize = counts.iter().sum();
+    let usable: Vec<(f64, f64, f64)> = (0..bins)
+        .filter(|b| counts[*b] >= config.correlogram_min_bin_pairs.max(1))
+        .map(|b| {
+            let n = counts[b] as f64;
+            (distances[b] / n, products[b] / n / variance, n)
+        })
+        .collect();
+    if pairs < config.decorrelation_min_pairs || usable.len() < 2 {
+        return None;
+    }
+
+    let (lo, hi) = config.decorrelation_range_m;
+    let mut best: Option<(f64, f64, f64)> = None;
+    for step in 0..CORRELOGRAM_DISTANCE_CANDIDATES {
+        let t = step as f64 / (CORRELOGRAM_DISTANCE_CANDIDATES - 1) as f64;
+        let d_c = lo * (hi / lo).powf(t);
+        let (mut num, mut den) = (0.0, 0.0);
+        for &(d, _, n) in &usable {
+            let f = (-d / d_c).exp();
+            den += n * f * f;
+        }
+        for &(d, rho, n) in &usable {
+            num += n * rho * (-d / d_c).exp();
+        }
+        let share = (num / den.max(f64::MIN_POSITIVE)).clamp(0.0, 1.0);
+        let sse: f64 = usable
+            .iter()
+            .map(|&(d, rho, n)| n * (rho - share * (-d / d_c).exp()).powi(2))
+            .sum();
+        if best.is_none_or(|b| sse < b.2) {
+            best = Some((d_c, share, sse));
+        }
+    }
+    let (decorrelation_m, share, _) = best?;
+    if share.is_nan() || share < config.decorrelation_min_correlation {
+        return None;
+    }
+    Some(ShadowingStructure {
+        decorrelation_m,
+        nugget_fraction: (1.0 - share).max(config.min_nugget_fraction),
+    })
+}
+
+/// Covariance of a robust (M-estimator) fit: Huber's sandwich
+/// `s²·mean(ψ²)/mean(ψ')²·(J₀ᵀJ₀)⁻¹` on the unweighted whitened Jacobian
+/// `J₀`, with `s` the residuals' robust scale and `z = e/s`, so that
+/// down-weighting outliers never shrinks the ellipse below what the
+/// residuals that remain support. With `inflate_covariance` off, `s` is the
+/// configured σ. Returns the σ it used (`s·sqrt(mean(ψ²))/mean(ψ')`, dB) and the matrix.
+fn robust_covariance(
+    problem: &ProfiledMlProblem,
+    x: &[f64],
+    loss: RobustLoss,
+    robust_scale_db: f64,
+    sigma_db: f64,
+    config: &BatchConfig,
+) -> (f64, Option<DMatrix<f64>>) {
+    let scale_db = if config.inflate_covariance {
+        robust_scale_db.max(sigma_db)
+    } else {
+        sigma_db
+    };
+    let mut plain = problem.clone();
+    plain.set_weights(vec![1.0; plain.len()]);
+    let e = plain.whitened_residuals(x);
+    let (mut psi2, mut dpsi, mut n) = (0.0, 0.0, 0usize);
+    for (k, v) in e.iter().enumerate() {
+        if problem.censored[k] {
+            continue;
+        }
+        let z = v / scale_db;
+        psi2 += (loss.weight(z) * z).powi(2);
+        dpsi += loss.psi_derivative(z);
+        n += 1;
+    }
+    if n == 0 || dpsi <= 0.0 {
+        return (scale_db, None);
+    }
+    let (psi2, dpsi) = (psi2 / n as f64, dpsi / n as f64);
+    let effective_db = scale_db * psi2.sqrt() / dpsi;
+    (effective_db, parameter_covariance(&plain, x, effective_db))
+}
 
 /// `σ²(JᵀJ)⁻¹` of all parameters of `problem` at `x`.
 fn parameter_covariance(

@@ -163,7 +163,7 @@ impl Default for FusionConfig {
             reference_covariance: ReferenceCovariance::Fixed { p0_m2: 10_000.0 },
             weighting: FusionWeighting::Confidence,
             process_noise_m2: 0.0,
-            min_leg_variance_m2: 1e-6,
+            min_leg_variance_m2: 1.0,
             max_leg_variance_m2: 1e8,
         }
     }
@@ -274,6 +274,9 @@ pub struct TerminationConfig {
     pub converge_window_legs: usize,
     /// Converged when the 95 % error ellipse's semi-major axis falls below this, m.
     pub target_radius95_m: Option<f64>,
+    /// "Estimate settled" needs the 95 % ellipse's semi-major axis at most
+    /// this, m (an estimator without an ellipse is judged on movement alone).
+    pub converge_max_radius95_m: f64,
 }
 
 impl Default for TerminationConfig {
@@ -284,7 +287,17 @@ impl Default for TerminationConfig {
             converge_move_m: 0.5,
             converge_window_legs: 3,
             target_radius95_m: None,
+            converge_max_radius95_m: 100.0,
         }
+    }
+}
+
+impl TerminationConfig {
+    /// Set the leg budget, lowering `min_legs` to it when it is larger (a
+    /// `min_legs` above `max_legs` is a contradiction the validation refuses).
+    pub fn set_max_legs(&mut self, max_legs: usize) {
+        self.max_legs = max_legs;
+        self.min_legs = self.min_legs.min(max_legs);
     }
 }
 
@@ -371,6 +384,28 @@ pub struct BatchConfig {
     pub decorrelation_min_residual_db: f64,
     /// The estimated distance is clamped to this range, m.
     pub decorrelation_range_m: (f64, f64),
+    /// Estimate the white ("nugget") share of the shadowing beside its
+    /// decorrelation distance, from a binned correlogram of the residuals,
+    /// and whiten with both. Off (the default): the decorrelation distance
+    /// from the lag-one rule, whitened with the nugget floor
+    /// `min_nugget_fraction` (measured in docs/ALGORITHM_CHOICES.md: the
+    /// correlogram's distance is biased short on the simulator's pure AR(1)
+    /// field, 33 m for 50 m, and its coverage falls to 86 %).
+    pub estimate_nugget: bool,
+    /// Distance bins of that correlogram over `decorrelation_max_lag_m`.
+    pub correlogram_bins: usize,
+    /// A bin with fewer pairs than this does not enter the fit.
+    pub correlogram_min_bin_pairs: usize,
+    /// Pairs are taken within this many samples of each other in flight order.
+    pub correlogram_window_samples: usize,
+    /// Readings at most this far apart count as taken at one spot, m: their
+    /// residuals' correlation tells the white share of the shadowing.
+    pub colocated_within_m: f64,
+    /// The white share of every estimated whitening is at least this, so a
+    /// difference of two readings at one spot is amplified at most
+    /// `1/√min_nugget_fraction` times (the pure AR(1) whitening amplified it
+    /// `1/√MIN_INNOVATION_VARIANCE` = 10 times).
+    pub min_nugget_fraction: f64,
     /// Sensor floor, dBm: readings at or below it are censored (the true
     /// power is only known to be ≤ the floor) and fitted by a one-sided
     /// hinge instead of as measurements. `None`: every reading is a measurement.
@@ -397,6 +432,12 @@ impl Default for BatchConfig {
             decorrelation_min_correlation: 0.1,
             decorrelation_min_residual_db: 1e-3,
             decorrelation_range_m: (1.0, 10_000.0),
+            estimate_nugget: false,
+            correlogram_bins: 5,
+            correlogram_min_bin_pairs: 5,
+            correlogram_window_samples: 64,
+            colocated_within_m: 1.0,
+            min_nugget_fraction: 0.01,
             sensor_floor_dbm: None,
             estimate_exponent: false,
             exponent_max_std: 0.05,
@@ -418,6 +459,9 @@ pub struct SampleLimits {
     /// A leg whose samples all lie within this distance of each other is rejected.
     pub min_leg_span_m: f64,
     pub max_samples_per_leg: usize,
+    /// A sample farther outside the ROI than this many ROI diagonals
+    /// (horizontally) is rejected as a likely frame mix-up.
+    pub max_roi_diagonals_outside: f64,
 }
 
 impl Default for SampleLimits {
@@ -429,6 +473,7 @@ impl Default for SampleLimits {
             max_rssi_dbm: 60.0,
             min_leg_span_m: 0.5,
             max_samples_per_leg: 10_000,
+            max_roi_diagonals_outside: 1.0,
         }
     }
 }

@@ -48,6 +48,85 @@ fn bound_eigenvalues(m: &DMatrix<f64>, lo: f64, hi: f64) -> DMatrix<f64> {
     &eig.eigenvectors * DMatrix::from_diagonal(&bounded) * eig.eigenvectors.transpose()
 }
 
+/// One leg's part in the progressive estimate: its PSO-LM estimate, its
+/// confidence and the covariance of its fit (`None` when singular).
+#[derive(Debug, Clone, Copy)]
+pub struct LegContribution<'a> {
+    pub estimate: &'a Point3,
+    pub confidence: f64,
+    pub covariance: Option<&'a Covariance>,
+}
+
+/// The covariance of the fused progressive estimate that its 95 % ellipse
+/// can honestly be drawn from (the fused point itself is the paper's).
+///
+/// With `w_i` the legs' normalised fusion weights (confidence or equal, as
+/// configured) and `n = 1/Σw_i²` their effective number, two estimates of
+/// the fused point's covariance are formed and the larger (by trace) is kept:
+/// - propagated: `Σ w_i² C_i`, each leg's fit covariance bounded to the
+///   configured variance range (a leg without one gets the ceiling);
+/// - for `n > 2`, the observed scatter `n/(n−1)·Σ w_i²(x_i − x)(x_i − x)ᵀ`
+///   of the per-leg estimates around the fused one (the heteroscedasticity-
+///   consistent covariance of a weighted mean), scaled by Hotelling's factor
+///   `T²/χ²` (`T² = (n−1)(α^(−2/(n−2)) − 1)`: the 95 % region of a mean
+///   whose covariance is itself estimated from `n` points).
+///
+/// The scatter widens the ellipse for model error the fit covariances miss
+/// (wrong exponent, mirror images, correlated shadowing: the per-leg
+/// estimates then disagree more than their covariances say); the propagated
+/// term keeps it wide when the legs agree on a point their geometry cannot
+/// pin down (the paper's flight toward its own estimate: measured, the
+/// scatter alone covers the source in 7 % of the default flights).
+pub fn fused_covariance(
+    config: &FusionConfig,
+    legs: &[LegContribution<'_>],
+    fused: &Point3,
+    dims: usize,
+    probability: f64,
+) -> Option<Covariance> {
+    let raw: Vec<f64> = legs
+        .iter()
+        .map(|l| match config.weighting {
+            FusionWeighting::Confidence => l.confidence,
+            FusionWeighting::Equal => 1.0,
+        })
+        .collect();
+    let total: f64 = raw.iter().sum();
+    if legs.is_empty() || total <= 0.0 || !total.is_finite() {
+        return None;
+    }
+    let weights: Vec<f64> = raw.iter().map(|w| w / total).collect();
+    let mut propagated = DMatrix::zeros(dims, dims);
+    let mut scatter = DMatrix::zeros(dims, dims);
+    let centre = fused.to_vector(dims);
+    for (leg, w) in legs.iter().zip(&weights) {
+        let c = match leg.covariance {
+            Some(c) if c.dims == dims && c.is_finite() => bound_eigenvalues(
+                &c.to_matrix(),
+                config.min_leg_variance_m2,
+                config.max_leg_variance_m2,
+            ),
+            _ => DMatrix::identity(dims, dims) * config.max_leg_variance_m2,
+        };
+        propagated += c * (w * w);
+        let d = leg.estimate.to_vector(dims) - &centre;
+        scatter += &d * d.transpose() * (w * w);
+    }
+    let effective_legs = 1.0 / weights.iter().map(|w| w * w).sum::<f64>();
+    let mut chosen = propagated;
+    if effective_legs > 2.0 {
+        let alpha = 1.0 - probability;
+        let hotelling = (effective_legs - 1.0) * (alpha.powf(-2.0 / (effective_legs - 2.0)) - 1.0);
+        let chi_square = -2.0 * alpha.ln();
+        let observed = scatter * (effective_legs / (effective_legs - 1.0) * hotelling / chi_square);
+        if observed.trace() > chosen.trace() {
+            chosen = observed;
+        }
+    }
+    let cov = Covariance::from_matrix(&chosen);
+    cov.is_finite().then_some(cov)
+}
+
 /// One Kalman step with `F = H = I`: the first leg initialises `x = x̃, P = R`;
 /// then `P⁻ = P + Q`, `K = P⁻(P⁻ + R)⁻¹`, `x ← x + K(x̃ − x)`, `P ← (I − K)P⁻`.
 pub fn fuse(

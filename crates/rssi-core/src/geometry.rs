@@ -151,6 +151,18 @@ impl RegionOfInterest {
         )
     }
 
+    /// Horizontal distance from `p` to the box, m (0 inside).
+    pub fn horizontal_distance_outside_m(&self, p: &Point3) -> f64 {
+        let dx = (self.x_min_m - p.x_m).max(p.x_m - self.x_max_m).max(0.0);
+        let dy = (self.y_min_m - p.y_m).max(p.y_m - self.y_max_m).max(0.0);
+        dx.hypot(dy)
+    }
+
+    /// Length of the box's horizontal diagonal, m.
+    pub fn horizontal_diagonal_m(&self) -> f64 {
+        (self.x_max_m - self.x_min_m).hypot(self.y_max_m - self.y_min_m)
+    }
+
     pub fn centre(&self) -> Point3 {
         Point3::new(
             0.5 * (self.x_min_m + self.x_max_m),

@@ -214,20 +214,8 @@ pub fn refine<M: ResidualModel>(
     upper: &[f64],
     config: &LmConfig,
 ) -> LmReport {
-    let solver = LevenbergMarquardt::new()
-        .with_ftol(config.ftol)
-        .with_xtol(config.xtol)
-        .with_gtol(config.gtol)
-        .with_patience(config.patience);
-    let adapter = Adapter {
-        model,
-        x: DVector::from_column_slice(start),
-    };
-    let (done, report) = solver.minimize(adapter);
-    let mut estimate: Vec<f64> = done.x.iter().copied().collect();
-    if estimate.iter().any(|v| !v.is_finite()) {
-        estimate = start.to_vec();
-    }
+    let (free_optimum, evaluations, termination) = unconstrained(model, start, config);
+    let mut estimate = free_optimum.unwrap_or_else(|| start.to_vec());
     let inside = estimate
         .iter()
         .enumerate()
@@ -250,10 +238,142 @@ pub fn refine<M: ResidualModel>(
     LmReport {
         estimate,
         cost,
-        evaluations: report.number_of_evaluations,
-        termination: LmStop::from(&report.termination),
+        evaluations,
+        termination,
         box_check_applied,
     }
+}
+
+/// LM from `start` without the box: the optimum (`None` when not finite),
+/// the evaluations and the stop.
+fn unconstrained<M: ResidualModel>(
+    model: &M,
+    start: &[f64],
+    config: &LmConfig,
+) -> (Option<Vec<f64>>, usize, LmStop) {
+    let solver = LevenbergMarquardt::new()
+        .with_ftol(config.ftol)
+        .with_xtol(config.xtol)
+        .with_gtol(config.gtol)
+        .with_patience(config.patience);
+    let (done, report) = solver.minimize(Adapter {
+        model,
+        x: DVector::from_column_slice(start),
+    });
+    let optimum: Vec<f64> = done.x.iter().copied().collect();
+    (
+        optimum.iter().all(|v| v.is_finite()).then_some(optimum),
+        report.number_of_evaluations,
+        LmStop::from(&report.termination),
+    )
+}
+
+/// `model` over some of its parameters, the others held at `full`'s values.
+struct Restricted<'a, M: ResidualModel> {
+    model: &'a M,
+    full: Vec<f64>,
+    free: Vec<usize>,
+}
+
+impl<M: ResidualModel> Restricted<'_, M> {
+    fn expand(&self, x: &[f64]) -> Vec<f64> {
+        let mut full = self.full.clone();
+        for (v, &d) in x.iter().zip(&self.free) {
+            full[d] = *v;
+        }
+        full
+    }
+}
+
+impl<M: ResidualModel> ResidualModel for Restricted<'_, M> {
+    fn residuals(&self, x: &[f64]) -> DVector<f64> {
+        self.model.residuals(&self.expand(x))
+    }
+
+    fn jacobian(&self, x: &[f64]) -> DMatrix<f64> {
+        let j = self.model.jacobian(&self.expand(x));
+        j.select_columns(self.free.iter())
+    }
+}
+
+/// [`refine`] that keeps refining on the box's faces: when the unconstrained
+/// optimum leaves the box, the coordinates it crossed are held at their
+/// bounds and LM runs again over the others (an active-set step, repeated
+/// while it leaves the box and lowers the cost), so an optimum on the
+/// boundary is found continuously instead of falling back to the start.
+/// The batch fit uses it; the paper's per-leg estimate keeps [`refine`].
+pub fn refine_in_box<M: ResidualModel>(
+    model: &M,
+    start: &[f64],
+    lower: &[f64],
+    upper: &[f64],
+    config: &LmConfig,
+) -> LmReport {
+    let (free_optimum, evaluations, termination) = unconstrained(model, start, config);
+    let start_cost = model.cost(start);
+    let Some(free_optimum) = free_optimum else {
+        return LmReport {
+            estimate: start.to_vec(),
+            cost: start_cost,
+            evaluations,
+            termination,
+            box_check_applied: false,
+        };
+    };
+    // Where LM went without the box, clamped onto it: the face it crossed.
+    let mut x: Vec<f64> = free_optimum
+        .iter()
+        .enumerate()
+        .map(|(d, v)| v.clamp(lower[d], upper[d]))
+        .collect();
+    let mut report = LmReport {
+        estimate: x.clone(),
+        cost: model.cost(&x),
+        evaluations,
+        termination,
+        box_check_applied: x != free_optimum,
+    };
+    if !report.box_check_applied {
+        return report;
+    }
+    let mut cost = report.cost;
+    for _ in 0..start.len() {
+        let free: Vec<usize> = (0..x.len())
+            .filter(|&d| x[d] > lower[d] && x[d] < upper[d])
+            .collect();
+        if free.is_empty() || free.len() == x.len() {
+            break;
+        }
+        let restricted = Restricted {
+            model,
+            full: x.clone(),
+            free: free.clone(),
+        };
+        let sub_start: Vec<f64> = free.iter().map(|&d| x[d]).collect();
+        let sub_lower: Vec<f64> = free.iter().map(|&d| lower[d]).collect();
+        let sub_upper: Vec<f64> = free.iter().map(|&d| upper[d]).collect();
+        let sub = refine(&restricted, &sub_start, &sub_lower, &sub_upper, config);
+        report.evaluations += sub.evaluations;
+        let candidate = restricted.expand(&sub.estimate);
+        let candidate_cost = model.cost(&candidate);
+        if candidate_cost >= cost {
+            break;
+        }
+        x = candidate;
+        cost = candidate_cost;
+        report.termination = sub.termination;
+        if !sub.box_check_applied {
+            break;
+        }
+    }
+    report.estimate = x;
+    report.cost = cost;
+    if start_cost < report.cost {
+        // The start inside the box is better than anything on its faces.
+        report.estimate = start.to_vec();
+        report.cost = start_cost;
+    }
+    report
 }
 
 /// Central finite-difference Jacobian, for tests of the analytic ones.

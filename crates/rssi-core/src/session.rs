@@ -13,7 +13,7 @@ use super::batch::{BatchEstimate, BatchSolverConfig, GridCache, estimate_batch_w
 use super::confidence::{leg_confidence, pair_confidence, pair_residuals};
 use super::config::PlanningMode;
 use super::config::{EstimatorKind, SessionConfig};
-use super::fusion::{FusionState, fuse, measurement_covariance};
+use super::fusion::{FusionState, LegContribution, fuse, fused_covariance, measurement_covariance};
 use super::geometry::{Covariance, ErrorEllipse, Point3, Sample};
 use super::leg::{LegEstimate, LegSolverConfig, estimate_leg, mean_altitude_m};
 use super::planner::{self, Airspace, LegPlan, Polygon, Posterior};
@@ -103,6 +103,15 @@ pub struct LegOutcome {
     /// trilateration, which have none, or when singular).
     pub covariance: Option<Covariance>,
     pub error_ellipse: Option<ErrorEllipse>,
+    /// `progressive`: the Kalman filter's own covariance (the paper's `P`,
+    /// from the fixed or leg-geometry reference covariance), kept under its
+    /// own name; `covariance` is the honest one of [`fused_covariance`].
+    #[serde(default)]
+    pub reference_covariance: Option<Covariance>,
+    /// The estimate lies on the ROI's horizontal boundary: the source may be
+    /// outside the search area.
+    #[serde(default)]
+    pub on_roi_boundary: bool,
     /// Batch ML details when the batch estimator is flown.
     pub batch: Option<BatchEstimate>,
     /// Where to fly next; `None` once the session has stopped.
@@ -137,6 +146,14 @@ pub enum LegError {
         "all samples lie within {span_m:.3} m of each other (at least {min_span_m} m of flight is needed)"
     )]
     Degenerate { span_m: f64, min_span_m: f64 },
+    #[error(
+        "sample {index}: position is {outside_m:.0} m outside the region of interest (at most {limit_m:.0} m, one ROI diagonal, is accepted): are the samples in the session's local frame?"
+    )]
+    FarOutsideRoi {
+        index: usize,
+        outside_m: f64,
+        limit_m: f64,
+    },
 }
 
 /// Check a configuration and a start point before a session is made of them.
@@ -328,6 +345,7 @@ impl Session {
         let mut fusion = self.fusion.clone();
         let mut grid_cache = std::mem::take(&mut self.grid_cache);
         let mut batch = None;
+        let mut reference_covariance = None;
         let (estimate, covariance) = match config.estimator {
             EstimatorKind::Progressive => {
                 let r = measurement_covariance(
@@ -336,13 +354,39 @@ impl Session {
                     leg.covariance.as_ref(),
                     dims,
                 );
-                let state = fuse(
+                let mut state = fuse(
                     fusion.as_ref(),
                     &leg.estimate,
                     &r,
                     config.fusion.process_noise_m2,
                 );
-                let out = (state.estimate, Some(state.covariance.clone()));
+                // Matrix weights (leg geometry) can extrapolate beyond every
+                // leg estimate; the source is searched inside the ROI only.
+                // (Scalar weights, the paper's fixed p0, never leave the hull.)
+                state.estimate = config.roi.clamp(&state.estimate);
+                let legs: Vec<LegContribution<'_>> = self
+                    .outcomes
+                    .iter()
+                    .map(|o| LegContribution {
+                        estimate: &o.leg.estimate,
+                        confidence: o.leg_confidence,
+                        covariance: o.leg.covariance.as_ref(),
+                    })
+                    .chain(std::iter::once(LegContribution {
+                        estimate: &leg.estimate,
+                        confidence: leg_confidence,
+                        covariance: leg.covariance.as_ref(),
+                    }))
+                    .collect();
+                let honest = fused_covariance(
+                    &config.fusion,
+                    &legs,
+                    &state.estimate,
+                    dims,
+                    ELLIPSE_PROBABILITY,
+                );
+                reference_covariance = Some(state.covariance.clone());
+                let out = (state.estimate, honest);
                 fusion = Some(state);
                 out
             }
@@ -442,6 +486,8 @@ impl Session {
             estimate_confidence,
             covariance,
             error_ellipse,
+            reference_covariance,
+            on_roi_boundary: config.roi.on_horizontal_edge(&estimate),
             batch,
             next_waypoint,
             next_leg_plan,
@@ -503,7 +549,13 @@ impl Session {
             }
             let window = t.converge_window_legs;
             // An estimate held on the ROI's edge is the box stopping the solver, not convergence.
-            if self.outcomes.len() >= window && !self.config.roi.on_horizontal_edge(estimate) {
+            // A still estimate whose ellipse is still wide has stalled, not converged.
+            let uncertainty_agrees =
+                ellipse.is_none_or(|e| e.semi_major_m <= t.converge_max_radius95_m);
+            if self.outcomes.len() >= window
+                && uncertainty_agrees
+                && !self.config.roi.on_horizontal_edge(estimate)
+            {
                 let moved_m = self.outcomes[self.outcomes.len() - window..]
                     .iter()
                     .map(|o| o.estimate.distance_m(estimate))

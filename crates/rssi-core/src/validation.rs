@@ -7,7 +7,7 @@
 use thiserror::Error;
 
 use super::config::{BatchConfig, ReferenceCovariance, RobustLoss, SampleLimits, SessionConfig};
-use super::geometry::{Point3, Sample};
+use super::geometry::{Point3, RegionOfInterest, Sample};
 use super::planner::Polygon;
 use super::session::LegError;
 
@@ -40,6 +40,10 @@ pub const MAX_LM_PATIENCE: usize = 10_000;
 pub const MAX_IRLS_ITERATIONS: usize = 1000;
 /// Most least-squares solutions a robust fit reweights.
 pub const MAX_ROBUST_STARTS: usize = 100;
+/// Most distance bins of the residual correlogram.
+pub const MAX_CORRELOGRAM_BINS: usize = 1000;
+/// Most samples of flight order a correlogram pair may span (the pair count is `n × window`).
+pub const MAX_CORRELOGRAM_WINDOW: usize = 10_000;
 /// Most no-fly polygons of a session, and vertices of one.
 pub const MAX_NO_FLY_ZONES: usize = 64;
 pub const MAX_NO_FLY_VERTICES: usize = 256;
@@ -221,6 +225,16 @@ fn validate_config(config: &SessionConfig) -> Result<(), ConfigError> {
             "must be positive",
         ));
     }
+    let fusion = &config.fusion;
+    if !(finite_pos(fusion.min_leg_variance_m2)
+        && finite_pos(fusion.max_leg_variance_m2)
+        && fusion.min_leg_variance_m2 <= fusion.max_leg_variance_m2)
+    {
+        return Err(config_error(
+            "fusion.min_leg_variance_m2",
+            "needs 0 < min_leg_variance_m2 ≤ max_leg_variance_m2",
+        ));
+    }
     if !config.fusion.process_noise_m2.is_finite() || config.fusion.process_noise_m2 < 0.0 {
         return Err(config_error(
             "fusion.process_noise_m2",
@@ -234,6 +248,15 @@ fn validate_config(config: &SessionConfig) -> Result<(), ConfigError> {
             "must be between 1 and 10000",
         ));
     }
+    if t.min_legs > t.max_legs {
+        return Err(config_error(
+            "termination.min_legs",
+            format!(
+                "must be at most termination.max_legs ({}): no convergence could ever be declared",
+                t.max_legs
+            ),
+        ));
+    }
     if t.converge_window_legs == 0 {
         return Err(config_error(
             "termination.converge_window_legs",
@@ -244,6 +267,12 @@ fn validate_config(config: &SessionConfig) -> Result<(), ConfigError> {
         return Err(config_error(
             "termination.converge_move_m",
             "must be non-negative",
+        ));
+    }
+    if !finite_pos(t.converge_max_radius95_m) {
+        return Err(config_error(
+            "termination.converge_max_radius95_m",
+            "must be positive",
         ));
     }
     if let Some(target) = t.target_radius95_m
@@ -294,6 +323,36 @@ fn validate_batch(batch: &BatchConfig) -> Result<(), ConfigError> {
         return Err(config_error(
             "batch.sensor_floor_dbm",
             "must be a finite number",
+        ));
+    }
+    if !(1..=MAX_CORRELOGRAM_BINS).contains(&batch.correlogram_bins) {
+        return Err(config_error(
+            "batch.correlogram_bins",
+            format!("must be between 1 and {MAX_CORRELOGRAM_BINS}"),
+        ));
+    }
+    if batch.correlogram_min_bin_pairs == 0 {
+        return Err(config_error(
+            "batch.correlogram_min_bin_pairs",
+            "must be at least 1",
+        ));
+    }
+    if !(1..=MAX_CORRELOGRAM_WINDOW).contains(&batch.correlogram_window_samples) {
+        return Err(config_error(
+            "batch.correlogram_window_samples",
+            format!("must be between 1 and {MAX_CORRELOGRAM_WINDOW}"),
+        ));
+    }
+    if !(batch.colocated_within_m.is_finite() && batch.colocated_within_m >= 0.0) {
+        return Err(config_error(
+            "batch.colocated_within_m",
+            "must be a finite distance of at least 0",
+        ));
+    }
+    if !(batch.min_nugget_fraction > 0.0 && batch.min_nugget_fraction < 1.0) {
+        return Err(config_error(
+            "batch.min_nugget_fraction",
+            "must be in (0, 1)",
         ));
     }
     if !positive(batch.exponent_max_std) {
@@ -351,26 +410,26 @@ pub fn validate_no_fly_zones(zones: &[Polygon], start: &Point3) -> Result<(), Co
 pub struct ValidLeg {
     samples: Vec<Sample>,
     limits: SampleLimits,
-    search_dims: usize,
+    roi: RegionOfInterest,
 }
 
 impl ValidLeg {
     /// Check `samples` for a session with `config` (its limits and search dimensions).
     pub fn for_session(samples: Vec<Sample>, config: &SessionConfig) -> Result<Self, LegError> {
-        Self::check(samples, &config.limits, config.roi.search_dims())
+        Self::check(samples, &config.limits, &config.roi)
     }
 
     /// Reject a leg that no estimator can use, naming the first sample at fault.
     pub fn check(
         samples: Vec<Sample>,
         limits: &SampleLimits,
-        search_dims: usize,
+        roi: &RegionOfInterest,
     ) -> Result<Self, LegError> {
-        check_leg(&samples, limits, search_dims)?;
+        check_leg(&samples, limits, roi)?;
         Ok(Self {
             samples,
             limits: *limits,
-            search_dims,
+            roi: *roi,
         })
     }
 
@@ -384,22 +443,22 @@ impl ValidLeg {
 
     /// Whether this leg was checked against what `config` demands.
     pub fn checked_for(&self, config: &SessionConfig) -> bool {
-        self.limits == config.limits && self.search_dims == config.roi.search_dims()
+        self.limits == config.limits && self.roi == config.roi
     }
 }
 
 /// The checks of [`ValidLeg::for_session`] on borrowed samples, for a
 /// session that ingests them at once (no copy into a `ValidLeg`).
 pub(crate) fn check_leg_for(samples: &[Sample], config: &SessionConfig) -> Result<(), LegError> {
-    check_leg(samples, &config.limits, config.roi.search_dims())
+    check_leg(samples, &config.limits, &config.roi)
 }
 
 fn check_leg(
     samples: &[Sample],
     limits: &SampleLimits,
-    search_dims: usize,
+    roi: &RegionOfInterest,
 ) -> Result<(), LegError> {
-    let min = if search_dims > 2 { 4 } else { 3 };
+    let min = if roi.search_dims() > 2 { 4 } else { 3 };
     if samples.len() < min {
         return Err(LegError::TooFewSamples {
             got: samples.len(),
@@ -464,6 +523,17 @@ fn check_leg(
                 max: limits.max_altitude_m,
             });
         }
+        // A sample farther outside the search box than its own diagonal is
+        // almost always a frame mix-up (lat/lon as metres, another origin).
+        let outside_m = roi.horizontal_distance_outside_m(&s.position);
+        let limit_m = limits.max_roi_diagonals_outside * roi.horizontal_diagonal_m();
+        if outside_m > limit_m {
+            return Err(LegError::FarOutsideRoi {
+                index,
+                outside_m,
+                limit_m,
+            });
+        }
         if s.rssi_dbm < limits.min_rssi_dbm || s.rssi_dbm > limits.max_rssi_dbm {
             return Err(LegError::OutOfRange {
                 index,
@@ -513,7 +583,7 @@ mod tests {
 
     #[test]
     fn every_solver_rule_lives_in_the_core() {
-        let cases: [(Change, &str); 12] = [
+        let cases: [(Change, &str); 19] = [
             (
                 |c| c.batch.loss = RobustLoss::Huber { threshold: -1.0 },
                 "batch.loss.threshold",
@@ -555,6 +625,35 @@ mod tests {
             (
                 |c| c.planner.heading_candidates = MAX_PLANNER_CANDIDATES + 1,
                 "planner.heading_candidates",
+            ),
+            // Contradictions: no convergence could ever be declared, an empty variance range.
+            (
+                |c| {
+                    c.termination.max_legs = 4;
+                    c.termination.min_legs = 5;
+                },
+                "termination.min_legs",
+            ),
+            (
+                |c| c.fusion.min_leg_variance_m2 = c.fusion.max_leg_variance_m2 * 2.0,
+                "fusion.min_leg_variance_m2",
+            ),
+            (
+                |c| c.termination.converge_max_radius95_m = 0.0,
+                "termination.converge_max_radius95_m",
+            ),
+            (|c| c.batch.correlogram_bins = 0, "batch.correlogram_bins"),
+            (
+                |c| c.batch.correlogram_min_bin_pairs = 0,
+                "batch.correlogram_min_bin_pairs",
+            ),
+            (
+                |c| c.batch.correlogram_window_samples = MAX_CORRELOGRAM_WINDOW + 1,
+                "batch.correlogram_window_samples",
+            ),
+            (
+                |c| c.batch.min_nugget_fraction = 1.0,
+                "batch.min_nugget_fraction",
             ),
         ];
         for (change, field) in cases {
