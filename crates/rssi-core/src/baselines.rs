@@ -1,10 +1,99 @@
 //! The paper's comparison methods (docs/METHOD.md §6): RSSI-difference
 //! trilateration and the (iterative) weighted centroid. Single-shot PSO-LM is
-//! [`crate::leg::estimate_leg`] on the first leg alone.
+//! [`crate::leg::estimate_leg`] on the first leg alone. Beside them, the plain
+//! grid fit ([`grid_fit`]) of issue 15: the bar a fit on real flights must beat.
 
+use super::channel::MIN_DISTANCE_M;
 use super::config::{BaselineConfig, ChannelConfig};
 use super::geometry::{Point3, RegionOfInterest, Sample};
 use super::leg::mean_altitude_m;
+
+/// Default node spacing of [`grid_fit`], m: fine enough that the grid's
+/// quantisation (at most `step/√2` from the best continuous point) is well
+/// below the errors it is compared with on real flights (15–25 m).
+pub const GRID_FIT_STEP_M: f64 = 5.0;
+
+/// [`grid_fit`] refuses grids of more nodes than this (a step far too fine
+/// for its box), so a careless call cannot run for minutes.
+pub const GRID_FIT_MAX_NODES: usize = 4_000_000;
+
+/// Parameters fitted by [`grid_fit`] (no parameter is estimated beyond the
+/// source's horizontal position and the power term).
+const GRID_FIT_PARAMETERS: usize = 3;
+
+/// The best node of the plain grid fit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GridFit {
+    /// The best grid node, at the ROI's lowest height.
+    pub estimate: Point3,
+    /// The power term `P` that fits best at that node, dBm.
+    pub power_dbm: f64,
+    /// `sqrt(Σ r² / (n − 3))` of the residuals at that node, dB (`n − 3`
+    /// floored at 1).
+    pub residual_sigma_db: f64,
+}
+
+/// The "20-line grid fit" a user writes first, and the bar to beat
+/// (issue 15): the configured exponent `κ_k = κ(h_k)` at each sample's
+/// altitude, i.i.d. residuals, least squares; the power term is profiled out
+/// in closed form (`P* = mean_k(R_k + κ_k·log10 d_k)` at a candidate source),
+/// and the cost is scanned over a regular grid of the ROI's horizontal box
+/// with spacing `step_m` ([`GRID_FIT_STEP_M`] by default), nodes at
+/// `x_min + i·step` up to the box's edge. No polishing, no robust loss, no
+/// floor handling: it is deliberately plain. `None` with fewer than three
+/// samples, a step that is not a positive number, or more than
+/// [`GRID_FIT_MAX_NODES`] nodes.
+pub fn grid_fit(
+    samples: &[Sample],
+    channel: &ChannelConfig,
+    roi: &RegionOfInterest,
+    step_m: f64,
+) -> Option<GridFit> {
+    if samples.len() < GRID_FIT_PARAMETERS || !(step_m.is_finite() && step_m > 0.0) {
+        return None;
+    }
+    let nodes_x = ((roi.x_max_m - roi.x_min_m) / step_m).floor() + 1.0;
+    let nodes_y = ((roi.y_max_m - roi.y_min_m) / step_m).floor() + 1.0;
+    if !(nodes_x.is_finite() && nodes_y.is_finite() && nodes_x * nodes_y >= 1.0)
+        || nodes_x * nodes_y > GRID_FIT_MAX_NODES as f64
+    {
+        return None;
+    }
+    let z = roi.z_min_m;
+    let kappa: Vec<f64> = samples
+        .iter()
+        .map(|s| channel.kappa_db(s.position.z_m))
+        .collect();
+    let n = samples.len() as f64;
+    // Profiled cost at `p`: the residuals' sum of squares with the best power
+    // term (two passes over one buffer: no cancellation on exact data).
+    let mut offsets = Vec::with_capacity(samples.len());
+    let mut best: Option<(f64, f64, Point3)> = None;
+    for i in 0..nodes_x as usize {
+        for j in 0..nodes_y as usize {
+            let p = Point3::new(
+                roi.x_min_m + i as f64 * step_m,
+                roi.y_min_m + j as f64 * step_m,
+                z,
+            );
+            offsets.clear();
+            offsets.extend(samples.iter().zip(&kappa).map(|(s, k)| {
+                s.rssi_dbm + k * p.distance_m(&s.position).max(MIN_DISTANCE_M).log10()
+            }));
+            let power = offsets.iter().sum::<f64>() / n;
+            let cost = offsets.iter().map(|o| (o - power).powi(2)).sum::<f64>();
+            if cost.is_finite() && best.is_none_or(|(c, _, _)| cost < c) {
+                best = Some((cost, power, p));
+            }
+        }
+    }
+    let dof = (n - GRID_FIT_PARAMETERS as f64).max(1.0);
+    best.map(|(cost, power_dbm, estimate)| GridFit {
+        estimate,
+        power_dbm,
+        residual_sigma_db: (cost / dof).sqrt(),
+    })
+}
 
 /// Centroid of the sample positions weighted by received power in mW
 /// (`10^(R/10)`, scaled by the strongest sample to stay finite), on the
@@ -200,6 +289,74 @@ mod tests {
         let s = samples_around(&source, &ch, &pos);
         let est = trilateration(&s, &ch, &roi, &BaselineConfig::default(), None).unwrap();
         assert!(est.horizontal_distance_m(&source) < 0.01, "{est:?}");
+    }
+
+    /// A ring of samples at two radii around `source`: a geometry that
+    /// pins the source in every direction.
+    fn ring_around(source: &Point3) -> Vec<(f64, f64)> {
+        let mut pos = Vec::new();
+        for radius_m in [120.0, 260.0] {
+            for k in 0..24 {
+                let a = k as f64 * std::f64::consts::TAU / 24.0;
+                pos.push((
+                    source.x_m + radius_m * a.cos(),
+                    source.y_m + radius_m * a.sin(),
+                ));
+            }
+        }
+        pos
+    }
+
+    #[test]
+    fn grid_fit_recovers_a_noise_free_source_on_a_node_exactly() {
+        let ch = ChannelConfig::default();
+        let roi = RegionOfInterest::ground(-500.0, 500.0, -500.0, 500.0);
+        // On the 5 m grid: −500 + 123·5 = 115, −500 + 68·5 = −160.
+        let source = Point3::new(115.0, -160.0, 0.0);
+        let s = samples_around(&source, &ch, &ring_around(&source));
+        let fit = grid_fit(&s, &ch, &roi, GRID_FIT_STEP_M).unwrap();
+        assert!(
+            fit.estimate.horizontal_distance_m(&source) < 1e-9,
+            "{fit:?}"
+        );
+        assert!((fit.power_dbm - (-20.0)).abs() < 1e-9, "{fit:?}");
+        assert!(fit.residual_sigma_db < 1e-9, "{fit:?}");
+    }
+
+    #[test]
+    fn grid_fit_of_an_off_grid_source_ends_on_a_neighbouring_node() {
+        let ch = ChannelConfig::default();
+        let roi = RegionOfInterest::ground(-500.0, 500.0, -500.0, 500.0);
+        let step_m = 10.0;
+        for source in [
+            Point3::new(3.3, 4.4, 0.0),
+            Point3::new(-211.7, 87.1, 0.0),
+            Point3::new(55.0, -5.0, 0.0),
+        ] {
+            let s = samples_around(&source, &ch, &ring_around(&source));
+            let fit = grid_fit(&s, &ch, &roi, step_m).unwrap();
+            let err = fit.estimate.horizontal_distance_m(&source);
+            assert!(err <= step_m / 2f64.sqrt() + 1e-9, "{source:?}: {fit:?}");
+            // The node lies on the grid.
+            let on_grid =
+                |v: f64, lo: f64| ((v - lo) / step_m - ((v - lo) / step_m).round()).abs() < 1e-9;
+            assert!(
+                on_grid(fit.estimate.x_m, roi.x_min_m) && on_grid(fit.estimate.y_m, roi.y_min_m)
+            );
+            assert!(fit.residual_sigma_db > 0.0);
+        }
+    }
+
+    #[test]
+    fn grid_fit_refuses_what_it_cannot_fit() {
+        let ch = ChannelConfig::default();
+        let roi = RegionOfInterest::ground(-500.0, 500.0, -500.0, 500.0);
+        let source = Point3::new(0.0, 0.0, 0.0);
+        let s = samples_around(&source, &ch, &ring_around(&source));
+        assert!(grid_fit(&s[..2], &ch, &roi, GRID_FIT_STEP_M).is_none());
+        assert!(grid_fit(&s, &ch, &roi, 0.0).is_none());
+        assert!(grid_fit(&s, &ch, &roi, f64::NAN).is_none());
+        assert!(grid_fit(&s, &ch, &roi, 0.1).is_none(), "100 million nodes");
     }
 
     #[test]
