@@ -6,8 +6,8 @@ use super::ExperimentOptions;
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct ExperimentArgs {
-    /// Which experiment: legs, snr, sigma, trajectory, planning, or all.
-    #[arg(value_parser = clap::builder::PossibleValuesParser::new(["legs", "snr", "sigma", "trajectory", "planning", "all"]))]
+    /// Which experiment: legs, snr, sigma, trajectory, planning, realistic, or all.
+    #[arg(value_parser = clap::builder::PossibleValuesParser::new(["legs", "snr", "sigma", "trajectory", "planning", "realistic", "all"]))]
     pub name: String,
     /// Monte Carlo trials per method and scenario.
     #[arg(long, env = "RSSI_LOCATOR_TRIALS", default_value_t = ExperimentOptions::default().trials)]

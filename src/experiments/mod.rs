@@ -7,6 +7,7 @@
 
 pub mod args;
 pub mod plot;
+pub mod realistic;
 pub mod summary;
 
 use std::fs;
@@ -476,7 +477,14 @@ fn coverage(trials: &[TrialOutcome]) -> f64 {
 }
 
 /// The experiments `rssi-locator experiment` knows.
-pub const EXPERIMENTS: [&str; 5] = ["legs", "snr", "sigma", "trajectory", "planning"];
+pub const EXPERIMENTS: [&str; 6] = [
+    "legs",
+    "snr",
+    "sigma",
+    "trajectory",
+    "planning",
+    "realistic",
+];
 
 const ROW_HEADER: &str =
     "method,legs,trials,rmse_m,median_m,p90_m,success_rate,mean_solve_ms,crb_rms_m,crb_median_m";
@@ -522,6 +530,7 @@ pub fn run(name: &str, options: &ExperimentOptions) -> anyhow::Result<Vec<PathBu
             "sigma" => sigma_experiment(options)?,
             "trajectory" => trajectory_experiment(options)?,
             "planning" => planning_experiment(options)?,
+            "realistic" => realistic::realistic_experiment(options)?,
             other => anyhow::bail!(
                 "unknown experiment '{other}'; known: {}, all",
                 EXPERIMENTS.join(", ")

@@ -5,6 +5,7 @@ use serde::{Deserialize, Serialize};
 use rssi_core::geometry::{Point3, Sample};
 use rssi_core::session::{LegError, LegOutcome, Session, SessionStatus};
 
+use super::trial::RealisticTrial;
 use super::world::World;
 
 /// The record of a closed-loop flight.
@@ -28,6 +29,36 @@ pub fn fly_closed_loop(session: &mut Session, world: &mut World) -> Result<Fligh
         let samples = world.fly_leg(&position, &waypoint, spacing);
         session.ingest_leg(&samples)?;
         position = waypoint;
+        legs.push(samples);
+    }
+    let final_estimate = session.last_outcome().map(|o| o.estimate);
+    Ok(FlightRecord {
+        legs,
+        outcomes: session.outcomes().to_vec(),
+        final_estimate,
+        final_error_m: final_estimate.map(|e| e.distance_m(&world.config().source)),
+        status: session.status(),
+    })
+}
+
+/// Fly a realistic trial: the closed loop when the session plans, else the
+/// trial's pre-planned legs in order (the session's waypoints are not
+/// followed) until the route ends or the session stops.
+pub fn fly_realistic(
+    session: &mut Session,
+    world: &mut World,
+    trial: &RealisticTrial,
+) -> Result<FlightRecord, LegError> {
+    let Some(route) = &trial.route else {
+        return fly_closed_loop(session, world);
+    };
+    let mut legs = Vec::new();
+    for leg in route {
+        if session.status() != SessionStatus::Active {
+            break;
+        }
+        let samples = world.fly_hovers(leg);
+        session.ingest_leg(&samples)?;
         legs.push(samples);
     }
     let final_estimate = session.last_outcome().map(|o| o.estimate);

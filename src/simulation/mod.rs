@@ -5,14 +5,20 @@
 //!
 //! - [`world`]: the hidden truth and its noise ([`World`], [`WorldConfig`]).
 //! - [`flight`]: a closed-loop flight ([`fly_closed_loop`], [`FlightRecord`]).
-//! - [`trial`]: source, starts and seeds of trial `t` ([`Trial::draw`]).
+//! - [`trial`]: source, starts and seeds of trial `t` ([`Trial::draw`]), and
+//!   the realistic trials of issue 15 ([`RealisticTrial::draw`] under
+//!   [`RealisticConditions`]).
 
 pub mod flight;
 pub mod trial;
 pub mod world;
 
-pub use flight::{FlightRecord, fly_closed_loop};
-pub use trial::{NEAR_START_MAX_M, NEAR_START_MIN_M, Trial};
+pub use flight::{FlightRecord, fly_closed_loop, fly_realistic};
+pub use trial::{
+    NEAR_START_MAX_M, NEAR_START_MIN_M, REALISTIC_KEEP_OUT_M, REALISTIC_ROI, RealisticConditions,
+    RealisticTrial, Route, Trial, keep_out_polygon,
+};
 pub use world::{
-    NlosModel, ShadowingModel, SnrNoise, SnrReading, World, WorldConfig, apply_awgn_measured,
+    CorrelatedField, NlosModel, OverheadNull, RealisticEffects, RepeatedHovers, ShadowingModel,
+    SnrNoise, SnrReading, World, WorldConfig, apply_awgn_measured,
 };
