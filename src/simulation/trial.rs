@@ -273,8 +273,10 @@ impl RealisticTrial {
             decorrelation_m,
             features: c.field_features,
         });
-        let mut channel = rssi_core::config::ChannelConfig::default();
-        channel.shadowing_sigma_db = 0.0;
+        let channel = rssi_core::config::ChannelConfig {
+            shadowing_sigma_db: 0.0,
+            ..Default::default()
+        };
         let world = WorldConfig {
             source,
             eirp_dbm,

@@ -212,8 +212,10 @@ impl WorldConfig {
     /// the lock-loss floor [`REALISTIC_FLOOR_DBM`], no per-sample shadowing of
     /// the paper's kind (the nugget and the field are the shadowing).
     pub fn realistic(source: Point3) -> Self {
-        let mut channel = ChannelConfig::default();
-        channel.shadowing_sigma_db = 0.0;
+        let channel = ChannelConfig {
+            shadowing_sigma_db: 0.0,
+            ..Default::default()
+        };
         Self {
             source,
             eirp_dbm: REALISTIC_EIRP_DBM,
