@@ -61,9 +61,10 @@ pub struct SnrNoise {
     pub reading: SnrReading,
 }
 
-/// Random Fourier features of the correlated field: enough that a single
-/// realisation's covariance is within a few per cent of the exponential
-/// model at the lags a flight spans.
+/// Random Fourier features of the correlated field: a single realisation's
+/// correlation at a given lag scatters about the exponential model's by
+/// about `0.7/√M` ≈ 0.04 (1σ), small beside the field's own sampling
+/// variation over one flight; the expectation over seeds is exact.
 pub const DEFAULT_FIELD_FEATURES: usize = 256;
 
 /// Stream of the world's seed the correlated field's features come from (the
@@ -142,7 +143,7 @@ impl RealisticEffects {
             readings_per_hover: REALISTIC_READINGS_PER_HOVER,
             nugget_sigma_db: 6.0,
             field: Some(CorrelatedField {
-                sigma_db: 6.0,
+                sigma_db: 4.0,
                 decorrelation_m: 50.0,
                 features: DEFAULT_FIELD_FEATURES,
             }),
