@@ -422,3 +422,37 @@ fn a_realistic_trial_reports_the_baselines_on_the_same_samples() {
     assert!(s.success_20m <= s.success_50m);
     assert!(s.coverage.is_some());
 }
+
+#[test]
+fn experiment_realistic_writes_every_row_of_every_scenario() {
+    let dir = std::env::temp_dir().join(format!("rssi-locator-realistic-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let options = ExperimentOptions {
+        trials: 1,
+        out_dir: dir.clone(),
+        progress: false,
+        ..ExperimentOptions::default()
+    };
+    let files = rssi_locator::experiments::run("realistic", &options).unwrap();
+    assert_eq!(files, vec![dir.join("realistic.csv")]);
+    let text = std::fs::read_to_string(&files[0]).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert_eq!(
+        header.join(","),
+        rssi_locator::experiments::realistic::REALISTIC_HEADER
+    );
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert_eq!(
+        rows.len(),
+        realistic_scenarios().len() * REALISTIC_ROWS.len()
+    );
+    let coverage = header.iter().position(|h| *h == "coverage").unwrap();
+    for r in &rows {
+        assert_eq!(r.len(), header.len());
+        // The baselines flown as estimators report no ellipse: a blank cell.
+        let blank = r[1] == "estimator=weighted_centroid" || r[1] == "estimator=trilateration";
+        assert_eq!(r[coverage].is_empty(), blank, "{r:?}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
