@@ -51,6 +51,7 @@ pub struct RealisticRow {
 pub const REALISTIC_ROWS: &[RealisticRow] = &[
     RealisticRow { name: "defaults", configure: |_| {} },
     RealisticRow { name: "batch.estimate_decorrelation=false", configure: |c| c.batch.estimate_decorrelation = false },
+    RealisticRow { name: "batch.estimate_nugget=true", configure: |c| c.batch.estimate_nugget = true },
     RealisticRow { name: "batch.estimate_exponent=true", configure: |c| c.batch.estimate_exponent = true },
     RealisticRow { name: "batch.loss=huber", configure: |c| c.batch.loss = RobustLoss::Huber { threshold: HUBER_THRESHOLD } },
     RealisticRow { name: "batch.loss=cauchy", configure: |c| c.batch.loss = RobustLoss::Cauchy { scale: CAUCHY_SCALE } },
