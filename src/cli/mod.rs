@@ -1,4 +1,4 @@
-//! The `rssi-locator` command line: `serve`, `fly`, `replay`, `experiment`, `openapi`, `healthcheck`.
+//! The `rssi-locator` command line: `serve`, `backup`, `fly`, `replay`, `experiment`, `openapi`, `healthcheck`.
 //! Every flag can also be set by the `RSSI_LOCATOR_*` variable named in its help.
 
 pub mod fly;
@@ -35,6 +35,9 @@ pub struct Cli {
 pub enum Command {
     /// Run the HTTP service.
     Serve(ServeArgs),
+    /// Copy the SQLite session store, consistently, while servers may be using it
+    /// (for PostgreSQL: prints the `pg_dump` command to use and exits 1).
+    Backup(BackupArgs),
     /// Fly a simulated UAV against a running server and report the final error.
     Fly(FlyArgs),
     /// Replay a session export offline and check every leg against the recording
@@ -107,20 +110,45 @@ impl ServeArgs {
     /// The database URL to open; creates the data directory when the URL is
     /// the default one.
     pub fn resolve_database_url(&self) -> anyhow::Result<DatabaseUrl> {
-        match &self.database_url {
-            Some(url) => DatabaseUrl::parse(url).map_err(anyhow::Error::msg),
-            None => {
-                std::fs::create_dir_all(&self.data_dir).with_context(|| {
-                    format!(
-                        "cannot create the data directory {}",
-                        self.data_dir.display()
-                    )
-                })?;
-                let file = self.data_dir.join(DEFAULT_DATABASE_FILE);
-                Ok(DatabaseUrl::Sqlite(format!("sqlite://{}", file.display())))
-            }
+        if self.database_url.is_none() {
+            std::fs::create_dir_all(&self.data_dir).with_context(|| {
+                format!(
+                    "cannot create the data directory {}",
+                    self.data_dir.display()
+                )
+            })?;
+        }
+        resolve_database_url(self.database_url.as_deref(), &self.data_dir)
+    }
+}
+
+/// `url`, or the default SQLite file of `data_dir` when there is none.
+fn resolve_database_url(
+    url: Option<&str>,
+    data_dir: &std::path::Path,
+) -> anyhow::Result<DatabaseUrl> {
+    match url {
+        Some(url) => DatabaseUrl::parse(url).map_err(anyhow::Error::msg),
+        None => {
+            let file = data_dir.join(DEFAULT_DATABASE_FILE);
+            Ok(DatabaseUrl::Sqlite(format!("sqlite://{}", file.display())))
         }
     }
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct BackupArgs {
+    /// The file to write the copy to; it must not exist yet. The copy is one
+    /// self-contained SQLite file (no WAL beside it), openable with
+    /// `serve --database-url sqlite://FILE`.
+    #[arg(long, value_name = "FILE")]
+    pub to: std::path::PathBuf,
+    /// The store to copy, as for `serve` [default: sqlite://<data dir>/rssi-locator.db].
+    #[arg(long, env = "RSSI_LOCATOR_DATABASE_URL")]
+    pub database_url: Option<String>,
+    /// Directory of the default SQLite database.
+    #[arg(long, env = "RSSI_LOCATOR_DATA_DIR", default_value = "./data")]
+    pub data_dir: std::path::PathBuf,
 }
 
 #[derive(Debug, Clone, clap::Args)]
@@ -213,6 +241,7 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Serve(args) => run_serve(args),
+        Command::Backup(args) => run_backup(&args),
         Command::Fly(args) => run_fly(args),
         Command::Replay(args) => replay::run(&args),
         Command::Openapi => {
@@ -325,14 +354,41 @@ fn run_serve(args: ServeArgs) -> anyhow::Result<()> {
             version = env!("CARGO_PKG_VERSION"),
             "rssi-locator serving"
         );
-        http::serve(listener, router, state, shutdown_signal(), drain)
+        let served = http::serve(listener, router, state.clone(), shutdown_signal(), drain)
             .await
-            .context("server failed")
+            .context("server failed");
+        // Whatever the drain did, leave every committed write in the
+        // database file itself (SQLite: the WAL checkpointed and removed).
+        if let Err(e) = state.store().close().await {
+            tracing::error!(error = %e, "the session store did not close cleanly");
+        }
+        served
     });
     // A solve still running past the drain (it cannot be interrupted) must
     // not hold the process: give the blocking pool a moment, then exit.
     runtime.shutdown_timeout(Duration::from_millis(500));
     result
+}
+
+fn run_backup(args: &BackupArgs) -> anyhow::Result<()> {
+    let url = resolve_database_url(args.database_url.as_deref(), &args.data_dir)?;
+    match &url {
+        DatabaseUrl::Sqlite(u) => {
+            let runtime = current_thread_runtime()?;
+            let bytes = runtime
+                .block_on(crate::storage::sql::backup_sqlite(u, &args.to))
+                .with_context(|| format!("cannot back up {u} to {}", args.to.display()))?;
+            println!("backup: {u} → {} ({bytes} bytes)", args.to.display());
+            Ok(())
+        }
+        DatabaseUrl::Postgres(_) => anyhow::bail!(
+            "a PostgreSQL store is backed up by PostgreSQL itself: \
+             pg_dump --format=custom --file {} '{}' (restore with pg_restore)",
+            args.to.display(),
+            redact(&url)
+        ),
+        DatabaseUrl::Memory => anyhow::bail!("the in-memory store keeps nothing to back up"),
+    }
 }
 
 /// The database URL for logs: a password in it is replaced by `***`.

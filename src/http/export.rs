@@ -116,7 +116,7 @@ fn parse_import_query(pairs: Vec<(String, String)>) -> Result<ImportParams, Prob
         (status = 413, description = "Body larger than `--max-import-bytes` (`payload_too_large`).", body = Problem, content_type = "application/problem+json"),
         (status = 415, description = "Not `application/json` (`unsupported_media_type`).", body = Problem, content_type = "application/problem+json"),
         (status = 422, description = "Another format (`unsupported_export_format`), a document off the schema or an invalid request or leg (`invalid_body`, `invalid_config`, the leg codes of `POST /v1/sessions/{id}/legs`, with `field` under `/request` or `/legs/N`), or a replay that differs from the recording (`replay_mismatch`).", body = Problem, content_type = "application/problem+json"),
-        (status = 503, description = "A leg's solve outlasted the time limit (`solve_timeout`); nothing was stored.", body = Problem, content_type = "application/problem+json"),
+        (status = 503, description = "A leg's solve outlasted the time limit (`solve_timeout`) or the session store failed (`storage_unavailable`); nothing was stored; retry after `Retry-After` seconds.", body = Problem, content_type = "application/problem+json"),
     )
 )]
 pub async fn session_import(

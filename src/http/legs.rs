@@ -48,7 +48,7 @@ fn leg_location(id: &str, sequence: u64) -> HeaderMap {
         (status = 413, description = "Body too large (`payload_too_large`).", body = Problem, content_type = "application/problem+json"),
         (status = 415, description = "Not `application/json` (`unsupported_media_type`).", body = Problem, content_type = "application/problem+json"),
         (status = 422, description = "Samples rejected (`invalid_body`, `non_finite_number`, `too_few_samples`, `too_many_samples`, `altitude_not_positive`, `out_of_range`, `degenerate_leg`); `field` names the sample.", body = Problem, content_type = "application/problem+json"),
-        (status = 503, description = "The solve outlasted the time limit (`solve_timeout`); nothing was stored.", body = Problem, content_type = "application/problem+json"),
+        (status = 503, description = "The solve outlasted the time limit (`solve_timeout`) or the session store failed (`storage_unavailable`); nothing was stored; retry after `Retry-After` seconds.", body = Problem, content_type = "application/problem+json"),
     )
 )]
 pub async fn leg_create(

@@ -8,6 +8,11 @@ use crate::service::ServiceError;
 use crate::storage::StoreError;
 use crate::wire::problem::{PROBLEM_JSON, Problem, ProblemCode};
 
+/// `Retry-After` of a 503 that a retry may cure (a solve that timed out, a
+/// failing store), seconds: soon enough for a UAV in flight, and the store's
+/// failure flag is re-probed by every `/readyz` meanwhile.
+pub const RETRY_AFTER_S: &str = "1";
+
 /// The generic code of a bare HTTP status (the safety net for responses
 /// that did not come from a handler).
 pub fn code_for_status(status: StatusCode) -> ProblemCode {
@@ -46,6 +51,10 @@ impl From<ServiceError> for Problem {
                 p.existing_session = Some(crate::service::records::session_path(existing.as_str()));
                 p
             }
+            ServiceError::Store(StoreError::Unavailable(cause)) => Problem::new(
+                ProblemCode::StorageUnavailable,
+                format!("the session store failed, nothing was stored; retry later ({cause})"),
+            ),
             ServiceError::Store(other) => Problem::internal(other),
             ServiceError::Internal(cause) => Problem::internal(cause),
         }
@@ -84,8 +93,11 @@ pub fn render(problem: &Problem) -> Response {
     let mut response = (status_code(problem), body).into_response();
     let headers = response.headers_mut();
     headers.insert(header::CONTENT_TYPE, HeaderValue::from_static(PROBLEM_JSON));
-    if problem.code == ProblemCode::SolveTimeout {
-        headers.insert(header::RETRY_AFTER, HeaderValue::from_static("1"));
+    if matches!(
+        problem.code,
+        ProblemCode::SolveTimeout | ProblemCode::StorageUnavailable
+    ) {
+        headers.insert(header::RETRY_AFTER, HeaderValue::from_static(RETRY_AFTER_S));
     }
     if let Some(existing) = problem
         .existing_session

@@ -33,6 +33,7 @@ use crate::wire::{SessionCreate, SessionPage, SessionStatusDto, SessionView};
         (status = 413, description = "Body too large (`payload_too_large`).", body = Problem, content_type = "application/problem+json"),
         (status = 415, description = "Not `application/json` (`unsupported_media_type`).", body = Problem, content_type = "application/problem+json"),
         (status = 422, description = "Schema or configuration invalid (`invalid_body`, `non_finite_number`, `invalid_config`); `field` names it.", body = Problem, content_type = "application/problem+json"),
+        (status = 503, description = "The session store failed (`storage_unavailable`); nothing was stored; retry after `Retry-After` seconds.", body = Problem, content_type = "application/problem+json"),
     )
 )]
 pub async fn session_create(

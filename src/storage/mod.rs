@@ -217,6 +217,14 @@ pub enum StoreError {
     },
     #[error("leg {got} cannot follow {legs} stored legs")]
     LegOutOfOrder { got: u64, legs: u64 },
+    /// The engine failed (disk full, I/O error, database locked or
+    /// unreachable, pool exhausted): nothing of the operation was committed,
+    /// and the same request may succeed later. Answered as `503
+    /// storage_unavailable` with `Retry-After`.
+    #[error("storage unavailable: {0}")]
+    Unavailable(String),
+    /// The engine answered something this code cannot read or write (a
+    /// bug or a corrupt row): answered as a logged 500.
     #[error("storage backend: {0}")]
     Backend(String),
 }
@@ -255,8 +263,19 @@ pub trait SessionStore: Send + Sync + 'static {
     /// how many. A session written concurrently is kept (it is no longer stale).
     fn delete_stale(&self, updated_before_ms: u64) -> StoreFuture<'_, u64>;
 
-    /// Whether the engine can serve requests (a cheap query for SQL engines).
+    /// Whether the engine can serve requests: a cheap query for SQL engines,
+    /// and, after a write failed, a small write (so that a full disk keeps
+    /// `/readyz` false until a write succeeds again).
     fn ping(&self) -> StoreFuture<'_, ()>;
+
+    /// Make everything committed live in the database itself and release it,
+    /// before the process exits: SQLite checkpoints its write-ahead log into
+    /// the `.db` file (`wal_checkpoint(TRUNCATE)`) and closes its
+    /// connections, so that a copy of the `.db` file alone holds every
+    /// session. The store must not be used afterwards.
+    fn close(&self) -> StoreFuture<'_, ()> {
+        Box::pin(async { Ok(()) })
+    }
 }
 
 /// Every `interval`, delete the sessions not written for `ttl` (finished ones

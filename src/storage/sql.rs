@@ -21,9 +21,11 @@
 //!   checks that the JSON reads back equal before committing it.
 
 use std::str::FromStr as _;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use sqlx::Row as _;
+use sqlx::pool::PoolConnection;
 use sqlx::postgres::{PgPool, PgPoolOptions};
 use sqlx::sqlite::{
     SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous,
@@ -46,6 +48,65 @@ const POSTGRES_MAX_CONNECTIONS: u32 = 8;
 
 fn backend(e: impl std::fmt::Display) -> StoreError {
     StoreError::Backend(e.to_string())
+}
+
+/// A `sqlx` error as a store error: what a working engine could fail with
+/// now and not later (I/O, a full disk, a lock, the pool or the connection)
+/// is [`StoreError::Unavailable`]; a row this code cannot decode is a bug.
+fn db(e: sqlx::Error) -> StoreError {
+    match e {
+        sqlx::Error::ColumnDecode { .. }
+        | sqlx::Error::ColumnNotFound(_)
+        | sqlx::Error::ColumnIndexOutOfBounds { .. }
+        | sqlx::Error::TypeNotFound { .. }
+        | sqlx::Error::Decode(_)
+        | sqlx::Error::Encode(_)
+        | sqlx::Error::RowNotFound => StoreError::Backend(e.to_string()),
+        other => StoreError::Unavailable(other.to_string()),
+    }
+}
+
+/// A pooled connection for one write, closed instead of returned to the
+/// pool unless the write ended cleanly ([`WriteConn::finish`] with anything
+/// but [`StoreError::Unavailable`]). After a failed COMMIT (a full disk, an
+/// I/O error) SQLite may have rolled the transaction back by itself while
+/// `sqlx` still counts it open; the next transaction on that connection
+/// would then be a mere savepoint whose "commit" stores nothing durable.
+/// A fresh connection has no such state, so the store recovers by itself.
+struct WriteConn<DB: sqlx::Database> {
+    conn: PoolConnection<DB>,
+    clean: bool,
+}
+
+impl<DB: sqlx::Database> WriteConn<DB> {
+    async fn acquire(pool: &sqlx::Pool<DB>) -> Result<Self, StoreError> {
+        Ok(Self {
+            conn: pool.acquire().await.map_err(db)?,
+            clean: false,
+        })
+    }
+
+    fn connection(&mut self) -> &mut DB::Connection {
+        &mut self.conn
+    }
+
+    async fn begin(&mut self) -> Result<sqlx::Transaction<'_, DB>, StoreError> {
+        sqlx::Connection::begin(&mut *self.conn).await.map_err(db)
+    }
+
+    /// Record how the write ended; a write dropped before this (a cancelled
+    /// request) also closes its connection.
+    fn finish<T>(&mut self, result: &Result<T, StoreError>) {
+        self.clean = !matches!(result, Err(StoreError::Unavailable(_)));
+    }
+}
+
+impl<DB: sqlx::Database> Drop for WriteConn<DB> {
+    fn drop(&mut self) {
+        if !self.clean {
+            self.conn.close_on_drop();
+        }
+    }
 }
 
 fn status_text(status: SessionStatus) -> &'static str {
@@ -115,7 +176,7 @@ impl DatabaseUrl {
 }
 
 macro_rules! sql_engine {
-    ($name:ident, $engine:literal) => {
+    ($name:ident, $engine:literal, $db:ty) => {
         impl $name {
             async fn fetch(&self, id: &SessionId) -> Result<Option<SessionRecord>, StoreError> {
                 let row = sqlx::query(
@@ -125,9 +186,9 @@ macro_rules! sql_engine {
                 .bind(id.as_str())
                 .fetch_optional(&self.pool)
                 .await
-                .map_err(backend)?;
+                .map_err(db)?;
                 let Some(row) = row else { return Ok(None) };
-                let session = decode_session(row.try_get::<&str, _>("state").map_err(backend)?)?;
+                let session = decode_session(row.try_get::<&str, _>("state").map_err(db)?)?;
                 // Legs are append-only: read after the state, cut to the
                 // state's length, they are the state's legs exactly.
                 let rows = sqlx::query(
@@ -138,13 +199,13 @@ macro_rules! sql_engine {
                 .bind(session.legs().len() as i64)
                 .fetch_all(&self.pool)
                 .await
-                .map_err(backend)?;
+                .map_err(db)?;
                 let mut legs = Vec::with_capacity(rows.len());
                 for r in rows {
                     legs.push(LegRecord {
-                        sequence: to_u64(r.try_get("sequence").map_err(backend)?)?,
-                        fingerprint: r.try_get("fingerprint").map_err(backend)?,
-                        received_at_ms: to_u64(r.try_get("received_at_ms").map_err(backend)?)?,
+                        sequence: to_u64(r.try_get("sequence").map_err(db)?)?,
+                        fingerprint: r.try_get("fingerprint").map_err(db)?,
+                        received_at_ms: to_u64(r.try_get("received_at_ms").map_err(db)?)?,
                     });
                 }
                 if legs.len() != session.legs().len() {
@@ -153,16 +214,27 @@ macro_rules! sql_engine {
                 }
                 Ok(Some(SessionRecord {
                     id: id.clone(),
-                    uav_id: row.try_get("uav_id").map_err(backend)?,
-                    created_at_ms: to_u64(row.try_get("created_at_ms").map_err(backend)?)?,
-                    updated_at_ms: to_u64(row.try_get("updated_at_ms").map_err(backend)?)?,
-                    version: to_u64(row.try_get("version").map_err(backend)?)?,
+                    uav_id: row.try_get("uav_id").map_err(db)?,
+                    created_at_ms: to_u64(row.try_get("created_at_ms").map_err(db)?)?,
+                    updated_at_ms: to_u64(row.try_get("updated_at_ms").map_err(db)?)?,
+                    version: to_u64(row.try_get("version").map_err(db)?)?,
                     session,
                     legs,
                 }))
             }
 
             async fn insert(&self, record: SessionRecord) -> Result<SessionRecord, StoreError> {
+                let mut conn = WriteConn::acquire(&self.pool).await?;
+                let result = self.insert_on(&mut conn, record).await;
+                conn.finish(&result);
+                result
+            }
+
+            async fn insert_on(
+                &self,
+                conn: &mut WriteConn<$db>,
+                record: SessionRecord,
+            ) -> Result<SessionRecord, StoreError> {
                 record.check_legs()?;
                 let state = encode_session(&record.session)?;
                 let outcomes = record
@@ -171,7 +243,7 @@ macro_rules! sql_engine {
                     .iter()
                     .map(|o| serde_json::to_string(o).map_err(backend))
                     .collect::<Result<Vec<String>, StoreError>>()?;
-                let mut tx = self.pool.begin().await.map_err(backend)?;
+                let mut tx = conn.begin().await?;
                 let inserted = sqlx::query(
                     "INSERT INTO sessions (id, uav_id, status, created_at_ms, updated_at_ms, version, state) \
                      VALUES ($1, $2, $3, $4, $5, $6, $7)",
@@ -186,7 +258,7 @@ macro_rules! sql_engine {
                 .execute(&mut *tx)
                 .await;
                 if let Err(e) = inserted {
-                    let _ = tx.rollback().await;
+                    tx.rollback().await.map_err(db)?;
                     return Err(self.create_conflict(&record, e).await);
                 }
                 // An imported session arrives with its legs: their rows go in
@@ -204,18 +276,18 @@ macro_rules! sql_engine {
                     .execute(&mut *tx)
                     .await;
                     if let Err(e) = row {
-                        let _ = tx.rollback().await;
-                        return Err(backend(e));
+                        tx.rollback().await.map_err(db)?;
+                        return Err(db(e));
                     }
                 }
-                tx.commit().await.map_err(backend)?;
+                tx.commit().await.map_err(db)?;
                 Ok(record)
             }
 
             /// Why the INSERT of `record` failed: its id taken, its UAV busy, or the backend.
             async fn create_conflict(&self, record: &SessionRecord, e: sqlx::Error) -> StoreError {
                 if !is_unique_violation(&e) {
-                    return backend(e);
+                    return db(e);
                 }
                 match self.fetch(&record.id).await {
                     Ok(Some(_)) => return StoreError::DuplicateId(record.id.clone()),
@@ -235,9 +307,9 @@ macro_rules! sql_engine {
                             existing,
                         },
                         // The active session closed in the meantime.
-                        None => backend(e),
+                        None => db(e),
                     },
-                    Err(lookup) => backend(lookup),
+                    Err(lookup) => db(lookup),
                 }
             }
 
@@ -247,6 +319,24 @@ macro_rules! sql_engine {
                 append: LegAppend,
                 now_ms: u64,
             ) -> Result<SessionRecord, StoreError> {
+                let mut conn = WriteConn::acquire(&self.pool).await?;
+                let result = self.append_on(&mut conn, id, append, now_ms).await;
+                conn.finish(&result);
+                drop(conn);
+                result?;
+                self.fetch(id)
+                    .await?
+                    .ok_or_else(|| StoreError::NotFound(id.clone()))
+            }
+
+            /// The append's transaction; `Ok` once it is committed.
+            async fn append_on(
+                &self,
+                conn: &mut WriteConn<$db>,
+                id: &SessionId,
+                append: LegAppend,
+                now_ms: u64,
+            ) -> Result<(), StoreError> {
                 let sequence = append.leg.sequence;
                 if sequence == 0 || append.session.legs().len() as u64 != sequence {
                     return Err(StoreError::LegOutOfOrder {
@@ -261,7 +351,7 @@ macro_rules! sql_engine {
                     .ok_or_else(|| backend("the appended session has no outcome"))?;
                 let outcome = serde_json::to_string(outcome).map_err(backend)?;
                 let state = encode_session(&append.session)?;
-                let mut tx = self.pool.begin().await.map_err(backend)?;
+                let mut tx = conn.begin().await?;
                 let updated = sqlx::query(
                     "UPDATE sessions SET version = version + 1, status = $1, state = $2, updated_at_ms = $3 \
                      WHERE id = $4 AND version = $5",
@@ -273,15 +363,15 @@ macro_rules! sql_engine {
                 .bind(to_i64(append.expected_version)?)
                 .execute(&mut *tx)
                 .await
-                .map_err(backend)?;
+                .map_err(db)?;
                 if updated.rows_affected() == 0 {
                     let current: Option<i64> =
                         sqlx::query_scalar("SELECT version FROM sessions WHERE id = $1")
                             .bind(id.as_str())
                             .fetch_optional(&mut *tx)
                             .await
-                            .map_err(backend)?;
-                    tx.rollback().await.map_err(backend)?;
+                            .map_err(db)?;
+                    tx.rollback().await.map_err(db)?;
                     return match current {
                         None => Err(StoreError::NotFound(id.clone())),
                         Some(current) => Err(StoreError::VersionConflict {
@@ -303,20 +393,17 @@ macro_rules! sql_engine {
                 .execute(&mut *tx)
                 .await;
                 if let Err(e) = leg {
-                    let _ = tx.rollback().await;
+                    tx.rollback().await.map_err(db)?;
                     return Err(if is_unique_violation(&e) {
                         StoreError::LegOutOfOrder {
                             got: sequence,
                             legs: sequence,
                         }
                     } else {
-                        backend(e)
+                        db(e)
                     });
                 }
-                tx.commit().await.map_err(backend)?;
-                self.fetch(id)
-                    .await?
-                    .ok_or_else(|| StoreError::NotFound(id.clone()))
+                tx.commit().await.map_err(db)
             }
 
             async fn page(&self, query: ListQuery) -> Result<Page, StoreError> {
@@ -330,7 +417,7 @@ macro_rules! sql_engine {
                 .bind(status)
                 .fetch_one(&self.pool)
                 .await
-                .map_err(backend)?;
+                .map_err(db)?;
                 let ids: Vec<String> = sqlx::query_scalar(
                     "SELECT id FROM sessions \
                      WHERE (CAST($1 AS TEXT) IS NULL OR uav_id = $1) AND (CAST($2 AS TEXT) IS NULL OR status = $2) \
@@ -342,7 +429,7 @@ macro_rules! sql_engine {
                 .bind(i64::try_from(query.offset).unwrap_or(i64::MAX))
                 .fetch_all(&self.pool)
                 .await
-                .map_err(backend)?;
+                .map_err(db)?;
                 let mut items = Vec::with_capacity(ids.len());
                 for id in ids.iter().filter_map(|i| SessionId::parse(i)) {
                     if let Some(record) = self.fetch(&id).await? {
@@ -356,18 +443,29 @@ macro_rules! sql_engine {
             }
 
             async fn remove(&self, id: &SessionId) -> Result<bool, StoreError> {
-                let mut tx = self.pool.begin().await.map_err(backend)?;
+                let mut conn = WriteConn::acquire(&self.pool).await?;
+                let result = self.remove_on(&mut conn, id).await;
+                conn.finish(&result);
+                result
+            }
+
+            async fn remove_on(
+                &self,
+                conn: &mut WriteConn<$db>,
+                id: &SessionId,
+            ) -> Result<bool, StoreError> {
+                let mut tx = conn.begin().await?;
                 sqlx::query("DELETE FROM legs WHERE session_id = $1")
                     .bind(id.as_str())
                     .execute(&mut *tx)
                     .await
-                    .map_err(backend)?;
+                    .map_err(db)?;
                 let deleted = sqlx::query("DELETE FROM sessions WHERE id = $1")
                     .bind(id.as_str())
                     .execute(&mut *tx)
                     .await
-                    .map_err(backend)?;
-                tx.commit().await.map_err(backend)?;
+                    .map_err(db)?;
+                tx.commit().await.map_err(db)?;
                 Ok(deleted.rows_affected() > 0)
             }
 
@@ -375,11 +473,11 @@ macro_rules! sql_engine {
                 let rows = sqlx::query("SELECT status, COUNT(*) AS n FROM sessions GROUP BY status")
                     .fetch_all(&self.pool)
                     .await
-                    .map_err(backend)?;
+                    .map_err(db)?;
                 let mut counts = StatusCounts::default();
                 for r in rows {
-                    let n = to_u64(r.try_get("n").map_err(backend)?)?;
-                    match r.try_get::<&str, _>("status").map_err(backend)? {
+                    let n = to_u64(r.try_get("n").map_err(db)?)?;
+                    match r.try_get::<&str, _>("status").map_err(db)? {
                         "active" => counts.active = n,
                         "converged" => counts.converged = n,
                         _ => counts.terminated += n,
@@ -389,21 +487,63 @@ macro_rules! sql_engine {
             }
         }
 
+        impl $name {
+            /// `write`'s result, noting whether the engine works: the first
+            /// failure is logged and sends [`SessionStore::ping`] to the write
+            /// probe; the next success is logged as the recovery.
+            async fn tracked<T>(
+                &self,
+                write: impl std::future::Future<Output = Result<T, StoreError>>,
+            ) -> Result<T, StoreError> {
+                let result = write.await;
+                match &result {
+                    Ok(_) => {
+                        if self.failing.swap(false, Ordering::SeqCst) {
+                            tracing::info!(store = $engine, "session store works again");
+                        }
+                    }
+                    Err(StoreError::Unavailable(e)) => {
+                        if !self.failing.swap(true, Ordering::SeqCst) {
+                            tracing::error!(store = $engine, error = %e, "session store failing");
+                        }
+                    }
+                    Err(_) => {}
+                }
+                result
+            }
+
+            /// A write of one small row, through the same path as a session
+            /// write: it fails while the disk is full or the database read-only.
+            async fn probe_write(&self) -> Result<(), StoreError> {
+                let mut conn = WriteConn::acquire(&self.pool).await?;
+                let result = sqlx::query(
+                    "INSERT INTO store_probe (id, writes) VALUES (1, 1) \
+                     ON CONFLICT (id) DO UPDATE SET writes = store_probe.writes + 1",
+                )
+                .execute(conn.connection())
+                .await
+                .map(|_| ())
+                .map_err(db);
+                conn.finish(&result);
+                result
+            }
+        }
+
         impl SessionStore for $name {
             fn engine(&self) -> &'static str {
                 $engine
             }
 
             fn create(&self, record: SessionRecord) -> StoreFuture<'_, SessionRecord> {
-                Box::pin(self.insert(record))
+                Box::pin(self.tracked(self.insert(record)))
             }
 
             fn get<'a>(&'a self, id: &'a SessionId) -> StoreFuture<'a, Option<SessionRecord>> {
-                Box::pin(self.fetch(id))
+                Box::pin(self.tracked(self.fetch(id)))
             }
 
             fn list(&self, query: ListQuery) -> StoreFuture<'_, Page> {
-                Box::pin(self.page(query))
+                Box::pin(self.tracked(self.page(query)))
             }
 
             fn append_leg<'a>(
@@ -412,19 +552,19 @@ macro_rules! sql_engine {
                 append: LegAppend,
                 now_ms: u64,
             ) -> StoreFuture<'a, SessionRecord> {
-                Box::pin(self.append(id, append, now_ms))
+                Box::pin(self.tracked(self.append(id, append, now_ms)))
             }
 
             fn delete<'a>(&'a self, id: &'a SessionId) -> StoreFuture<'a, bool> {
-                Box::pin(self.remove(id))
+                Box::pin(self.tracked(self.remove(id)))
             }
 
             fn count_by_status(&self) -> StoreFuture<'_, StatusCounts> {
-                Box::pin(self.counts())
+                Box::pin(self.tracked(self.counts()))
             }
 
             fn delete_stale(&self, updated_before_ms: u64) -> StoreFuture<'_, u64> {
-                Box::pin(async move {
+                Box::pin(self.tracked(async move {
                     // The legs go with their session (ON DELETE CASCADE), in
                     // the same statement; a session whose row a concurrent
                     // leg just rewrote no longer matches and stays.
@@ -433,18 +573,27 @@ macro_rules! sql_engine {
                         .execute(&self.pool)
                         .await
                         .map(|r| r.rows_affected())
-                        .map_err(backend)
-                })
+                        .map_err(db)
+                }))
             }
 
             fn ping(&self) -> StoreFuture<'_, ()> {
                 Box::pin(async move {
+                    if self.failing.load(Ordering::SeqCst) {
+                        // A read works on a full disk: only a write says
+                        // whether the store takes sessions again.
+                        return self.tracked(self.probe_write()).await;
+                    }
                     sqlx::query("SELECT 1")
                         .execute(&self.pool)
                         .await
                         .map(|_| ())
-                        .map_err(backend)
+                        .map_err(db)
                 })
+            }
+
+            fn close(&self) -> StoreFuture<'_, ()> {
+                Box::pin(self.shutdown())
             }
         }
 
@@ -460,38 +609,194 @@ macro_rules! sql_engine {
 /// committed leg survives a crash of the process or of the machine.
 pub struct SqliteStore {
     pool: SqlitePool,
+    /// The last operation failed for want of the engine (see `tracked`).
+    failing: AtomicBool,
+    /// The lock on `<file>.lock` that keeps a second server off this file
+    /// (`None` for an in-memory database); released when the store drops.
+    _lock: Option<std::fs::File>,
+}
+
+/// Suffix of the lock file beside a SQLite database.
+pub const SQLITE_LOCK_SUFFIX: &str = ".lock";
+
+/// The lock file of the SQLite database at `file`.
+pub fn sqlite_lock_path(file: &std::path::Path) -> std::path::PathBuf {
+    let mut path = file.as_os_str().to_owned();
+    path.push(SQLITE_LOCK_SUFFIX);
+    path.into()
+}
+
+/// Take the exclusive lock of the database at `file` (an OS file lock on
+/// `<file>.lock`, released by the OS when the process ends, however it ends),
+/// or say which process holds it. Two servers writing one SQLite file would
+/// each keep their own caches and confuse every client; the second one
+/// fails at start instead. A separate lock file, not the database: SQLite's
+/// own POSIX locks on the database are dropped when the process closes any
+/// descriptor of it, and this lock must not interfere with them.
+fn lock_sqlite_file(file: &std::path::Path) -> Result<std::fs::File, StoreError> {
+    use std::io::{Read as _, Seek as _, Write as _};
+    let path = sqlite_lock_path(file);
+    let mut lock = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(&path)
+        .map_err(|e| StoreError::Unavailable(format!("cannot open {}: {e}", path.display())))?;
+    match lock.try_lock() {
+        Ok(()) => {}
+        Err(std::fs::TryLockError::WouldBlock) => {
+            let mut holder = String::new();
+            let _ = lock.read_to_string(&mut holder);
+            let holder = holder.trim();
+            return Err(StoreError::Unavailable(format!(
+                "the database {} is in use by another rssi-locator process{} (it holds the lock on {}); \
+                 stop it first, or give this server its own --database-url",
+                file.display(),
+                if holder.is_empty() {
+                    String::new()
+                } else {
+                    format!(" (pid {holder})")
+                },
+                path.display()
+            )));
+        }
+        Err(std::fs::TryLockError::Error(e)) => {
+            return Err(StoreError::Unavailable(format!(
+                "cannot lock {}: {e}",
+                path.display()
+            )));
+        }
+    }
+    // Who holds the lock, for the error of the next one to try.
+    let written = lock
+        .set_len(0)
+        .and_then(|()| lock.rewind())
+        .and_then(|()| writeln!(lock, "{}", std::process::id()));
+    if let Err(e) = written {
+        tracing::warn!(lock = %path.display(), error = %e, "cannot write the pid into the lock file");
+    }
+    Ok(lock)
+}
+
+/// Whether a SQLite URL names an in-memory database (nothing to lock or back up).
+fn is_in_memory(url: &str) -> bool {
+    url.contains(":memory:") || url.contains("mode=memory")
 }
 
 impl SqliteStore {
     /// Open (creating the file when missing) and migrate the database at
-    /// `url` (`sqlite://path`); the parent directory must exist.
+    /// `url` (`sqlite://path`); the parent directory must exist. Fails when
+    /// another process has the database open through this function.
     pub async fn connect(url: &str) -> Result<Self, StoreError> {
         let options = SqliteConnectOptions::from_str(url)
-            .map_err(backend)?
+            .map_err(db)?
             .create_if_missing(true)
             .journal_mode(SqliteJournalMode::Wal)
             .synchronous(SqliteSynchronous::Full)
             .foreign_keys(true)
             .busy_timeout(SQLITE_BUSY_TIMEOUT);
+        let lock = if is_in_memory(url) {
+            None
+        } else {
+            Some(lock_sqlite_file(options.get_filename())?)
+        };
         let pool = SqlitePoolOptions::new()
             .max_connections(SQLITE_MAX_CONNECTIONS)
             .acquire_timeout(ACQUIRE_TIMEOUT)
             .connect_with(options)
             .await
-            .map_err(backend)?;
+            .map_err(db)?;
         sqlx::migrate!("./migrations/sqlite")
             .run(&pool)
             .await
-            .map_err(backend)?;
-        Ok(Self { pool })
+            .map_err(|e| StoreError::Unavailable(e.to_string()))?;
+        Ok(Self {
+            pool,
+            failing: AtomicBool::new(false),
+            _lock: lock,
+        })
+    }
+
+    /// Checkpoint the whole write-ahead log into the database file and
+    /// truncate it, then close every connection (SQLite removes the `-wal`
+    /// and `-shm` files when the last one closes). Logs how many WAL frames
+    /// were copied; a checkpoint that other connections block is an error.
+    async fn shutdown(&self) -> Result<(), StoreError> {
+        let checkpoint: Result<(i64, i64, i64), StoreError> =
+            sqlx::query_as("PRAGMA wal_checkpoint(TRUNCATE)")
+                .fetch_one(&self.pool)
+                .await
+                .map_err(db);
+        self.pool.close().await;
+        let (busy, log_frames, checkpointed_frames) = checkpoint?;
+        if busy != 0 {
+            return Err(StoreError::Unavailable(format!(
+                "the WAL checkpoint was blocked ({checkpointed_frames} of {log_frames} frames copied)"
+            )));
+        }
+        tracing::info!(
+            store = "sqlite",
+            wal.frames = log_frames,
+            wal.checkpointed = checkpointed_frames,
+            "session store checkpointed and closed"
+        );
+        Ok(())
     }
 }
 
-sql_engine!(SqliteStore, "sqlite");
+/// A consistent copy of the SQLite database at `url` in the new file `to`,
+/// taken while servers may be writing to it (`VACUUM INTO` reads one
+/// snapshot, so the copy holds every leg committed before it started and
+/// none half-written). Refuses to overwrite `to`, and does not create the
+/// source when it is missing. Returns the size of the copy, bytes.
+pub async fn backup_sqlite(url: &str, to: &std::path::Path) -> Result<u64, StoreError> {
+    use sqlx::Connection as _;
+    if is_in_memory(url) {
+        return Err(StoreError::Unavailable(
+            "an in-memory database has nothing to back up".to_owned(),
+        ));
+    }
+    if to.exists() {
+        return Err(StoreError::Unavailable(format!(
+            "{} already exists; refusing to overwrite it",
+            to.display()
+        )));
+    }
+    let target = to
+        .to_str()
+        .ok_or_else(|| StoreError::Unavailable(format!("{} is not a UTF-8 path", to.display())))?;
+    let options = SqliteConnectOptions::from_str(url)
+        .map_err(db)?
+        .create_if_missing(false)
+        .busy_timeout(SQLITE_BUSY_TIMEOUT);
+    let mut conn = sqlx::SqliteConnection::connect_with(&options)
+        .await
+        .map_err(db)?;
+    let copied = sqlx::query("VACUUM INTO $1")
+        .bind(target)
+        .execute(&mut conn)
+        .await
+        .map_err(db);
+    let _ = conn.close().await;
+    copied?;
+    // VACUUM INTO writes the copy without syncing it: sync before saying done.
+    let file = std::fs::File::open(to)
+        .map_err(|e| StoreError::Unavailable(format!("cannot open {}: {e}", to.display())))?;
+    file.sync_all()
+        .map_err(|e| StoreError::Unavailable(format!("cannot sync {}: {e}", to.display())))?;
+    file.metadata()
+        .map(|m| m.len())
+        .map_err(|e| StoreError::Unavailable(format!("cannot stat {}: {e}", to.display())))
+}
+
+sql_engine!(SqliteStore, "sqlite", sqlx::Sqlite);
 
 /// Sessions in PostgreSQL, shared by every replica that connects to it.
 pub struct PostgresStore {
     pool: PgPool,
+    /// The last operation failed for want of the engine (see `tracked`).
+    failing: AtomicBool,
 }
 
 impl PostgresStore {
@@ -503,16 +808,25 @@ impl PostgresStore {
             .acquire_timeout(ACQUIRE_TIMEOUT)
             .connect(url)
             .await
-            .map_err(backend)?;
+            .map_err(db)?;
         sqlx::migrate!("./migrations/postgres")
             .run(&pool)
             .await
-            .map_err(backend)?;
-        Ok(Self { pool })
+            .map_err(|e| StoreError::Unavailable(e.to_string()))?;
+        Ok(Self {
+            pool,
+            failing: AtomicBool::new(false),
+        })
+    }
+
+    /// Close every connection (the server owns durability).
+    async fn shutdown(&self) -> Result<(), StoreError> {
+        self.pool.close().await;
+        Ok(())
     }
 }
 
-sql_engine!(PostgresStore, "postgres");
+sql_engine!(PostgresStore, "postgres", sqlx::Postgres);
 
 #[cfg(test)]
 mod tests {

@@ -75,6 +75,9 @@ pub enum ProblemCode {
     SolveTimeout,
     /// 503: the service is shutting down or its store is unavailable.
     NotReady,
+    /// 503: the session store failed (disk full, I/O error, database
+    /// unreachable); nothing of the request was stored. Retry after `Retry-After` seconds.
+    StorageUnavailable,
     /// 500: a bug or a storage failure; the detail is logged, not returned.
     InternalError,
 }
@@ -108,6 +111,7 @@ impl ProblemCode {
             Self::ConcurrentUpdate => "concurrent_update",
             Self::SolveTimeout => "solve_timeout",
             Self::NotReady => "not_ready",
+            Self::StorageUnavailable => "storage_unavailable",
             Self::InternalError => "internal_error",
         }
     }
@@ -136,7 +140,7 @@ impl ProblemCode {
             | Self::LegConflict
             | Self::SessionClosed
             | Self::ConcurrentUpdate => 409,
-            Self::SolveTimeout | Self::NotReady => 503,
+            Self::SolveTimeout | Self::NotReady | Self::StorageUnavailable => 503,
             Self::InternalError => 500,
         }
     }
@@ -169,6 +173,7 @@ impl ProblemCode {
             Self::ConcurrentUpdate => "The session was changed concurrently",
             Self::SolveTimeout => "The solve did not finish in time",
             Self::NotReady => "The service is not ready",
+            Self::StorageUnavailable => "The session store is unavailable",
             Self::InternalError => "Internal error",
         }
     }

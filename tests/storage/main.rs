@@ -6,6 +6,7 @@
 
 #![allow(clippy::unwrap_used, reason = "tests panic on purpose")]
 
+mod backup;
 mod bench;
 mod expiry;
 mod postgres;

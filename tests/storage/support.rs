@@ -28,6 +28,27 @@ impl Server {
         Self::spawn(&args, |_| {})
     }
 
+    /// SIGTERM, and the exit status once the server has stopped by itself
+    /// (a clean stop: drain, then the store closed). Panics after `limit`.
+    pub fn terminate(mut self, limit: Duration) -> std::process::ExitStatus {
+        let sent = std::process::Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(sent.success(), "kill -TERM failed");
+        let deadline = std::time::Instant::now() + limit;
+        loop {
+            if let Some(status) = self.child.try_wait().unwrap() {
+                return status;
+            }
+            assert!(
+                std::time::Instant::now() < deadline,
+                "serve did not stop within {limit:?} of SIGTERM"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
     /// SIGKILL: no drain, no flush, nothing but what was committed survives.
     pub fn kill(mut self) {
         self.child.kill().unwrap();
@@ -245,7 +266,7 @@ pub use raw_http::HeldRequest;
 
 #[path = "../common/serve.rs"]
 mod serve;
-pub use serve::Server;
+pub use serve::{BIN, Server};
 
 #[path = "../common/temp_dir.rs"]
 mod temp_dir;
