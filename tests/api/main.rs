@@ -10,4 +10,5 @@ mod export;
 mod flights;
 mod openapi;
 mod sessions;
+mod storage_faults;
 mod support;

@@ -8,6 +8,7 @@
 
 mod backup;
 mod bench;
+mod disk_full;
 mod expiry;
 mod postgres;
 mod restart;

@@ -143,7 +143,7 @@ impl Flight {
         Some(Self::from_session(spec, session))
     }
 
-    fn from_session(spec: FlightSpec, session: SessionView) -> Self {
+    pub fn from_session(spec: FlightSpec, session: SessionView) -> Self {
         let world = spec.world();
         Self {
             world,
