@@ -86,7 +86,11 @@ pub struct ServeArgs {
     #[arg(long, env = "RSSI_LOCATOR_SOLVE_CONCURRENCY",
           value_parser = clap::value_parser!(u64).range(1..1025))]
     pub solve_concurrency: Option<u64>,
-    /// On SIGINT/SIGTERM, how long in-flight requests may take to finish, ms.
+    /// On SIGINT/SIGTERM, how long the server keeps accepting requests while
+    /// `/readyz` answers 503 `not_ready` (for load balancers to notice), ms.
+    #[arg(long, env = "RSSI_LOCATOR_SHUTDOWN_NOT_READY_MS", default_value_t = http::DEFAULT_SHUTDOWN_NOT_READY_MS)]
+    pub shutdown_not_ready_ms: u64,
+    /// On SIGINT/SIGTERM, once it stops accepting, how long in-flight requests may take to finish, ms.
     #[arg(long, env = "RSSI_LOCATOR_SHUTDOWN_DRAIN_MS", default_value_t = 8_000)]
     pub shutdown_drain_ms: u64,
     /// Where sessions are stored: `sqlite://<file>`, `postgres://user@host:port/db`,
@@ -354,9 +358,16 @@ fn run_serve(args: ServeArgs) -> anyhow::Result<()> {
             version = env!("CARGO_PKG_VERSION"),
             "rssi-locator serving"
         );
-        let served = http::serve(listener, router, state.clone(), shutdown_signal(), drain)
-            .await
-            .context("server failed");
+        let served = http::serve(
+            listener,
+            router,
+            state.clone(),
+            shutdown_signal(),
+            Duration::from_millis(args.shutdown_not_ready_ms),
+            drain,
+        )
+        .await
+        .context("server failed");
         // Whatever the drain did, leave every committed write in the
         // database file itself (SQLite: the WAL checkpointed and removed).
         if let Err(e) = state.store().close().await {

@@ -1,8 +1,10 @@
 //! Extractors whose rejections are [`Problem`]s, never axum's plain text.
 
 use axum::body::Bytes;
+use axum::extract::path::ErrorKind;
 use axum::extract::rejection::BytesRejection;
-use axum::extract::{FromRequest, FromRequestParts, Path, Query, Request};
+use axum::extract::rejection::PathRejection;
+use axum::extract::{FromRequest, FromRequestParts, Path, Query, RawPathParams, Request};
 use axum::http::{StatusCode, header, request::Parts};
 use serde::de::DeserializeOwned;
 
@@ -11,8 +13,8 @@ use crate::wire::problem::{Problem, ProblemCode};
 
 /// A JSON body parsed with the offending field named on failure.
 ///
-/// Needs `Content-Type: application/json` (or any `+json` type); honours the
-/// router's body limit (413 beyond it).
+/// Needs `Content-Type: application/json` (a `charset` parameter, if any,
+/// must be UTF-8); honours the router's body limit (413 beyond it).
 #[derive(Debug, Clone, Copy, Default)]
 pub struct ApiJson<T>(pub T);
 
@@ -82,32 +84,60 @@ pub async fn json_body_with_limit(
     }
 }
 
-/// The `415 unsupported_media_type` of a body not declared as JSON.
-fn require_json(req: &Request) -> Result<(), Problem> {
-    let declared_json = req
-        .headers()
-        .get(header::CONTENT_TYPE)
-        .and_then(|v| v.to_str().ok())
-        .is_some_and(is_json_media_type);
-    if declared_json {
-        Ok(())
-    } else {
-        Err(Problem::new(
-            ProblemCode::UnsupportedMediaType,
-            "send the body with the header `Content-Type: application/json`",
-        ))
+/// Longest piece of a client's input echoed in a problem's detail, chars.
+const MAX_ECHOED_CHARS: usize = 64;
+
+/// `text` cut to [`MAX_ECHOED_CHARS`], marked when cut.
+fn echo(text: &str) -> String {
+    match text.char_indices().nth(MAX_ECHOED_CHARS) {
+        Some((end, _)) => format!("{}…", &text[..end]),
+        None => text.to_owned(),
     }
 }
 
-fn is_json_media_type(value: &str) -> bool {
-    let essence = value
-        .split(';')
-        .next()
-        .unwrap_or_default()
-        .trim()
-        .to_ascii_lowercase();
-    essence == "application/json"
-        || (essence.starts_with("application/") && essence.ends_with("+json"))
+/// The `415 unsupported_media_type` of a body not declared as UTF-8 JSON,
+/// naming the `Content-Type` header.
+fn require_json(req: &Request) -> Result<(), Problem> {
+    let declared = req.headers().get(header::CONTENT_TYPE);
+    let refusal = match declared.map(|v| v.to_str()) {
+        None => "send the body with the header `Content-Type: application/json`".to_owned(),
+        Some(Err(_)) => {
+            "the Content-Type header is not ASCII; send `Content-Type: application/json`".to_owned()
+        }
+        Some(Ok(value)) => match json_media_type_refusal(value) {
+            None => return Ok(()),
+            Some(why) => format!(
+                "Content-Type `{}` is refused: {why}; send `Content-Type: application/json`",
+                echo(value)
+            ),
+        },
+    };
+    Err(Problem::new(ProblemCode::UnsupportedMediaType, refusal).with_field("Content-Type"))
+}
+
+/// `None` when `value` declares a body this server parses: `application/json`
+/// with, at most, a UTF-8 `charset` (RFC 8259: JSON between systems is
+/// UTF-8); otherwise why not. Other `+json` types (`merge-patch+json`,
+/// `problem+json`, …) have other meanings than a plain document, so they are
+/// refused rather than read as one.
+fn json_media_type_refusal(value: &str) -> Option<&'static str> {
+    let mut parts = value.split(';');
+    let essence = parts.next().unwrap_or_default().trim();
+    if !essence.eq_ignore_ascii_case("application/json") {
+        return Some("the body must be application/json");
+    }
+    for parameter in parts {
+        let Some((name, charset)) = parameter.split_once('=') else {
+            continue;
+        };
+        if name.trim().eq_ignore_ascii_case("charset") {
+            let charset = charset.trim().trim_matches('"');
+            if !(charset.eq_ignore_ascii_case("utf-8") || charset.eq_ignore_ascii_case("utf8")) {
+                return Some("the body must be UTF-8");
+            }
+        }
+    }
+    None
 }
 
 fn body_rejection(rejection: BytesRejection) -> Problem {
@@ -139,15 +169,73 @@ where
     type Rejection = Problem;
 
     async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, Self::Rejection> {
-        Path::<T>::from_request_parts(parts, state)
-            .await
-            .map(|Path(v)| ApiPath(v))
-            .map_err(|rejection| {
-                Problem::new(
-                    ProblemCode::InvalidParameter,
-                    format!("invalid path parameter: {}", rejection.body_text()),
-                )
-            })
+        match Path::<T>::from_request_parts(parts, state).await {
+            Ok(Path(v)) => Ok(ApiPath(v)),
+            Err(rejection) => {
+                let names: Vec<String> = RawPathParams::from_request_parts(parts, state)
+                    .await
+                    .map(|raw| raw.iter().map(|(name, _)| name.to_owned()).collect())
+                    .unwrap_or_default();
+                Err(path_problem(&rejection, &names))
+            }
+        }
+    }
+}
+
+/// A path parameter that does not parse, in our words, with the parameter's
+/// name as `field` (`names`: the route's parameters in order).
+fn path_problem(rejection: &PathRejection, names: &[String]) -> Problem {
+    let PathRejection::FailedToDeserializePathParams(failed) = rejection else {
+        return Problem::new(ProblemCode::InvalidParameter, "the path has no parameters");
+    };
+    let (name, value, expected) = match failed.kind() {
+        ErrorKind::ParseErrorAtKey {
+            key,
+            value,
+            expected_type,
+        } => (
+            Some(key.clone()),
+            Some(value.as_str()),
+            Some(*expected_type),
+        ),
+        ErrorKind::ParseErrorAtIndex {
+            index,
+            value,
+            expected_type,
+        } => (
+            names.get(*index).cloned(),
+            Some(value.as_str()),
+            Some(*expected_type),
+        ),
+        ErrorKind::ParseError {
+            value,
+            expected_type,
+        } => (
+            names.first().cloned(),
+            Some(value.as_str()),
+            Some(*expected_type),
+        ),
+        ErrorKind::InvalidUtf8InPathParam { key } => (Some(key.clone()), None, None),
+        ErrorKind::DeserializeError { key, value, .. } => {
+            (Some(key.clone()), Some(value.as_str()), None)
+        }
+        _ => (None, None, None),
+    };
+    let what = match expected {
+        Some(t) if t.starts_with('u') || t.starts_with('i') => "must be a whole number",
+        _ => "is invalid",
+    };
+    let detail = match (&name, value) {
+        (Some(name), Some(value)) => {
+            format!("path parameter `{name}` {what}, not `{}`", echo(value))
+        }
+        (Some(name), None) => format!("path parameter `{name}` is not valid UTF-8"),
+        (None, _) => "a path parameter is invalid".to_owned(),
+    };
+    let problem = Problem::new(ProblemCode::InvalidParameter, detail);
+    match name {
+        Some(name) => problem.with_field(name),
+        None => problem,
     }
 }
 

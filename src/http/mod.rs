@@ -185,14 +185,23 @@ pub fn app(config: &ServiceConfig, state: AppState) -> Router {
         .with_state(state)
 }
 
-/// Serve `router` on `listener` until `shutdown` resolves; then stop
-/// accepting, mark the service not ready, and let in-flight requests finish
-/// for at most `drain`.
+/// On SIGTERM, how long the server keeps accepting and answering requests
+/// with `/readyz` at `503 not_ready` before it stops accepting, ms: long
+/// enough for a load balancer polling readiness every second to notice and
+/// send new requests elsewhere, short beside the usual 10 s stop timeout of
+/// a container engine (this plus the drain of in-flight requests).
+pub const DEFAULT_SHUTDOWN_NOT_READY_MS: u64 = 1_000;
+
+/// Serve `router` on `listener` until `shutdown` resolves; then mark the
+/// service not ready and keep serving for `not_ready` (so that readiness
+/// probes see the 503 and traffic moves away), then stop accepting and let
+/// in-flight requests finish for at most `drain`.
 pub async fn serve(
     listener: tokio::net::TcpListener,
     router: Router,
     state: AppState,
     shutdown: impl Future<Output = ()> + Send + 'static,
+    not_ready: Duration,
     drain: Duration,
 ) -> std::io::Result<()> {
     let (drain_tx, drain_rx) = tokio::sync::oneshot::channel::<()>();
@@ -200,8 +209,13 @@ pub async fn serve(
         shutdown.await;
         state.begin_drain();
         tracing::info!(
+            shutdown.not_ready_ms = not_ready.as_millis() as u64,
+            "shutting down: /readyz answers 503, still accepting requests"
+        );
+        tokio::time::sleep(not_ready).await;
+        tracing::info!(
             shutdown.drain_ms = drain.as_millis() as u64,
-            "shutting down: finishing in-flight requests"
+            "shutting down: no longer accepting, finishing in-flight requests"
         );
         let _ = drain_tx.send(());
     };

@@ -9,7 +9,8 @@ use super::problem::{Problem, ProblemCode};
 /// field as a JSON pointer.
 pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, Problem> {
     let mut de = serde_json::Deserializer::from_slice(bytes);
-    let value: T = serde_path_to_error::deserialize(&mut de).map_err(json_problem)?;
+    let value: T =
+        serde_path_to_error::deserialize(&mut de).map_err(|e| json_problem(e, Some(bytes)))?;
     de.end().map_err(|e| {
         Problem::new(
             ProblemCode::MalformedJson,
@@ -22,15 +23,37 @@ pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, Problem> {
 /// Read a `T` out of an already parsed JSON value, naming the offending field
 /// as a JSON pointer on failure (as [`parse_json`] does for bytes).
 pub fn parse_value<T: DeserializeOwned>(value: &serde_json::Value) -> Result<T, Problem> {
-    serde_path_to_error::deserialize(value).map_err(json_problem)
+    serde_path_to_error::deserialize(value).map_err(|e| json_problem(e, None))
 }
 
-fn json_problem(error: serde_path_to_error::Error<serde_json::Error>) -> Problem {
+/// The problem of a parse error; `source` is the text parsed, when it was
+/// text (to recognise a `NaN` or `Infinity`, which JSON does not have).
+fn json_problem(
+    error: serde_path_to_error::Error<serde_json::Error>,
+    source: Option<&[u8]>,
+) -> Problem {
     let mut pointer = json_pointer(error.path());
     let inner = error.into_inner();
     let message = inner.to_string();
     use serde_json::error::Category;
     match inner.classify() {
+        Category::Syntax
+            if source
+                .is_some_and(|text| non_finite_literal_at(text, inner.line(), inner.column())) =>
+        {
+            let problem = Problem::new(
+                ProblemCode::NonFiniteNumber,
+                format!(
+                    "{}: NaN and Infinity are not JSON numbers (numbers must be finite f64 values)",
+                    display_pointer(&pointer)
+                ),
+            );
+            if pointer.is_empty() {
+                problem
+            } else {
+                problem.with_field(pointer)
+            }
+        }
         _ if message.starts_with("number out of range") => Problem::new(
             ProblemCode::NonFiniteNumber,
             format!(
@@ -59,6 +82,41 @@ fn json_problem(error: serde_path_to_error::Error<serde_json::Error>) -> Problem
             format!("the request body is not valid JSON: {message}"),
         ),
     }
+}
+
+/// Whether the token at `line`:`column` (1-based, as serde_json reports a
+/// syntax error) of `text` is `NaN`, `Infinity` or `inf`, in any case and sign.
+fn non_finite_literal_at(text: &[u8], line: usize, column: usize) -> bool {
+    let line_start = if line <= 1 {
+        0
+    } else {
+        match text
+            .iter()
+            .enumerate()
+            .filter(|(_, b)| **b == b'\n')
+            .nth(line - 2)
+        {
+            Some((at, _)) => at + 1,
+            None => return false,
+        }
+    };
+    let at = (line_start + column.saturating_sub(1)).min(text.len().saturating_sub(1));
+    let in_token = |b: u8| b.is_ascii_alphabetic() || b == b'-' || b == b'+';
+    let mut start = at;
+    while start > line_start && text.get(start - 1).copied().is_some_and(in_token) {
+        start -= 1;
+    }
+    let mut end = start;
+    while text.get(end).copied().is_some_and(in_token) {
+        end += 1;
+    }
+    let token = text[start..end]
+        .strip_prefix(b"-")
+        .or_else(|| text[start..end].strip_prefix(b"+"))
+        .unwrap_or(&text[start..end]);
+    [&b"nan"[..], b"infinity", b"inf"]
+        .iter()
+        .any(|literal| token.eq_ignore_ascii_case(literal))
 }
 
 fn display_pointer(pointer: &str) -> &str {

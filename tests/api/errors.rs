@@ -137,7 +137,11 @@ async fn non_finite_numbers_are_422() {
             r#"{{"method": "pso_lm", "samples": [{{"position": {{"x_m": {literal}, "y_m": 0, "z_m": 100}}, "rssi_dbm": -60}}]}}"#
         );
         let p = problem(app.post_raw("/v1/locate", body).await).await;
-        p.assert(400, "malformed_json");
+        let body = p.assert(422, "non_finite_number");
+        assert_eq!(
+            body["field"], "/samples/0/position/x_m",
+            "{literal}: {body}"
+        );
     }
 
     let p = problem(

@@ -8,6 +8,7 @@ mod compat;
 mod errors;
 mod export;
 mod flights;
+mod hardening;
 mod openapi;
 mod sessions;
 mod storage_faults;

@@ -56,6 +56,7 @@ pub async fn spawn_app_on(config: ServiceConfig, store: Arc<dyn SessionStore>) -
         async move {
             let _ = rx.await;
         },
+        Duration::ZERO,
         Duration::from_secs(5),
     ));
     let base = format!("http://{addr}");

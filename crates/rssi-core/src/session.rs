@@ -112,6 +112,30 @@ pub struct LegOutcome {
     pub stop_reason: Option<StopReason>,
 }
 
+/// A number in a message: as written when of ordinary size, in scientific
+/// notation when huge or tiny (`1e308`, not its 309 digits).
+pub struct Compact(pub f64);
+
+impl Compact {
+    /// Magnitudes shown in full lie in `[SMALLEST, LARGEST)` (or are zero).
+    const SMALLEST: f64 = 1e-4;
+    const LARGEST: f64 = 1e15;
+}
+
+impl std::fmt::Display for Compact {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let magnitude = self.0.abs();
+        if self.0 == 0.0
+            || (Self::SMALLEST..Self::LARGEST).contains(&magnitude)
+            || !self.0.is_finite()
+        {
+            write!(f, "{}", self.0)
+        } else {
+            write!(f, "{:e}", self.0)
+        }
+    }
+}
+
 /// A leg that cannot be ingested. Indices are 0-based sample positions in the leg.
 #[derive(Debug, Clone, PartialEq, Error, Serialize, Deserialize)]
 pub enum LegError {
@@ -123,9 +147,14 @@ pub enum LegError {
     TooManySamples { got: usize, max: usize },
     #[error("sample {index}: {field} is not a finite number")]
     NonFinite { index: usize, field: String },
-    #[error("sample {index}: altitude {altitude_m} m must be above the ground (> 0)")]
+    #[error("sample {index}: altitude {} m must be above the ground (> 0)", Compact(*.altitude_m))]
     AltitudeNotPositive { index: usize, altitude_m: f64 },
-    #[error("sample {index}: {field} = {value} is outside [{min}, {max}]")]
+    #[error(
+        "sample {index}: {field} = {} is outside [{}, {}]",
+        Compact(*.value),
+        Compact(*.min),
+        Compact(*.max)
+    )]
     OutOfRange {
         index: usize,
         field: String,

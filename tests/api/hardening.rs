@@ -1,0 +1,265 @@
+//! The smaller hardening items of issue 12: a SIGTERM leaves `503
+//! not_ready` observable while the server still accepts; only UTF-8
+//! `application/json` bodies are read (415 naming `Content-Type`); path
+//! parameters are refused in our words, naming the parameter; `NaN` and
+//! `Infinity` name their field; numbers in errors stay short.
+
+use std::time::{Duration, Instant};
+
+use rssi_locator::wire::SessionCreate;
+use serde_json::{Value, json};
+
+use crate::support::{ProblemResponse, Server, spawn_app};
+
+/// The not-ready period of the SIGTERM test, ms.
+const NOT_READY_MS: u64 = 1_500;
+
+async fn problem(r: reqwest::Response) -> ProblemResponse {
+    ProblemResponse::from(r).await
+}
+
+/// Longest detail an error about a short input may have, chars (a number
+/// printed in full would be 309 digits).
+const MAX_DETAIL_CHARS: usize = 200;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sigterm_keeps_serving_with_readyz_503_for_the_not_ready_period() {
+    let mut server = Server::spawn(
+        &[
+            "--database-url",
+            "memory:",
+            "--shutdown-not-ready-ms",
+            &NOT_READY_MS.to_string(),
+        ],
+        |_| {},
+    );
+    let http = reqwest::Client::builder()
+        .timeout(Duration::from_secs(5))
+        .build()
+        .unwrap();
+    let ready = format!("{}/readyz", server.base);
+    assert_eq!(http.get(&ready).send().await.unwrap().status(), 200);
+
+    let sent = std::process::Command::new("kill")
+        .args(["-TERM", &server.child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(sent.success());
+    let signalled = Instant::now();
+    let mut not_ready = 0;
+    let mut healthy_while_not_ready = 0;
+    let mut last_not_ready = Duration::ZERO;
+    loop {
+        // A fresh connection each time: the listener must still accept.
+        let fresh = reqwest::Client::builder()
+            .timeout(Duration::from_secs(5))
+            .pool_max_idle_per_host(0)
+            .build()
+            .unwrap();
+        let Ok(r) = fresh.get(&ready).send().await else {
+            break;
+        };
+        if r.status() == 503 {
+            let p: Value = r.json().await.unwrap();
+            assert_eq!(p["code"], "not_ready", "{p}");
+            not_ready += 1;
+            last_not_ready = signalled.elapsed();
+            if fresh
+                .get(format!("{}/healthz", server.base))
+                .send()
+                .await
+                .is_ok_and(|h| h.status() == 200)
+            {
+                healthy_while_not_ready += 1;
+            }
+        }
+        assert!(
+            signalled.elapsed() < Duration::from_secs(15),
+            "still accepting 15 s after SIGTERM"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let refused_after = signalled.elapsed();
+    let status = tokio::task::spawn_blocking(move || server.child.wait().unwrap())
+        .await
+        .unwrap();
+    println!(
+        "SIGTERM: {not_ready} readiness probes answered 503 not_ready (the last {last_not_ready:?} after the signal), \
+         {healthy_while_not_ready} /healthz 200 meanwhile, connections refused after {refused_after:?}"
+    );
+    assert_eq!(status.code(), Some(0));
+    assert!(not_ready > 0, "503 not_ready was never observable");
+    // The last probe may be answered just before the listener closes, and
+    // its /healthz just after.
+    assert!(
+        healthy_while_not_ready + 1 >= not_ready,
+        "the server still serves while not ready"
+    );
+    assert!(
+        last_not_ready >= Duration::from_millis(NOT_READY_MS) / 2,
+        "not ready for about --shutdown-not-ready-ms, not {last_not_ready:?}"
+    );
+}
+
+#[tokio::test]
+async fn only_utf8_application_json_bodies_are_read() {
+    let app = spawn_app().await;
+    let body = |uav: &str| serde_json::to_string(&SessionCreate::new(uav, 0.0, 0.0)).unwrap();
+    for (k, content_type) in [
+        "application/json",
+        "application/json; charset=utf-8",
+        "application/json;charset=\"UTF-8\"",
+        "Application/JSON",
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let r = app
+            .http
+            .post(app.url("/v1/sessions"))
+            .header("content-type", content_type)
+            .body(body(&format!("uav-ct-{k}")))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 201, "{content_type}");
+    }
+    for content_type in [
+        "application/json; charset=utf-16",
+        "application/json; charset=iso-8859-1",
+        "application/merge-patch+json",
+        "application/problem+json",
+        "application/vnd.api+json",
+        "text/plain",
+    ] {
+        let r = app
+            .http
+            .post(app.url("/v1/sessions"))
+            .header("content-type", content_type)
+            .body(body("uav-refused"))
+            .send()
+            .await
+            .unwrap();
+        let p = problem(r).await;
+        let body = p.assert(415, "unsupported_media_type");
+        assert_eq!(body["field"], "Content-Type", "{content_type}: {body}");
+        assert!(
+            body["detail"].as_str().unwrap().contains(content_type),
+            "{body}"
+        );
+    }
+    let page: Value = app.get("/v1/sessions").await.json().await.unwrap();
+    assert_eq!(page["total"], 4, "nothing refused was stored: {page}");
+}
+
+#[tokio::test]
+async fn path_parameter_errors_are_ours_and_name_the_parameter() {
+    let app = spawn_app().await;
+    let s = app
+        .create_session(&SessionCreate::new("uav-path", 0.0, 0.0))
+        .await;
+    for bad in ["abc", "-1", "1.5", "99999999999999999999999"] {
+        let p = problem(app.get(&format!("/v1/sessions/{}/legs/{bad}", s.id)).await).await;
+        let body = p.assert(400, "invalid_parameter");
+        let detail = body["detail"].as_str().unwrap();
+        assert_eq!(body["field"], "sequence", "{body}");
+        assert!(
+            detail.starts_with("path parameter `sequence` must be a whole number"),
+            "{detail}"
+        );
+        assert!(
+            !detail.contains("Cannot parse"),
+            "framework wording: {detail}"
+        );
+    }
+    // A long value is echoed cut short.
+    let long = "x".repeat(1_000);
+    let p = problem(app.get(&format!("/v1/sessions/{}/legs/{long}", s.id)).await).await;
+    let detail = p.assert(400, "invalid_parameter")["detail"]
+        .as_str()
+        .unwrap();
+    assert!(detail.chars().count() < MAX_DETAIL_CHARS, "{detail}");
+    // Not UTF-8 once percent-decoded: the session id parameter is named.
+    let p = problem(app.get("/v1/sessions/%FF%FE").await).await;
+    let body = p.assert(400, "invalid_parameter");
+    assert_eq!(body["field"], "id", "{body}");
+}
+
+#[tokio::test]
+async fn out_of_range_numbers_are_reported_short_with_their_field() {
+    let app = spawn_app().await;
+    let good = |x_m: f64| json!({"position": {"x_m": x_m, "y_m": 5.0 * x_m.sin(), "z_m": 100.0}, "rssi_dbm": -60.0});
+    for (sample, field, shown) in [
+        (
+            json!({"position": {"x_m": 1e308, "y_m": 0.0, "z_m": 100.0}, "rssi_dbm": -60.0}),
+            "/samples/3/position/x_m",
+            "1e308",
+        ),
+        (
+            json!({"position": {"x_m": 1.0, "y_m": 0.0, "z_m": 100.0}, "rssi_dbm": -1.7976931348623157e308}),
+            "/samples/3/rssi_dbm",
+            "-1.7976931348623157e308",
+        ),
+        (
+            json!({"position": {"x_m": 1.0, "y_m": 0.0, "z_m": 2.5e22}, "rssi_dbm": -60.0}),
+            "/samples/3/position/z_m",
+            "2.5e22",
+        ),
+    ] {
+        let body =
+            json!({"method": "pso_lm", "samples": [good(0.0), good(10.0), good(20.0), sample]});
+        let p = problem(app.post_json("/v1/locate", &body).await).await;
+        let problem = p.assert(422, "out_of_range");
+        let detail = problem["detail"].as_str().unwrap();
+        assert_eq!(problem["field"], field, "{problem}");
+        assert!(
+            detail.contains(&format!("= {shown} is outside")),
+            "{detail}"
+        );
+        assert!(detail.chars().count() < MAX_DETAIL_CHARS, "{detail}");
+    }
+    // Ordinary bounds are still written out.
+    let body = json!({"method": "pso_lm", "samples": [good(0.0), good(10.0), good(20.0),
+        json!({"position": {"x_m": 1.0, "y_m": 0.0, "z_m": 100.0}, "rssi_dbm": 75.5})]});
+    let p = problem(app.post_json("/v1/locate", &body).await).await;
+    let detail = p.assert(422, "out_of_range")["detail"]
+        .as_str()
+        .unwrap()
+        .to_owned();
+    assert!(
+        detail.contains("rssi_dbm = 75.5 is outside [-200, 60]"),
+        "{detail}"
+    );
+}
+
+#[tokio::test]
+async fn nan_and_infinity_name_their_field_wherever_they_are() {
+    let app = spawn_app().await;
+    for (body, field) in [
+        (
+            r#"{"uav_id": "u", "start": {"x_m": NaN, "y_m": 0}}"#,
+            "/start/x_m",
+        ),
+        (
+            r#"{"uav_id": "u",
+"start": {"x_m": 0,
+  "y_m": -Infinity}}"#,
+            "/start/y_m",
+        ),
+        (
+            r#"{"uav_id": "u", "start": {"x_m": 0, "y_m": 0}, "channel": {"shadowing_sigma_db": infinity}}"#,
+            "/channel/shadowing_sigma_db",
+        ),
+    ] {
+        let p = problem(app.post_raw("/v1/sessions", body).await).await;
+        let problem = p.assert(422, "non_finite_number");
+        assert_eq!(problem["field"], field, "{body}: {problem}");
+    }
+    // Not a number literal at all: still malformed JSON.
+    let p = problem(
+        app.post_raw("/v1/sessions", r#"{"uav_id": "u", "start": {"x_m": Nope}}"#)
+            .await,
+    )
+    .await;
+    p.assert(400, "malformed_json");
+}
