@@ -99,7 +99,7 @@ impl AppState {
 /// Version of the API contract (`info.version` of the OpenAPI document):
 /// bumped on every change of the contract and recorded in CHANGELOG.md,
 /// independent of the crate's version.
-pub const API_VERSION: &str = "0.1.0";
+pub const API_VERSION: &str = "0.2.0";
 
 #[derive(OpenApi)]
 #[openapi(
