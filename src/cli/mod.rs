@@ -93,6 +93,19 @@ pub struct ServeArgs {
     /// On SIGINT/SIGTERM, once it stops accepting, how long in-flight requests may take to finish, ms.
     #[arg(long, env = "RSSI_LOCATOR_SHUTDOWN_DRAIN_MS", default_value_t = 8_000)]
     pub shutdown_drain_ms: u64,
+    /// How long a connection may take to send a request head, and may stay
+    /// idle between requests, before it is closed, ms.
+    #[arg(long, env = "RSSI_LOCATOR_HEADER_READ_TIMEOUT_MS", default_value_t = http::DEFAULT_HEADER_READ_TIMEOUT_MS,
+          value_parser = clap::value_parser!(u64).range(1..))]
+    pub header_read_timeout_ms: u64,
+    /// Longest pause within a request body before the request fails, ms.
+    #[arg(long, env = "RSSI_LOCATOR_BODY_TIMEOUT_MS", default_value_t = http::DEFAULT_BODY_TIMEOUT_MS,
+          value_parser = clap::value_parser!(u64).range(1..))]
+    pub body_timeout_ms: u64,
+    /// Connections served at once; more wait to be accepted until one closes.
+    #[arg(long, env = "RSSI_LOCATOR_MAX_CONNECTIONS", default_value_t = http::DEFAULT_MAX_CONNECTIONS as u64,
+          value_parser = clap::value_parser!(u64).range(1..))]
+    pub max_connections: u64,
     /// Where sessions are stored: `sqlite://<file>`, `postgres://user@host:port/db`,
     /// or `memory:` (lost on exit) [default: sqlite://<data dir>/rssi-locator.db].
     #[arg(long, env = "RSSI_LOCATOR_DATABASE_URL")]
@@ -355,19 +368,22 @@ fn run_serve(args: ServeArgs) -> anyhow::Result<()> {
             http.max_body_bytes = config.max_body_bytes,
             http.max_import_bytes = config.max_import_bytes,
             grid_cache.sessions = config.grid_cache_sessions,
+            http.header_read_timeout_ms = args.header_read_timeout_ms,
+            http.body_timeout_ms = args.body_timeout_ms,
+            http.max_connections = args.max_connections,
             version = env!("CARGO_PKG_VERSION"),
             "rssi-locator serving"
         );
-        let served = http::serve(
-            listener,
-            router,
-            state.clone(),
-            shutdown_signal(),
-            Duration::from_millis(args.shutdown_not_ready_ms),
+        let options = http::ServeOptions {
+            not_ready: Duration::from_millis(args.shutdown_not_ready_ms),
             drain,
-        )
-        .await
-        .context("server failed");
+            header_read_timeout: Duration::from_millis(args.header_read_timeout_ms),
+            body_timeout: Duration::from_millis(args.body_timeout_ms),
+            max_connections: usize::try_from(args.max_connections).unwrap_or(usize::MAX),
+        };
+        let served = http::serve(listener, router, state.clone(), shutdown_signal(), options)
+            .await
+            .context("server failed");
         // Whatever the drain did, leave every committed write in the
         // database file itself (SQLite: the WAL checkpointed and removed).
         if let Err(e) = state.store().close().await {

@@ -25,7 +25,7 @@ pub mod ops;
 pub mod problem;
 pub mod sessions;
 
-use std::future::{Future, IntoFuture};
+use std::future::Future;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
@@ -192,51 +192,123 @@ pub fn app(config: &ServiceConfig, state: AppState) -> Router {
 /// a container engine (this plus the drain of in-flight requests).
 pub const DEFAULT_SHUTDOWN_NOT_READY_MS: u64 = 1_000;
 
+/// How long a connection may take to send a request's head, and stay idle
+/// between requests, ms (hyper's header-read timeout covers both): a client
+/// that connects and sends nothing, or a head byte by byte, is cut off.
+pub const DEFAULT_HEADER_READ_TIMEOUT_MS: u64 = 10_000;
+/// Longest pause between two pieces of a request body, ms, before the request
+/// fails (a body that stalls holds a connection and a handler).
+pub const DEFAULT_BODY_TIMEOUT_MS: u64 = 30_000;
+/// Connections served at once; further ones wait in the listen backlog until
+/// one closes. Below the usual 1 024 open files, with room for the store's.
+pub const DEFAULT_MAX_CONNECTIONS: usize = 512;
+/// Pause after a failed `accept` (e.g. out of file descriptors) before the next.
+const ACCEPT_ERROR_BACKOFF: Duration = Duration::from_millis(50);
+
+/// How [`serve`] treats connections and a shutdown.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ServeOptions {
+    /// After the shutdown signal: still accepting, `/readyz` at 503.
+    pub not_ready: Duration,
+    /// Then: no longer accepting, in-flight requests may finish this long.
+    pub drain: Duration,
+    /// Header-read and keep-alive idle timeout of each connection.
+    pub header_read_timeout: Duration,
+    /// Longest pause within a request body.
+    pub body_timeout: Duration,
+    /// Connections served at once.
+    pub max_connections: usize,
+}
+
+impl Default for ServeOptions {
+    fn default() -> Self {
+        Self {
+            not_ready: Duration::from_millis(DEFAULT_SHUTDOWN_NOT_READY_MS),
+            drain: Duration::from_secs(8),
+            header_read_timeout: Duration::from_millis(DEFAULT_HEADER_READ_TIMEOUT_MS),
+            body_timeout: Duration::from_millis(DEFAULT_BODY_TIMEOUT_MS),
+            max_connections: DEFAULT_MAX_CONNECTIONS,
+        }
+    }
+}
+
 /// Serve `router` on `listener` until `shutdown` resolves; then mark the
-/// service not ready and keep serving for `not_ready` (so that readiness
-/// probes see the 503 and traffic moves away), then stop accepting and let
-/// in-flight requests finish for at most `drain`.
+/// service not ready and keep serving for `options.not_ready` (so that
+/// readiness probes see the 503 and traffic moves away), then stop accepting
+/// and let in-flight requests finish for at most `options.drain`.
+///
+/// At most `options.max_connections` connections are served at once (the
+/// next waits for a free slot before it is accepted); each is closed when its
+/// request head takes longer than `options.header_read_timeout` or it idles
+/// that long between requests; a request body pausing longer than
+/// `options.body_timeout` fails.
 pub async fn serve(
     listener: tokio::net::TcpListener,
     router: Router,
     state: AppState,
     shutdown: impl Future<Output = ()> + Send + 'static,
-    not_ready: Duration,
-    drain: Duration,
+    options: ServeOptions,
 ) -> std::io::Result<()> {
-    let (drain_tx, drain_rx) = tokio::sync::oneshot::channel::<()>();
+    use hyper_util::rt::{TokioIo, TokioTimer};
+    let router = router.layer(tower_http::timeout::RequestBodyTimeoutLayer::new(
+        options.body_timeout,
+    ));
     let signal = async move {
         shutdown.await;
         state.begin_drain();
         tracing::info!(
-            shutdown.not_ready_ms = not_ready.as_millis() as u64,
+            shutdown.not_ready_ms = options.not_ready.as_millis() as u64,
             "shutting down: /readyz answers 503, still accepting requests"
         );
-        tokio::time::sleep(not_ready).await;
+        tokio::time::sleep(options.not_ready).await;
         tracing::info!(
-            shutdown.drain_ms = drain.as_millis() as u64,
+            shutdown.drain_ms = options.drain.as_millis() as u64,
             "shutting down: no longer accepting, finishing in-flight requests"
         );
-        let _ = drain_tx.send(());
     };
-    let server = axum::serve(listener, router)
-        .with_graceful_shutdown(signal)
-        .into_future();
-    let deadline = async move {
-        if drain_rx.await.is_ok() {
-            tokio::time::sleep(drain).await;
-        } else {
-            std::future::pending::<()>().await;
-        }
-    };
+    tokio::pin!(signal);
+    let slots = Arc::new(tokio::sync::Semaphore::new(options.max_connections.max(1)));
+    let graceful = hyper_util::server::graceful::GracefulShutdown::new();
+    let mut http1 = hyper::server::conn::http1::Builder::new();
+    http1
+        .timer(TokioTimer::new())
+        .header_read_timeout(options.header_read_timeout);
+    loop {
+        let slot = tokio::select! {
+            () = &mut signal => break,
+            slot = Arc::clone(&slots).acquire_owned() => match slot {
+                Ok(slot) => slot,
+                Err(_) => break,
+            },
+        };
+        let stream = tokio::select! {
+            () = &mut signal => break,
+            accepted = listener.accept() => match accepted {
+                Ok((stream, _)) => stream,
+                Err(e) => {
+                    tracing::warn!(error = %e, "accept failed; retrying");
+                    tokio::time::sleep(ACCEPT_ERROR_BACKOFF).await;
+                    continue;
+                }
+            },
+        };
+        let service = hyper_util::service::TowerToHyperService::new(router.clone());
+        let connection = graceful.watch(http1.serve_connection(TokioIo::new(stream), service));
+        tokio::spawn(async move {
+            if let Err(e) = connection.await {
+                tracing::debug!(error = %e, "connection closed with an error");
+            }
+            drop(slot);
+        });
+    }
+    drop(listener);
     tokio::select! {
-        result = server => {
+        () = graceful.shutdown() => {
             tracing::info!("server stopped");
-            result
         }
-        () = deadline => {
+        () = tokio::time::sleep(options.drain) => {
             tracing::warn!("drain time passed with requests still in flight; closing them");
-            Ok(())
         }
     }
+    Ok(())
 }

@@ -263,3 +263,123 @@ async fn nan_and_infinity_name_their_field_wherever_they_are() {
     .await;
     p.assert(400, "malformed_json");
 }
+
+/// The connection timeouts of the timeout test, ms.
+const SHORT_TIMEOUT_MS: u64 = 300;
+/// How long a test waits for the server to close a connection.
+const CLOSE_LIMIT: Duration = Duration::from_secs(5);
+
+/// Connect to `base`, send `prefix`, and wait until the server closes the
+/// connection (EOF or reset); returns how long that took and what it sent.
+fn closed_after(base: &str, prefix: &[u8]) -> (Duration, String) {
+    use std::io::{Read as _, Write as _};
+    let addr = base.trim_start_matches("http://");
+    let mut stream = std::net::TcpStream::connect(addr).unwrap();
+    stream.set_read_timeout(Some(CLOSE_LIMIT)).unwrap();
+    let started = Instant::now();
+    stream.write_all(prefix).unwrap();
+    let mut received = Vec::new();
+    let mut buf = [0_u8; 4096];
+    loop {
+        match stream.read(&mut buf) {
+            Ok(0) => break,
+            Ok(n) => received.extend_from_slice(&buf[..n]),
+            Err(e) if e.kind() == std::io::ErrorKind::ConnectionReset => break,
+            Err(e) => panic!(
+                "the server kept the connection open ({e}) after {:?}",
+                started.elapsed()
+            ),
+        }
+    }
+    (
+        started.elapsed(),
+        String::from_utf8_lossy(&received).into_owned(),
+    )
+}
+
+#[test]
+fn idle_and_slow_connections_are_closed() {
+    let server = Server::spawn(
+        &[
+            "--database-url",
+            "memory:",
+            "--header-read-timeout-ms",
+            &SHORT_TIMEOUT_MS.to_string(),
+            "--body-timeout-ms",
+            &SHORT_TIMEOUT_MS.to_string(),
+        ],
+        |_| {},
+    );
+    let limit = Duration::from_millis(SHORT_TIMEOUT_MS);
+    // Connects and sends nothing.
+    let (idle, _) = closed_after(&server.base, b"");
+    // Sends half a request head, then nothing.
+    let (slow_head, _) = closed_after(&server.base, b"GET /healthz HTTP/1.1\r\nHost: x\r\n");
+    // One request answered, then idle on the kept-alive connection.
+    let (kept_alive, answer) =
+        closed_after(&server.base, b"GET /healthz HTTP/1.1\r\nHost: x\r\n\r\n");
+    assert!(answer.starts_with("HTTP/1.1 200"), "{answer}");
+    // Half a body, then nothing: the request fails, the connection closes.
+    let (slow_body, body_answer) = closed_after(
+        &server.base,
+        b"POST /v1/locate HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: 100\r\n\r\n{\"method\":",
+    );
+    println!(
+        "--header-read-timeout-ms {SHORT_TIMEOUT_MS} --body-timeout-ms {SHORT_TIMEOUT_MS}: closed after \
+         {idle:?} (idle), {slow_head:?} (half a head), {kept_alive:?} (idle keep-alive), {slow_body:?} (half a body: {})",
+        body_answer.lines().next().unwrap_or("no answer")
+    );
+    for (what, took) in [
+        ("idle", idle),
+        ("half a head", slow_head),
+        ("idle keep-alive", kept_alive),
+        ("half a body", slow_body),
+    ] {
+        assert!(
+            took >= limit / 2,
+            "{what}: closed after {took:?}, before the timeout"
+        );
+        assert!(took < CLOSE_LIMIT, "{what}: open for {took:?}");
+    }
+    assert!(
+        body_answer.is_empty() || body_answer.starts_with("HTTP/1.1 4"),
+        "a stalled body is a client error or no answer: {body_answer}"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn connections_beyond_the_cap_wait_until_one_closes() {
+    let server = Server::spawn(
+        &["--database-url", "memory:", "--max-connections", "2"],
+        |_| {},
+    );
+    let addr = server.base.trim_start_matches("http://").to_owned();
+    let first = std::net::TcpStream::connect(&addr).unwrap();
+    let second = std::net::TcpStream::connect(&addr).unwrap();
+    // Both slots are held by idle connections: a third is not served.
+    let quick = reqwest::Client::builder()
+        .timeout(Duration::from_millis(500))
+        .build()
+        .unwrap();
+    let health = format!("{}/healthz", server.base);
+    assert!(
+        quick.get(&health).send().await.is_err(),
+        "a third connection is served beyond --max-connections 2"
+    );
+    drop(first);
+    let freed = Instant::now();
+    let r = reqwest::Client::builder()
+        .timeout(Duration::from_secs(5))
+        .build()
+        .unwrap()
+        .get(&health)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    println!(
+        "--max-connections 2: a third connection waited; served {:?} after one closed",
+        freed.elapsed()
+    );
+    drop(second);
+}

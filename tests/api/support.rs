@@ -56,8 +56,11 @@ pub async fn spawn_app_on(config: ServiceConfig, store: Arc<dyn SessionStore>) -
         async move {
             let _ = rx.await;
         },
-        Duration::ZERO,
-        Duration::from_secs(5),
+        http::ServeOptions {
+            not_ready: Duration::ZERO,
+            drain: Duration::from_secs(5),
+            ..http::ServeOptions::default()
+        },
     ));
     let base = format!("http://{addr}");
     TestApp {
