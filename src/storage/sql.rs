@@ -52,8 +52,14 @@ fn backend(e: impl std::fmt::Display) -> StoreError {
 
 /// A `sqlx` error as a store error: what a working engine could fail with
 /// now and not later (I/O, a full disk, a lock, the pool or the connection)
-/// is [`StoreError::Unavailable`]; a row this code cannot decode is a bug.
+/// is [`StoreError::Unavailable`]; a row this code cannot decode, or a
+/// constraint it broke (the unique ones it expects are handled before), is a bug.
 fn db(e: sqlx::Error) -> StoreError {
+    if let Some(database) = e.as_database_error()
+        && !matches!(database.kind(), sqlx::error::ErrorKind::Other)
+    {
+        return StoreError::Backend(e.to_string());
+    }
     match e {
         sqlx::Error::ColumnDecode { .. }
         | sqlx::Error::ColumnNotFound(_)
@@ -306,8 +312,8 @@ macro_rules! sql_engine {
                             uav_id: record.uav_id.clone(),
                             existing,
                         },
-                        // The active session closed in the meantime.
-                        None => db(e),
+                        // The active session closed in the meantime: a retry succeeds.
+                        None => StoreError::Unavailable(e.to_string()),
                     },
                     Err(lookup) => db(lookup),
                 }
