@@ -1,9 +1,10 @@
-//! The `rssi-locator` command line: `serve`, `fly`, `replay`, `experiment`, `openapi`, `healthcheck`.
+//! The `rssi-locator` command line: `serve`, `backup`, `fly`, `replay`, `experiment`, `openapi`, `healthcheck`.
 //! Every flag can also be set by the `RSSI_LOCATOR_*` variable named in its help.
 
 pub mod fly;
 pub mod replay;
 
+use std::future::Future;
 use std::io::IsTerminal as _;
 use std::net::SocketAddr;
 use std::process::ExitCode;
@@ -35,6 +36,9 @@ pub struct Cli {
 pub enum Command {
     /// Run the HTTP service.
     Serve(ServeArgs),
+    /// Copy the SQLite session store, consistently, while servers may be using it
+    /// (for PostgreSQL: prints the `pg_dump` command to use and exits 1).
+    Backup(BackupArgs),
     /// Fly a simulated UAV against a running server and report the final error.
     Fly(FlyArgs),
     /// Replay a session export offline and check every leg against the recording
@@ -83,9 +87,26 @@ pub struct ServeArgs {
     #[arg(long, env = "RSSI_LOCATOR_SOLVE_CONCURRENCY",
           value_parser = clap::value_parser!(u64).range(1..1025))]
     pub solve_concurrency: Option<u64>,
-    /// On SIGINT/SIGTERM, how long in-flight requests may take to finish, ms.
+    /// On SIGINT/SIGTERM, how long the server keeps accepting requests while
+    /// `/readyz` answers 503 `not_ready` (for load balancers to notice), ms.
+    #[arg(long, env = "RSSI_LOCATOR_SHUTDOWN_NOT_READY_MS", default_value_t = http::DEFAULT_SHUTDOWN_NOT_READY_MS)]
+    pub shutdown_not_ready_ms: u64,
+    /// On SIGINT/SIGTERM, once it stops accepting, how long in-flight requests may take to finish, ms.
     #[arg(long, env = "RSSI_LOCATOR_SHUTDOWN_DRAIN_MS", default_value_t = 8_000)]
     pub shutdown_drain_ms: u64,
+    /// How long a connection may take to send a request head, and may stay
+    /// idle between requests, before it is closed, ms.
+    #[arg(long, env = "RSSI_LOCATOR_HEADER_READ_TIMEOUT_MS", default_value_t = http::DEFAULT_HEADER_READ_TIMEOUT_MS,
+          value_parser = clap::value_parser!(u64).range(1..))]
+    pub header_read_timeout_ms: u64,
+    /// Longest pause within a request body before the request fails, ms.
+    #[arg(long, env = "RSSI_LOCATOR_BODY_TIMEOUT_MS", default_value_t = http::DEFAULT_BODY_TIMEOUT_MS,
+          value_parser = clap::value_parser!(u64).range(1..))]
+    pub body_timeout_ms: u64,
+    /// Connections served at once; more wait to be accepted until one closes.
+    #[arg(long, env = "RSSI_LOCATOR_MAX_CONNECTIONS", default_value_t = http::DEFAULT_MAX_CONNECTIONS as u64,
+          value_parser = clap::value_parser!(u64).range(1..))]
+    pub max_connections: u64,
     /// Where sessions are stored: `sqlite://<file>`, `postgres://user@host:port/db`,
     /// or `memory:` (lost on exit) [default: sqlite://<data dir>/rssi-locator.db].
     #[arg(long, env = "RSSI_LOCATOR_DATABASE_URL")]
@@ -107,20 +128,45 @@ impl ServeArgs {
     /// The database URL to open; creates the data directory when the URL is
     /// the default one.
     pub fn resolve_database_url(&self) -> anyhow::Result<DatabaseUrl> {
-        match &self.database_url {
-            Some(url) => DatabaseUrl::parse(url).map_err(anyhow::Error::msg),
-            None => {
-                std::fs::create_dir_all(&self.data_dir).with_context(|| {
-                    format!(
-                        "cannot create the data directory {}",
-                        self.data_dir.display()
-                    )
-                })?;
-                let file = self.data_dir.join(DEFAULT_DATABASE_FILE);
-                Ok(DatabaseUrl::Sqlite(format!("sqlite://{}", file.display())))
-            }
+        if self.database_url.is_none() {
+            std::fs::create_dir_all(&self.data_dir).with_context(|| {
+                format!(
+                    "cannot create the data directory {}",
+                    self.data_dir.display()
+                )
+            })?;
+        }
+        resolve_database_url(self.database_url.as_deref(), &self.data_dir)
+    }
+}
+
+/// `url`, or the default SQLite file of `data_dir` when there is none.
+fn resolve_database_url(
+    url: Option<&str>,
+    data_dir: &std::path::Path,
+) -> anyhow::Result<DatabaseUrl> {
+    match url {
+        Some(url) => DatabaseUrl::parse(url).map_err(anyhow::Error::msg),
+        None => {
+            let file = data_dir.join(DEFAULT_DATABASE_FILE);
+            Ok(DatabaseUrl::Sqlite(format!("sqlite://{}", file.display())))
         }
     }
+}
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct BackupArgs {
+    /// The file to write the copy to; it must not exist yet. The copy is one
+    /// self-contained SQLite file (no WAL beside it), openable with
+    /// `serve --database-url sqlite://FILE`.
+    #[arg(long, value_name = "FILE")]
+    pub to: std::path::PathBuf,
+    /// The store to copy, as for `serve` [default: sqlite://<data dir>/rssi-locator.db].
+    #[arg(long, env = "RSSI_LOCATOR_DATABASE_URL")]
+    pub database_url: Option<String>,
+    /// Directory of the default SQLite database.
+    #[arg(long, env = "RSSI_LOCATOR_DATA_DIR", default_value = "./data")]
+    pub data_dir: std::path::PathBuf,
 }
 
 #[derive(Debug, Clone, clap::Args)]
@@ -213,6 +259,7 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Serve(args) => run_serve(args),
+        Command::Backup(args) => run_backup(&args),
         Command::Fly(args) => run_fly(args),
         Command::Replay(args) => replay::run(&args),
         Command::Openapi => {
@@ -249,31 +296,52 @@ fn init_logging(format: LogFormat, filter: &str) -> anyhow::Result<()> {
     installed.map_err(|e| anyhow::anyhow!("cannot install the logger: {e}"))
 }
 
-/// Resolves on SIGINT or SIGTERM.
-async fn shutdown_signal() {
-    let interrupt = async {
+/// Resolves on SIGINT or SIGTERM. The handlers are installed when this is
+/// called, not when the future is first polled: a SIGTERM that arrives just
+/// after the server says it serves must stop it cleanly, not kill it. Call
+/// inside the runtime.
+fn shutdown_signal() -> impl Future<Output = ()> + Send + 'static {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{SignalKind, signal};
+        let interrupt = signal(SignalKind::interrupt());
+        let terminate = signal(SignalKind::terminate());
+        async move {
+            let interrupt = async {
+                match interrupt {
+                    Ok(mut s) => {
+                        s.recv().await;
+                    }
+                    Err(e) => {
+                        tracing::error!(error = %e, "cannot listen for SIGINT");
+                        std::future::pending::<()>().await;
+                    }
+                }
+            };
+            let terminate = async {
+                match terminate {
+                    Ok(mut s) => {
+                        s.recv().await;
+                    }
+                    Err(e) => {
+                        tracing::error!(error = %e, "cannot listen for SIGTERM");
+                        std::future::pending::<()>().await;
+                    }
+                }
+            };
+            tokio::select! {
+                () = interrupt => tracing::info!("SIGINT received"),
+                () = terminate => tracing::info!("SIGTERM received"),
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    async {
         if let Err(e) = tokio::signal::ctrl_c().await {
             tracing::error!(error = %e, "cannot listen for SIGINT");
             std::future::pending::<()>().await;
         }
-    };
-    #[cfg(unix)]
-    let terminate = async {
-        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-            Ok(mut s) => {
-                s.recv().await;
-            }
-            Err(e) => {
-                tracing::error!(error = %e, "cannot listen for SIGTERM");
-                std::future::pending::<()>().await;
-            }
-        }
-    };
-    #[cfg(not(unix))]
-    let terminate = std::future::pending::<()>();
-    tokio::select! {
-        () = interrupt => tracing::info!("SIGINT received"),
-        () = terminate => tracing::info!("SIGTERM received"),
+        tracing::info!("SIGINT received");
     }
 }
 
@@ -312,6 +380,7 @@ fn run_serve(args: ServeArgs) -> anyhow::Result<()> {
         let listener = tokio::net::TcpListener::bind(args.listen)
             .await
             .with_context(|| format!("cannot listen on {}", args.listen))?;
+        let shutdown = shutdown_signal();
         tracing::info!(
             listen = %listener.local_addr().unwrap_or(args.listen),
             store = state.store().engine(),
@@ -322,17 +391,54 @@ fn run_serve(args: ServeArgs) -> anyhow::Result<()> {
             http.max_body_bytes = config.max_body_bytes,
             http.max_import_bytes = config.max_import_bytes,
             grid_cache.sessions = config.grid_cache_sessions,
+            http.header_read_timeout_ms = args.header_read_timeout_ms,
+            http.body_timeout_ms = args.body_timeout_ms,
+            http.max_connections = args.max_connections,
             version = env!("CARGO_PKG_VERSION"),
             "rssi-locator serving"
         );
-        http::serve(listener, router, state, shutdown_signal(), drain)
+        let options = http::ServeOptions {
+            not_ready: Duration::from_millis(args.shutdown_not_ready_ms),
+            drain,
+            header_read_timeout: Duration::from_millis(args.header_read_timeout_ms),
+            body_timeout: Duration::from_millis(args.body_timeout_ms),
+            max_connections: usize::try_from(args.max_connections).unwrap_or(usize::MAX),
+        };
+        let served = http::serve(listener, router, state.clone(), shutdown, options)
             .await
-            .context("server failed")
+            .context("server failed");
+        // Whatever the drain did, leave every committed write in the
+        // database file itself (SQLite: the WAL checkpointed and removed).
+        if let Err(e) = state.store().close().await {
+            tracing::error!(error = %e, "the session store did not close cleanly");
+        }
+        served
     });
     // A solve still running past the drain (it cannot be interrupted) must
     // not hold the process: give the blocking pool a moment, then exit.
     runtime.shutdown_timeout(Duration::from_millis(500));
     result
+}
+
+fn run_backup(args: &BackupArgs) -> anyhow::Result<()> {
+    let url = resolve_database_url(args.database_url.as_deref(), &args.data_dir)?;
+    match &url {
+        DatabaseUrl::Sqlite(u) => {
+            let runtime = current_thread_runtime()?;
+            let bytes = runtime
+                .block_on(crate::storage::sql::backup_sqlite(u, &args.to))
+                .with_context(|| format!("cannot back up {u} to {}", args.to.display()))?;
+            println!("backup: {u} → {} ({bytes} bytes)", args.to.display());
+            Ok(())
+        }
+        DatabaseUrl::Postgres(_) => anyhow::bail!(
+            "a PostgreSQL store is backed up by PostgreSQL itself: \
+             pg_dump --format=custom --file {} '{}' (restore with pg_restore)",
+            args.to.display(),
+            redact(&url)
+        ),
+        DatabaseUrl::Memory => anyhow::bail!("the in-memory store keeps nothing to back up"),
+    }
 }
 
 /// The database URL for logs: a password in it is replaced by `***`.

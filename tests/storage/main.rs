@@ -6,7 +6,9 @@
 
 #![allow(clippy::unwrap_used, reason = "tests panic on purpose")]
 
+mod backup;
 mod bench;
+mod disk_full;
 mod expiry;
 mod postgres;
 mod restart;
