@@ -178,3 +178,63 @@ fn noise_free_trials_give_near_zero_error() {
     // estimate still carries the first leg's pick, so only batch ML must be exact.
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `rssi-locator experiment` writes into `./results/` by default, refuses a
+/// non-empty folder (leaving its files as they were) and overwrites only
+/// with `--force`: a quick try never replaces committed results.
+#[test]
+fn experiment_writes_results_and_never_overwrites_without_force() {
+    use std::process::Command;
+    let cwd = out_dir("no-overwrite");
+    std::fs::create_dir_all(&cwd).unwrap();
+    let experiment = |extra: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_rssi-locator"))
+            .current_dir(&cwd)
+            .args(["experiment", "legs", "--trials", "1", "--quiet"])
+            .args(extra)
+            .env_remove("RSSI_LOCATOR_OUT")
+            .env_remove("RSSI_LOCATOR_FORCE")
+            .output()
+            .unwrap()
+    };
+    let first = experiment(&[]);
+    assert!(
+        first.status.success(),
+        "{}",
+        String::from_utf8_lossy(&first.stderr)
+    );
+    let results = cwd.join(experiments::DEFAULT_OUT_DIR);
+    assert_eq!(experiments::DEFAULT_OUT_DIR, "results");
+    let csv = results.join("legs.csv");
+    assert!(csv.is_file(), "no {}", csv.display());
+    assert!(results.join("legs.png").is_file());
+
+    // A second run into the same (now non-empty) folder is refused and touches nothing.
+    std::fs::write(&csv, "kept\n").unwrap();
+    let again = experiment(&[]);
+    assert!(!again.status.success(), "a non-empty --out was overwritten");
+    let stderr = String::from_utf8_lossy(&again.stderr);
+    assert!(
+        stderr.contains("is not empty") && stderr.contains("--force"),
+        "{stderr}"
+    );
+    assert_eq!(std::fs::read_to_string(&csv).unwrap(), "kept\n");
+
+    // Any other non-empty folder is refused too; an empty one is fine.
+    let other = cwd.join("other");
+    std::fs::create_dir_all(&other).unwrap();
+    let into_empty = experiment(&["--out", "other"]);
+    assert!(into_empty.status.success());
+    assert!(other.join("legs.csv").is_file());
+
+    // --force overwrites.
+    let forced = experiment(&["--force"]);
+    assert!(
+        forced.status.success(),
+        "{}",
+        String::from_utf8_lossy(&forced.stderr)
+    );
+    let text = std::fs::read_to_string(&csv).unwrap();
+    assert!(text.starts_with("method,legs,"), "{text}");
+    let _ = std::fs::remove_dir_all(&cwd);
+}

@@ -15,9 +15,14 @@ pub struct ExperimentArgs {
     /// Seed of the whole experiment (trial t uses stream t of it).
     #[arg(long, env = "RSSI_LOCATOR_SEED", default_value_t = ExperimentOptions::default().seed)]
     pub seed: u64,
-    /// Folder for the CSV tables and SVG/PNG figures.
-    #[arg(long, env = "RSSI_LOCATOR_OUT", default_value = "docs/results")]
+    /// Folder for the CSV tables and SVG/PNG figures; it must be empty or
+    /// missing unless --force (the committed docs/results is regenerated only
+    /// with an explicit `--out docs/results --force`, docs/RESULTS.md).
+    #[arg(long, env = "RSSI_LOCATOR_OUT", default_value = super::DEFAULT_OUT_DIR)]
     pub out: PathBuf,
+    /// Write into a non-empty --out folder, overwriting the files of the same names.
+    #[arg(long, env = "RSSI_LOCATOR_FORCE")]
+    pub force: bool,
     /// Flight altitude, m.
     #[arg(long, env = "RSSI_LOCATOR_ALTITUDE_M", default_value_t = ExperimentOptions::default().altitude_m)]
     pub altitude_m: f64,
@@ -50,6 +55,7 @@ pub fn run(args: &ExperimentArgs) -> anyhow::Result<()> {
         nominal_rssi_dbm: args.nominal_rssi_dbm,
         noise_free: args.noise_free,
         progress: !args.quiet,
+        overwrite: args.force,
         ..ExperimentOptions::default()
     };
     let started = std::time::Instant::now();

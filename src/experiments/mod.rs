@@ -190,6 +190,7 @@ impl Noise {
 /// One cell of an experiment: a noise, a start and a flight length.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Scenario {
+    /// `experiment: row`, the head of the scenario's progress bar.
     pub label: String,
     pub noise: Noise,
     pub start: StartKind,
@@ -212,6 +213,9 @@ pub struct ExperimentOptions {
     /// Replace every noise by none (a check: consistent estimators then have zero error).
     pub noise_free: bool,
     pub progress: bool,
+    /// Write into `out_dir` even when it already holds files (`--force`);
+    /// without it a run refuses, so a quick try never overwrites earlier results.
+    pub overwrite: bool,
 }
 
 impl Default for ExperimentOptions {
@@ -219,14 +223,35 @@ impl Default for ExperimentOptions {
         Self {
             trials: 200,
             seed: 2026,
-            out_dir: PathBuf::from("docs/results"),
+            out_dir: PathBuf::from(DEFAULT_OUT_DIR),
             altitude_m: 100.0,
             nominal_rssi_dbm: -70.0,
             min_estimator_sigma_db: 0.1,
             noise_free: false,
             progress: true,
+            overwrite: false,
         }
     }
+}
+
+/// Where `rssi-locator experiment` writes by default: a `results/` folder in
+/// the working directory, never the committed `docs/results/` (which only an
+/// explicit `--out docs/results --force` regenerates, docs/RESULTS.md).
+pub const DEFAULT_OUT_DIR: &str = "results";
+
+/// Create `dir`, or check that it is empty unless `overwrite`: an experiment
+/// never replaces earlier results by accident.
+pub fn prepare_out_dir(dir: &Path, overwrite: bool) -> anyhow::Result<()> {
+    if !overwrite
+        && let Ok(mut entries) = fs::read_dir(dir)
+        && entries.next().is_some()
+    {
+        anyhow::bail!(
+            "{} is not empty: pass --force to overwrite the files in it, or choose another --out",
+            dir.display()
+        );
+    }
+    fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))
 }
 
 /// What one trial of one method gave, leg by leg.
@@ -377,6 +402,8 @@ pub struct Row {
     pub coverage: f64,
 }
 
+/// A progress bar on stderr for one scenario's trials, headed by its label
+/// (`experiment: row`), so a long `experiment all` says what it is running.
 fn progress_counter(total: usize, label: &str, options: &ExperimentOptions) -> impl Fn() + Sync {
     let done = AtomicUsize::new(0);
     let label = label.to_owned();
@@ -387,7 +414,7 @@ fn progress_counter(total: usize, label: &str, options: &ExperimentOptions) -> i
         if show && (n.is_multiple_of(step) || n == total) {
             let filled = 30 * n / total.max(1);
             eprint!(
-                "\r{label:>10} [{}{}] {n}/{total}",
+                "\r{label} [{}{}] {n}/{total} flights",
                 "#".repeat(filled),
                 " ".repeat(30 - filled)
             );
@@ -507,8 +534,7 @@ fn write_file(path: &Path, text: &str) -> anyhow::Result<()> {
 /// Run experiment `name` (or `all`), writing CSV and plots into `options.out_dir`.
 /// Returns the files written.
 pub fn run(name: &str, options: &ExperimentOptions) -> anyhow::Result<Vec<PathBuf>> {
-    fs::create_dir_all(&options.out_dir)
-        .with_context(|| format!("creating {}", options.out_dir.display()))?;
+    prepare_out_dir(&options.out_dir, options.overwrite)?;
     let names: Vec<&str> = if name == "all" {
         EXPERIMENTS.to_vec()
     } else {
@@ -537,7 +563,7 @@ pub const LEGS_EXPERIMENT_SNR_DB: f64 = 20.0;
 
 fn legs_experiment(options: &ExperimentOptions) -> anyhow::Result<Vec<PathBuf>> {
     let scenario = Scenario {
-        label: "legs".into(),
+        label: format!("legs: SNR {LEGS_EXPERIMENT_SNR_DB} dB (dbm reading)"),
         noise: Noise::snr(LEGS_EXPERIMENT_SNR_DB, SnrReading::Dbm),
         start: StartKind::Random,
         legs: 10,
@@ -596,7 +622,7 @@ fn snr_experiment(options: &ExperimentOptions) -> anyhow::Result<Vec<PathBuf>> {
         let mut all_rows = Vec::new();
         for snr in SNR_LEVELS_DB {
             let scenario = Scenario {
-                label: format!("snr {reading_name} {snr}"),
+                label: format!("snr: {reading_name} reading, SNR {snr} dB"),
                 noise: Noise::snr(snr, reading),
                 start: StartKind::Random,
                 legs: 10,
@@ -702,7 +728,11 @@ fn sigma_experiment(options: &ExperimentOptions) -> anyhow::Result<Vec<PathBuf>>
         let mut rows_30 = Vec::new();
         for (noise_name, noise) in noise_rows(&SIGMA_LEVELS_DB) {
             let scenario = Scenario {
-                label: format!("{noise_name} {} {}", noise.sigma_db, start.name()),
+                label: format!(
+                    "sigma: {noise_name}, σ {} dB, {} start",
+                    noise.sigma_db,
+                    start.name()
+                ),
                 noise,
                 start,
                 legs: 30,
@@ -857,7 +887,7 @@ fn planning_experiment(options: &ExperimentOptions) -> anyhow::Result<Vec<PathBu
     let mut bounds = String::from("noise,sigma_db,flight_m,crb_rms_m,gaussian_median_m\n");
     for (noise_name, noise) in noise_rows(&PLANNING_SIGMA_LEVELS_DB) {
         let scenario = Scenario {
-            label: format!("plan {noise_name} {}", noise.sigma_db),
+            label: format!("planning: {noise_name}, σ {} dB", noise.sigma_db),
             noise,
             start: StartKind::Random,
             legs: 30,
