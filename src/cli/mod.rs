@@ -419,12 +419,13 @@ fn run_fly(args: FlyArgs) -> anyhow::Result<()> {
                 .as_ref()
                 .map_or_else(|| "-".to_owned(), |el| format!("{:.1} m", el.semi_major_m));
             println!(
-                "leg {:>2}: estimate ({:>8.1}, {:>8.1}) m, error {:>7.1} m, 95% semi-major {:>9}, leg confidence {:.3}, {}",
+                "leg {:>2}: estimate ({:>8.1}, {:>8.1}) m, error {:>7.1} m, 95% semi-major {:>9}, session confidence {:.3}, leg confidence {:.3}, {}",
                 o.sequence,
                 e.position.x_m,
                 e.position.y_m,
                 error_m,
                 radius,
+                e.confidence,
                 o.leg_estimate.confidence,
                 match o.status {
                     SessionStatusDto::Active => "active".to_owned(),

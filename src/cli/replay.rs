@@ -41,7 +41,9 @@ fn read_export(path: &PathBuf) -> anyhow::Result<Vec<u8>> {
     }
 }
 
-/// One table row: leg, estimate, 95 % semi-major axis, confidence, next waypoint, verdict.
+/// One table row: leg, session estimate, its 95 % ellipse's semi-major axis,
+/// the session's and the leg's own confidence (the two `fly` prints too, named
+/// alike, so the two tools can be compared line by line), next waypoint, verdict.
 fn row(leg: &LegReplay, verify: bool) -> String {
     let o: &LegOutcomeView = &leg.outcome;
     let e = &o.estimate;
@@ -59,8 +61,13 @@ fn row(leg: &LegReplay, verify: bool) -> String {
         (Some(m), true) => format!("MISMATCH at {}", m.pointer),
     };
     format!(
-        "{:>4}  {:>12.2}  {:>12.2}  {:>14}  {:>10.3}  {next:>21}  {verdict}",
-        leg.sequence, e.position.x_m, e.position.y_m, radius, e.confidence
+        "{:>4}  {:>12.2}  {:>12.2}  {:>16}  {:>13.3}  {:>9.3}  {next:>21}  {verdict}",
+        leg.sequence,
+        e.position.x_m,
+        e.position.y_m,
+        radius,
+        e.confidence,
+        o.leg_estimate.confidence
     )
 }
 
@@ -93,8 +100,14 @@ pub fn run(args: &ReplayArgs) -> anyhow::Result<()> {
         export.format
     );
     println!(
-        "{:>4}  {:>12}  {:>12}  {:>14}  {:>10}  {:>21}  replay",
-        "leg", "estimate x m", "estimate y m", "95% radius m", "confidence", "next waypoint m"
+        "{:>4}  {:>12}  {:>12}  {:>16}  {:>13}  {:>9}  {:>21}  replay",
+        "leg",
+        "estimate x m",
+        "estimate y m",
+        "95% semi-major m",
+        "session conf.",
+        "leg conf.",
+        "next waypoint m"
     );
     let (replay, mismatches) = replay_all(&doc, verify, |leg| println!("{}", row(leg, verify)))
         .map_err(|p| problem_error(&p))
