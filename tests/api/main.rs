@@ -6,6 +6,7 @@
 mod cli;
 mod compat;
 mod errors;
+mod examples;
 mod export;
 mod flights;
 mod openapi;
