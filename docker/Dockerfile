@@ -39,7 +39,10 @@ VOLUME ["/data"]
 # and exits 0.
 STOPSIGNAL SIGTERM
 
-# No curl in scratch: the binary checks itself.
+# No curl in scratch: the binary checks itself. podman runs this check from a
+# systemd timer; without systemd, run the container with
+# `--health-interval disable` and ask with `podman healthcheck run` (README;
+# podman 4.3 still logs harmless level=error lines about the timer).
 HEALTHCHECK --interval=10s --timeout=3s --start-period=3s --retries=3 \
     CMD ["/rssi-locator", "healthcheck", "--url", "http://127.0.0.1:8080/healthz"]
 

@@ -1,7 +1,7 @@
 # The service in a container. Build the image first (no registry is needed):
 #
 #   docker/build-image.sh                     # or CONTAINER_ENGINE=docker docker/build-image.sh
-#   docker compose -f docker/compose.yaml up  # or podman-compose
+#   docker compose -f docker/compose.yaml up -d   # or: podman-compose -f docker/compose.yaml up -d
 #
 # `build:` rebuilds the image from target/docker-context, which
 # docker/build-image.sh fills with the static binary.
@@ -14,8 +14,9 @@ services:
       context: ../target/docker-context
       dockerfile: ../../docker/Dockerfile
     command: ["serve"]
+    # RSSI_LOCATOR_PORT: the host port (CI sets its own).
     ports:
-      - "127.0.0.1:8080:8080"
+      - "127.0.0.1:${RSSI_LOCATOR_PORT:-8080}:8080"
     environment:
       RSSI_LOCATOR_LOG_FORMAT: json
       RSSI_LOCATOR_LOG: info
