@@ -64,8 +64,9 @@ const X_MARGIN_SHARE: f64 = 0.02;
 const LABELLED_DECADES: f64 = 3.0;
 /// The y label of the bound's own panel.
 const BOUND_AXIS_LABEL: &str = "Cramér–Rao bound, RMS (m)";
-/// Tick positions offered on the x axis; `linear_tick` labels the clean ones.
-const AXIS_TICK_CANDIDATES: usize = 40;
+/// Tick positions asked for on the x axis (plotters picks a round step for
+/// about this many); `linear_tick` labels the clean ones.
+const AXIS_TICK_CANDIDATES: usize = 12;
 /// Label text sizes, px.
 const TICK_FONT_PX: u32 = 15;
 const AXIS_FONT_PX: u32 = 16;
