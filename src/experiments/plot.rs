@@ -60,6 +60,8 @@ const MAIN_PANEL_SHARE: f64 = 0.62;
 const SHARED_AXIS_FACTOR: f64 = 10.0;
 /// Share of the x span left blank at either end.
 const X_MARGIN_SHARE: f64 = 0.02;
+/// Fewest labels on a log axis: a short axis (500–1000 m) labels every mantissa.
+const MIN_LOG_LABELS: usize = 3;
 /// Decades of a log axis up to which mantissas 1, 2 and 5 are labelled.
 const LABELLED_DECADES: f64 = 3.0;
 /// The y label of the bound's own panel.
@@ -117,7 +119,7 @@ fn linear_tick(v: f64, whole_numbers: bool) -> String {
 
 /// The labelled and the grid-only ticks of a log axis over `y0..y1`: mantissas
 /// 1, 2 and 5 (only powers of ten beyond [`LABELLED_DECADES`]; every mantissa
-/// when fewer than two would be labelled), and 1–9 for the light grid.
+/// when fewer than [`MIN_LOG_LABELS`] would be labelled), and 1–9 for the light grid.
 fn log_ticks(y0: f64, y1: f64) -> (Vec<f64>, Vec<f64>) {
     let decades = (y1 / y0).log10();
     let every: Vec<f64> = (y0.log10().floor() as i32..=y1.log10().ceil() as i32)
@@ -139,7 +141,7 @@ fn log_ticks(y0: f64, y1: f64) -> (Vec<f64>, Vec<f64>) {
     } else {
         pick(&[1.0, 2.0, 5.0])
     };
-    if labelled.len() < 2 {
+    if labelled.len() < MIN_LOG_LABELS {
         labelled = every.clone();
     }
     (labelled, every)
