@@ -62,10 +62,9 @@ fn a_robust_loss_recovers_the_source_where_least_squares_does_not() {
             r.robust_scale_db
         );
         // Cauchy redescends (outliers weigh ~0); Huber keeps a bounded pull,
-        // cut by the MAD scale. The scale follows the residuals down (no cap at
-        // the configured σ): measured 0.025 m for Cauchy, where IRLS settles.
+        // cut by the MAD scale (measured: 0.005 m and 0.018 m).
         let limit = match loss {
-            RobustLoss::Cauchy { .. } => 0.03,
+            RobustLoss::Cauchy { .. } => 0.01,
             _ => 0.05,
         };
         assert!(error < limit, "{loss:?}: robust error {error} m");
