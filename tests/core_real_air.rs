@@ -320,3 +320,79 @@ fn an_estimate_on_the_roi_edge_is_refined_along_it() {
     );
     assert!(median < 2.0 * crb, "median error {median} m, CRB {crb} m");
 }
+
+/// Median error, median estimated exponent scale and how often the scale
+/// was used, over hovered flights in a world whose exponent is `scale` × the
+/// configured one.
+fn exponent_trials(scale: f64, config: &SessionConfig) -> (f64, f64, usize) {
+    let (mut errors, mut scales, mut used) = (Vec::new(), Vec::new(), 0);
+    for t in 0..TRIALS {
+        let mut truth = WorldConfig {
+            source: source_of(t),
+            exponent_scale: scale,
+            ..WorldConfig::default()
+        };
+        truth.channel.shadowing_sigma_db = 4.0;
+        let mut w = World::new(truth, 71_000 + t);
+        let samples = hover_flight(&mut w);
+        let r = estimate_batch(&samples, solver(config), &[], &mut SeededRng::from_seed(t));
+        errors.push(r.estimate.horizontal_distance_m(&truth.source));
+        if let Some(e) = r.exponent {
+            used += 1;
+            scales.push(e.scale);
+        }
+    }
+    errors.sort_by(f64::total_cmp);
+    scales.sort_by(f64::total_cmp);
+    let median_scale = scales.get(scales.len() / 2).copied().unwrap_or(1.0);
+    (errors[errors.len() / 2], median_scale, used)
+}
+
+#[test]
+fn an_exponent_prior_recovers_a_15_percent_exponent_error_from_hovers() {
+    let mut fixed = SessionConfig::default();
+    fixed.channel.shadowing_sigma_db = 4.0;
+    let mut threshold = fixed;
+    threshold.batch.estimate_exponent = true;
+    let mut prior = threshold;
+    prior.batch.exponent_prior_std = Some(0.2);
+    let mut results = Vec::new();
+    for scale in [1.15, 1.0] {
+        let f = exponent_trials(scale, &fixed);
+        let th = exponent_trials(scale, &threshold);
+        let p = exponent_trials(scale, &prior);
+        println!(
+            "exponent ×{scale}: median error fixed {:.1} m; threshold rule {:.1} m (scale {:.3}, used {}/{TRIALS}); prior 0.2 {:.1} m (scale {:.3}, used {}/{TRIALS})",
+            f.0, th.0, th.1, th.2, p.0, p.1, p.2
+        );
+        results.push((f, th, p));
+    }
+    // Measured: ×1.15: fixed 9.3 m, threshold rule 9.3 m (never engages),
+    // prior 8.6 m with a median scale of 1.117; ×1.0: 9.3, 9.3 and 9.9 m.
+    let (f, th, p) = results[0];
+    assert_eq!(th.2, 0, "the threshold rule now engages: re-measure");
+    assert_eq!(p.2, TRIALS as usize, "the prior always estimates the scale");
+    assert!(
+        p.1 > 1.08 && p.1 < 1.2,
+        "median scale {} for a 1.15 exponent",
+        p.1
+    );
+    assert!(
+        p.0 < f.0,
+        "prior {} m is no better than fixed {} m",
+        p.0,
+        f.0
+    );
+    let (f, _, p) = results[1];
+    assert!(
+        (p.1 - 1.0).abs() < 0.02,
+        "median scale {} for the right exponent",
+        p.1
+    );
+    assert!(
+        p.0 < 1.1 * f.0,
+        "prior {} m against fixed {} m on the right exponent",
+        p.0,
+        f.0
+    );
+}

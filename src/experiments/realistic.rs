@@ -27,6 +27,10 @@ use rssi_core::geometry::Point3;
 /// Errors below this count as a success at real-air flight lengths, m.
 pub const REAL_AIR_SUCCESS_RADIUS_M: f64 = 50.0;
 
+/// Prior σ of the exponent-prior row: the ±20 % exponent spread real
+/// flights show (issue 15), as one standard deviation.
+pub const EXPONENT_PRIOR_STD: f64 = 0.2;
+
 /// Huber threshold of the `batch.loss=huber` row, in σ (95 % efficiency on Gaussian data).
 pub const HUBER_THRESHOLD: f64 = 1.345;
 
@@ -53,6 +57,7 @@ pub const REALISTIC_ROWS: &[RealisticRow] = &[
     RealisticRow { name: "batch.estimate_decorrelation=false", configure: |c| c.batch.estimate_decorrelation = false },
     RealisticRow { name: "batch.estimate_nugget=true", configure: |c| c.batch.estimate_nugget = true },
     RealisticRow { name: "batch.estimate_exponent=true", configure: |c| c.batch.estimate_exponent = true },
+    RealisticRow { name: "batch.estimate_exponent=true;exponent_prior_std=0.2", configure: |c| { c.batch.estimate_exponent = true; c.batch.exponent_prior_std = Some(EXPONENT_PRIOR_STD); } },
     RealisticRow { name: "batch.loss=huber", configure: |c| c.batch.loss = RobustLoss::Huber { threshold: HUBER_THRESHOLD } },
     RealisticRow { name: "batch.loss=cauchy", configure: |c| c.batch.loss = RobustLoss::Cauchy { scale: CAUCHY_SCALE } },
     RealisticRow { name: "batch.inflate_covariance=false", configure: |c| c.batch.inflate_covariance = false },

@@ -445,8 +445,14 @@ pub struct BatchSettings {
     /// Estimate a scale `s` of the path-loss exponent (`κ = s·κ(h)`) jointly
     /// with the source (default false).
     pub estimate_exponent: bool,
-    /// The estimated scale is used only when its standard deviation is at
-    /// most this, dimensionless, > 0 (default 0.05); otherwise `s = 1`.
+    /// Standard deviation of a Gaussian prior `s ~ N(1, std²)` on the
+    /// estimated scale, dimensionless, > 0: the fit is then the MAP one,
+    /// weighed against the residuals' own σ, and never falls back. Absent or
+    /// `null` (the default): no prior, the `exponent_max_std` rule.
+    #[schema(nullable = true)]
+    pub exponent_prior_std: Option<f64>,
+    /// Without a prior, the estimated scale is used only when its standard
+    /// deviation is at most this, dimensionless, > 0 (default 0.05); otherwise `s = 1`.
     pub exponent_max_std: f64,
     /// Lower bound of the exponent scale, dimensionless, 0 < min < 1 (default 0.5).
     pub exponent_scale_min: f64,
@@ -481,6 +487,7 @@ impl From<&BatchConfig> for BatchSettings {
             estimate_decorrelation: b.estimate_decorrelation,
             estimate_nugget: b.estimate_nugget,
             estimate_exponent: b.estimate_exponent,
+            exponent_prior_std: b.exponent_prior_std,
             exponent_max_std: b.exponent_max_std,
             exponent_scale_min: b.exponent_scale_min,
             exponent_scale_max: b.exponent_scale_max,
@@ -506,6 +513,7 @@ impl BatchSettings {
         b.estimate_decorrelation = self.estimate_decorrelation;
         b.estimate_nugget = self.estimate_nugget;
         b.estimate_exponent = self.estimate_exponent;
+        b.exponent_prior_std = self.exponent_prior_std;
         b.exponent_max_std = self.exponent_max_std;
         b.exponent_scale_min = self.exponent_scale_min;
         b.exponent_scale_max = self.exponent_scale_max;

@@ -51,6 +51,10 @@ pub struct ProfiledMlProblem {
     /// IRLS weights (all 1 for plain least squares).
     weights: Vec<f64>,
     estimate_exponent: bool,
+    /// Weight `w` of the Gaussian prior on the exponent scale, dB: one extra
+    /// residual `w·(s − 1)` (`w = σ/prior_std`), so the fit is the MAP
+    /// estimate under `s ~ N(1, prior_std²)`. `None`: no prior.
+    exponent_prior_weight_db: Option<f64>,
     /// `u = M·1`, kept current by the setters of `M`.
     unit: DVector<f64>,
 }
@@ -73,6 +77,7 @@ impl ProfiledMlProblem {
             censored: vec![false; samples.len()],
             weights: vec![1.0; samples.len()],
             estimate_exponent: false,
+            exponent_prior_weight_db: None,
             unit: DVector::from_element(samples.len(), 1.0),
         }
     }
@@ -174,6 +179,21 @@ impl ProfiledMlProblem {
     pub fn with_exponent_estimation(mut self, on: bool) -> Self {
         self.estimate_exponent = on;
         self
+    }
+
+    /// A Gaussian prior `s ~ N(1, prior_std²)` on the exponent scale, for
+    /// residuals of standard deviation `sigma_db` (`None`: no prior).
+    pub fn with_exponent_prior(mut self, prior_std: Option<f64>, sigma_db: f64) -> Self {
+        self.exponent_prior_weight_db = prior_std
+            .filter(|p| *p > 0.0 && p.is_finite())
+            .map(|p| sigma_db / p);
+        self
+    }
+
+    /// The prior's residual row, when the exponent is estimated under one.
+    fn prior_row(&self) -> Option<f64> {
+        self.exponent_prior_weight_db
+            .filter(|_| self.estimate_exponent)
     }
 
     pub fn set_weights(&mut self, weights: Vec<f64>) {
@@ -330,7 +350,13 @@ impl ResidualModel for ProfiledMlProblem {
         let (p, active) = self.profile(&ma);
         let mut r = ma - u * p;
         zero_outside_fit(&mut r, &active);
-        r
+        match self.prior_row() {
+            Some(w) => {
+                let n = r.len();
+                r.insert_row(n, w * (self.exponent_scale(x) - 1.0))
+            }
+            None => r,
+        }
     }
 
     fn jacobian(&self, x: &[f64]) -> DMatrix<f64> {
@@ -366,7 +392,15 @@ impl ResidualModel for ProfiledMlProblem {
             let projected = &mg - &u * (u.dot(&mg) / uu);
             g.set_column(c, &projected);
         }
-        g
+        match self.prior_row() {
+            Some(w) => {
+                let rows = g.nrows();
+                let mut with_prior = g.insert_row(rows, 0.0);
+                with_prior[(rows, self.dims)] = w;
+                with_prior
+            }
+            None => g,
+        }
     }
 }
 
@@ -895,6 +929,42 @@ fn fit_model(
     let sigma = config.channel.shadowing_sigma_db;
     let mut evaluations = 0;
     let mut exponent_fallback = false;
+    if config.batch.estimate_exponent
+        && let Some(prior_std) = config.batch.exponent_prior_std
+    {
+        // MAP under s ~ N(1, prior_std²): weak geometry leaves s near 1,
+        // informative geometry moves it; no fallback. The prior is weighed
+        // against the residuals' own σ (the larger of the configured one
+        // and a fixed-exponent fit's σ̂), so a noisy flight does not let
+        // the data overrule it on nothing.
+        let (fixed, ev) = best_fit(problem, starts, config);
+        evaluations += ev;
+        let n = fixed.problem.len() - fixed.problem.censored_count();
+        let free = fixed.problem.parameters() + 1;
+        let fixed_sigma_db = if n > free {
+            (2.0 * fixed.problem.cost(&fixed.x) / (n - free) as f64).sqrt()
+        } else {
+            sigma
+        };
+        let scale_sigma_db = sigma.max(fixed_sigma_db);
+        let with_s = problem
+            .clone()
+            .with_exponent_estimation(true)
+            .with_exponent_prior(Some(prior_std), scale_sigma_db);
+        let mut with_starts: Vec<Vec<f64>> = starts.to_vec();
+        with_starts.push(fixed.x[..dims].to_vec());
+        let (fit, ev) = best_fit(&with_s, &with_starts, config);
+        evaluations += ev;
+        let std = parameter_covariance(&fit.problem, &fit.x, scale_sigma_db)
+            .map(|c| c[(dims, dims)].sqrt())
+            .filter(|sd| sd.is_finite());
+        return FittedModel {
+            fit,
+            exponent_std: std,
+            exponent_fallback,
+            evaluations,
+        };
+    }
     if config.batch.estimate_exponent {
         let with_s = problem.clone().with_exponent_estimation(true);
         let (fit, ev) = best_fit(&with_s, starts, config);

@@ -366,6 +366,10 @@ pub struct BatchConfig {
     /// with the source; falls back to `s = 1` when its standard deviation
     /// exceeds `exponent_max_std` (the geometry cannot tell).
     pub estimate_exponent: bool,
+    /// Standard deviation of a Gaussian prior `s ~ N(1, std²)` on the
+    /// exponent scale: the estimate is then the MAP one and never falls
+    /// back (`exponent_max_std` applies only without a prior, `None`).
+    pub exponent_prior_std: Option<f64>,
     pub exponent_max_std: f64,
     pub exponent_scale_min: f64,
     pub exponent_scale_max: f64,
@@ -440,6 +444,7 @@ impl Default for BatchConfig {
             min_nugget_fraction: 0.01,
             sensor_floor_dbm: None,
             estimate_exponent: false,
+            exponent_prior_std: None,
             exponent_max_std: 0.05,
             exponent_scale_min: 0.5,
             exponent_scale_max: 2.0,

@@ -355,6 +355,9 @@ fn validate_batch(batch: &BatchConfig) -> Result<(), ConfigError> {
             "must be in (0, 1)",
         ));
     }
+    if batch.exponent_prior_std.is_some_and(|p| !positive(p)) {
+        return Err(config_error("batch.exponent_prior_std", "must be positive"));
+    }
     if !positive(batch.exponent_max_std) {
         return Err(config_error("batch.exponent_max_std", "must be positive"));
     }
