@@ -1051,6 +1051,27 @@ pub struct ShadowingStructure {
     pub nugget_fraction: f64,
 }
 
+/// The i.i.d. residuals of `problem` at `x` (exponent scale included when
+/// estimated), the observed (not censored) samples and their residual
+/// variance, dB²: what the correlation estimates read. `None` with fewer
+/// than 3 observed samples or residuals at rounding level (a noise-free fit).
+fn iid_residuals(
+    problem: &ProfiledMlProblem,
+    x: &[f64],
+    config: &BatchConfig,
+) -> Option<(DVector<f64>, Vec<usize>, f64)> {
+    let e = problem
+        .clone()
+        .with_decorrelation(None)
+        .whitened_residuals(x);
+    let observed: Vec<usize> = (0..e.len()).filter(|k| !problem.censored[*k]).collect();
+    if observed.len() < 3 {
+        return None;
+    }
+    let variance = observed.iter().map(|k| e[*k] * e[*k]).sum::<f64>() / observed.len() as f64;
+    (variance > config.decorrelation_min_residual_db.powi(2)).then_some((e, observed, variance))
+}
+
 /// The white share of the shadowing told by readings repeated at one spot:
 /// `1 − ρ̂₀`, `ρ̂₀` the correlation of the i.i.d. fit's residuals over
 /// consecutive readings at most `colocated_within_m` apart (a hover; a spot
@@ -1062,18 +1083,7 @@ pub fn colocated_nugget_fraction(
     x: &[f64],
     config: &BatchConfig,
 ) -> Option<f64> {
-    let e = problem
-        .clone()
-        .with_decorrelation(None)
-        .whitened_residuals(x);
-    let observed: Vec<usize> = (0..e.len()).filter(|k| !problem.censored[*k]).collect();
-    if observed.is_empty() {
-        return None;
-    }
-    let variance = observed.iter().map(|k| e[*k] * e[*k]).sum::<f64>() / observed.len() as f64;
-    if variance <= config.decorrelation_min_residual_db.powi(2) {
-        return None;
-    }
+    let (e, observed, variance) = iid_residuals(problem, x, config)?;
     let (mut product, mut pairs) = (0.0, 0usize);
     for w in observed.windows(2) {
         let (i, j) = (w[0], w[1]);
@@ -1109,18 +1119,7 @@ pub fn estimate_shadowing_structure(
     x: &[f64],
     config: &BatchConfig,
 ) -> Option<ShadowingStructure> {
-    let e = problem
-        .clone()
-        .with_decorrelation(None)
-        .whitened_residuals(x);
-    let observed: Vec<usize> = (0..e.len()).filter(|k| !problem.censored[*k]).collect();
-    if observed.len() < 3 {
-        return None;
-    }
-    let variance = observed.iter().map(|k| e[*k] * e[*k]).sum::<f64>() / observed.len() as f64;
-    if variance <= config.decorrelation_min_residual_db.powi(2) {
-        return None;
-    }
+    let (e, observed, variance) = iid_residuals(problem, x, config)?;
     let bins = config.correlogram_bins.max(1);
     let max_lag_m = config.decorrelation_max_lag_m;
     let width_m = max_lag_m / bins as f64;
