@@ -31,14 +31,21 @@ pub fn fly_closed_loop(session: &mut Session, world: &mut World) -> Result<Fligh
         position = waypoint;
         legs.push(samples);
     }
-    let final_estimate = session.last_outcome().map(|o| o.estimate);
-    Ok(FlightRecord {
-        legs,
-        outcomes: session.outcomes().to_vec(),
-        final_estimate,
-        final_error_m: final_estimate.map(|e| e.distance_m(&world.config().source)),
-        status: session.status(),
-    })
+    Ok(FlightRecord::of(session, world, legs))
+}
+
+impl FlightRecord {
+    /// The record of `legs` flown by `session` in `world`.
+    fn of(session: &Session, world: &World, legs: Vec<Vec<Sample>>) -> Self {
+        let final_estimate = session.last_outcome().map(|o| o.estimate);
+        Self {
+            legs,
+            outcomes: session.outcomes().to_vec(),
+            final_estimate,
+            final_error_m: final_estimate.map(|e| e.distance_m(&world.config().source)),
+            status: session.status(),
+        }
+    }
 }
 
 /// Fly a realistic trial: the closed loop when the session plans, else the
@@ -61,12 +68,5 @@ pub fn fly_realistic(
         session.ingest_leg(&samples)?;
         legs.push(samples);
     }
-    let final_estimate = session.last_outcome().map(|o| o.estimate);
-    Ok(FlightRecord {
-        legs,
-        outcomes: session.outcomes().to_vec(),
-        final_estimate,
-        final_error_m: final_estimate.map(|e| e.distance_m(&world.config().source)),
-        status: session.status(),
-    })
+    Ok(FlightRecord::of(session, world, legs))
 }

@@ -435,12 +435,13 @@ pub struct BatchSettings {
     /// whitened with it when they show one (default true). The distance used
     /// is reported in the leg's `batch.decorrelation_m`.
     pub estimate_decorrelation: bool,
-    /// With `estimate_decorrelation`, also estimate the white ("nugget")
-    /// share of the shadowing from a binned correlogram of the residuals
-    /// (pairs up to 50 m apart, co-located ones included) and whiten with
-    /// both (default false: the lag-one rule for the distance, with a 5 %
-    /// white share so readings repeated at one spot are amplified at most
-    /// 4.5 times).
+    /// With `estimate_decorrelation`, estimate the white ("nugget") share of
+    /// the shadowing and the decorrelation distance together from a binned
+    /// correlogram of the residuals (pairs up to 50 m apart, co-located ones
+    /// included) and whiten with both (default false: the lag-one rule for
+    /// the distance, the white share from consecutive readings at one spot,
+    /// at least 1 %, so a difference of two such readings is amplified at
+    /// most 10 times and far less when the data show a white share).
     pub estimate_nugget: bool,
     /// Estimate a scale `s` of the path-loss exponent (`κ = s·κ(h)`) jointly
     /// with the source (default false).

@@ -391,10 +391,11 @@ pub struct BatchConfig {
     /// Estimate the white ("nugget") share of the shadowing beside its
     /// decorrelation distance, from a binned correlogram of the residuals,
     /// and whiten with both. Off (the default): the decorrelation distance
-    /// from the lag-one rule, whitened with the nugget floor
-    /// `min_nugget_fraction` (measured in docs/ALGORITHM_CHOICES.md: the
-    /// correlogram's distance is biased short on the simulator's pure AR(1)
-    /// field, 33 m for 50 m, and its coverage falls to 86 %).
+    /// from the lag-one rule, the white share from consecutive co-located
+    /// readings (`colocated_within_m`), at least `min_nugget_fraction`
+    /// (measured in docs/METHOD.md §7: the correlogram's distance is biased
+    /// short on the simulator's pure AR(1) field, 33 m for 50 m, and its
+    /// coverage falls to 86 %).
     pub estimate_nugget: bool,
     /// Distance bins of that correlogram over `decorrelation_max_lag_m`.
     pub correlogram_bins: usize,
