@@ -1,21 +1,29 @@
-//! Request span, access log, metrics, and the problem safety net.
+//! Request ids (tower-http's `SetRequestId`/`PropagateRequestId`), the
+//! request span and access log (tower-http's `TraceLayer`), request metrics,
+//! and the problem safety net.
 
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use axum::body::{Body, to_bytes};
 use axum::extract::{MatchedPath, Request, State};
 use axum::http::{HeaderValue, Method, Uri, header};
 use axum::middleware::Next;
 use axum::response::Response;
-use tracing::Instrument as _;
+use tower_http::classify::{ServerErrorsAsFailures, SharedClassifier};
+use tower_http::request_id::{MakeRequestId, RequestId};
+use tower_http::trace::TraceLayer;
+use tracing::Span;
 
 use super::AppState;
 use super::problem::{code_for_status, render};
 use crate::wire::problem::{PROBLEM_JSON, Problem, ProblemCode};
 
-const REQUEST_ID: &str = "x-request-id";
+/// The request-id header, read and answered.
+pub const REQUEST_ID: &str = "x-request-id";
 /// Largest error body read back by the safety net, bytes.
 const MAX_ERROR_BODY: usize = 64 * 1024;
+/// Route label of requests no route matched (bounded cardinality).
+const UNMATCHED_ROUTE: &str = "unmatched";
 
 /// Fallback of unknown paths.
 pub async fn route_not_found(method: Method, uri: Uri) -> Problem {
@@ -36,57 +44,94 @@ pub async fn method_not_allowed(method: Method, uri: Uri) -> Problem {
     )
 }
 
-fn request_id(req: &Request) -> String {
-    req.headers()
-        .get(REQUEST_ID)
-        .and_then(|v| v.to_str().ok())
-        .filter(|v| {
-            !v.is_empty()
-                && v.len() <= 64
-                && v.bytes()
-                    .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
-        })
-        .map_or_else(
-            || format!("{:016x}", crate::storage::random_u64()),
-            str::to_owned,
-        )
+/// The `x-request-id` of a request that came without one: 16 hex digits.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct NewRequestId;
+
+impl MakeRequestId for NewRequestId {
+    fn make_request_id<B>(&mut self, _request: &axum::http::Request<B>) -> Option<RequestId> {
+        let id = format!("{:016x}", crate::storage::random_u64());
+        HeaderValue::from_str(&id).ok().map(RequestId::new)
+    }
 }
 
-/// Outermost layer: one span per request, the access log line, metrics, and
-/// the guarantee that every error body is `application/problem+json`.
+fn route_of<B>(req: &axum::http::Request<B>) -> &str {
+    req.extensions()
+        .get::<MatchedPath>()
+        .map_or(UNMATCHED_ROUTE, MatchedPath::as_str)
+}
+
+/// The span of one request: every log line of its handling carries the
+/// method, the route template and the request id (set by `SetRequestId`
+/// outside this layer: the client's own, or a new one).
+fn request_span<B>(req: &axum::http::Request<B>) -> Span {
+    let id = req
+        .headers()
+        .get(REQUEST_ID)
+        .and_then(|v| v.to_str().ok())
+        .unwrap_or("-");
+    tracing::info_span!(
+        "http.request",
+        http.method = %req.method(),
+        http.route = %route_of(req),
+        http.request_id = %id,
+    )
+}
+
+/// The path a response answered, left in its extensions by [`observe`] for
+/// the access log (tower-http's `OnResponse` sees only the response).
+#[derive(Debug, Clone)]
+struct AnsweredPath(String);
+
+/// The access log line `request`: path, status and duration, in the request's span.
+fn access_log(response: &Response, latency: Duration, _span: &Span) {
+    let path = response
+        .extensions()
+        .get::<AnsweredPath>()
+        .map_or("-", |p| p.0.as_str());
+    tracing::info!(
+        http.path = %path,
+        http.status = response.status().as_u16(),
+        http.duration_ms = latency.as_secs_f64() * 1e3,
+        "request"
+    );
+}
+
+/// tower-http's `TraceLayer` as the request span and the access log (one
+/// `info` line per answer; no extra start, failure or end-of-stream lines).
+pub fn trace_layer() -> TraceLayer<
+    SharedClassifier<ServerErrorsAsFailures>,
+    fn(&Request) -> Span,
+    (),
+    fn(&Response, Duration, &Span),
+    tower_http::trace::DefaultOnBodyChunk,
+    (),
+    (),
+> {
+    TraceLayer::new_for_http()
+        .make_span_with(request_span as fn(&Request) -> Span)
+        .on_request(())
+        .on_response(access_log as fn(&Response, Duration, &Span))
+        .on_eos(())
+        .on_failure(())
+}
+
+/// Inside the span: request metrics, and the guarantee that every error
+/// body is `application/problem+json`.
 pub async fn observe(State(state): State<AppState>, req: Request, next: Next) -> Response {
     let started = Instant::now();
     let method = req.method().clone();
     let path = req.uri().path().to_owned();
-    let route = req
-        .extensions()
-        .get::<MatchedPath>()
-        .map_or_else(|| "unmatched".to_owned(), |p| p.as_str().to_owned());
-    let id = request_id(&req);
-    let span = tracing::info_span!(
-        "http.request",
-        http.method = %method,
-        http.route = %route,
-        http.request_id = %id,
-    );
-    let response = next.run(req).instrument(span.clone()).await;
+    let route = route_of(&req).to_owned();
+    let response = next.run(req).await;
     let mut response = ensure_problem(response, &path).await;
-    let status = response.status();
-    let elapsed = started.elapsed();
-    state
-        .metrics()
-        .observe_request(method.as_str(), &route, status.as_u16(), elapsed);
-    span.in_scope(|| {
-        tracing::info!(
-            http.path = %path,
-            http.status = status.as_u16(),
-            http.duration_ms = elapsed.as_secs_f64() * 1e3,
-            "request"
-        );
-    });
-    if let Ok(v) = HeaderValue::from_str(&id) {
-        response.headers_mut().insert(REQUEST_ID, v);
-    }
+    state.metrics().observe_request(
+        method.as_str(),
+        &route,
+        response.status().as_u16(),
+        started.elapsed(),
+    );
+    response.extensions_mut().insert(AnsweredPath(path));
     response
 }
 

@@ -207,7 +207,8 @@ pub(crate) fn location_headers(path: &str) -> axum::http::HeaderMap {
     headers
 }
 
-/// The complete application: routes, problem fallbacks, body limit, metrics and logs.
+/// The complete application: routes, problem fallbacks, body limit, metrics,
+/// request ids and access logs.
 pub fn app(config: &ServiceConfig, state: AppState) -> Router {
     let (router, _) = api_router().split_for_parts();
     router
@@ -217,6 +218,13 @@ pub fn app(config: &ServiceConfig, state: AppState) -> Router {
         .layer(axum::middleware::from_fn_with_state(
             state.clone(),
             middleware::observe,
+        ))
+        // outermost first: an `x-request-id` on every request (the client's
+        // own or a new one), the span and access log, the id on every answer
+        .layer(tower_http::request_id::PropagateRequestIdLayer::x_request_id())
+        .layer(middleware::trace_layer())
+        .layer(tower_http::request_id::SetRequestIdLayer::x_request_id(
+            middleware::NewRequestId,
         ))
         .with_state(state)
 }

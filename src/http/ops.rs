@@ -6,6 +6,7 @@ use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 
 use super::AppState;
+use crate::service::metrics::OPENMETRICS_CONTENT_TYPE;
 use crate::wire::Health;
 use crate::wire::problem::{Problem, ProblemCode};
 
@@ -54,13 +55,15 @@ pub async fn ready(State(state): State<AppState>) -> Result<Json<Health>, Proble
     Ok(Json(health_body(&state, "ok")))
 }
 
-/// Prometheus metrics (text exposition format 0.0.4): request counts and
-/// latency per route and status, sessions by status, legs ingested, solve times.
+/// Prometheus metrics as OpenMetrics text (`application/openmetrics-text;
+/// version=1.0.0`, which Prometheus scrapes natively; ends in `# EOF`):
+/// request counts and latency per route and status, sessions by status,
+/// legs ingested, solve times.
 #[utoipa::path(
     get,
     path = "/metrics",
     tag = "operations",
-    responses((status = 200, description = "Prometheus text.", body = String, content_type = "text/plain"))
+    responses((status = 200, description = "OpenMetrics text (ends in `# EOF`).", body = String, content_type = "application/openmetrics-text; version=1.0.0; charset=utf-8"))
 )]
 pub async fn metrics(State(state): State<AppState>) -> Response {
     let counts = state.store().count_by_status().await.unwrap_or_default();
@@ -68,7 +71,7 @@ pub async fn metrics(State(state): State<AppState>) -> Response {
     let mut response = (StatusCode::OK, text).into_response();
     response.headers_mut().insert(
         header::CONTENT_TYPE,
-        HeaderValue::from_static("text/plain; version=0.0.4; charset=utf-8"),
+        HeaderValue::from_static(OPENMETRICS_CONTENT_TYPE),
     );
     response
 }

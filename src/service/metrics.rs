@@ -1,11 +1,28 @@
-//! Prometheus metrics, written in the text exposition format by hand.
+//! The service's metrics, kept in one `prometheus-client` registry per
+//! service instance (several servers in one process keep separate counts)
+//! and encoded as OpenMetrics text.
+//!
+//! prometheus-client appends `_total` to a counter's samples: counters are
+//! registered without it, so the exposed sample names are the documented ones
+//! (`rssi_locator_legs_ingested_total`, …); the `# HELP`/`# TYPE` lines name
+//! the family without the suffix, as OpenMetrics wants.
 
-use std::collections::BTreeMap;
-use std::fmt::Write as _;
-use std::sync::{Mutex, MutexGuard, PoisonError};
+use std::sync::{Mutex, PoisonError};
 use std::time::Duration;
 
+use prometheus_client::encoding::EncodeLabelSet;
+use prometheus_client::encoding::text::encode;
+use prometheus_client::metrics::counter::Counter;
+use prometheus_client::metrics::family::Family;
+use prometheus_client::metrics::gauge::Gauge;
+use prometheus_client::metrics::histogram::Histogram;
+use prometheus_client::registry::{Registry, Unit};
+
 use crate::storage::StatusCounts;
+
+/// The media type of [`Metrics::render`]'s text (Prometheus scrapes it natively).
+pub const OPENMETRICS_CONTENT_TYPE: &str =
+    "application/openmetrics-text; version=1.0.0; charset=utf-8";
 
 /// Upper bounds of the HTTP latency buckets, s.
 const HTTP_BUCKETS_S: &[f64] = &[
@@ -16,248 +33,225 @@ const SOLVE_BUCKETS_S: &[f64] = &[
     0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0,
 ];
 
-#[derive(Debug, Clone)]
-struct Histogram {
-    bounds: &'static [f64],
-    /// Non-cumulative count per bucket; the last entry is `+Inf`.
-    counts: Vec<u64>,
-    sum: f64,
-    count: u64,
+/// Labels of the HTTP request metrics; `route` is the matched route template
+/// (bounded cardinality), never the raw path.
+#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
+struct RequestLabels {
+    method: String,
+    route: String,
+    status: u16,
 }
 
-impl Histogram {
-    fn new(bounds: &'static [f64]) -> Self {
-        Self {
-            bounds,
-            counts: vec![0; bounds.len() + 1],
-            sum: 0.0,
-            count: 0,
-        }
-    }
-
-    fn observe(&mut self, value: f64) {
-        let index = self
-            .bounds
-            .iter()
-            .position(|b| value <= *b)
-            .unwrap_or(self.bounds.len());
-        self.counts[index] += 1;
-        self.sum += value;
-        self.count += 1;
-    }
-
-    fn render(&self, out: &mut String, name: &str, labels: &str) {
-        let sep = if labels.is_empty() { "" } else { "," };
-        let mut cumulative = 0;
-        for (bound, count) in self.bounds.iter().zip(&self.counts) {
-            cumulative += count;
-            let _ = writeln!(
-                out,
-                "{name}_bucket{{{labels}{sep}le=\"{bound}\"}} {cumulative}"
-            );
-        }
-        let _ = writeln!(
-            out,
-            "{name}_bucket{{{labels}{sep}le=\"+Inf\"}} {}",
-            self.count
-        );
-        let _ = writeln!(out, "{name}_sum{{{labels}}} {}", self.sum);
-        let _ = writeln!(out, "{name}_count{{{labels}}} {}", self.count);
-    }
+#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
+struct EstimatorLabels {
+    estimator: &'static str,
 }
 
-#[derive(Debug, Default)]
-struct Inner {
-    /// (method, route, status) → latency.
-    requests: BTreeMap<(String, String, u16), Histogram>,
-    /// solve kind → duration.
-    solves: BTreeMap<&'static str, Histogram>,
-    /// estimator → legs.
-    legs_ingested: BTreeMap<&'static str, u64>,
-    /// estimator → sessions.
-    sessions_created: BTreeMap<&'static str, u64>,
-    legs_replayed: u64,
-    solve_timeouts: u64,
-    /// Batch legs that found / did not find their session's grid sums in memory.
-    grid_cache_hits: u64,
-    grid_cache_misses: u64,
+#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
+struct KindLabels {
+    kind: &'static str,
+}
+
+#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
+struct StatusLabels {
+    status: &'static str,
+}
+
+#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
+struct ResultLabels {
+    result: &'static str,
+}
+
+fn http_histogram() -> Histogram {
+    Histogram::new(HTTP_BUCKETS_S.iter().copied())
+}
+
+fn solve_histogram() -> Histogram {
+    Histogram::new(SOLVE_BUCKETS_S.iter().copied())
 }
 
 /// The service's counters and histograms.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct Metrics {
-    inner: Mutex<Inner>,
+    /// Behind a lock only because the session gauges are set from the store
+    /// just before each encoding: two scrapes at once must not interleave.
+    registry: Mutex<Registry>,
+    requests: Family<RequestLabels, Counter>,
+    request_duration: Family<RequestLabels, Histogram, fn() -> Histogram>,
+    sessions: Family<StatusLabels, Gauge>,
+    sessions_active: Gauge,
+    sessions_created: Family<EstimatorLabels, Counter>,
+    legs_ingested: Family<EstimatorLabels, Counter>,
+    legs_replayed: Counter,
+    grid_cache_lookups: Family<ResultLabels, Counter>,
+    solve_duration: Family<KindLabels, Histogram, fn() -> Histogram>,
+    solve_timeouts: Counter,
 }
 
-fn escape_label(value: &str) -> String {
-    value
-        .replace('\\', "\\\\")
-        .replace('"', "\\\"")
-        .replace('\n', "\\n")
+impl Default for Metrics {
+    fn default() -> Self {
+        Self::new()
+    }
 }
 
 impl Metrics {
     pub fn new() -> Self {
-        Self::default()
+        let metrics = Self {
+            registry: Mutex::new(Registry::default()),
+            requests: Family::default(),
+            request_duration: Family::new_with_constructor(http_histogram),
+            sessions: Family::default(),
+            sessions_active: Gauge::default(),
+            sessions_created: Family::default(),
+            legs_ingested: Family::default(),
+            legs_replayed: Counter::default(),
+            grid_cache_lookups: Family::default(),
+            solve_duration: Family::new_with_constructor(solve_histogram),
+            solve_timeouts: Counter::default(),
+        };
+        // Both results are exposed from the start, at 0, as before.
+        for result in ["hit", "miss"] {
+            drop(
+                metrics
+                    .grid_cache_lookups
+                    .get_or_create(&ResultLabels { result }),
+            );
+        }
+        metrics.register_all();
+        metrics
     }
 
-    fn lock(&self) -> MutexGuard<'_, Inner> {
-        self.inner.lock().unwrap_or_else(PoisonError::into_inner)
+    fn register_all(&self) {
+        let mut registry = self.registry.lock().unwrap_or_else(PoisonError::into_inner);
+        let r = &mut *registry;
+        r.register(
+            "rssi_locator_http_requests",
+            "HTTP requests answered, by method, route and status",
+            self.requests.clone(),
+        );
+        r.register_with_unit(
+            "rssi_locator_http_request_duration",
+            "Time to answer an HTTP request, by method, route and status",
+            Unit::Seconds,
+            self.request_duration.clone(),
+        );
+        r.register(
+            "rssi_locator_sessions",
+            "Sessions in the store, by status",
+            self.sessions.clone(),
+        );
+        r.register(
+            "rssi_locator_sessions_active",
+            "Sessions that take legs",
+            self.sessions_active.clone(),
+        );
+        r.register(
+            "rssi_locator_sessions_created",
+            "Sessions created, by estimator",
+            self.sessions_created.clone(),
+        );
+        r.register(
+            "rssi_locator_legs_ingested",
+            "Legs committed, by estimator (retries not counted)",
+            self.legs_ingested.clone(),
+        );
+        r.register(
+            "rssi_locator_legs_replayed",
+            "Retried legs answered from the store",
+            self.legs_replayed.clone(),
+        );
+        r.register(
+            "rssi_locator_grid_cache_lookups",
+            "Batch legs that found (hit) or rebuilt (miss) their session's grid sums in memory",
+            self.grid_cache_lookups.clone(),
+        );
+        r.register_with_unit(
+            "rssi_locator_solve_duration",
+            "Compute time of a solve, by kind",
+            Unit::Seconds,
+            self.solve_duration.clone(),
+        );
+        r.register(
+            "rssi_locator_solve_timeouts",
+            "Solves answered 503 for the time limit",
+            self.solve_timeouts.clone(),
+        );
     }
 
     /// One HTTP request. `route` is the matched route template (bounded cardinality).
     pub fn observe_request(&self, method: &str, route: &str, status: u16, elapsed: Duration) {
-        self.lock()
-            .requests
-            .entry((method.to_owned(), route.to_owned(), status))
-            .or_insert_with(|| Histogram::new(HTTP_BUCKETS_S))
+        let labels = RequestLabels {
+            method: method.to_owned(),
+            route: route.to_owned(),
+            status,
+        };
+        self.requests.get_or_create(&labels).inc();
+        self.request_duration
+            .get_or_create(&labels)
             .observe(elapsed.as_secs_f64());
     }
 
     /// One finished solve of `kind` (e.g. `leg_batch_ml`, `locate_pso_lm`).
     pub fn observe_solve(&self, kind: &'static str, elapsed: Duration) {
-        self.lock()
-            .solves
-            .entry(kind)
-            .or_insert_with(|| Histogram::new(SOLVE_BUCKETS_S))
+        self.solve_duration
+            .get_or_create(&KindLabels { kind })
             .observe(elapsed.as_secs_f64());
     }
 
     pub fn leg_ingested(&self, estimator: &'static str) {
-        *self.lock().legs_ingested.entry(estimator).or_default() += 1;
+        self.legs_ingested
+            .get_or_create(&EstimatorLabels { estimator })
+            .inc();
     }
 
     pub fn leg_replayed(&self) {
-        self.lock().legs_replayed += 1;
+        self.legs_replayed.inc();
     }
 
     /// A batch leg looked for its session's grid sums in memory.
     pub fn grid_cache_lookup(&self, hit: bool) {
-        let mut inner = self.lock();
-        if hit {
-            inner.grid_cache_hits += 1;
-        } else {
-            inner.grid_cache_misses += 1;
-        }
+        let result = if hit { "hit" } else { "miss" };
+        self.grid_cache_lookups
+            .get_or_create(&ResultLabels { result })
+            .inc();
     }
 
     pub fn session_created(&self, estimator: &'static str) {
-        *self.lock().sessions_created.entry(estimator).or_default() += 1;
+        self.sessions_created
+            .get_or_create(&EstimatorLabels { estimator })
+            .inc();
     }
 
     pub fn solve_timed_out(&self) {
-        self.lock().solve_timeouts += 1;
+        self.solve_timeouts.inc();
     }
 
-    /// The exposition text; `sessions` comes from the store at scrape time.
+    /// The OpenMetrics text ([`OPENMETRICS_CONTENT_TYPE`], ending in `# EOF`);
+    /// `sessions` comes from the store at scrape time.
     pub fn render(&self, sessions: StatusCounts) -> String {
-        let inner = self.lock();
-        let mut out = String::new();
-
-        out.push_str("# HELP rssi_locator_http_requests_total HTTP requests answered, by method, route and status.\n");
-        out.push_str("# TYPE rssi_locator_http_requests_total counter\n");
-        for ((method, route, status), h) in &inner.requests {
-            let _ = writeln!(
-                out,
-                "rssi_locator_http_requests_total{{method=\"{}\",route=\"{}\",status=\"{status}\"}} {}",
-                escape_label(method),
-                escape_label(route),
-                h.count
-            );
-        }
-        out.push_str("# HELP rssi_locator_http_request_duration_seconds Time to answer an HTTP request, by method, route and status.\n");
-        out.push_str("# TYPE rssi_locator_http_request_duration_seconds histogram\n");
-        for ((method, route, status), h) in &inner.requests {
-            let labels = format!(
-                "method=\"{}\",route=\"{}\",status=\"{status}\"",
-                escape_label(method),
-                escape_label(route)
-            );
-            h.render(
-                &mut out,
-                "rssi_locator_http_request_duration_seconds",
-                &labels,
-            );
-        }
-
-        out.push_str("# HELP rssi_locator_sessions Sessions in the store, by status.\n");
-        out.push_str("# TYPE rssi_locator_sessions gauge\n");
+        let registry = self.registry.lock().unwrap_or_else(PoisonError::into_inner);
         for (status, n) in [
             ("active", sessions.active),
             ("converged", sessions.converged),
             ("terminated", sessions.terminated),
         ] {
-            let _ = writeln!(out, "rssi_locator_sessions{{status=\"{status}\"}} {n}");
+            self.sessions
+                .get_or_create(&StatusLabels { status })
+                .set(gauge_value(n));
         }
-        out.push_str("# HELP rssi_locator_sessions_active Sessions that take legs.\n");
-        out.push_str("# TYPE rssi_locator_sessions_active gauge\n");
-        let _ = writeln!(out, "rssi_locator_sessions_active {}", sessions.active);
-
-        out.push_str(
-            "# HELP rssi_locator_sessions_created_total Sessions created, by estimator.\n",
-        );
-        out.push_str("# TYPE rssi_locator_sessions_created_total counter\n");
-        for (estimator, n) in &inner.sessions_created {
-            let _ = writeln!(
-                out,
-                "rssi_locator_sessions_created_total{{estimator=\"{estimator}\"}} {n}"
-            );
+        self.sessions_active.set(gauge_value(sessions.active));
+        let mut out = String::new();
+        if let Err(e) = encode(&mut out, &registry) {
+            // Writing into a String cannot fail; should the encoder refuse, say so.
+            tracing::error!(error = %e, "could not encode the metrics");
         }
-
-        out.push_str("# HELP rssi_locator_legs_ingested_total Legs committed, by estimator (retries not counted).\n");
-        out.push_str("# TYPE rssi_locator_legs_ingested_total counter\n");
-        for (estimator, n) in &inner.legs_ingested {
-            let _ = writeln!(
-                out,
-                "rssi_locator_legs_ingested_total{{estimator=\"{estimator}\"}} {n}"
-            );
-        }
-        out.push_str(
-            "# HELP rssi_locator_legs_replayed_total Retried legs answered from the store.\n",
-        );
-        out.push_str("# TYPE rssi_locator_legs_replayed_total counter\n");
-        let _ = writeln!(
-            out,
-            "rssi_locator_legs_replayed_total {}",
-            inner.legs_replayed
-        );
-        out.push_str(
-            "# HELP rssi_locator_grid_cache_lookups_total Batch legs that found (hit) or rebuilt (miss) their session's grid sums in memory.\n",
-        );
-        out.push_str("# TYPE rssi_locator_grid_cache_lookups_total counter\n");
-        let _ = writeln!(
-            out,
-            "rssi_locator_grid_cache_lookups_total{{result=\"hit\"}} {}",
-            inner.grid_cache_hits
-        );
-        let _ = writeln!(
-            out,
-            "rssi_locator_grid_cache_lookups_total{{result=\"miss\"}} {}",
-            inner.grid_cache_misses
-        );
-
-        out.push_str(
-            "# HELP rssi_locator_solve_duration_seconds Compute time of a solve, by kind.\n",
-        );
-        out.push_str("# TYPE rssi_locator_solve_duration_seconds histogram\n");
-        for (kind, h) in &inner.solves {
-            h.render(
-                &mut out,
-                "rssi_locator_solve_duration_seconds",
-                &format!("kind=\"{kind}\""),
-            );
-        }
-        out.push_str(
-            "# HELP rssi_locator_solve_timeouts_total Solves answered 503 for the time limit.\n",
-        );
-        out.push_str("# TYPE rssi_locator_solve_timeouts_total counter\n");
-        let _ = writeln!(
-            out,
-            "rssi_locator_solve_timeouts_total {}",
-            inner.solve_timeouts
-        );
         out
     }
+}
+
+/// A store count as a gauge value (saturating: a count beyond `i64` is not real).
+fn gauge_value<N: TryInto<i64>>(n: N) -> i64 {
+    n.try_into().unwrap_or(i64::MAX)
 }
 
 #[cfg(test)]
@@ -273,9 +267,27 @@ mod tests {
         assert!(text.contains(
             "rssi_locator_http_requests_total{method=\"GET\",route=\"/healthz\",status=\"200\"} 2"
         ));
-        assert!(text.contains("rssi_locator_http_request_duration_seconds_bucket{method=\"GET\",route=\"/healthz\",status=\"200\",le=\"0.001\"} 1"));
-        assert!(text.contains("rssi_locator_http_request_duration_seconds_bucket{method=\"GET\",route=\"/healthz\",status=\"200\",le=\"0.05\"} 2"));
-        assert!(text.contains("rssi_locator_http_request_duration_seconds_bucket{method=\"GET\",route=\"/healthz\",status=\"200\",le=\"+Inf\"} 2"));
+        // prometheus-client writes `le` first among a bucket's labels.
+        assert!(text.contains("rssi_locator_http_request_duration_seconds_bucket{le=\"0.001\",method=\"GET\",route=\"/healthz\",status=\"200\"} 1"));
+        assert!(text.contains("rssi_locator_http_request_duration_seconds_bucket{le=\"0.05\",method=\"GET\",route=\"/healthz\",status=\"200\"} 2"));
+        assert!(text.contains("rssi_locator_http_request_duration_seconds_bucket{le=\"+Inf\",method=\"GET\",route=\"/healthz\",status=\"200\"} 2"));
         assert!(text.contains("rssi_locator_sessions_active 0"));
+    }
+
+    #[test]
+    fn two_instances_keep_separate_counts() {
+        let (a, b) = (Metrics::new(), Metrics::new());
+        a.leg_replayed();
+        a.leg_replayed();
+        b.leg_replayed();
+        let count = |m: &Metrics| {
+            m.render(StatusCounts::default()).lines().find_map(|l| {
+                l.strip_prefix("rssi_locator_legs_replayed_total ")?
+                    .parse::<u64>()
+                    .ok()
+            })
+        };
+        assert_eq!(count(&a), Some(2));
+        assert_eq!(count(&b), Some(1));
     }
 }

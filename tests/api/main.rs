@@ -13,6 +13,7 @@ mod flights;
 mod geodetic;
 mod hardening;
 mod map_export;
+mod observability;
 mod openapi;
 mod sessions;
 mod spec_strict;
