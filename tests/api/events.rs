@@ -144,12 +144,18 @@ async fn expect_leg(stream: &mut SseReader, answer: &Value) -> u64 {
 #[tokio::test]
 async fn a_stream_opened_mid_flight_receives_every_later_leg_in_order() {
     let app = spawn_app().await;
-    let id = create(&app, "uav-events-1").await;
+    mid_flight_stream_receives_every_later_leg_in_order(&app, "uav-events-1").await;
+}
+
+/// A stream opened after two legs sends the log so far, then every later
+/// leg in order, ids growing (on whatever store `app` has).
+async fn mid_flight_stream_receives_every_later_leg_in_order(app: &TestApp, uav: &str) {
+    let id = create(app, uav).await;
     let early = [
-        post_next_leg(&app, &id, SOURCE).await,
-        post_next_leg(&app, &id, SOURCE).await,
+        post_next_leg(app, &id, SOURCE).await,
+        post_next_leg(app, &id, SOURCE).await,
     ];
-    let mut stream = SseReader::open(&app, &id, None).await;
+    let mut stream = SseReader::open(app, &id, None).await;
     // The log so far: the creation, then both legs.
     let created = stream.expect("status").await;
     assert_eq!(created.data["status"], "active");
@@ -164,7 +170,7 @@ async fn a_stream_opened_mid_flight_receives_every_later_leg_in_order() {
     }
     // Every later leg, in order, as soon as it is posted.
     for _ in 0..3 {
-        let answer = post_next_leg(&app, &id, SOURCE).await;
+        let answer = post_next_leg(app, &id, SOURCE).await;
         let event_id = expect_leg(&mut stream, &answer).await;
         assert!(event_id > last_id, "ids grow: {event_id} after {last_id}");
         last_id = event_id;
@@ -177,21 +183,27 @@ async fn a_stream_opened_mid_flight_receives_every_later_leg_in_order() {
 #[tokio::test]
 async fn a_reconnect_with_last_event_id_resumes_exactly() {
     let app = spawn_app().await;
-    let id = create(&app, "uav-events-2").await;
-    post_next_leg(&app, &id, SOURCE).await;
-    let mut stream = SseReader::open(&app, &id, None).await;
+    reconnect_with_last_event_id_resumes_exactly(&app, "uav-events-2").await;
+}
+
+/// A reconnect with `Last-Event-ID` is sent exactly a fresh stream's tail
+/// after that id, then the next leg.
+async fn reconnect_with_last_event_id_resumes_exactly(app: &TestApp, uav: &str) {
+    let id = create(app, uav).await;
+    post_next_leg(app, &id, SOURCE).await;
+    let mut stream = SseReader::open(app, &id, None).await;
     let mut seen = Vec::new();
     for _ in 0..3 {
         seen.push(stream.next().await.unwrap());
     }
     drop(stream);
     // Legs posted while the client is away.
-    post_next_leg(&app, &id, SOURCE).await;
-    post_next_leg(&app, &id, SOURCE).await;
+    post_next_leg(app, &id, SOURCE).await;
+    post_next_leg(app, &id, SOURCE).await;
     let last = seen.last().unwrap().id.clone().unwrap();
-    let mut resumed = SseReader::open(&app, &id, Some(&last)).await;
+    let mut resumed = SseReader::open(app, &id, Some(&last)).await;
     // The oracle: a fresh stream from the start, after the same id.
-    let mut full = SseReader::open(&app, &id, None).await;
+    let mut full = SseReader::open(app, &id, None).await;
     let mut everything = Vec::new();
     for _ in 0..(2 + 3 * 2) {
         everything.push(full.next().await.unwrap());
@@ -205,7 +217,7 @@ async fn a_reconnect_with_last_event_id_resumes_exactly() {
         assert_eq!(&resumed.next().await.unwrap(), expected);
     }
     // And nothing else until the next leg, which comes next.
-    let answer = post_next_leg(&app, &id, SOURCE).await;
+    let answer = post_next_leg(app, &id, SOURCE).await;
     assert_eq!(resumed.expect("leg").await.data, answer);
 }
 
@@ -327,12 +339,23 @@ async fn a_leg_posted_on_another_replica_reaches_the_stream_through_the_store() 
     let store: Arc<dyn SessionStore> = Arc::new(MemoryStore::new());
     let writer = spawn_app_on(config.clone(), Arc::clone(&store)).await;
     let reader = spawn_app_on(config, store).await;
-    let id = create(&writer, "uav-events-7").await;
-    let mut stream = SseReader::open(&reader, &id, None).await;
+    another_replicas_legs_reach_the_stream(&writer, &reader, "uav-events-7", poll).await;
+}
+
+/// Legs posted to `writer` are streamed by `reader` (another server on the
+/// same database, polling every `poll`) within 5 poll intervals.
+async fn another_replicas_legs_reach_the_stream(
+    writer: &TestApp,
+    reader: &TestApp,
+    uav: &str,
+    poll: Duration,
+) {
+    let id = create(writer, uav).await;
+    let mut stream = SseReader::open(reader, &id, None).await;
     stream.expect("status").await;
     stream.expect("waypoint").await;
     for _ in 0..2 {
-        let answer = post_next_leg(&writer, &id, SOURCE).await;
+        let answer = post_next_leg(writer, &id, SOURCE).await;
         let seen = std::time::Instant::now();
         expect_leg(&mut stream, &answer).await;
         // Within the poll interval and a store read (generous for a loaded CI machine).
@@ -371,4 +394,63 @@ async fn the_log_survives_a_restart_on_sqlite() {
     }
     let answer = post_next_leg(&app, &id, SOURCE).await;
     assert_eq!(resumed.expect("leg").await.data, answer);
+}
+
+/// The stream's promises against a real PostgreSQL server, named by
+/// `RSSI_LOCATOR_TEST_POSTGRES_URL` (`.ci/events-postgres.sh` starts one on
+/// loopback: `.ci/with-postgres.sh cargo test --test api events::postgres -- --ignored`).
+/// UAV ids carry a tag of this run, so that runs can share the database.
+mod postgres {
+    use super::*;
+    use rssi_locator::storage::DatabaseUrl;
+
+    const NEEDS: &str = "RSSI_LOCATOR_TEST_POSTGRES_URL";
+
+    /// A new connection pool on the test database (each is what one replica holds).
+    async fn store() -> Arc<dyn SessionStore> {
+        let url = std::env::var(NEEDS).unwrap_or_else(|_| {
+            panic!("{NEEDS} is not set: these tests need PostgreSQL (.ci/run starts one)")
+        });
+        let url = DatabaseUrl::parse(&url).unwrap();
+        assert!(matches!(url, DatabaseUrl::Postgres(_)), "{NEEDS} is not postgres://");
+        rssi_locator::storage::open(&url).await.unwrap()
+    }
+
+    fn uav(name: &str) -> String {
+        static TAG: std::sync::OnceLock<u32> = std::sync::OnceLock::new();
+        let tag = TAG.get_or_init(|| rssi_locator::storage::random_u64() as u32);
+        format!("{name}-{tag:08x}")
+    }
+
+    #[tokio::test]
+    #[ignore = "needs PostgreSQL: set RSSI_LOCATOR_TEST_POSTGRES_URL (run by .ci/run)"]
+    async fn on_postgres_a_stream_opened_mid_flight_receives_every_later_leg_in_order() {
+        let app = spawn_app_on(ServiceConfig::default(), store().await).await;
+        mid_flight_stream_receives_every_later_leg_in_order(&app, &uav("uav-pg-events-1")).await;
+    }
+
+    #[tokio::test]
+    #[ignore = "needs PostgreSQL: set RSSI_LOCATOR_TEST_POSTGRES_URL (run by .ci/run)"]
+    async fn on_postgres_a_reconnect_with_last_event_id_resumes_exactly() {
+        let app = spawn_app_on(ServiceConfig::default(), store().await).await;
+        reconnect_with_last_event_id_resumes_exactly(&app, &uav("uav-pg-events-2")).await;
+    }
+
+    #[tokio::test]
+    #[ignore = "needs PostgreSQL: set RSSI_LOCATOR_TEST_POSTGRES_URL (run by .ci/run)"]
+    async fn on_postgres_legs_posted_to_one_server_are_streamed_by_the_other() {
+        let poll = Duration::from_millis(200);
+        let config = ServiceConfig {
+            events: EventsConfig {
+                poll_interval: poll,
+                ..EventsConfig::default()
+            },
+            ..ServiceConfig::default()
+        };
+        // Two servers, each with its own pool on the one database.
+        let writer = spawn_app_on(config.clone(), store().await).await;
+        let reader = spawn_app_on(config, store().await).await;
+        another_replicas_legs_reach_the_stream(&writer, &reader, &uav("uav-pg-events-3"), poll)
+            .await;
+    }
 }
