@@ -25,13 +25,19 @@ const REGION_EDGE_POINTS: usize = 64;
 const MIN_POLYGON_VERTICES: usize = 3;
 const MAX_POLYGON_VERTICES: usize = 256;
 
-/// A session's resolved frame: its kind, the origin in use and its ENU frame.
+/// The caution of an estimate outside a polygon ROI (the solvers search the
+/// polygon's bounding box, so an estimate may lie in a corner it leaves out).
+pub const OUTSIDE_ROI_POLYGON_WARNING: &str = "the estimate lies outside the polygon of the region of interest (the search covers the polygon's bounding box): the source may be outside the area declared";
+
+/// A session's resolved frame: its kind, the origin in use and its ENU
+/// frame, and the polygon of a polygon ROI (empty for none or a box).
 #[derive(Debug, Clone, PartialEq)]
 pub struct SessionFrame {
     pub kind: FrameKind,
     pub origin: OriginSettings,
     pub origin_from: OriginSource,
     pub local: LocalFrame,
+    pub roi_polygon: Vec<LatLon>,
 }
 
 /// What the store keeps of a frame (as opaque JSON beside the core session).
@@ -41,6 +47,9 @@ struct StoredFrame {
     kind: FrameKind,
     origin: OriginSettings,
     origin_from: OriginSource,
+    /// Absent (and not written) unless the ROI was given as a polygon.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    roi_polygon: Vec<LatLon>,
 }
 
 fn coordinate(pointer: impl Into<String>, message: impl Into<String>) -> Problem {
@@ -89,6 +98,7 @@ impl SessionFrame {
             origin,
             origin_from,
             local,
+            roi_polygon: Vec::new(),
         })
     }
 
@@ -98,6 +108,7 @@ impl SessionFrame {
             kind: self.kind,
             origin: self.origin,
             origin_from: self.origin_from,
+            roi_polygon: self.roi_polygon.clone(),
         };
         // A struct of numbers and unit enums always serialises.
         serde_json::to_string(&stored).unwrap_or_default()
@@ -108,17 +119,69 @@ impl SessionFrame {
         let Some(json) = json else { return Ok(None) };
         let stored: StoredFrame = serde_json::from_str(json)
             .map_err(|e| Problem::internal(format!("stored frame unreadable: {e}")))?;
-        Self::new(stored.kind, stored.origin, stored.origin_from, "/frame")
-            .map(Some)
-            .map_err(|p| Problem::internal(format!("stored frame invalid: {}", p.detail)))
+        let mut frame = Self::new(stored.kind, stored.origin, stored.origin_from, "/frame")
+            .map_err(|p| Problem::internal(format!("stored frame invalid: {}", p.detail)))?;
+        frame.roi_polygon = stored.roi_polygon;
+        Ok(Some(frame))
     }
 
-    /// The declaration that re-creates this frame (the origin explicit).
+    /// The declaration that re-creates this frame (the origin explicit, a
+    /// polygon ROI again as the polygon).
     pub fn settings(&self) -> FrameSettings {
         FrameSettings {
             kind: self.kind,
             origin: Some(self.origin),
-            roi: None,
+            roi: (!self.roi_polygon.is_empty()).then(|| GeoRegion {
+                lat_min_deg: None,
+                lat_max_deg: None,
+                lon_min_deg: None,
+                lon_max_deg: None,
+                polygon: self.roi_polygon.clone(),
+            }),
+        }
+    }
+
+    /// `request` (the ENU creation request of a session in this frame, as
+    /// exported) re-declaring the frame: a polygon ROI as the polygon, the
+    /// ENU box it gave left to be derived again (the same box, bit for bit:
+    /// the origin is explicit), as a create request gives it once.
+    pub fn redeclare(&self, request: &mut SessionCreate) {
+        request.frame = Some(self.settings());
+        if !self.roi_polygon.is_empty() {
+            let default = RegionSettings::default();
+            request.roi = RegionSettings {
+                x_min_m: default.x_min_m,
+                x_max_m: default.x_max_m,
+                y_min_m: default.y_min_m,
+                y_max_m: default.y_max_m,
+                ..request.roi
+            };
+        }
+    }
+
+    /// Add the cautions this frame knows of to an answer's `estimate`: an
+    /// estimate outside the polygon ROI (horizontally, by the even-odd rule).
+    pub fn annotate(&self, estimate: &mut EstimateView) {
+        if self.roi_polygon.is_empty() {
+            return;
+        }
+        let vertices_m: Option<Vec<[f64; 2]>> = self
+            .roi_polygon
+            .iter()
+            .map(|&p| self.horizontal(p, "/frame/roi/polygon").ok())
+            .collect();
+        let Some(vertices_m) = vertices_m else { return };
+        let polygon = rssi_core::planner::Polygon { vertices_m };
+        let p = estimate.position;
+        if !polygon.contains(p.x_m, p.y_m)
+            && !estimate
+                .warnings
+                .iter()
+                .any(|w| w == OUTSIDE_ROI_POLYGON_WARNING)
+        {
+            estimate
+                .warnings
+                .push(OUTSIDE_ROI_POLYGON_WARNING.to_owned());
         }
     }
 
@@ -304,11 +367,23 @@ impl SessionFrame {
 }
 
 /// The frame a create request declares (`None`: ENU without origin), with
-/// the origin taken from the start when a `wgs84` frame gives none.
+/// the origin taken from the start when a `wgs84` frame gives none, and the
+/// polygon of a polygon ROI (checked by [`enu_request`]).
 pub fn request_frame(body: &SessionCreate) -> Result<Option<SessionFrame>, Problem> {
     let Some(frame) = &body.frame else {
         return Ok(None);
     };
+    let mut resolved = resolve_origin(body, frame)?;
+    if let (Some(f), Some(region)) = (resolved.as_mut(), frame.roi.as_ref()) {
+        f.roi_polygon.clone_from(&region.polygon);
+    }
+    Ok(resolved)
+}
+
+fn resolve_origin(
+    body: &SessionCreate,
+    frame: &FrameSettings,
+) -> Result<Option<SessionFrame>, Problem> {
     match (frame.kind, frame.origin) {
         (kind, Some(origin)) => {
             SessionFrame::new(kind, origin, OriginSource::Request, "/frame/origin").map(Some)

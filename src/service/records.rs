@@ -59,7 +59,10 @@ pub(crate) fn session_view(record: &SessionRecord) -> SessionView {
     let s = &record.session;
     let last = s.last_outcome();
     let frame = record_frame(record);
-    let estimate: Option<EstimateView> = last.map(Into::into);
+    let mut estimate: Option<EstimateView> = last.map(Into::into);
+    if let (Some(f), Some(e)) = (&frame, estimate.as_mut()) {
+        f.annotate(e);
+    }
     let next_waypoint: Option<Position> = s.next_waypoint().map(Into::into);
     SessionView {
         id: record.id.to_string(),
@@ -141,8 +144,10 @@ pub(crate) fn outcome_view(record: &SessionRecord, index: usize) -> Option<LegOu
         samples.len(),
         rfc3339_utc(received),
     );
-    view.geodetic =
-        record_frame(record).map(|f| f.geodetic_view(Some(&view.estimate), view.next_waypoint));
+    if let Some(f) = record_frame(record) {
+        f.annotate(&mut view.estimate);
+        view.geodetic = Some(f.geodetic_view(Some(&view.estimate), view.next_waypoint));
+    }
     Some(view)
 }
 

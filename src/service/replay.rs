@@ -40,9 +40,9 @@ pub fn export_session(record: &SessionRecord, now_ms: u64) -> Result<SessionExpo
     // The frame is re-declared with its origin explicit; the recorded
     // answers stay in ENU (what a replay compares), the geodetic copy being
     // a function of them and the frame.
-    request.frame = SessionFrame::from_stored(record.frame.as_deref())?
-        .as_ref()
-        .map(SessionFrame::settings);
+    if let Some(frame) = SessionFrame::from_stored(record.frame.as_deref())? {
+        frame.redeclare(&mut request);
+    }
     let legs = s
         .legs()
         .iter()
@@ -215,6 +215,8 @@ pub struct LegReplay {
 #[derive(Debug, Clone)]
 pub struct Replay {
     session: Session,
+    /// The declared frame: its cautions (a polygon ROI) are part of each answer.
+    frame: Option<SessionFrame>,
     verify: bool,
 }
 
@@ -238,9 +240,13 @@ impl Replay {
             )
             .with_field("/request/seed")
         })?;
-        let (session, _frame) =
+        let (session, frame) =
             session_from_request(&request, seed).map_err(|p| under("/request", p))?;
-        Ok(Self { session, verify })
+        Ok(Self {
+            session,
+            frame,
+            verify,
+        })
     }
 
     /// Replay leg `index` (0-based; legs must be replayed in order).
@@ -273,12 +279,15 @@ impl Replay {
             .session
             .ingest_leg(&samples)
             .map_err(|e| leg_replay_problem(&at, &e))?;
-        let view = LegOutcomeView::new(
+        let mut view = LegOutcomeView::new(
             &leg.outcome.session_id,
             &outcome,
             samples.len(),
             leg.outcome.received_at.clone(),
         );
+        if let Some(frame) = &self.frame {
+            frame.annotate(&mut view.estimate);
+        }
         let mut mismatch = None;
         if self.verify {
             let print = fingerprint(&samples);

@@ -700,3 +700,141 @@ async fn a_wgs84_flight_ends_where_the_enu_flight_ends() {
     assert_eq!(bad.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("lat_deg"));
 }
+
+/// A triangle in ENU metres, as the polygon ROI of the next test: its
+/// bounding box is [-500, 500]², the corner above `x + y = 0` left out.
+const TRIANGLE_M: [[f64; 2]; 3] = [[-500.0, -500.0], [500.0, -500.0], [-500.0, 500.0]];
+
+/// Whether `(x, y)` lies in [`TRIANGLE_M`]; `None` within 1 m of an edge
+/// (the polygon is declared in latitude/longitude: its edges are straight
+/// there, not exactly in ENU).
+fn in_triangle(x: f64, y: f64) -> Option<bool> {
+    let margins = [x + 500.0, y + 500.0, -(x + y) / std::f64::consts::SQRT_2];
+    if margins.iter().any(|m| m.abs() < 1.0) {
+        return None;
+    }
+    Some(margins.iter().all(|m| *m > 0.0))
+}
+
+/// Fly session `id` (a `wgs84` session) toward a source at `source`, at
+/// most `max_legs` legs, posting each leg's samples as latitude/longitude;
+/// the answers.
+async fn fly_geodetic(
+    app: &super::support::TestApp,
+    id: &str,
+    source: Point3,
+    max_legs: usize,
+) -> Vec<Value> {
+    let mut answers = Vec::new();
+    for _ in 0..max_legs {
+        let leg = super::support::next_leg(app, id, source).await;
+        let samples: Vec<Value> = leg
+            .samples
+            .iter()
+            .map(|s| geo_sample(s.position.unwrap().into(), s.rssi_dbm))
+            .collect();
+        let body = json!({"sequence": leg.sequence, "samples": samples});
+        let r = app
+            .post_json(&format!("/v1/sessions/{id}/legs"), &body)
+            .await;
+        assert_eq!(r.status(), 201);
+        let answer: Value = r.json().await.unwrap();
+        let active = answer["status"] == "active";
+        answers.push(answer);
+        if !active {
+            break;
+        }
+    }
+    answers
+}
+
+fn has_polygon_warning(estimate: &Value) -> bool {
+    estimate["warnings"].as_array().is_some_and(|w| {
+        w.iter()
+            .any(|w| w == rssi_locator::geodesy::translate::OUTSIDE_ROI_POLYGON_WARNING)
+    })
+}
+
+/// A polygon ROI is searched as its bounding box; an estimate outside the
+/// polygon carries a warning (in the leg's answer, the session, the export,
+/// and the verified import), one inside does not.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_estimate_outside_the_polygon_roi_carries_a_warning() {
+    let app = spawn_app().await;
+    let f = LocalFrame::new(ORIGIN).unwrap();
+    let polygon: Vec<Value> = TRIANGLE_M
+        .iter()
+        .map(|[x, y]| {
+            let p = f.to_geodetic([*x, *y, 0.0]);
+            json!({"lat_deg": p.lat_deg, "lon_deg": p.lon_deg})
+        })
+        .collect();
+    let start = f.to_geodetic([-300.0, -250.0, 0.0]);
+    let mut outside_seen = 0;
+    let mut inside_seen = 0;
+    // A source in the corner the polygon leaves out, then one inside it.
+    for (uav, source, outside) in [
+        ("geo-poly-out", Point3::new(300.0, 300.0, 0.0), true),
+        ("geo-poly-in", Point3::new(-250.0, -150.0, 0.0), false),
+    ] {
+        let create = json!({
+            "uav_id": uav, "seed": 3,
+            "start": {"lat_deg": start.lat_deg, "lon_deg": start.lon_deg},
+            "frame": {"kind": "wgs84", "origin": origin_json(), "roi": {"polygon": polygon}},
+        });
+        let r = app.post_json("/v1/sessions", &create).await;
+        assert_eq!(r.status(), 201);
+        let view: Value = r.json().await.unwrap();
+        let roi = &view["config"]["roi"];
+        assert!(
+            (roi["x_max_m"].as_f64().unwrap() - 500.0).abs() < 0.5,
+            "{roi}"
+        );
+        let id = view["id"].as_str().unwrap().to_owned();
+        let answers = fly_geodetic(&app, &id, source, 6).await;
+        for answer in &answers {
+            let e = &answer["estimate"];
+            let p = &e["position"];
+            let (x, y) = (p["x_m"].as_f64().unwrap(), p["y_m"].as_f64().unwrap());
+            let Some(inside) = in_triangle(x, y) else {
+                continue;
+            };
+            assert_eq!(has_polygon_warning(e), !inside, "({x}, {y}): {e}");
+            if inside {
+                inside_seen += 1;
+            } else {
+                outside_seen += 1;
+            }
+        }
+        let last = answers.last().unwrap();
+        let p = &last["estimate"]["position"];
+        let final_inside = in_triangle(p["x_m"].as_f64().unwrap(), p["y_m"].as_f64().unwrap());
+        assert_eq!(
+            final_inside,
+            Some(!outside),
+            "the flight found its source: {p}"
+        );
+        // The session and the event stream's source (the stored legs) agree.
+        let session: Value = app.get_json(&format!("/v1/sessions/{id}")).await;
+        assert_eq!(session["estimate"], last["estimate"]);
+        // The export re-declares the polygon; its verified import answers the same.
+        let export: Value = app.get_json(&format!("/v1/sessions/{id}/export")).await;
+        assert_eq!(
+            export["request"]["frame"]["roi"]["polygon"]
+                .as_array()
+                .map(Vec::len),
+            Some(3)
+        );
+        let r = app
+            .post_json(&format!("/v1/sessions/import?uav_id={uav}-copy"), &export)
+            .await;
+        assert_eq!(r.status(), 201);
+        let imported: Value = r.json().await.unwrap();
+        assert_eq!(imported["estimate"], session["estimate"]);
+        assert_eq!(imported["config"]["roi"], session["config"]["roi"]);
+    }
+    assert!(
+        outside_seen > 0 && inside_seen > 0,
+        "{outside_seen} outside, {inside_seen} inside"
+    );
+}
