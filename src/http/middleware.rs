@@ -11,7 +11,7 @@ use axum::middleware::Next;
 use axum::response::Response;
 use tower_http::classify::{ServerErrorsAsFailures, SharedClassifier};
 use tower_http::request_id::{MakeRequestId, RequestId};
-use tower_http::trace::TraceLayer;
+use tower_http::trace::{DefaultOnBodyChunk, TraceLayer};
 use tracing::Span;
 
 use super::AppState;
@@ -97,21 +97,28 @@ fn access_log(response: &Response, latency: Duration, _span: &Span) {
     );
 }
 
+/// How the request span is made ([`request_span`]).
+type MakeRequestSpan = fn(&Request) -> Span;
+/// How the access log line is written ([`access_log`]).
+type AccessLog = fn(&Response, Duration, &Span);
+/// tower-http's `TraceLayer` with the span and access log of this server.
+pub type RequestTraceLayer = TraceLayer<
+    SharedClassifier<ServerErrorsAsFailures>,
+    MakeRequestSpan,
+    (),
+    AccessLog,
+    DefaultOnBodyChunk,
+    (),
+    (),
+>;
+
 /// tower-http's `TraceLayer` as the request span and the access log (one
 /// `info` line per answer; no extra start, failure or end-of-stream lines).
-pub fn trace_layer() -> TraceLayer<
-    SharedClassifier<ServerErrorsAsFailures>,
-    fn(&Request) -> Span,
-    (),
-    fn(&Response, Duration, &Span),
-    tower_http::trace::DefaultOnBodyChunk,
-    (),
-    (),
-> {
+pub fn trace_layer() -> RequestTraceLayer {
     TraceLayer::new_for_http()
-        .make_span_with(request_span as fn(&Request) -> Span)
+        .make_span_with(request_span as MakeRequestSpan)
         .on_request(())
-        .on_response(access_log as fn(&Response, Duration, &Span))
+        .on_response(access_log as AccessLog)
         .on_eos(())
         .on_failure(())
 }

@@ -1,8 +1,9 @@
 //! Operations: `/healthz`, `/readyz`, `/metrics`, `/openapi.json`.
 
 use axum::Json;
+use axum::body::Body;
 use axum::extract::State;
-use axum::http::{HeaderValue, StatusCode, header};
+use axum::http::{HeaderValue, header};
 use axum::response::{IntoResponse, Response};
 
 use super::AppState;
@@ -67,13 +68,7 @@ pub async fn ready(State(state): State<AppState>) -> Result<Json<Health>, Proble
 )]
 pub async fn metrics(State(state): State<AppState>) -> Response {
     let counts = state.store().count_by_status().await.unwrap_or_default();
-    let text = state.metrics().render(counts);
-    let mut response = (StatusCode::OK, text).into_response();
-    response.headers_mut().insert(
-        header::CONTENT_TYPE,
-        HeaderValue::from_static(OPENMETRICS_CONTENT_TYPE),
-    );
-    response
+    typed_body(OPENMETRICS_CONTENT_TYPE, state.metrics().render(counts))
 }
 
 /// This OpenAPI 3.1 document.
@@ -84,10 +79,15 @@ pub async fn metrics(State(state): State<AppState>) -> Response {
     responses((status = 200, description = "The OpenAPI document.", content_type = "application/json"))
 )]
 pub async fn openapi_document(State(state): State<AppState>) -> Response {
-    let mut response = (StatusCode::OK, state.openapi_json().to_owned()).into_response();
-    response.headers_mut().insert(
-        header::CONTENT_TYPE,
-        HeaderValue::from_static("application/json"),
-    );
-    response
+    typed_body("application/json", state.openapi_json().to_owned())
+}
+
+/// A 200 of `body` as `content_type`: the one way a document that is not a
+/// JSON value (metrics text, the OpenAPI document, the live pages' assets) is served.
+pub(super) fn typed_body(content_type: &'static str, body: impl Into<Body>) -> Response {
+    (
+        [(header::CONTENT_TYPE, HeaderValue::from_static(content_type))],
+        body.into(),
+    )
+        .into_response()
 }

@@ -7,11 +7,19 @@ use axum::http::{HeaderValue, header};
 use axum::response::{IntoResponse, Response};
 
 use super::extract::ApiPath;
+use super::ops::typed_body;
 use crate::service::records::parse_session_id;
 use crate::wire::problem::Problem;
 
-const INDEX_HTML: &str = include_str!("../../assets/ui/index.html");
-const SESSION_HTML: &str = include_str!("../../assets/ui/session.html");
+/// Each page is the shared head (style sheet, script) then its title and body.
+const INDEX_HTML: &str = concat!(
+    include_str!("../../assets/ui/head.html"),
+    include_str!("../../assets/ui/index.html")
+);
+const SESSION_HTML: &str = concat!(
+    include_str!("../../assets/ui/head.html"),
+    include_str!("../../assets/ui/session.html")
+);
 const APP_JS: &str = include_str!("../../assets/ui/app.js");
 const STYLE_CSS: &str = include_str!("../../assets/ui/style.css");
 
@@ -21,9 +29,8 @@ const CONTENT_SECURITY_POLICY: &str =
 
 /// `body` as `content_type`, revalidated on every load (the binary may have changed).
 fn asset(content_type: &'static str, body: &'static str) -> Response {
-    let mut response = body.into_response();
+    let mut response = typed_body(content_type, body);
     let headers = response.headers_mut();
-    headers.insert(header::CONTENT_TYPE, HeaderValue::from_static(content_type));
     headers.insert(header::CACHE_CONTROL, HeaderValue::from_static("no-cache"));
     headers.insert(
         header::CONTENT_SECURITY_POLICY,

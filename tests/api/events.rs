@@ -324,16 +324,24 @@ async fn a_finished_session_streams_its_log_then_ends_and_a_deleted_one_ends_too
     assert_eq!(stream.expect("end").await.data["reason"], "deleted");
 }
 
-#[tokio::test]
-async fn a_leg_posted_on_another_replica_reaches_the_stream_through_the_store() {
-    let poll = Duration::from_millis(200);
-    let config = ServiceConfig {
+/// The store poll of the two-server tests (short, so that they are quick).
+const REPLICA_POLL: Duration = Duration::from_millis(200);
+
+/// The default service, its event streams re-reading the store every `poll`.
+fn polling_every(poll: Duration) -> ServiceConfig {
+    ServiceConfig {
         events: EventsConfig {
             poll_interval: poll,
             ..EventsConfig::default()
         },
         ..ServiceConfig::default()
-    };
+    }
+}
+
+#[tokio::test]
+async fn a_leg_posted_on_another_replica_reaches_the_stream_through_the_store() {
+    let poll = REPLICA_POLL;
+    let config = polling_every(poll);
     // Two servers on one store: a leg committed by one wakes no stream of
     // the other, which must find it by re-reading the store.
     let store: Arc<dyn SessionStore> = Arc::new(MemoryStore::new());
@@ -360,6 +368,9 @@ async fn another_replicas_legs_reach_the_stream(
         expect_leg(&mut stream, &answer).await;
         // Within the poll interval and a store read (generous for a loaded CI machine).
         let waited = seen.elapsed();
+        eprintln!(
+            "the other server streamed the leg {waited:?} after its post answered (poll {poll:?})"
+        );
         assert!(waited < poll * 5, "{waited:?}");
     }
 }
@@ -412,7 +423,10 @@ mod postgres {
             panic!("{NEEDS} is not set: these tests need PostgreSQL (.ci/run starts one)")
         });
         let url = DatabaseUrl::parse(&url).unwrap();
-        assert!(matches!(url, DatabaseUrl::Postgres(_)), "{NEEDS} is not postgres://");
+        assert!(
+            matches!(url, DatabaseUrl::Postgres(_)),
+            "{NEEDS} is not postgres://"
+        );
         rssi_locator::storage::open(&url).await.unwrap()
     }
 
@@ -439,14 +453,8 @@ mod postgres {
     #[tokio::test]
     #[ignore = "needs PostgreSQL: set RSSI_LOCATOR_TEST_POSTGRES_URL (run by .ci/run)"]
     async fn on_postgres_legs_posted_to_one_server_are_streamed_by_the_other() {
-        let poll = Duration::from_millis(200);
-        let config = ServiceConfig {
-            events: EventsConfig {
-                poll_interval: poll,
-                ..EventsConfig::default()
-            },
-            ..ServiceConfig::default()
-        };
+        let poll = REPLICA_POLL;
+        let config = polling_every(poll);
         // Two servers, each with its own pool on the one database.
         let writer = spawn_app_on(config.clone(), store().await).await;
         let reader = spawn_app_on(config, store().await).await;
