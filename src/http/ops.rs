@@ -1,11 +1,13 @@
 //! Operations: `/healthz`, `/readyz`, `/metrics`, `/openapi.json`.
 
 use axum::Json;
+use axum::body::Body;
 use axum::extract::State;
-use axum::http::{HeaderValue, StatusCode, header};
+use axum::http::{HeaderValue, header};
 use axum::response::{IntoResponse, Response};
 
 use super::AppState;
+use crate::service::metrics::OPENMETRICS_CONTENT_TYPE;
 use crate::wire::Health;
 use crate::wire::problem::{Problem, ProblemCode};
 
@@ -54,23 +56,19 @@ pub async fn ready(State(state): State<AppState>) -> Result<Json<Health>, Proble
     Ok(Json(health_body(&state, "ok")))
 }
 
-/// Prometheus metrics (text exposition format 0.0.4): request counts and
-/// latency per route and status, sessions by status, legs ingested, solve times.
+/// Prometheus metrics as OpenMetrics text (`application/openmetrics-text;
+/// version=1.0.0`, which Prometheus scrapes natively; ends in `# EOF`):
+/// request counts and latency per route and status, sessions by status,
+/// legs ingested, solve times.
 #[utoipa::path(
     get,
     path = "/metrics",
     tag = "operations",
-    responses((status = 200, description = "Prometheus text.", body = String, content_type = "text/plain"))
+    responses((status = 200, description = "OpenMetrics text (ends in `# EOF`).", body = String, content_type = "application/openmetrics-text; version=1.0.0; charset=utf-8"))
 )]
 pub async fn metrics(State(state): State<AppState>) -> Response {
     let counts = state.store().count_by_status().await.unwrap_or_default();
-    let text = state.metrics().render(counts);
-    let mut response = (StatusCode::OK, text).into_response();
-    response.headers_mut().insert(
-        header::CONTENT_TYPE,
-        HeaderValue::from_static("text/plain; version=0.0.4; charset=utf-8"),
-    );
-    response
+    typed_body(OPENMETRICS_CONTENT_TYPE, state.metrics().render(counts))
 }
 
 /// This OpenAPI 3.1 document.
@@ -81,10 +79,15 @@ pub async fn metrics(State(state): State<AppState>) -> Response {
     responses((status = 200, description = "The OpenAPI document.", content_type = "application/json"))
 )]
 pub async fn openapi_document(State(state): State<AppState>) -> Response {
-    let mut response = (StatusCode::OK, state.openapi_json().to_owned()).into_response();
-    response.headers_mut().insert(
-        header::CONTENT_TYPE,
-        HeaderValue::from_static("application/json"),
-    );
-    response
+    typed_body("application/json", state.openapi_json().to_owned())
+}
+
+/// A 200 of `body` as `content_type`: the one way a document that is not a
+/// JSON value (metrics text, the OpenAPI document, the live pages' assets) is served.
+pub(super) fn typed_body(content_type: &'static str, body: impl Into<Body>) -> Response {
+    (
+        [(header::CONTENT_TYPE, HeaderValue::from_static(content_type))],
+        body.into(),
+    )
+        .into_response()
 }
