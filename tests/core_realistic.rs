@@ -74,3 +74,124 @@ fn grid_fit_recovers_noise_free_sources_on_realistic_routes() {
         }
     }
 }
+
+/// Trials of the realistic-world coverage test (issue 15 asks for ≥ 200).
+const COVERAGE_TRIALS: usize = 200;
+
+/// Seed of the coverage test: used for nothing else (the defaults were
+/// chosen on 5151, docs/RESULTS.md reports 7331).
+const COVERAGE_SEED: u64 = 4242;
+
+/// Measured on seed 4242: `progressive` 0.990, `batch_ml` 0.770 (2-core VM,
+/// `cargo test --test core_realistic realistic_world -- --nocapture`).
+const PROGRESSIVE_COVERAGE_MIN: f64 = 0.96;
+const BATCH_COVERAGE_MIN: f64 = 0.72;
+
+/// Share of the trials of `row` on the default realistic world whose final
+/// 95 % ellipse holds the source.
+fn realistic_coverage(row_name: &str) -> f64 {
+    use rayon::prelude::*;
+    use rssi_locator::experiments::ExperimentOptions;
+    use rssi_locator::experiments::realistic::{REALISTIC_ROWS, run_realistic_trial};
+    let row = REALISTIC_ROWS.iter().find(|r| r.name == row_name).unwrap();
+    let conditions = RealisticConditions::default();
+    let options = ExperimentOptions {
+        seed: COVERAGE_SEED,
+        progress: false,
+        ..ExperimentOptions::default()
+    };
+    let covered: Vec<bool> = (0..COVERAGE_TRIALS)
+        .into_par_iter()
+        .map(|t| {
+            run_realistic_trial(row, &conditions, &options, t)
+                .unwrap()
+                .covered
+                .expect("the estimator reports an ellipse")
+        })
+        .collect();
+    covered.iter().filter(|c| **c).count() as f64 / covered.len() as f64
+}
+
+/// The 95 % ellipse on the realistic world (model wrong on purpose: 200
+/// trials, seed 4242). Issue 15's goal is 90–98 % for every estimator;
+/// neither meets it: `progressive` over-covers (99 %), `batch_ml`
+/// under-covers (77 %; docs/RESULTS.md, "Why the batch ellipse
+/// under-covers": the fit whitens along the flight order, and even with the
+/// world's true structure and exponent that region covers 44–91 % per
+/// scenario, a GLS over every pair of samples 57–92 %). The lower
+/// bounds are the measured shares less about two binomial standard errors,
+/// so a narrowing of either ellipse fails here; the goal is not asserted.
+#[test]
+fn realistic_world_ellipse_coverage_over_200_trials() {
+    let progressive = realistic_coverage("estimator=progressive");
+    let batch = realistic_coverage("defaults");
+    eprintln!(
+        "realistic coverage, {COVERAGE_TRIALS} trials: progressive {progressive:.3}, batch_ml {batch:.3}"
+    );
+    assert!(
+        progressive >= PROGRESSIVE_COVERAGE_MIN,
+        "progressive coverage {progressive}"
+    );
+    assert!(batch >= BATCH_COVERAGE_MIN, "batch_ml coverage {batch}");
+}
+
+/// Trials per scenario of the one-shot-versus-session test (8 scenarios).
+const SAME_OPTIMUM_TRIALS_PER_SCENARIO: u64 = 25;
+
+/// Seed of the one-shot-versus-session test: used for nothing else.
+const SAME_OPTIMUM_SEED: u64 = 4243;
+
+/// Relative slack on the cost comparison: the two solves' LM may stop a
+/// hair apart in the same minimum (seen: 8e-9 relative, 1e-7 m apart).
+const SAME_OPTIMUM_COST_SLACK: f64 = 1e-6;
+
+/// A one-shot batch solve of a finished session's samples (what
+/// `POST /v1/locate` runs: no previous estimate, a fresh grid) reaches a
+/// minimum as low as the session's own last batch solve (which had the
+/// previous leg's estimate as an extra start and its cached grid sums), on
+/// every trial of every realistic scenario with the defaults. Measured on
+/// seed 4243: 200 of 200.
+#[test]
+fn a_one_shot_solve_reaches_the_sessions_optimum_on_the_realistic_world() {
+    use rayon::prelude::*;
+    use rssi_core::batch::{BatchSolverConfig, GridCache};
+    use rssi_core::config::SessionConfig;
+    use rssi_core::overhead::estimate_batch_gated;
+    use rssi_core::rng::SeededRng;
+    use rssi_locator::experiments::realistic::realistic_scenarios;
+    use rssi_locator::simulation::fly_realistic;
+    let cases: Vec<(&str, RealisticConditions, u64)> = realistic_scenarios()
+        .into_iter()
+        .flat_map(|(name, c)| (0..SAME_OPTIMUM_TRIALS_PER_SCENARIO).map(move |t| (name, c, t)))
+        .collect();
+    let worse: Vec<String> = cases
+        .par_iter()
+        .filter_map(|(name, conditions, t)| {
+            let trial = RealisticTrial::draw(SAME_OPTIMUM_SEED, *t, &REALISTIC_ROI, conditions);
+            let config = trial.session_config(SessionConfig::default(), &REALISTIC_ROI, conditions);
+            let mut session = trial.session(config).unwrap();
+            let mut world = trial.world();
+            let record = fly_realistic(&mut session, &mut world, &trial).unwrap();
+            let session_fit = record.outcomes.last().unwrap().batch.clone().unwrap();
+            let one_shot = estimate_batch_gated(
+                &session.all_samples(),
+                BatchSolverConfig::from_session(&config),
+                &[],
+                &mut SeededRng::from_seed(*t),
+                &mut GridCache::default(),
+            );
+            (one_shot.cost > session_fit.cost * (1.0 + SAME_OPTIMUM_COST_SLACK)).then(|| {
+                format!(
+                    "{name} trial {t}: one-shot cost {} at {:?}, session {} at {:?}",
+                    one_shot.cost, one_shot.estimate, session_fit.cost, session_fit.estimate
+                )
+            })
+        })
+        .collect();
+    assert!(
+        worse.is_empty(),
+        "{} of {}: {worse:#?}",
+        worse.len(),
+        cases.len()
+    );
+}

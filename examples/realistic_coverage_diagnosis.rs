@@ -1,0 +1,225 @@
+//! Why the batch fit's 95 % ellipse under-covers on the realistic world
+//! (docs/RESULTS.md, "Why the batch ellipse under-covers"): for each
+//! scenario, the share of trials of the session defaults whose region holds
+//! the source, for the reported ellipse and for three regions a user cannot
+//! have but the simulator can:
+//!
+//! - `wald-true`: the sandwich covariance of the fit under the world's true
+//!   shadowing structure (σ, white share and decorrelation distance);
+//! - `lr-true`: the likelihood-ratio region of the fit's own whitened cost
+//!   (consecutive samples, as the fit whitens) under that structure,
+//!   `2·[C(source) − min C] / σ² ≤ χ²₂(0.95)` (minimum over a 5 m grid);
+//! - `lr-true + exponent`: the same with the world's true path-loss exponent;
+//! - `full GLS + exponent`: the likelihood-ratio region of the generalised
+//!   least-squares cost under the true covariance of every pair of samples,
+//!   `σ²[τI + (1−τ)exp(−d/L)]`, and the true exponent;
+//! - `jackknife`: the leg jackknife's covariance with Hotelling's factor.
+//!
+//! `cargo run --example realistic_coverage_diagnosis -- TRIALS SEED`
+//! (defaults 100 and 7331).
+
+#![allow(
+    clippy::unwrap_used,
+    reason = "a diagnosis run by hand panics on purpose"
+)]
+
+use rayon::prelude::*;
+use rssi_core::batch::{
+    BatchSolverConfig, ProfiledMlProblem, ShadowingStructure, estimate_batch,
+    estimated_scale_widening, structured_covariance,
+};
+use rssi_core::config::SessionConfig;
+use rssi_core::geometry::{Point3, chi_square_2d};
+use rssi_core::rng::SeededRng;
+use rssi_locator::experiments::realistic::realistic_scenarios;
+use rssi_locator::simulation::{REALISTIC_ROI, RealisticTrial, fly_realistic};
+
+/// Probability of every region here.
+const PROBABILITY: f64 = 0.95;
+/// Step of the grid the likelihood-ratio region's minimum is searched on, m.
+const LR_GRID_STEP_M: f64 = 5.0;
+
+/// `eᵀ C⁻¹ e` of a horizontal error under a 2 × 2 covariance.
+fn mahalanobis_squared(c: [[f64; 2]; 2], e: [f64; 2]) -> f64 {
+    let det = c[0][0] * c[1][1] - c[0][1] * c[1][0];
+    (c[1][1] * e[0] * e[0] - 2.0 * c[0][1] * e[0] * e[1] + c[0][0] * e[1] * e[1]) / det
+}
+
+/// Which regions of one trial hold the source, in the table's column order.
+fn trial_coverage(
+    seed: u64,
+    t: u64,
+    conditions: &rssi_locator::simulation::RealisticConditions,
+) -> [bool; 6] {
+    let roi = REALISTIC_ROI;
+    let trial = RealisticTrial::draw(seed, t, &roi, conditions);
+    let config = trial.session_config(SessionConfig::default(), &roi, conditions);
+    let mut session = trial.session(config).unwrap();
+    let mut world = trial.world();
+    let record = fly_realistic(&mut session, &mut world, &trial).unwrap();
+    let last = record.outcomes.last().unwrap();
+    let error = [
+        last.estimate.x_m - trial.source.x_m,
+        last.estimate.y_m - trial.source.y_m,
+    ];
+    let chi = chi_square_2d(PROBABILITY);
+    let reported = last
+        .error_ellipse
+        .is_some_and(|e| e.contains(&last.estimate, &trial.source));
+
+    // The world's true structure: σ² = σ_c² + σ_w²/N, white share σ_w²/N / σ².
+    let effects = trial.world.effects.unwrap();
+    let (field_db, decorrelation_m) = effects
+        .field
+        .map(|f| (f.sigma_db, f.decorrelation_m))
+        .unwrap_or((0.0, 1.0));
+    let white_db2 = effects.nugget_sigma_db.powi(2) / effects.readings_per_hover as f64;
+    let total_db = (field_db * field_db + white_db2).sqrt();
+    let structure = ShadowingStructure {
+        decorrelation_m,
+        nugget_fraction: white_db2 / (total_db * total_db),
+    };
+    let samples = session.all_samples();
+    let problem = ProfiledMlProblem::new(&samples, &config.channel, 2, roi.z_min_m);
+    let at = [last.estimate.x_m, last.estimate.y_m];
+    let wald_true =
+        structured_covariance(&problem, &at, structure, total_db).is_some_and(|(c, _)| {
+            mahalanobis_squared([[c[(0, 0)], c[(0, 1)]], [c[(1, 0)], c[(1, 1)]]], error) <= chi
+        });
+
+    let whitened = problem
+        .clone()
+        .with_correlation(Some(decorrelation_m), structure.nugget_fraction);
+    let cost = |x: f64, y: f64| 0.5 * whitened.whitened_residuals(&[x, y]).norm_squared();
+    let minimum = grid_minimum(&cost, at);
+    let lr_true =
+        2.0 * (cost(trial.source.x_m, trial.source.y_m) - minimum) / (total_db * total_db) <= chi;
+
+    let mut true_channel = config.channel;
+    true_channel.a *= trial.world.exponent_scale;
+    let exact = ProfiledMlProblem::new(&samples, &true_channel, 2, roi.z_min_m)
+        .with_correlation(Some(decorrelation_m), structure.nugget_fraction);
+    let cost_exact = |x: f64, y: f64| 0.5 * exact.whitened_residuals(&[x, y]).norm_squared();
+    let minimum_exact = grid_minimum(&cost_exact, at);
+    let lr_exact = 2.0 * (cost_exact(trial.source.x_m, trial.source.y_m) - minimum_exact)
+        / (total_db * total_db)
+        <= chi;
+    // Full GLS under the true covariance σ²[τI + (1−τ)exp(−d/L)] (every
+    // pair, not only consecutive samples) and the true exponent.
+    let n = samples.len();
+    let tau = structure.nugget_fraction;
+    let sigma_matrix = nalgebra::DMatrix::from_fn(n, n, |i, j| {
+        let d = samples[i]
+            .position
+            .horizontal_distance_m(&samples[j].position);
+        total_db
+            * total_db
+            * (if i == j { tau } else { 0.0 } + (1.0 - tau) * (-d / decorrelation_m).exp())
+    });
+    let cholesky = sigma_matrix.cholesky().unwrap();
+    let ones = cholesky.solve(&nalgebra::DVector::from_element(n, 1.0));
+    let ones_weight = ones.sum();
+    let gls_cost = |x: f64, y: f64| {
+        let source = Point3::new(x, y, roi.z_min_m);
+        let r = nalgebra::DVector::from_fn(n, |k, _| {
+            let s = &samples[k];
+            s.rssi_dbm
+                + true_channel.kappa_db(s.position.z_m)
+                    * source.distance_m(&s.position).max(1e-3).log10()
+        });
+        let w = cholesky.solve(&r);
+        let power = w.sum() / ones_weight;
+        let centred = r.add_scalar(-power);
+        centred.dot(&cholesky.solve(&centred))
+    };
+    let minimum_gls = grid_minimum(&gls_cost, at);
+    let lr_gls = gls_cost(trial.source.x_m, trial.source.y_m) - minimum_gls <= chi;
+    // Leg jackknife: the fit without each leg in turn.
+    let legs = session.legs();
+    let g = legs.len() as f64;
+    let solver = BatchSolverConfig::from_session(&config);
+    let estimates: Vec<Point3> = (0..legs.len())
+        .map(|i| {
+            let rest: Vec<_> = legs
+                .iter()
+                .enumerate()
+                .filter(|(j, _)| *j != i)
+                .flat_map(|(_, l)| l.iter().copied())
+                .collect();
+            estimate_batch(
+                &rest,
+                solver,
+                &[last.estimate],
+                &mut SeededRng::from_seed(t),
+            )
+            .estimate
+        })
+        .collect();
+    let mean = [
+        estimates.iter().map(|p| p.x_m).sum::<f64>() / g,
+        estimates.iter().map(|p| p.y_m).sum::<f64>() / g,
+    ];
+    let mut jackknife = [[0.0; 2]; 2];
+    for p in &estimates {
+        let d = [p.x_m - mean[0], p.y_m - mean[1]];
+        for a in 0..2 {
+            for b in 0..2 {
+                jackknife[a][b] += (g - 1.0) / g * d[a] * d[b];
+            }
+        }
+    }
+    let hotelling = (g - 1.0) / (g - 2.0) * estimated_scale_widening(g - 2.0, PROBABILITY);
+    let jackknife_covers = mahalanobis_squared(jackknife, error) <= chi * hotelling;
+    [
+        reported,
+        wald_true,
+        lr_true,
+        lr_exact,
+        lr_gls,
+        jackknife_covers,
+    ]
+}
+
+/// The lowest of `cost` at `start` and on a grid of `LR_GRID_STEP_M` over the ROI.
+fn grid_minimum(cost: &impl Fn(f64, f64) -> f64, start: [f64; 2]) -> f64 {
+    let roi = REALISTIC_ROI;
+    let steps_x = ((roi.x_max_m - roi.x_min_m) / LR_GRID_STEP_M) as usize;
+    let steps_y = ((roi.y_max_m - roi.y_min_m) / LR_GRID_STEP_M) as usize;
+    let mut minimum = cost(start[0], start[1]);
+    for iy in 0..=steps_y {
+        for ix in 0..=steps_x {
+            minimum = minimum.min(cost(
+                roi.x_min_m + ix as f64 * LR_GRID_STEP_M,
+                roi.y_min_m + iy as f64 * LR_GRID_STEP_M,
+            ));
+        }
+    }
+    minimum
+}
+
+fn main() {
+    let mut args = std::env::args().skip(1);
+    let trials: u64 = args.next().map_or(100, |a| a.parse().unwrap());
+    let seed: u64 = args.next().map_or(7331, |a| a.parse().unwrap());
+    println!(
+        "| scenario | reported | wald-true | lr-true | lr-true + exponent | full GLS + exponent | jackknife |"
+    );
+    println!("|---|---|---|---|---|---|---|");
+    for (name, conditions) in realistic_scenarios() {
+        let covered: Vec<[bool; 6]> = (0..trials)
+            .into_par_iter()
+            .map(|t| trial_coverage(seed, t, &conditions))
+            .collect();
+        let share =
+            |k: usize| 100.0 * covered.iter().filter(|c| c[k]).count() as f64 / trials as f64;
+        println!(
+            "| {name} | {:.0} % | {:.0} % | {:.0} % | {:.0} % | {:.0} % | {:.0} % |",
+            share(0),
+            share(1),
+            share(2),
+            share(3),
+            share(4),
+            share(5)
+        );
+    }
+}
