@@ -1,7 +1,7 @@
 //! Why the batch fit's 95 % ellipse under-covers on the realistic world
 //! (docs/RESULTS.md, "Why the batch ellipse under-covers"): for each
 //! scenario, the share of trials of the session defaults whose region holds
-//! the source, for the reported ellipse and for three regions a user cannot
+//! the source, for the reported ellipse and for five regions a user cannot
 //! have but the simulator can:
 //!
 //! - `wald-true`: the sandwich covariance of the fit under the world's true
@@ -15,6 +15,10 @@
 //!   `σ²[τI + (1−τ)exp(−d/L)]`, and the true exponent;
 //! - `jackknife`: the leg jackknife's covariance with Hotelling's factor.
 //!
+//! A second table gives the median error of the defaults, of `grid_fit`,
+//! and of the GLS estimate (the grid minimum of that cost) under the true
+//! structure, with the configured and with the true exponent.
+//!
 //! `cargo run --example realistic_coverage_diagnosis -- TRIALS SEED`
 //! (defaults 100 and 7331).
 
@@ -24,6 +28,7 @@
 )]
 
 use rayon::prelude::*;
+use rssi_core::baselines::{GRID_FIT_STEP_M, grid_fit};
 use rssi_core::batch::{
     BatchSolverConfig, ProfiledMlProblem, ShadowingStructure, estimate_batch,
     estimated_scale_widening, structured_covariance,
@@ -50,7 +55,7 @@ fn trial_coverage(
     seed: u64,
     t: u64,
     conditions: &rssi_locator::simulation::RealisticConditions,
-) -> [bool; 6] {
+) -> TrialDiagnosis {
     let roi = REALISTIC_ROI;
     let trial = RealisticTrial::draw(seed, t, &roi, conditions);
     let config = trial.session_config(SessionConfig::default(), &roi, conditions);
@@ -91,7 +96,7 @@ fn trial_coverage(
         .clone()
         .with_correlation(Some(decorrelation_m), structure.nugget_fraction);
     let cost = |x: f64, y: f64| 0.5 * whitened.whitened_residuals(&[x, y]).norm_squared();
-    let minimum = grid_minimum(&cost, at);
+    let (minimum, _) = grid_minimum(&cost, at);
     let lr_true =
         2.0 * (cost(trial.source.x_m, trial.source.y_m) - minimum) / (total_db * total_db) <= chi;
 
@@ -100,7 +105,7 @@ fn trial_coverage(
     let exact = ProfiledMlProblem::new(&samples, &true_channel, 2, roi.z_min_m)
         .with_correlation(Some(decorrelation_m), structure.nugget_fraction);
     let cost_exact = |x: f64, y: f64| 0.5 * exact.whitened_residuals(&[x, y]).norm_squared();
-    let minimum_exact = grid_minimum(&cost_exact, at);
+    let (minimum_exact, _) = grid_minimum(&cost_exact, at);
     let lr_exact = 2.0 * (cost_exact(trial.source.x_m, trial.source.y_m) - minimum_exact)
         / (total_db * total_db)
         <= chi;
@@ -117,23 +122,33 @@ fn trial_coverage(
             * (if i == j { tau } else { 0.0 } + (1.0 - tau) * (-d / decorrelation_m).exp())
     });
     let cholesky = sigma_matrix.cholesky().unwrap();
-    let ones = cholesky.solve(&nalgebra::DVector::from_element(n, 1.0));
-    let ones_weight = ones.sum();
-    let gls_cost = |x: f64, y: f64| {
-        let source = Point3::new(x, y, roi.z_min_m);
-        let r = nalgebra::DVector::from_fn(n, |k, _| {
-            let s = &samples[k];
-            s.rssi_dbm
-                + true_channel.kappa_db(s.position.z_m)
-                    * source.distance_m(&s.position).max(1e-3).log10()
-        });
-        let w = cholesky.solve(&r);
-        let power = w.sum() / ones_weight;
-        let centred = r.add_scalar(-power);
-        centred.dot(&cholesky.solve(&centred))
+    let ones_weight = cholesky
+        .solve(&nalgebra::DVector::from_element(n, 1.0))
+        .sum();
+    // The GLS cost of a source at (x, y) under `channel`, power profiled out.
+    let gls_cost_with = |channel: rssi_core::config::ChannelConfig| {
+        let cholesky = &cholesky;
+        let samples = &samples;
+        move |x: f64, y: f64| {
+            let source = Point3::new(x, y, roi.z_min_m);
+            let r = nalgebra::DVector::from_fn(n, |k, _| {
+                let s = &samples[k];
+                s.rssi_dbm
+                    + channel.kappa_db(s.position.z_m)
+                        * source.distance_m(&s.position).max(1e-3).log10()
+            });
+            let power = cholesky.solve(&r).sum() / ones_weight;
+            let centred = r.add_scalar(-power);
+            centred.dot(&cholesky.solve(&centred))
+        }
     };
-    let minimum_gls = grid_minimum(&gls_cost, at);
-    let lr_gls = gls_cost(trial.source.x_m, trial.source.y_m) - minimum_gls <= chi;
+    let gls_true_exponent = gls_cost_with(true_channel);
+    let (minimum_gls, gls_true_exponent_at) = grid_minimum(&gls_true_exponent, at);
+    let lr_gls = gls_true_exponent(trial.source.x_m, trial.source.y_m) - minimum_gls <= chi;
+    let (_, gls_configured_at) = grid_minimum(&gls_cost_with(config.channel), at);
+    let error_of = |p: [f64; 2]| (p[0] - trial.source.x_m).hypot(p[1] - trial.source.y_m);
+    let grid_fit_error_m = grid_fit(&samples, &config.channel, &config.roi, GRID_FIT_STEP_M)
+        .map_or(f64::NAN, |g| error_of([g.estimate.x_m, g.estimate.y_m]));
     // Leg jackknife: the fit without each leg in turn.
     let legs = session.legs();
     let g = legs.len() as f64;
@@ -170,48 +185,71 @@ fn trial_coverage(
     }
     let hotelling = (g - 1.0) / (g - 2.0) * estimated_scale_widening(g - 2.0, PROBABILITY);
     let jackknife_covers = mahalanobis_squared(jackknife, error) <= chi * hotelling;
-    [
-        reported,
-        wald_true,
-        lr_true,
-        lr_exact,
-        lr_gls,
-        jackknife_covers,
-    ]
+    TrialDiagnosis {
+        covered: [
+            reported,
+            wald_true,
+            lr_true,
+            lr_exact,
+            lr_gls,
+            jackknife_covers,
+        ],
+        errors_m: [
+            error_of(at),
+            grid_fit_error_m,
+            error_of(gls_configured_at),
+            error_of(gls_true_exponent_at),
+        ],
+    }
 }
 
-/// The lowest of `cost` at `start` and on a grid of `LR_GRID_STEP_M` over the ROI.
-fn grid_minimum(cost: &impl Fn(f64, f64) -> f64, start: [f64; 2]) -> f64 {
+/// What one trial tells.
+struct TrialDiagnosis {
+    /// Which regions hold the source, in the coverage table's column order.
+    covered: [bool; 6],
+    /// Horizontal errors, m: the defaults, `grid_fit`, the GLS estimate under
+    /// the true structure (configured exponent), and with the true exponent.
+    errors_m: [f64; 4],
+}
+
+/// The lowest of `cost` at `start` and on a grid of `LR_GRID_STEP_M` over
+/// the ROI, and where it is.
+fn grid_minimum(cost: &impl Fn(f64, f64) -> f64, start: [f64; 2]) -> (f64, [f64; 2]) {
     let roi = REALISTIC_ROI;
     let steps_x = ((roi.x_max_m - roi.x_min_m) / LR_GRID_STEP_M) as usize;
     let steps_y = ((roi.y_max_m - roi.y_min_m) / LR_GRID_STEP_M) as usize;
-    let mut minimum = cost(start[0], start[1]);
+    let mut best = (cost(start[0], start[1]), start);
     for iy in 0..=steps_y {
         for ix in 0..=steps_x {
-            minimum = minimum.min(cost(
+            let at = [
                 roi.x_min_m + ix as f64 * LR_GRID_STEP_M,
                 roi.y_min_m + iy as f64 * LR_GRID_STEP_M,
-            ));
+            ];
+            let c = cost(at[0], at[1]);
+            if c < best.0 {
+                best = (c, at);
+            }
         }
     }
-    minimum
+    best
 }
 
 fn main() {
     let mut args = std::env::args().skip(1);
     let trials: u64 = args.next().map_or(100, |a| a.parse().unwrap());
     let seed: u64 = args.next().map_or(7331, |a| a.parse().unwrap());
+    let mut medians = Vec::new();
     println!(
         "| scenario | reported | wald-true | lr-true | lr-true + exponent | full GLS + exponent | jackknife |"
     );
     println!("|---|---|---|---|---|---|---|");
     for (name, conditions) in realistic_scenarios() {
-        let covered: Vec<[bool; 6]> = (0..trials)
+        let seen: Vec<TrialDiagnosis> = (0..trials)
             .into_par_iter()
             .map(|t| trial_coverage(seed, t, &conditions))
             .collect();
         let share =
-            |k: usize| 100.0 * covered.iter().filter(|c| c[k]).count() as f64 / trials as f64;
+            |k: usize| 100.0 * seen.iter().filter(|d| d.covered[k]).count() as f64 / trials as f64;
         println!(
             "| {name} | {:.0} % | {:.0} % | {:.0} % | {:.0} % | {:.0} % | {:.0} % |",
             share(0),
@@ -220,6 +258,23 @@ fn main() {
             share(3),
             share(4),
             share(5)
+        );
+        let median = |k: usize| {
+            let mut e: Vec<f64> = seen.iter().map(|d| d.errors_m[k]).collect();
+            e.sort_by(f64::total_cmp);
+            e[e.len() / 2]
+        };
+        medians.push((name, [median(0), median(1), median(2), median(3)]));
+    }
+    println!();
+    println!(
+        "| scenario | defaults median m | grid_fit median m | GLS, true structure, median m | GLS, true structure + exponent, median m |"
+    );
+    println!("|---|---|---|---|---|");
+    for (name, m) in medians {
+        println!(
+            "| {name} | {:.1} | {:.1} | {:.1} | {:.1} |",
+            m[0], m[1], m[2], m[3]
         );
     }
 }
