@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
 # The container checks of CI (run by .ci/run): the README's podman recipe,
 # run as the README writes it (the block after `<!-- container: podman -->`;
-# only the host port is CI's own), then /healthz, one session with one leg
-# and its retry, a restart, a clean stop, the image size against the README,
-# and docker/compose.yaml under Debian's podman-compose.
+# only the host port is CI's own; it creates the first API key, $KEY, in the
+# volume the server then uses), then /healthz, a 401 without the key, one
+# session with one leg and its retry, a restart, a clean stop, the image size
+# against the README, and docker/compose.yaml under Debian's podman-compose
+# (a key by `run --rm`, then the server).
 #
 # podman gets global flags of CI's own: storage in a fresh temporary
 # directory (--root/--runroot), so that a machine where podman ran before with
@@ -41,8 +43,9 @@ base="http://127.0.0.1:$port"
 compose=(podman-compose --podman-args "${GLOBAL[*]}" -f docker/compose.yaml)
 cleanup() {
     RSSI_LOCATOR_PORT="$compose_port" timeout 60 "${compose[@]}" down -v >/dev/null 2>&1 || true
-    # -v: also the anonymous /data volume of the image
+    # -v: also anonymous volumes; the recipe's named one goes explicitly
     podman rm -f -v "$name" >/dev/null 2>&1 || true
+    podman volume rm -f rssi-locator-data >/dev/null 2>&1 || true
     podman rmi -f "$image" >/dev/null 2>&1 || true
     # vfs layers are plain directories; podman's own files may be read-only.
     chmod -R u+w "$store" 2>/dev/null || true
@@ -50,13 +53,16 @@ cleanup() {
 }
 trap cleanup EXIT
 
-# wait_for URL FILE: poll URL until it answers 2xx (30 s at most), body into FILE.
+# wait_for URL FILE [CURL ARGS…]: poll URL until it answers 2xx (30 s at
+# most), body into FILE.
 wait_for() {
+    local url="$1" file="$2"
+    shift 2
     for _ in $(seq 1 60); do
-        if curl -fsS -m 2 -o "$2" "$1" 2>/dev/null; then return 0; fi
+        if curl -fsS -m 2 "$@" -o "$file" "$url" 2>/dev/null; then return 0; fi
         sleep 0.5
     done
-    echo "error: $1 did not answer within 30 s" >&2
+    echo "error: $url did not answer within 30 s" >&2
     return 1
 }
 
@@ -74,8 +80,14 @@ run="$(recipe podman)"
 grep -q '127.0.0.1:8080:8080' <<<"$run" || { echo "error: the recipe's port mapping changed; update this script" >&2; exit 1; }
 run="${run//127.0.0.1:8080:8080/127.0.0.1:$port:8080}"
 printf '%s\n' "$run"
-# The recipe prints the image size in bytes, its one line of digits.
-eval "$run" | tee "$tmp/recipe"
+# The recipe prints the image size in bytes, its one line of digits, and
+# sets KEY (the API key the server requires: it listens on 0.0.0.0 in the
+# container). Not in a pipeline, so that KEY stays set in this shell.
+KEY=""
+eval "$run" >"$tmp/recipe"
+cat "$tmp/recipe"
+[[ "$KEY" =~ ^rsl_[0-9a-f]{64}$ ]] || { echo "error: the recipe did not leave an API key in KEY" >&2; exit 1; }
+auth=(-H "Authorization: Bearer $KEY")
 
 user="$(podman image inspect -f '{{.Config.User}}' "$image")"
 echo "image user: $user"
@@ -109,14 +121,19 @@ if grep -q 'level=error' "$tmp/health-stderr"; then
     echo "error: podman logged an error around the health check" >&2; exit 1
 fi
 
+echo "-- without the key: 401 (the server requires keys: it has one)"
+code="$(curl -sS -o "$tmp/unauth" -w '%{http_code}' "$base/v1/sessions")"
+[ "$code" = 401 ] || { echo "error: a request without the key answered $code: $(cat "$tmp/unauth")" >&2; exit 1; }
+grep -q '"code":"unauthorized"' "$tmp/unauth"
+
 echo "-- one session, one leg"
-code="$(curl -sS -o "$tmp/session" -w '%{http_code}' -H 'content-type: application/json' \
+code="$(curl -sS -o "$tmp/session" -w '%{http_code}' "${auth[@]}" -H 'content-type: application/json' \
     -d '{"uav_id":"ci-uav","start":{"x_m":0,"y_m":0},"seed":7}' "$base/v1/sessions")"
 [ "$code" = 201 ] || { echo "create answered $code: $(cat "$tmp/session")" >&2; exit 1; }
 id="$(sed -E 's/^\{"id":"([0-9a-f]{32})".*/\1/' "$tmp/session")"
 echo "session $id"
 leg='{"sequence":1,"samples":[{"position":{"x_m":0.0,"y_m":0.0,"z_m":100.0},"rssi_dbm":-74.19},{"position":{"x_m":10.0,"y_m":0.0,"z_m":100.0},"rssi_dbm":-73.93},{"position":{"x_m":20.0,"y_m":0.0,"z_m":100.0},"rssi_dbm":-73.66},{"position":{"x_m":30.0,"y_m":0.0,"z_m":100.0},"rssi_dbm":-73.39},{"position":{"x_m":40.0,"y_m":0.0,"z_m":100.0},"rssi_dbm":-73.12},{"position":{"x_m":50.0,"y_m":0.0,"z_m":100.0},"rssi_dbm":-72.86},{"position":{"x_m":60.0,"y_m":0.0,"z_m":100.0},"rssi_dbm":-72.59},{"position":{"x_m":70.0,"y_m":0.0,"z_m":100.0},"rssi_dbm":-72.34},{"position":{"x_m":80.0,"y_m":0.0,"z_m":100.0},"rssi_dbm":-72.08},{"position":{"x_m":90.0,"y_m":0.0,"z_m":100.0},"rssi_dbm":-71.84},{"position":{"x_m":100.0,"y_m":0.0,"z_m":100.0},"rssi_dbm":-71.61}]}'
-code="$(curl -sS -o "$tmp/leg" -w '%{http_code}' -H 'content-type: application/json' \
+code="$(curl -sS -o "$tmp/leg" -w '%{http_code}' "${auth[@]}" -H 'content-type: application/json' \
     -d "$leg" "$base/v1/sessions/$id/legs")"
 cat "$tmp/leg"; echo
 [ "$code" = 201 ] || { echo "leg answered $code" >&2; exit 1; }
@@ -124,17 +141,17 @@ for field in '"sequence":1' '"status":"active"' '"leg_estimate":' '"estimate":' 
     grep -q "$field" "$tmp/leg" || { echo "error: $field missing in the leg answer" >&2; exit 1; }
 done
 # The retry is answered from the store (200), and the session counts one leg.
-code="$(curl -sS -o /dev/null -w '%{http_code}' -H 'content-type: application/json' -d "$leg" "$base/v1/sessions/$id/legs")"
+code="$(curl -sS -o /dev/null -w '%{http_code}' "${auth[@]}" -H 'content-type: application/json' -d "$leg" "$base/v1/sessions/$id/legs")"
 [ "$code" = 200 ] || { echo "retry answered $code" >&2; exit 1; }
-curl -fsS -o "$tmp/after" "$base/v1/sessions/$id"
+curl -fsS "${auth[@]}" -o "$tmp/after" "$base/v1/sessions/$id"
 grep -q '"legs_ingested":1' "$tmp/after"
-curl -fsS -o "$tmp/metrics" "$base/metrics"
+curl -fsS "${auth[@]}" -o "$tmp/metrics" "$base/metrics"
 grep -q 'rssi_locator_legs_ingested_total{estimator="batch_ml"} 1' "$tmp/metrics"
 echo "retry answered from the store; one leg counted"
 
 echo "-- the session survives a restart of the container (SQLite in the /data volume)"
 podman restart -t 10 "$name" >/dev/null
-wait_for "$base/v1/sessions/$id" "$tmp/after"
+wait_for "$base/v1/sessions/$id" "$tmp/after" "${auth[@]}"
 grep -q '"legs_ingested":1' "$tmp/after" || { echo "error: the session was lost by the restart: $(cat "$tmp/after")" >&2; exit 1; }
 echo "session $id still has its leg after the restart"
 
@@ -150,11 +167,17 @@ podman rm -v "$name" >/dev/null
 
 echo "-- docker/compose.yaml under podman-compose (the image built above)"
 export RSSI_LOCATOR_PORT="$compose_port"
+# The first key, by a one-off container of the service in its own volume
+# (the README's command); podman-compose prints its own lines around it.
 # Bounded: a hanging podman-compose fails the run instead of stalling it.
+timeout 120 "${compose[@]}" run --rm rssi-locator keys create --tenant ops --role admin >"$tmp/compose-key" 2>&1 \
+    || { cat "$tmp/compose-key" >&2; exit 1; }
+compose_key="$(grep -oE 'rsl_[0-9a-f]{64}' "$tmp/compose-key" | head -n 1)"
+[ -n "$compose_key" ] || { echo "error: no key in the output of compose run:" >&2; cat "$tmp/compose-key" >&2; exit 1; }
 timeout 120 "${compose[@]}" up -d
 compose_base="http://127.0.0.1:$compose_port"
 wait_for "$compose_base/healthz" "$tmp/compose-health"
-code="$(curl -sS -o "$tmp/compose-session" -w '%{http_code}' -H 'content-type: application/json' \
+code="$(curl -sS -o "$tmp/compose-session" -w '%{http_code}' -H "Authorization: Bearer $compose_key" -H 'content-type: application/json' \
     -d '{"uav_id":"ci-compose","start":{"x_m":0,"y_m":0},"seed":7}' "$compose_base/v1/sessions")"
 [ "$code" = 201 ] || { echo "compose: create answered $code: $(cat "$tmp/compose-session")" >&2; exit 1; }
 echo "compose: /healthz ok, session created"

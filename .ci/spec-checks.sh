@@ -5,7 +5,8 @@
 # 2. openapi-python-client (pinned) generates a client from
 #    openapi/openapi.json with no warning, and .ci/spec_client_flight.py
 #    drives one whole session with it.
-# Uses the binary the earlier `cargo test` built (release if present).
+# Uses the binary the earlier `cargo test` built (release if present). The
+# server requires an API key, which both send.
 # SPEC_MAX_EXAMPLES raises the example count for a longer run by hand.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -22,6 +23,7 @@ server_pid=""
 cleanup() {
     if [ -n "$server_pid" ]; then kill "$server_pid" 2>/dev/null || true; wait "$server_pid" 2>/dev/null || true; fi
     rm -rf "$work"
+    if [ -n "${store_dir:-}" ] && [ "$store_dir" != "$work" ]; then rm -rf "$store_dir"; fi
 }
 trap cleanup EXIT
 
@@ -38,8 +40,22 @@ bin=target/release/rssi-locator
 [ -x "$bin" ] || bin=target/debug/rssi-locator
 [ -x "$bin" ] || { cargo build --bin rssi-locator; bin=target/debug/rssi-locator; }
 
-# A server on a free port, memory store; its JSON log counts the requests.
-"$bin" serve --listen 127.0.0.1:0 --database-url memory: --log-format json 2>"$work/server.log" &
+# A server that requires API keys (issue 12), as a deployed one does: an
+# `admin` key (it may read /metrics too) made by `keys create` in a SQLite
+# store of its own (in /dev/shm when there is one: the fuzzer writes often),
+# which the fuzzer and the generated client send as `Authorization: Bearer`.
+# schemathesis' `ignored_auth` check (in `--checks all`) also sends requests
+# without the key and requires 401 from every operation that declares the
+# scheme. No per-tenant rate limit (`--rate-limit-per-s 0`): two workers may
+# pass the default 100 requests/s, and a 429 of valid data would be a finding
+# of the limit, not of the API (tests/api/auth.rs checks the limit).
+store_dir="$work"
+[ -d /dev/shm ] && [ -w /dev/shm ] && store_dir="$(mktemp -d -p /dev/shm)"
+db="sqlite://$store_dir/spec.db"
+key="$("$bin" keys create --tenant spec-checks --role admin --database-url "$db" 2>"$work/keys.log")" || {
+    cat "$work/keys.log" >&2; exit 1; }
+"$bin" serve --listen 127.0.0.1:0 --database-url "$db" --rate-limit-per-s 0 \
+    --log-format json 2>"$work/server.log" &
 server_pid=$!
 base=""
 for _ in $(seq 1 100); do
@@ -57,7 +73,8 @@ echo "server at $base"
 schemathesis_rc=0
 echo "== schemathesis $SCHEMATHESIS_VERSION: all checks, all phases, $MAX_EXAMPLES examples"
 "$work/venv/bin/schemathesis" --config-file .ci/schemathesis.toml run openapi/openapi.json \
-    --url "$base" --checks all --phases examples,coverage,fuzzing,stateful \
+    --url "$base" --header "Authorization: Bearer $key" \
+    --checks all --phases examples,coverage,fuzzing,stateful \
     --max-examples "$MAX_EXAMPLES" --seed "$SEED" --workers 2 \
     --suppress-health-check all --no-color \
     --exclude-operation-id session_events \
@@ -105,5 +122,5 @@ if grep -qiE 'warning|error|could not|cannot|unable' "$work/generate.log"; then
 fi
 
 echo "== one whole session through the generated client"
-PYTHONPATH="$work" "$work/venv/bin/python" .ci/spec_client_flight.py "$base"
+PYTHONPATH="$work" "$work/venv/bin/python" .ci/spec_client_flight.py "$base" "$key"
 echo "== spec checks passed"

@@ -1,7 +1,8 @@
 """Drive one whole session through the Python client that
 openapi-python-client generated from openapi/openapi.json (.ci/spec-checks.sh):
 create, legs until the session stops (converged or its max legs), read,
-export; then a seed above 2^53 as a decimal string. Usage: BASE_URL.
+export; then a seed above 2^53 as a decimal string. Usage: BASE_URL [API_KEY]
+(the key is sent as `Authorization: Bearer`, as the spec's `bearer` scheme says).
 Exits non-zero on any unexpected answer."""
 
 import json
@@ -9,7 +10,7 @@ import math
 import random
 import sys
 
-from rssi_locator_client import Client
+from rssi_locator_client import AuthenticatedClient, Client
 from rssi_locator_client.api.legs import leg_create
 from rssi_locator_client.api.sessions import session_create, session_export, session_get
 from rssi_locator_client.models import (
@@ -25,6 +26,7 @@ from rssi_locator_client.models import (
 )
 
 BASE = sys.argv[1]
+KEY = sys.argv[2] if len(sys.argv) > 2 else None
 # A simulated source and the channel model's defaults (docs/METHOD.md).
 SOURCE_M = (200.0, 150.0, 0.0)
 POWER_DBM = -20.0
@@ -62,7 +64,7 @@ def expect(response, status, kind):
     return response.parsed
 
 
-client = Client(base_url=BASE)
+client = AuthenticatedClient(base_url=BASE, token=KEY) if KEY else Client(base_url=BASE)
 view = expect(
     session_create.sync_detailed(
         client=client,

@@ -25,6 +25,11 @@ COPY --chown=65532:65532 data /data
 # No /etc/passwd in scratch: a numeric, unprivileged user.
 USER 65532:65532
 
+# 0.0.0.0: the published port must reach the server. Not a loopback address,
+# so the server starts only with an API key in its store: create the first
+# with `podman run --rm -v rssi-locator-data:/data rssi-locator:latest keys
+# create --tenant ops --role admin` (README, Docker and podman), or set
+# RSSI_LOCATOR_INSECURE_NO_AUTH=1 behind a proxy that authenticates.
 ENV RSSI_LOCATOR_LISTEN=0.0.0.0:8080 \
     RSSI_LOCATOR_LOG_FORMAT=json \
     RSSI_LOCATOR_DATA_DIR=/data

@@ -1,7 +1,12 @@
 # The service in a container. Build the image first (no registry is needed):
 #
 #   docker/build-image.sh                     # or CONTAINER_ENGINE=docker docker/build-image.sh
-#   docker compose -f docker/compose.yaml up -d   # or: podman-compose -f docker/compose.yaml up -d
+#   docker compose -f docker/compose.yaml run --rm rssi-locator keys create --tenant ops --role admin
+#   docker compose -f docker/compose.yaml up -d   # or: podman-compose -f docker/compose.yaml …
+#
+# The server listens on 0.0.0.0 in the container, so it starts only with an
+# API key in its store: the one-off `run` above writes the first one into the
+# service's volume and prints it (send it as `Authorization: Bearer <key>`).
 #
 # `build:` rebuilds the image from target/docker-context, which
 # docker/build-image.sh fills with the static binary.

@@ -66,7 +66,31 @@ pub struct ApiClient {
 impl ApiClient {
     /// A client of the server at `base_url` (e.g. `http://127.0.0.1:8080`).
     pub fn new(base_url: &str, timeout: Duration) -> Result<Self, ClientError> {
-        let http = reqwest::Client::builder().timeout(timeout).build()?;
+        Self::with_key(base_url, timeout, None)
+    }
+
+    /// A client that sends `api_key` (when given) as `Authorization: Bearer
+    /// <key>` with every request: what a server with API keys requires.
+    pub fn with_key(
+        base_url: &str,
+        timeout: Duration,
+        api_key: Option<&str>,
+    ) -> Result<Self, ClientError> {
+        let mut headers = reqwest::header::HeaderMap::new();
+        if let Some(key) = api_key {
+            let mut value = reqwest::header::HeaderValue::from_str(&format!("Bearer {key}"))
+                .map_err(|_| {
+                    ClientError::Decode(
+                        "the API key is not a valid header value (rsl_ and 64 hex digits)".into(),
+                    )
+                })?;
+            value.set_sensitive(true);
+            headers.insert(reqwest::header::AUTHORIZATION, value);
+        }
+        let http = reqwest::Client::builder()
+            .timeout(timeout)
+            .default_headers(headers)
+            .build()?;
         Ok(Self {
             http,
             base: base_url.trim_end_matches('/').to_owned(),

@@ -9,8 +9,10 @@
 //! - [`http`]: the axum server over the use cases (router, extractors, middleware).
 //! - [`client`]: a typed client of the API (used by `rssi-locator fly` and the tests).
 //! - [`storage`]: the session store trait and its engines.
+//! - [`auth`]: API keys, tenants, roles, per-tenant rate limits.
 //! - [`cli`]: the `rssi-locator` command line.
 
+pub mod auth;
 pub mod cli;
 pub mod client;
 pub mod experiments;

@@ -1,6 +1,9 @@
 // The live pages of rssi-locator: plain JavaScript and SVG, no libraries,
 // served by the binary itself. `/ui/` lists the sessions; `/ui/sessions/{id}`
 // follows one session through its event stream (GET /v1/sessions/{id}/events).
+// On a server that requires API keys the page asks for one (a `read` key is
+// enough), keeps it in this tab's sessionStorage and sends it as
+// `Authorization: Bearer <key>` with every request, the stream included.
 "use strict";
 
 const SVG_NS = "http://www.w3.org/2000/svg";
@@ -10,15 +13,67 @@ const PLOT_H = 600;
 const PLOT_PAD = 36;
 /** How often the list page re-reads the session list, ms. */
 const LIST_REFRESH_MS = 3000;
+/** Wait before the event stream reconnects after it was cut, ms. */
+const RECONNECT_MS = 1000;
+/** Where the API key typed into the page is kept: this tab only, gone when it closes. */
+const KEY_STORAGE = "rssi-locator.api-key";
+
+function apiKey() {
+  try {
+    return sessionStorage.getItem(KEY_STORAGE) || "";
+  } catch (e) {
+    return "";
+  }
+}
+
+/** `extra` headers plus the API key's `Authorization`, when one was given. */
+function authHeaders(extra) {
+  const headers = Object.assign({}, extra);
+  const key = apiKey();
+  if (key) headers.authorization = `Bearer ${key}`;
+  return headers;
+}
+
+/** The server wants a (valid) key: show the key form and why. */
+function askForKey(detail) {
+  const form = document.getElementById("key-form");
+  form.hidden = false;
+  document.getElementById("key-reason").textContent = detail || "this server requires an API key";
+  setConnection("API key needed", "down");
+}
+
+function setUpKeyForm() {
+  const form = document.getElementById("key-form");
+  const forget = document.getElementById("key-forget");
+  forget.hidden = !apiKey();
+  form.addEventListener("submit", (e) => {
+    e.preventDefault();
+    const key = document.getElementById("api-key").value.trim();
+    if (!key) return;
+    sessionStorage.setItem(KEY_STORAGE, key);
+    location.reload();
+  });
+  forget.addEventListener("click", () => {
+    sessionStorage.removeItem(KEY_STORAGE);
+    location.reload();
+  });
+}
+
+/** An answer that is not 2xx as an Error with the problem's code and detail
+ * (a 401 also shows the key form). */
+async function failure(response) {
+  const body = await response.json().catch(() => ({}));
+  if (response.status === 401) askForKey(body.detail);
+  const error = new Error(`${response.status} ${body.code || ""}: ${body.detail || response.statusText}`);
+  error.status = response.status;
+  return error;
+}
 
 /** GET `path` as JSON; a problem document becomes an Error with its detail. */
 async function getJson(path) {
-  const response = await fetch(path, { headers: { accept: "application/json" } });
-  const body = await response.json();
-  if (!response.ok) {
-    throw new Error(`${response.status} ${body.code || ""}: ${body.detail || response.statusText}`);
-  }
-  return body;
+  const response = await fetch(path, { headers: authHeaders({ accept: "application/json" }) });
+  if (!response.ok) throw await failure(response);
+  return response.json();
 }
 
 function el(name, attrs, text) {
@@ -80,7 +135,7 @@ async function refreshList() {
     document.getElementById("empty").hidden = page.items.length > 0;
     setConnection(`${page.total} sessions`, "live");
   } catch (e) {
-    setConnection("unreachable", "down");
+    if (e.status !== 401) setConnection("unreachable", "down");
     showError(String(e.message || e));
   }
 }
@@ -282,34 +337,92 @@ async function fetchSamples(sequence) {
   }
 }
 
-function follow() {
-  const events = new EventSource(`/v1/sessions/${state.id}/events`);
-  const seen = (e) => { if (e.lastEventId) state.lastEventId = e.lastEventId; };
-  events.onopen = () => setConnection("live", "live");
-  events.onerror = () => setConnection("reconnecting…", "down");
-  events.addEventListener("leg", (e) => {
-    seen(e);
-    const outcome = JSON.parse(e.data);
+/** One event of the stream: update the page. `true` for the last (`end`). */
+function onEvent(type, data) {
+  if (type === "leg") {
+    const outcome = JSON.parse(data);
     state.legs.set(outcome.sequence, { outcome, samples: null });
     render();
     fetchSamples(outcome.sequence);
-  });
-  events.addEventListener("status", (e) => {
-    seen(e);
-    state.status = JSON.parse(e.data);
+  } else if (type === "status") {
+    state.status = JSON.parse(data);
     if (state.status.status !== "active") state.waypoint = null;
     render();
-  });
-  events.addEventListener("waypoint", (e) => {
-    seen(e);
-    state.waypoint = JSON.parse(e.data).waypoint;
+  } else if (type === "waypoint") {
+    state.waypoint = JSON.parse(data).waypoint;
     render();
-  });
-  events.addEventListener("end", (e) => {
-    events.close();
-    const end = JSON.parse(e.data);
+  } else if (type === "end") {
+    const end = JSON.parse(data);
     setConnection(end.reason === "deleted" ? "session deleted" : "finished", "closed");
-  });
+    return true;
+  }
+  return false;
+}
+
+/** Read Server-Sent Events from `body` (text/event-stream, as the
+ * specification parses it) into `onEvent`; `true` once `end` came, `false`
+ * when the connection closed before. */
+async function readEvents(body) {
+  const reader = body.pipeThrough(new TextDecoderStream()).getReader();
+  let buffer = "";
+  let type = "message";
+  let data = [];
+  for (;;) {
+    const { value, done } = await reader.read();
+    if (done) return false;
+    buffer += value;
+    let newline;
+    while ((newline = buffer.indexOf("\n")) >= 0) {
+      const line = buffer.slice(0, newline).replace(/\r$/, "");
+      buffer = buffer.slice(newline + 1);
+      if (line === "") {
+        const last = data.length > 0 && onEvent(type, data.join("\n"));
+        type = "message";
+        data = [];
+        if (last) {
+          reader.cancel().catch(() => {});
+          return true;
+        }
+        continue;
+      }
+      if (line.startsWith(":")) continue; // a keep-alive comment
+      const colon = line.indexOf(":");
+      const field = colon < 0 ? line : line.slice(0, colon);
+      let text = colon < 0 ? "" : line.slice(colon + 1);
+      if (text.startsWith(" ")) text = text.slice(1);
+      if (field === "event") type = text;
+      else if (field === "data") data.push(text);
+      else if (field === "id") state.lastEventId = text;
+    }
+  }
+}
+
+/** Follow the session's event stream with fetch (EventSource cannot send
+ * an `Authorization` header), reconnecting after a cut with `Last-Event-ID`
+ * as EventSource would, until the `end` event. */
+async function follow() {
+  for (;;) {
+    try {
+      const headers = authHeaders({ accept: "text/event-stream" });
+      if (state.lastEventId) headers["last-event-id"] = state.lastEventId;
+      const response = await fetch(`/v1/sessions/${state.id}/events`, { headers, cache: "no-store" });
+      if (!response.ok) {
+        const error = await failure(response);
+        // A key refused, or a session gone: retrying cannot help.
+        if (error.status === 401 || error.status === 403 || error.status === 404) {
+          showError(String(error.message));
+          return;
+        }
+        throw error;
+      }
+      setConnection("live", "live");
+      if (await readEvents(response.body)) return;
+    } catch (e) {
+      // cut or refused for now (e.g. 503 too_many_streams): retry below
+    }
+    setConnection("reconnecting…", "down");
+    await new Promise((resolve) => setTimeout(resolve, RECONNECT_MS));
+  }
 }
 
 async function sessionPage() {
@@ -317,7 +430,7 @@ async function sessionPage() {
   try {
     state.session = await getJson(`/v1/sessions/${state.id}`);
   } catch (e) {
-    setConnection("no session", "down");
+    if (e.status !== 401) setConnection("no session", "down");
     showError(String(e.message || e));
     return;
   }
@@ -329,6 +442,7 @@ async function sessionPage() {
 }
 
 document.addEventListener("DOMContentLoaded", () => {
+  setUpKeyForm();
   if (document.body.dataset.page === "session") sessionPage();
   else listPage();
 });

@@ -1,7 +1,8 @@
-//! The `rssi-locator` command line: `serve`, `backup`, `fly`, `replay`, `experiment`, `openapi`, `healthcheck`.
+//! The `rssi-locator` command line: `serve`, `keys`, `backup`, `fly`, `replay`, `experiment`, `openapi`, `healthcheck`.
 //! Every flag can also be set by the `RSSI_LOCATOR_*` variable named in its help.
 
 pub mod fly;
+pub mod keys;
 pub mod replay;
 
 use std::future::Future;
@@ -36,6 +37,8 @@ pub struct Cli {
 pub enum Command {
     /// Run the HTTP service.
     Serve(ServeArgs),
+    /// Manage the API keys in the session store: create, list, revoke.
+    Keys(keys::KeysArgs),
     /// Copy the SQLite session store, consistently, while servers may be using it
     /// (for PostgreSQL: prints the `pg_dump` command to use and exits 1).
     Backup(BackupArgs),
@@ -60,9 +63,47 @@ pub enum LogFormat {
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct ServeArgs {
-    /// Address and port to listen on.
-    #[arg(long, env = "RSSI_LOCATOR_LISTEN", default_value = "0.0.0.0:8080")]
+    /// Address and port to listen on. Without API keys in the store the
+    /// server starts only on a loopback address (or with --insecure-no-auth).
+    #[arg(long, env = "RSSI_LOCATOR_LISTEN", default_value = "127.0.0.1:8080")]
     pub listen: SocketAddr,
+    /// Serve on a non-loopback address without API keys: anyone who reaches
+    /// the port can read and change every session. Only behind a trusted proxy.
+    #[arg(long, env = "RSSI_LOCATOR_INSECURE_NO_AUTH", default_value_t = false)]
+    pub insecure_no_auth: bool,
+    /// Origin allowed to call the API from a browser (CORS), e.g.
+    /// `https://ops.example.com`; repeat for more (comma-separated in the
+    /// variable) [default: none, no CORS headers].
+    #[arg(long = "cors-origin", env = "RSSI_LOCATOR_CORS_ORIGINS", value_delimiter = ',',
+          value_parser = parse_cors_origin)]
+    pub cors_origins: Vec<String>,
+    /// Requests per second one tenant may send (sustained); 0: no limit.
+    #[arg(long, env = "RSSI_LOCATOR_RATE_LIMIT_PER_S", default_value_t = crate::auth::DEFAULT_RATE_LIMIT_PER_S)]
+    pub rate_limit_per_s: u32,
+    /// Requests one tenant may send at once beyond its sustained rate.
+    #[arg(long, env = "RSSI_LOCATOR_RATE_LIMIT_BURST", default_value_t = crate::auth::DEFAULT_RATE_LIMIT_BURST)]
+    pub rate_limit_burst: u32,
+    /// Samples one leg may hold (422 `too_many_samples` beyond).
+    #[arg(long, env = "RSSI_LOCATOR_MAX_SAMPLES_PER_LEG", default_value_t = service::DEFAULT_MAX_SAMPLES_PER_LEG as u64,
+          value_parser = clap::value_parser!(u64).range(1..=10_000))]
+    pub max_samples_per_leg: u64,
+    /// Legs a session may ask for (`termination.max_legs`; 422 `invalid_config` beyond).
+    #[arg(long, env = "RSSI_LOCATOR_MAX_LEGS_PER_SESSION", default_value_t = service::DEFAULT_MAX_LEGS_PER_SESSION as u64,
+          value_parser = clap::value_parser!(u64).range(1..=10_000))]
+    pub max_legs_per_session: u64,
+    /// Sessions one tenant may hold, finished ones included (409 `quota_exceeded` beyond).
+    #[arg(long, env = "RSSI_LOCATOR_MAX_SESSIONS_PER_TENANT", default_value_t = service::DEFAULT_MAX_SESSIONS_PER_TENANT as u64,
+          value_parser = clap::value_parser!(u64).range(1..))]
+    pub max_sessions_per_tenant: u64,
+    /// Solves that may wait for a free solver; beyond, 503 `overloaded` at
+    /// once [default: 32 per solver].
+    #[arg(long, env = "RSSI_LOCATOR_SOLVE_QUEUE")]
+    pub solve_queue: Option<u64>,
+    /// Running plus waiting solves one tenant may hold; beyond, 503
+    /// `overloaded` for that tenant only [default: half of the solvers and
+    /// their queue, at least the solvers].
+    #[arg(long, env = "RSSI_LOCATOR_SOLVE_PER_TENANT", value_parser = clap::value_parser!(u64).range(1..))]
+    pub solve_per_tenant: Option<u64>,
     /// Log format.
     #[arg(long, env = "RSSI_LOCATOR_LOG_FORMAT", value_enum, default_value_t = LogFormat::Plain)]
     pub log_format: LogFormat,
@@ -141,6 +182,26 @@ pub struct ServeArgs {
     #[arg(long, env = "RSSI_LOCATOR_MAX_EVENT_STREAMS", default_value_t = service::events::DEFAULT_MAX_EVENT_STREAMS as u64,
           value_parser = clap::value_parser!(u64).range(1..65_536))]
     pub max_event_streams: u64,
+}
+
+/// An origin for `--cors-origin`: `scheme://host[:port]`, nothing after.
+fn parse_cors_origin(text: &str) -> Result<String, String> {
+    let rest = text
+        .strip_prefix("https://")
+        .or_else(|| text.strip_prefix("http://"))
+        .ok_or_else(|| {
+            format!("{text:?} is not an origin: it must start with http:// or https://")
+        })?;
+    if rest.is_empty()
+        || rest.contains('/')
+        || !rest.is_ascii()
+        || rest.contains(char::is_whitespace)
+    {
+        return Err(format!(
+            "{text:?} is not an origin: scheme://host[:port], without a path"
+        ));
+    }
+    Ok(text.to_owned())
 }
 
 /// Default SQLite file name inside the data directory.
@@ -236,6 +297,10 @@ pub struct FlyArgs {
     /// Per-request timeout, ms.
     #[arg(long, env = "RSSI_LOCATOR_FLY_TIMEOUT_MS", default_value_t = 30_000)]
     pub timeout_ms: u64,
+    /// API key sent as `Authorization: Bearer <key>` (a `write` key; needed
+    /// when the server has keys) [default: none].
+    #[arg(long, env = "RSSI_LOCATOR_API_KEY", hide_env_values = true)]
+    pub api_key: Option<String>,
     /// Frame of the session: `enu` (metres) or `wgs84` (latitude/longitude in
     /// and out, around --origin).
     #[arg(long, env = "RSSI_LOCATOR_FLY_FRAME", value_enum, default_value_t = FlyFrame::Enu)]
@@ -318,6 +383,7 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Serve(args) => run_serve(args),
+        Command::Keys(args) => keys::run(&args),
         Command::Backup(args) => run_backup(&args),
         Command::Fly(args) => run_fly(args),
         Command::Replay(args) => replay::run(&args),
@@ -406,12 +472,14 @@ fn shutdown_signal() -> impl Future<Output = ()> + Send + 'static {
 
 fn run_serve(args: ServeArgs) -> anyhow::Result<()> {
     init_logging(args.log_format, &args.log)?;
+    let solve_concurrency = args
+        .solve_concurrency
+        .map_or_else(service::available_cpus, |n| n as usize);
+    let as_usize = |n: u64| usize::try_from(n).unwrap_or(usize::MAX);
     let config = ServiceConfig {
         max_body_bytes: args.max_body_bytes,
         solve_timeout: Duration::from_millis(args.solve_timeout_ms),
-        solve_concurrency: args
-            .solve_concurrency
-            .map_or_else(service::available_cpus, |n| n as usize),
+        solve_concurrency,
         max_import_bytes: args.max_import_bytes,
         grid_cache_sessions: args.grid_cache_sessions,
         events: service::events::EventsConfig {
@@ -419,6 +487,19 @@ fn run_serve(args: ServeArgs) -> anyhow::Result<()> {
             keep_alive: Duration::from_millis(args.events_keep_alive_ms),
             max_streams: usize::try_from(args.max_event_streams).unwrap_or(usize::MAX),
         },
+        fair_use: service::FairUse {
+            max_samples_per_leg: as_usize(args.max_samples_per_leg),
+            max_legs_per_session: as_usize(args.max_legs_per_session),
+            max_sessions_per_tenant: as_usize(args.max_sessions_per_tenant),
+        },
+        solve_queue: args.solve_queue.map_or(
+            service::DEFAULT_SOLVE_QUEUE_PER_SLOT.saturating_mul(solve_concurrency),
+            as_usize,
+        ),
+        solve_per_tenant: args.solve_per_tenant.map_or(0, as_usize),
+        rate_limit_per_s: args.rate_limit_per_s,
+        rate_limit_burst: args.rate_limit_burst,
+        cors_origins: args.cors_origins.clone(),
     };
     let drain = Duration::from_millis(args.shutdown_drain_ms);
     let database_url = args.resolve_database_url()?;
@@ -427,9 +508,28 @@ fn run_serve(args: ServeArgs) -> anyhow::Result<()> {
         .build()
         .context("cannot start the async runtime")?;
     let result = runtime.block_on(async {
-        let store = crate::storage::open(&database_url)
+        let (store, keys) = crate::storage::open_with_keys(&database_url)
             .await
             .with_context(|| format!("cannot open the session store {}", redact(&database_url)))?;
+        let active_keys = keys
+            .list_keys()
+            .await
+            .context("cannot read the API keys")?
+            .iter()
+            .filter(|k| k.revoked_at_ms.is_none())
+            .count();
+        let require_keys = crate::auth::start_rule(active_keys, args.listen, args.insecure_no_auth)
+            .map_err(anyhow::Error::msg)?;
+        if require_keys {
+            tracing::info!(auth.keys = active_keys, "API keys required (Authorization: Bearer)");
+        } else {
+            tracing::warn!(
+                listen = %args.listen,
+                insecure_no_auth = args.insecure_no_auth,
+                "no API keys in the store: serving WITHOUT authentication, every request is tenant `default`; \
+                 create one with `rssi-locator keys create` and restart to require keys"
+            );
+        }
         if let Some(ttl_s) = args.session_ttl_s {
             let ttl = Duration::from_secs(ttl_s);
             let interval = (ttl / 10).clamp(Duration::from_secs(1), Duration::from_secs(60));
@@ -439,7 +539,7 @@ fn run_serve(args: ServeArgs) -> anyhow::Result<()> {
                 interval,
             ));
         }
-        let state = AppState::new(&config, store);
+        let state = AppState::with_keys(&config, store, keys, require_keys);
         let router = http::app(&config, state.clone());
         let listener = tokio::net::TcpListener::bind(args.listen)
             .await
@@ -455,6 +555,15 @@ fn run_serve(args: ServeArgs) -> anyhow::Result<()> {
             http.max_body_bytes = config.max_body_bytes,
             http.max_import_bytes = config.max_import_bytes,
             grid_cache.sessions = config.grid_cache_sessions,
+            auth.required = require_keys,
+            rate_limit.per_s = config.rate_limit_per_s,
+            rate_limit.burst = config.rate_limit_burst,
+            solve.queue = config.solve_queue,
+            solve.per_tenant = config.solve_per_tenant,
+            limits.max_samples_per_leg = config.fair_use.max_samples_per_leg,
+            limits.max_legs_per_session = config.fair_use.max_legs_per_session,
+            limits.max_sessions_per_tenant = config.fair_use.max_sessions_per_tenant,
+            cors.origins = config.cors_origins.len(),
             http.header_read_timeout_ms = args.header_read_timeout_ms,
             http.body_timeout_ms = args.body_timeout_ms,
             http.max_connections = args.max_connections,
@@ -583,7 +692,11 @@ fn run_fly(args: FlyArgs) -> anyhow::Result<()> {
     };
     let runtime = current_thread_runtime()?;
     runtime.block_on(async {
-        let client = ApiClient::new(&args.server, Duration::from_millis(args.timeout_ms))?;
+        let client = ApiClient::with_key(
+            &args.server,
+            Duration::from_millis(args.timeout_ms),
+            args.api_key.as_deref(),
+        )?;
         println!(
             "fly: {} → {}, estimator {}, σ {} dB, hidden source ({:.1}, {:.1}) m, start ({:.1}, {:.1}) m",
             spec.uav_id,

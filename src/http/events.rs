@@ -7,6 +7,7 @@ use axum::response::sse::{Event, KeepAlive, Sse};
 use futures_util::Stream;
 
 use super::AppState;
+use super::auth::Caller;
 use super::extract::ApiPath;
 use crate::service::events::{EventStream, StreamItem};
 use crate::wire::problem::Problem;
@@ -48,6 +49,7 @@ const LAST_EVENT_ID: &str = "last-event-id";
 )]
 pub async fn session_events(
     State(state): State<AppState>,
+    caller: Caller,
     ApiPath(id): ApiPath<String>,
     headers: HeaderMap,
 ) -> Result<Sse<impl Stream<Item = Result<Event, axum::Error>>>, Problem> {
@@ -57,7 +59,7 @@ pub async fn session_events(
             Problem::invalid_parameter("Last-Event-ID", "Last-Event-ID is not visible ASCII")
         })?),
     };
-    let events = EventStream::open(state.service(), &id, last_event_id).await?;
+    let events = EventStream::open(state.service(), caller.tenant(), &id, last_event_id).await?;
     let keep_alive = state.service().events().config().keep_alive;
     let stream = futures_util::stream::unfold((state, events), |(state, mut events)| async move {
         let stop = || state.is_draining();

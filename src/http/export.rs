@@ -8,6 +8,7 @@ use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use utoipa::IntoParams;
 
+use super::auth::Caller;
 use super::extract::{ApiPath, ApiQuery, json_body_with_limit};
 use super::{AppState, location_headers};
 use crate::service::checks::{UAV_ID_RULE, valid_uav_id};
@@ -93,19 +94,20 @@ fn parse_export_query(pairs: Vec<(String, String)>) -> Result<ExportFormat, Prob
 )]
 pub async fn session_export(
     State(state): State<AppState>,
+    caller: Caller,
     ApiPath(id): ApiPath<String>,
     ApiQuery(pairs): ApiQuery,
 ) -> Result<Response, Problem> {
     let format = parse_export_query(pairs)?;
     let (body, content_type, extension) = match format {
         ExportFormat::Session => {
-            let export = use_case::export(state.service(), &id).await?;
+            let export = use_case::export(state.service(), caller.tenant(), &id).await?;
             let mut response = Json(export).into_response();
             attach(response.headers_mut(), &id, "json");
             return Ok(response);
         }
         ExportFormat::Map(map) => (
-            use_case::map_export(state.service(), &id, map).await?,
+            use_case::map_export(state.service(), caller.tenant(), &id, map).await?,
             map.content_type(),
             map.extension(),
         ),
@@ -188,7 +190,7 @@ fn parse_import_query(pairs: Vec<(String, String)>) -> Result<ImportParams, Prob
 /// `recorded` and `replayed` values. Nothing is stored unless every leg
 /// replays: the new session and all its legs are committed at once. The new
 /// session (new id, times of the import) continues exactly as the original
-/// would. The body may be up to `--max-import-bytes` (default 32 MiB).
+/// would. The body may be up to `--max-import-bytes` (default 8 MiB).
 #[utoipa::path(
     post,
     path = "/v1/sessions/import",
@@ -208,6 +210,7 @@ fn parse_import_query(pairs: Vec<(String, String)>) -> Result<ImportParams, Prob
 )]
 pub async fn session_import(
     State(state): State<AppState>,
+    caller: Caller,
     ApiQuery(pairs): ApiQuery,
     request: Request,
 ) -> Result<(StatusCode, HeaderMap, Json<SessionView>), Problem> {
@@ -219,7 +222,14 @@ pub async fn session_import(
         "--max-import-bytes",
     )
     .await?;
-    let view = use_case::import(state.service(), bytes, verify, params.uav_id).await?;
+    let view = use_case::import(
+        state.service(),
+        caller.tenant(),
+        bytes,
+        verify,
+        params.uav_id,
+    )
+    .await?;
     let headers = location_headers(&view.links.self_);
     Ok((StatusCode::CREATED, headers, Json(view)))
 }

@@ -4,6 +4,7 @@ use axum::Json;
 use axum::extract::State;
 use axum::http::{HeaderMap, HeaderName, HeaderValue, StatusCode};
 
+use super::auth::Caller;
 use super::extract::{ApiJson, ApiPath};
 use super::{AppState, location_headers};
 use crate::service::legs::{self as use_case, Ingested};
@@ -53,11 +54,20 @@ fn leg_location(id: &str, sequence: u64) -> HeaderMap {
 )]
 pub async fn leg_create(
     State(state): State<AppState>,
+    caller: Caller,
     ApiPath(id): ApiPath<String>,
     ApiJson(body): ApiJson<LegCreate>,
 ) -> Result<(StatusCode, HeaderMap, Json<LegOutcomeView>), Problem> {
     let sequence = body.sequence;
-    match use_case::ingest_posted(state.service(), &id, sequence, &body.samples).await? {
+    match use_case::ingest_posted(
+        state.service(),
+        caller.tenant(),
+        &id,
+        sequence,
+        &body.samples,
+    )
+    .await?
+    {
         Ingested::Created(view) => {
             Ok((StatusCode::CREATED, leg_location(&id, sequence), Json(view)))
         }
@@ -82,9 +92,12 @@ pub async fn leg_create(
 )]
 pub async fn leg_list(
     State(state): State<AppState>,
+    caller: Caller,
     ApiPath(id): ApiPath<String>,
 ) -> Result<Json<LegList>, Problem> {
-    Ok(Json(use_case::list(state.service(), &id).await?))
+    Ok(Json(
+        use_case::list(state.service(), caller.tenant(), &id).await?,
+    ))
 }
 
 /// Get one leg: its samples and its outcome.
@@ -104,7 +117,10 @@ pub async fn leg_list(
 )]
 pub async fn leg_get(
     State(state): State<AppState>,
+    caller: Caller,
     ApiPath((id, sequence)): ApiPath<(String, u64)>,
 ) -> Result<Json<LegDetail>, Problem> {
-    Ok(Json(use_case::get(state.service(), &id, sequence).await?))
+    Ok(Json(
+        use_case::get(state.service(), caller.tenant(), &id, sequence).await?,
+    ))
 }

@@ -31,7 +31,10 @@ use crate::wire::{LocateRequest, LocateResponse};
 )]
 pub async fn locate(
     State(state): State<AppState>,
+    caller: super::auth::Caller,
     ApiJson(body): ApiJson<LocateRequest>,
 ) -> Result<Json<LocateResponse>, Problem> {
-    Ok(Json(use_case::locate(state.service(), body).await?))
+    Ok(Json(
+        use_case::locate(state.service(), caller.tenant(), body).await?,
+    ))
 }

@@ -2,10 +2,11 @@
 //! request span and access log (tower-http's `TraceLayer`), request metrics,
 //! and the problem safety net.
 
+use std::net::SocketAddr;
 use std::time::{Duration, Instant};
 
 use axum::body::{Body, to_bytes};
-use axum::extract::{MatchedPath, Request, State};
+use axum::extract::{ConnectInfo, MatchedPath, Request, State};
 use axum::http::{HeaderValue, Method, Uri, header};
 use axum::middleware::Next;
 use axum::response::Response;
@@ -78,21 +79,30 @@ fn request_span<B>(req: &axum::http::Request<B>) -> Span {
     )
 }
 
-/// The path a response answered, left in its extensions by [`observe`] for
-/// the access log (tower-http's `OnResponse` sees only the response).
+/// What the access log says of a request beyond its response, left in the
+/// response's extensions by [`observe`] (tower-http's `OnResponse` sees only
+/// the response): the path, the client's address and the tenant.
 #[derive(Debug, Clone)]
-struct AnsweredPath(String);
+struct Answered {
+    path: String,
+    /// `ip:port` of the connection, `-` when the server did not record it.
+    client: String,
+    /// The tenant of the request's key (`default` on a server without
+    /// keys), `-` for a request that was not authenticated.
+    tenant: String,
+}
 
-/// The access log line `request`: path, status and duration, in the request's span.
+/// The access log line `request`: path, status, duration, client address
+/// and tenant, in the request's span (which carries the request id).
 fn access_log(response: &Response, latency: Duration, _span: &Span) {
-    let path = response
-        .extensions()
-        .get::<AnsweredPath>()
-        .map_or("-", |p| p.0.as_str());
+    let answered = response.extensions().get::<Answered>();
+    let field = |f: fn(&Answered) -> &str| answered.map_or("-", f);
     tracing::info!(
-        http.path = %path,
+        http.path = %field(|a| a.path.as_str()),
         http.status = response.status().as_u16(),
         http.duration_ms = latency.as_secs_f64() * 1e3,
+        client.address = %field(|a| a.client.as_str()),
+        tenant = %field(|a| a.tenant.as_str()),
         "request"
     );
 }
@@ -130,7 +140,17 @@ pub async fn observe(State(state): State<AppState>, req: Request, next: Next) ->
     let method = req.method().clone();
     let path = req.uri().path().to_owned();
     let route = route_of(&req).to_owned();
+    let client = req
+        .extensions()
+        .get::<ConnectInfo<SocketAddr>>()
+        .map_or_else(|| "-".to_owned(), |c| c.0.to_string());
     let response = next.run(req).await;
+    // The principal the authentication layer left on the response; read
+    // before the safety net, which may rebuild the response.
+    let tenant = response
+        .extensions()
+        .get::<crate::auth::Principal>()
+        .map_or_else(|| "-".to_owned(), |p| p.tenant.clone());
     let mut response = ensure_problem(response, &path).await;
     state.metrics().observe_request(
         method.as_str(),
@@ -138,7 +158,11 @@ pub async fn observe(State(state): State<AppState>, req: Request, next: Next) ->
         response.status().as_u16(),
         started.elapsed(),
     );
-    response.extensions_mut().insert(AnsweredPath(path));
+    response.extensions_mut().insert(Answered {
+        path,
+        client,
+        tenant,
+    });
     response
 }
 

@@ -17,6 +17,7 @@
     reason = "a Problem is the cold path: one ~170-byte move per rejected request, next to the JSON it becomes"
 )]
 
+pub mod auth;
 pub mod events;
 pub mod export;
 pub mod extract;
@@ -58,17 +59,49 @@ struct AppInner {
     service: Service,
     draining: AtomicBool,
     openapi_json: String,
+    authenticator: crate::auth::Authenticator,
+    limiter: crate::auth::TenantLimiter,
 }
 
 impl AppState {
+    /// A server without keys (every request is the `default` tenant's, as
+    /// on loopback): for tests and embedding.
     pub fn new(config: &ServiceConfig, store: Arc<dyn SessionStore>) -> Self {
+        let keys = Arc::new(crate::storage::MemoryStore::new());
+        Self::with_keys(config, store, keys, false)
+    }
+
+    /// A server whose requests are authenticated against `keys`;
+    /// `require_keys: false` serves requests without a key as the `default`
+    /// tenant (see [`crate::auth::start_rule`]).
+    pub fn with_keys(
+        config: &ServiceConfig,
+        store: Arc<dyn SessionStore>,
+        keys: Arc<dyn crate::storage::KeyStore>,
+        require_keys: bool,
+    ) -> Self {
         Self {
             inner: Arc::new(AppInner {
                 service: Service::new(config, store),
                 draining: AtomicBool::new(false),
                 openapi_json: openapi_json(),
+                authenticator: crate::auth::Authenticator::new(keys, require_keys),
+                limiter: crate::auth::TenantLimiter::new(
+                    config.rate_limit_per_s,
+                    config.rate_limit_burst,
+                ),
             }),
         }
+    }
+
+    /// Who sent a request.
+    pub fn authenticator(&self) -> &crate::auth::Authenticator {
+        &self.inner.authenticator
+    }
+
+    /// The per-tenant rate limits.
+    pub fn limiter(&self) -> &crate::auth::TenantLimiter {
+        &self.inner.limiter
     }
 
     /// The use cases.
@@ -160,6 +193,7 @@ pub fn api_router() -> OpenApiRouter<AppState> {
 pub fn openapi() -> utoipa::openapi::OpenApi {
     let (_, mut doc) = api_router().split_for_parts();
     doc.info.version = API_VERSION.to_owned();
+    add_security(&mut doc);
     doc
 }
 
@@ -171,6 +205,81 @@ pub fn strict_openapi(doc: &utoipa::openapi::OpenApi) -> Result<serde_json::Valu
     let mut value = serde_json::to_value(doc).map_err(|e| e.to_string())?;
     crate::wire::spec::tighten(&mut value, crate::service::sessions::MAX_PAGE_LIMIT)?;
     Ok(value)
+}
+
+/// Name of the API-key security scheme in the OpenAPI document.
+const BEARER_SCHEME: &str = "bearer";
+
+/// The `bearer` security scheme, and on every operation its requirement
+/// (none on the public probes and this document) with the answers that
+/// [`auth::authenticate`] may give instead of the operation's own.
+fn add_security(doc: &mut utoipa::openapi::OpenApi) {
+    use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityRequirement};
+    use utoipa::openapi::{ContentBuilder, Ref, ResponseBuilder};
+    let components = doc.components.get_or_insert_with(Default::default);
+    components.add_security_scheme(
+        BEARER_SCHEME,
+        utoipa::openapi::security::SecurityScheme::Http(
+            HttpBuilder::new()
+                .scheme(HttpAuthScheme::Bearer)
+                .bearer_format("rsl_<64 hex digits>")
+                .description(Some(
+                    "An API key made by `rssi-locator keys create`, sent as \
+                     `Authorization: Bearer <key>`. A server started without keys on a loopback \
+                     address (or with `--insecure-no-auth`) also serves requests without one.",
+                ))
+                .build(),
+        ),
+    );
+    let problem = |description: &str| {
+        ResponseBuilder::new()
+            .description(description)
+            .content(
+                crate::wire::problem::PROBLEM_JSON,
+                ContentBuilder::new()
+                    .schema(Some(Ref::from_schema_name("Problem")))
+                    .build(),
+            )
+            .build()
+    };
+    for (path, item) in doc.paths.paths.iter_mut() {
+        let public = auth::is_public(path);
+        let admin = auth::ADMIN_PATHS.contains(&path.as_str());
+        let operations = [
+            &mut item.get,
+            &mut item.post,
+            &mut item.put,
+            &mut item.patch,
+            &mut item.delete,
+            &mut item.head,
+        ];
+        for op in operations.into_iter().flatten() {
+            if public {
+                // An empty requirement: no credentials needed.
+                op.security = Some(vec![SecurityRequirement::default()]);
+                continue;
+            }
+            op.security = Some(vec![SecurityRequirement::new(
+                BEARER_SCHEME,
+                Vec::<String>::new(),
+            )]);
+            let responses = &mut op.responses.responses;
+            responses.entry("401".to_owned()).or_insert_with(|| {
+                problem("No API key, a malformed `Authorization` header, or a key that is unknown or revoked (`unauthorized`).").into()
+            });
+            responses.entry("403".to_owned()).or_insert_with(|| {
+                problem(if admin {
+                    "The key's role is not `admin` (`forbidden`)."
+                } else {
+                    "The key's role does not allow this operation: reading needs `read`, anything else `write` (`forbidden`)."
+                })
+                .into()
+            });
+            responses.entry("429".to_owned()).or_insert_with(|| {
+                problem("The tenant sent more requests than its rate limit (`rate_limited`); retry after `Retry-After` seconds.").into()
+            });
+        }
+    }
 }
 
 /// The OpenAPI document as served and committed in `openapi/openapi.json`
@@ -207,14 +316,24 @@ pub(crate) fn location_headers(path: &str) -> axum::http::HeaderMap {
     headers
 }
 
-/// The complete application: routes, problem fallbacks, body limit, metrics,
-/// request ids and access logs.
+/// The complete application: routes, problem fallbacks, body limit,
+/// authentication, CORS (when origins are configured), metrics, request ids
+/// and access logs.
 pub fn app(config: &ServiceConfig, state: AppState) -> Router {
     let (router, _) = api_router().split_for_parts();
-    router
+    let router = router
         .fallback(middleware::route_not_found)
         .method_not_allowed_fallback(middleware::method_not_allowed)
         .layer(DefaultBodyLimit::max(config.max_body_bytes))
+        .layer(axum::middleware::from_fn_with_state(
+            state.clone(),
+            auth::authenticate,
+        ));
+    let router = match cors_layer(&config.cors_origins) {
+        Some(cors) => router.layer(cors),
+        None => router,
+    };
+    router
         .layer(axum::middleware::from_fn_with_state(
             state.clone(),
             middleware::observe,
@@ -227,6 +346,35 @@ pub fn app(config: &ServiceConfig, state: AppState) -> Router {
             middleware::NewRequestId,
         ))
         .with_state(state)
+}
+
+/// CORS for browsers on `origins` (`--cors-origin`, exact origins such as
+/// `https://ops.example.com`); `None` (no CORS headers at all) when there
+/// are none. Preflights pass without a key; the real request needs one.
+fn cors_layer(origins: &[String]) -> Option<tower_http::cors::CorsLayer> {
+    use axum::http::{HeaderName, HeaderValue, Method, header};
+    let origins: Vec<HeaderValue> = origins
+        .iter()
+        .filter_map(|o| HeaderValue::from_str(o).ok())
+        .collect();
+    if origins.is_empty() {
+        return None;
+    }
+    Some(
+        tower_http::cors::CorsLayer::new()
+            .allow_origin(origins)
+            .allow_methods([Method::GET, Method::POST, Method::DELETE])
+            .allow_headers([
+                header::AUTHORIZATION,
+                header::CONTENT_TYPE,
+                HeaderName::from_static("x-request-id"),
+            ])
+            .expose_headers([
+                header::LOCATION,
+                header::RETRY_AFTER,
+                HeaderName::from_static("x-request-id"),
+            ]),
+    )
 }
 
 /// On SIGTERM, how long the server keeps accepting and answering requests
@@ -362,7 +510,7 @@ pub async fn serve(
             () = &mut signal => break,
             accepted = listener.accept() => match accepted {
                 Ok((stream, peer)) => match per_client.admit(peer.ip()) {
-                    Some(admitted) => (stream, admitted),
+                    Some(admitted) => (stream, peer, admitted),
                     None => {
                         tracing::debug!(client = %peer.ip(), "connection refused: per-client limit");
                         continue;
@@ -375,8 +523,17 @@ pub async fn serve(
                 }
             },
         };
-        let service = hyper_util::service::TowerToHyperService::new(router.clone());
-        let (stream, admitted) = stream;
+        let (stream, peer, admitted) = stream;
+        // The client's address, for the access log (`ConnectInfo`).
+        let with_peer = tower::ServiceExt::map_request(
+            router.clone(),
+            move |mut req: hyper::Request<hyper::body::Incoming>| {
+                req.extensions_mut()
+                    .insert(axum::extract::ConnectInfo(peer));
+                req
+            },
+        );
+        let service = hyper_util::service::TowerToHyperService::new(with_peer);
         let connection = graceful.watch(http1.serve_connection(TokioIo::new(stream), service));
         tokio::spawn(async move {
             if let Err(e) = connection.await {

@@ -24,6 +24,9 @@ pub fn code_for_status(status: StatusCode) -> ProblemCode {
         StatusCode::UNPROCESSABLE_ENTITY => ProblemCode::InvalidBody,
         StatusCode::SERVICE_UNAVAILABLE => ProblemCode::NotReady,
         StatusCode::GATEWAY_TIMEOUT => ProblemCode::RequestTimeout,
+        StatusCode::UNAUTHORIZED => ProblemCode::Unauthorized,
+        StatusCode::FORBIDDEN => ProblemCode::Forbidden,
+        StatusCode::TOO_MANY_REQUESTS => ProblemCode::RateLimited,
         s if s.is_client_error() => ProblemCode::InvalidParameter,
         _ => ProblemCode::InternalError,
     }
@@ -96,9 +99,15 @@ pub fn render(problem: &Problem) -> Response {
     headers.insert(header::CONTENT_TYPE, HeaderValue::from_static(PROBLEM_JSON));
     if matches!(
         problem.code,
-        ProblemCode::SolveTimeout | ProblemCode::StorageUnavailable | ProblemCode::TooManyStreams
+        ProblemCode::SolveTimeout
+            | ProblemCode::StorageUnavailable
+            | ProblemCode::TooManyStreams
+            | ProblemCode::Overloaded
     ) {
         headers.insert(header::RETRY_AFTER, HeaderValue::from_static(RETRY_AFTER_S));
+    }
+    if problem.code == ProblemCode::Unauthorized {
+        headers.insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
     }
     if let Some(existing) = problem
         .existing_session

@@ -5,6 +5,7 @@ use axum::extract::State;
 use axum::http::{HeaderMap, StatusCode};
 use utoipa::IntoParams;
 
+use super::auth::Caller;
 use super::extract::{ApiJson, ApiPath, ApiQuery};
 use super::{AppState, location_headers};
 use crate::service::checks::{UAV_ID_RULE, valid_uav_id};
@@ -38,9 +39,10 @@ use crate::wire::{SessionCreate, SessionPage, SessionStatusDto, SessionView};
 )]
 pub async fn session_create(
     State(state): State<AppState>,
+    caller: Caller,
     ApiJson(body): ApiJson<SessionCreate>,
 ) -> Result<(StatusCode, HeaderMap, Json<SessionView>), Problem> {
-    let view = use_case::create(state.service(), body).await?;
+    let view = use_case::create(state.service(), caller.tenant(), body).await?;
     let headers = location_headers(&view.links.self_);
     Ok((StatusCode::CREATED, headers, Json(view)))
 }
@@ -129,10 +131,13 @@ fn parse_list_query(pairs: Vec<(String, String)>) -> Result<ListQuery, Problem> 
 )]
 pub async fn session_list(
     State(state): State<AppState>,
+    caller: Caller,
     ApiQuery(pairs): ApiQuery,
 ) -> Result<Json<SessionPage>, Problem> {
     let query = parse_list_query(pairs)?;
-    Ok(Json(use_case::list(state.service(), query).await?))
+    Ok(Json(
+        use_case::list(state.service(), caller.tenant(), query).await?,
+    ))
 }
 
 /// Get a session: configuration, status, current estimate, next waypoint, legs so far.
@@ -148,9 +153,12 @@ pub async fn session_list(
 )]
 pub async fn session_get(
     State(state): State<AppState>,
+    caller: Caller,
     ApiPath(id): ApiPath<String>,
 ) -> Result<Json<SessionView>, Problem> {
-    Ok(Json(use_case::get(state.service(), &id).await?))
+    Ok(Json(
+        use_case::get(state.service(), caller.tenant(), &id).await?,
+    ))
 }
 
 /// Delete a session and its legs. Its UAV may then start a new one.
@@ -166,9 +174,10 @@ pub async fn session_get(
 )]
 pub async fn session_delete(
     State(state): State<AppState>,
+    caller: Caller,
     ApiPath(id): ApiPath<String>,
 ) -> Result<StatusCode, Problem> {
-    use_case::delete(state.service(), &id).await?;
+    use_case::delete(state.service(), caller.tenant(), &id).await?;
     Ok(StatusCode::NO_CONTENT)
 }
 

@@ -237,11 +237,14 @@ pub struct EventStream {
 }
 
 impl EventStream {
-    /// Open the stream of session `id` (as the client wrote it), resuming
-    /// after `last_event_id` when given: 404 for an unknown session, 400 for
-    /// an unreadable id, 503 `too_many_streams` when every slot is taken.
+    /// Open the stream of session `id` (as the client wrote it) of
+    /// `tenant`, resuming after `last_event_id` when given: 404 for an
+    /// unknown session or another tenant's, 400 for an unreadable id, 503
+    /// `too_many_streams` when every slot is taken. (A session's tenant
+    /// never changes, so the re-reads need not check it again.)
     pub async fn open(
         service: &Service,
+        tenant: &str,
         id: &str,
         last_event_id: Option<&str>,
     ) -> Result<Self, ServiceError> {
@@ -250,7 +253,7 @@ impl EventStream {
         let hub = service.events();
         let mut commits = hub.commits.subscribe();
         commits.borrow_and_update();
-        let record = load_session(service, &sid, id).await?;
+        let record = load_session(service, tenant, &sid, id).await?;
         let slot = Arc::clone(&hub.slots).try_acquire_owned().map_err(|_| {
             Problem::new(
                 ProblemCode::TooManyStreams,
@@ -347,7 +350,13 @@ mod tests {
     fn record_with_legs(n: usize) -> SessionRecord {
         let start = Point3::new(-300.0, 0.0, 100.0);
         let session = Session::new(SessionConfig::default(), start, 7).unwrap();
-        let mut record = SessionRecord::new(SessionId::generate(), "uav".into(), session, 0);
+        let mut record = SessionRecord::new(
+            SessionId::generate(),
+            crate::auth::DEFAULT_TENANT.into(),
+            "uav".into(),
+            session,
+            0,
+        );
         let mut from = start;
         for k in 0..n {
             let to = record.session.next_waypoint().unwrap();

@@ -19,15 +19,17 @@ use crate::wire::{EstimatorDto, SessionExport, SessionStatusDto, SessionView, en
 use rssi_core::geometry::Sample;
 use rssi_core::session::SessionStatus;
 
-/// Default largest body of `POST /v1/sessions/import`: 32 MiB, a
-/// 10 000-leg session of 11-sample legs with its answers.
-pub const DEFAULT_MAX_IMPORT_BYTES: usize = 32 * 1024 * 1024;
+/// Default largest body of `POST /v1/sessions/import`: 8 MiB, a session
+/// of about 2 000 legs of 21 samples with their answers (a 4.7 MB import
+/// took 7 s of server time, issue 12).
+pub const DEFAULT_MAX_IMPORT_BYTES: usize = 8 * 1024 * 1024;
 
 /// An export of an active session cannot be imported under a UAV that has an
 /// active session: say so before replaying its legs. (The store's create is
 /// still the rule's authority, should a session start in between.)
 async fn refuse_busy_uav(
     service: &Service,
+    tenant: &str,
     doc: &ExportDocument,
     uav_id: &str,
 ) -> Result<(), ServiceError> {
@@ -37,6 +39,7 @@ async fn refuse_busy_uav(
     let busy = service
         .store()
         .list(ListQuery {
+            tenant: tenant.to_owned(),
             uav_id: Some(uav_id.to_owned()),
             status: Some(SessionStatus::Active),
             limit: 1,
@@ -55,6 +58,7 @@ async fn refuse_busy_uav(
 
 async fn import_replayed(
     service: &Service,
+    tenant: &str,
     id: SessionId,
     doc: Arc<ExportDocument>,
     verify: bool,
@@ -62,14 +66,19 @@ async fn import_replayed(
 ) -> Result<SessionView, ServiceError> {
     let mut replay = Replay::start(&doc, verify, uav_id.as_deref())?;
     let uav_id = uav_id.unwrap_or_else(|| doc.export().request.uav_id.clone());
-    refuse_busy_uav(service, &doc, &uav_id).await?;
+    service.limits().check_session(replay.session().config())?;
+    super::sessions::check_tenant_quota(service, tenant).await?;
+    refuse_busy_uav(service, tenant, &doc, &uav_id).await?;
     let estimator = EstimatorDto::from(replay.session().config().estimator);
     let kind = solve_kind(estimator);
     for index in 0..doc.leg_count() {
+        if let Some(leg) = doc.export().legs.get(index) {
+            service.limits().check_leg(leg.samples.len())?;
+        }
         let leg_doc = Arc::clone(&doc);
         let (back, result) = service
             .solver()
-            .run(kind, move || {
+            .run(tenant, kind, move || {
                 let result = replay.step(&leg_doc, index);
                 (replay, result)
             })
@@ -99,7 +108,7 @@ async fn import_replayed(
         })
         .collect::<Vec<_>>();
     let frame = request_frame(&doc.export().request)?;
-    let mut record = SessionRecord::new(id, uav_id, replay.into_session(), now)
+    let mut record = SessionRecord::new(id, tenant.to_owned(), uav_id, replay.into_session(), now)
         .with_frame(frame.as_ref().map(SessionFrame::to_stored));
     // One write per leg after the create, as if they had been posted.
     record.version += legs.len() as u64;
@@ -116,10 +125,14 @@ async fn import_replayed(
     Ok(view)
 }
 
-/// The export document of session `id`.
-pub async fn export(service: &Service, id: &str) -> Result<SessionExport, ServiceError> {
+/// The export document of session `id` of `tenant`.
+pub async fn export(
+    service: &Service,
+    tenant: &str,
+    id: &str,
+) -> Result<SessionExport, ServiceError> {
     let sid = parse_session_id(id)?;
-    let record = load_session(service, &sid, id).await?;
+    let record = load_session(service, tenant, &sid, id).await?;
     Ok(export_session(&record, now_ms())?)
 }
 
@@ -130,6 +143,7 @@ pub async fn export(service: &Service, id: &str) -> Result<SessionExport, Servic
 /// export's UAV.
 pub async fn import(
     service: &Service,
+    tenant: &str,
     bytes: Vec<u8>,
     verify: bool,
     uav_id: Option<String>,
@@ -145,7 +159,7 @@ pub async fn import(
         source.session_id = %doc.export().source.session_id,
         import.verify = verify
     );
-    import_replayed(service, id, doc, verify, uav_id)
+    import_replayed(service, tenant, id, doc, verify, uav_id)
         .instrument(span)
         .await
 }
@@ -181,17 +195,18 @@ impl MapFormat {
     }
 }
 
-/// Session `id` as a map document of `format`. A session without a
+/// Session `id` of `tenant` as a map document of `format`. A session without a
 /// geodetic origin (ENU without `frame.origin`) has no place on a map: 422
 /// `not_georeferenced`; a stopped session has no next leg to plan: 422
 /// `session_closed` for the `.plan`.
 pub async fn map_export(
     service: &Service,
+    tenant: &str,
     id: &str,
     format: MapFormat,
 ) -> Result<String, ServiceError> {
     let sid = parse_session_id(id)?;
-    let record = load_session(service, &sid, id).await?;
+    let record = load_session(service, tenant, &sid, id).await?;
     let frame = record_frame(&record).ok_or_else(|| {
         Problem::new(
             ProblemCode::NotGeoreferenced,

@@ -89,6 +89,7 @@ pub enum Ingested {
 /// compare-and-swap, re-reading the session when another writer won.
 pub async fn ingest(
     service: &Service,
+    tenant: &str,
     id: &str,
     sequence: u64,
     samples: Vec<Sample>,
@@ -96,40 +97,55 @@ pub async fn ingest(
     let sid = parse_session_id(id)?;
     let print = fingerprint(&samples);
     let span = tracing::info_span!("leg", session.id = %sid, leg.sequence = sequence);
-    ingest_with_retries(service, &sid, id, sequence, samples, print)
+    let target = Target {
+        tenant,
+        sid: &sid,
+        id,
+    };
+    ingest_with_retries(service, target, sequence, samples, print)
         .instrument(span)
         .await
 }
 
-/// Ingest leg `sequence` of session `id` as posted: the samples in the
-/// session's frame (ENU positions, or latitude/longitude/altitude in a
-/// `wgs84` session) translated to ENU with the frame stored at creation
-/// (it never changes, so one read decides), then [`ingest`].
+/// Ingest leg `sequence` of session `id` of `tenant` as posted: the
+/// samples in the session's frame (ENU positions, or
+/// latitude/longitude/altitude in a `wgs84` session) translated to ENU with
+/// the frame stored at creation (it never changes, so one read decides),
+/// then [`ingest`].
 pub async fn ingest_posted(
     service: &Service,
+    tenant: &str,
     id: &str,
     sequence: u64,
     samples: &[SampleDto],
 ) -> Result<Ingested, ServiceError> {
     let sid = parse_session_id(id)?;
-    let record = load_session(service, &sid, id).await?;
+    let record = load_session(service, tenant, &sid, id).await?;
     let frame = record_frame(&record);
     let samples = leg_samples(frame.as_ref(), samples)?;
-    ingest(service, id, sequence, samples).await
+    ingest(service, tenant, id, sequence, samples).await
+}
+
+/// The session a leg is posted to: its tenant, its id and the id as written.
+#[derive(Clone, Copy)]
+struct Target<'a> {
+    tenant: &'a str,
+    sid: &'a SessionId,
+    id: &'a str,
 }
 
 /// Up to [`MAX_CAS_ATTEMPTS`] rounds of read, decide, solve and commit.
 async fn ingest_with_retries(
     service: &Service,
-    sid: &SessionId,
-    id: &str,
+    target: Target<'_>,
     sequence: u64,
     mut samples: Vec<Sample>,
     print: String,
 ) -> Result<Ingested, ServiceError> {
+    let Target { tenant, sid, id } = target;
     let mut checked: Option<Arc<ValidLeg>> = None;
     for _attempt in 0..MAX_CAS_ATTEMPTS {
-        let record = load_session(service, sid, id).await?;
+        let record = load_session(service, tenant, sid, id).await?;
         if let Plan::Replay(index) = plan(&record, sequence, &print)? {
             service.metrics().leg_replayed();
             tracing::info!("leg retry answered from the store");
@@ -142,13 +158,14 @@ async fn ingest_with_retries(
         let leg = match &checked {
             Some(leg) => Arc::clone(leg),
             None => {
+                service.limits().check_leg(samples.len())?;
                 let leg =
                     ValidLeg::for_session(std::mem::take(&mut samples), record.session.config())
                         .map_err(|e| leg_problem(&e))?;
                 Arc::clone(checked.insert(Arc::new(leg)))
             }
         };
-        let session = solve_leg(service, sid, &record, leg).await?;
+        let session = solve_leg(service, tenant, sid, &record, leg).await?;
         let leg_record = LegRecord {
             sequence,
             fingerprint: print.clone(),
@@ -172,6 +189,7 @@ async fn ingest_with_retries(
 /// sums and take no cache slot.
 async fn solve_leg(
     service: &Service,
+    tenant: &str,
     sid: &SessionId,
     record: &SessionRecord,
     leg: Arc<ValidLeg>,
@@ -189,7 +207,7 @@ async fn solve_leg(
     }
     let (mut session, result) = service
         .solver()
-        .run(kind, move || {
+        .run(tenant, kind, move || {
             let result = session.ingest_valid_leg(&leg);
             (session, result)
         })
@@ -244,10 +262,10 @@ async fn commit(
     }
 }
 
-/// Every leg of session `id` with its outcome, in order.
-pub async fn list(service: &Service, id: &str) -> Result<LegList, ServiceError> {
+/// Every leg of session `id` of `tenant` with its outcome, in order.
+pub async fn list(service: &Service, tenant: &str, id: &str) -> Result<LegList, ServiceError> {
     let sid = parse_session_id(id)?;
-    let record = load_session(service, &sid, id).await?;
+    let record = load_session(service, tenant, &sid, id).await?;
     let items = (0..record.session.outcomes().len())
         .filter_map(|k| outcome_view(&record, k))
         .collect();
@@ -258,9 +276,14 @@ pub async fn list(service: &Service, id: &str) -> Result<LegList, ServiceError> 
 }
 
 /// Leg `sequence` (1-based) of session `id`: its samples and its outcome.
-pub async fn get(service: &Service, id: &str, sequence: u64) -> Result<LegDetail, ServiceError> {
+pub async fn get(
+    service: &Service,
+    tenant: &str,
+    id: &str,
+    sequence: u64,
+) -> Result<LegDetail, ServiceError> {
     let sid = parse_session_id(id)?;
-    let record = load_session(service, &sid, id).await?;
+    let record = load_session(service, tenant, &sid, id).await?;
     let not_found = || {
         Problem::new(
             ProblemCode::LegNotFound,

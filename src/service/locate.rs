@@ -94,6 +94,7 @@ fn solve(
 /// server-drawn seed when the request has none).
 pub async fn locate(
     service: &Service,
+    tenant: &str,
     body: LocateRequest,
 ) -> Result<LocateResponse, ServiceError> {
     let mut config = SessionConfig {
@@ -104,6 +105,7 @@ pub async fn locate(
     body.confidence.apply(&mut config.confidence);
     body.solver.apply(&mut config);
     config.validate().map_err(|e| config_problem(&e))?;
+    service.limits().check_leg(body.samples.len())?;
     let samples: Vec<Sample> = crate::wire::enu_samples(&body.samples)?;
     let leg = ValidLeg::for_session(samples, &config).map_err(|e| leg_problem(&e))?;
     let seed = body.seed.unwrap_or_else(|| random_u64() & ((1 << 53) - 1));
@@ -116,7 +118,9 @@ pub async fn locate(
     };
     let response = service
         .solver()
-        .run(kind, move || solve(method, &config, leg.samples(), seed))
+        .run(tenant, kind, move || {
+            solve(method, &config, leg.samples(), seed)
+        })
         .await?;
     response.ok_or_else(|| {
         Problem::new(

@@ -86,6 +86,7 @@ pub struct Metrics {
     grid_cache_lookups: Family<ResultLabels, Counter>,
     solve_duration: Family<KindLabels, Histogram, fn() -> Histogram>,
     solve_timeouts: Counter,
+    solves_shed: Counter,
 }
 
 impl Default for Metrics {
@@ -108,6 +109,7 @@ impl Metrics {
             grid_cache_lookups: Family::default(),
             solve_duration: Family::new_with_constructor(solve_histogram),
             solve_timeouts: Counter::default(),
+            solves_shed: Counter::default(),
         };
         // Both results are exposed from the start, at 0, as before.
         for result in ["hit", "miss"] {
@@ -176,6 +178,11 @@ impl Metrics {
             "Solves answered 503 for the time limit",
             self.solve_timeouts.clone(),
         );
+        r.register(
+            "rssi_locator_solves_shed",
+            "Solves answered 503 overloaded: the queue in front of the solvers was full",
+            self.solves_shed.clone(),
+        );
     }
 
     /// One HTTP request. `route` is the matched route template (bounded cardinality).
@@ -224,6 +231,11 @@ impl Metrics {
 
     pub fn solve_timed_out(&self) {
         self.solve_timeouts.inc();
+    }
+
+    /// A solve refused because the queue in front of the solvers was full.
+    pub fn solve_shed(&self) {
+        self.solves_shed.inc();
     }
 
     /// The OpenMetrics text ([`OPENMETRICS_CONTENT_TYPE`], ending in `# EOF`);

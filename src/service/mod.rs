@@ -39,6 +39,7 @@ use std::time::Duration;
 pub use error::ServiceError;
 
 use crate::storage::SessionStore;
+use crate::wire::problem::{Problem, ProblemCode};
 use grid_caches::GridCaches;
 use metrics::Metrics;
 use solve::SolvePool;
@@ -58,6 +59,97 @@ pub struct ServiceConfig {
     pub grid_cache_sessions: usize,
     /// Event streams: store polling, keep-alives, the bound on open streams.
     pub events: events::EventsConfig,
+    /// What one leg, session and tenant may hold.
+    pub fair_use: FairUse,
+    /// Solves that may wait for a permit; beyond, `503 overloaded` at once.
+    pub solve_queue: usize,
+    /// Running plus waiting solves one tenant may hold (0: half of
+    /// `solve_concurrency + solve_queue`, at least `solve_concurrency`).
+    pub solve_per_tenant: usize,
+    /// Requests per second of one tenant (0: no limit) and its burst.
+    pub rate_limit_per_s: u32,
+    pub rate_limit_burst: u32,
+    /// Origins allowed by CORS (`--cors-origin`); none: no CORS headers.
+    pub cors_origins: Vec<String>,
+}
+
+/// Fair-use limits (issue 12): one client posting maximal legs, sessions or
+/// imports cannot take the solvers or the store from the others.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FairUse {
+    /// Samples of one leg (below the core's own cap of 10 000).
+    pub max_samples_per_leg: usize,
+    /// `termination.max_legs` a session may ask for.
+    pub max_legs_per_session: usize,
+    /// Sessions one tenant may hold (finished ones count until deleted or expired).
+    pub max_sessions_per_tenant: usize,
+}
+
+/// Default samples per leg: a 1 km leg sampled every metre; the default
+/// flight samples 21 per leg, and a 10 000-sample leg took 1.3 s (issue 12).
+pub const DEFAULT_MAX_SAMPLES_PER_LEG: usize = 1_000;
+/// Default leg budget a session may ask for (the default asks for 30).
+pub const DEFAULT_MAX_LEGS_PER_SESSION: usize = 1_000;
+/// Default sessions per tenant.
+pub const DEFAULT_MAX_SESSIONS_PER_TENANT: usize = 10_000;
+/// Default solves waiting for a permit, per solver slot.
+pub const DEFAULT_SOLVE_QUEUE_PER_SLOT: usize = 32;
+
+impl Default for FairUse {
+    fn default() -> Self {
+        Self {
+            max_samples_per_leg: DEFAULT_MAX_SAMPLES_PER_LEG,
+            max_legs_per_session: DEFAULT_MAX_LEGS_PER_SESSION,
+            max_sessions_per_tenant: DEFAULT_MAX_SESSIONS_PER_TENANT,
+        }
+    }
+}
+
+impl FairUse {
+    /// A leg of `samples` samples, or `422 too_many_samples` naming the limit.
+    pub fn check_leg(&self, samples: usize) -> Result<(), Problem> {
+        if samples > self.max_samples_per_leg {
+            return Err(Problem::new(
+                ProblemCode::TooManySamples,
+                format!(
+                    "the leg has {samples} samples; this server takes at most {} per leg (--max-samples-per-leg)",
+                    self.max_samples_per_leg
+                ),
+            )
+            .with_field("/samples"));
+        }
+        Ok(())
+    }
+
+    /// A session's configuration within the limits, or `422 invalid_config` naming the limit.
+    pub fn check_session(&self, config: &rssi_core::config::SessionConfig) -> Result<(), Problem> {
+        let asked = config.termination.max_legs;
+        if asked > self.max_legs_per_session {
+            return Err(Problem::new(
+                ProblemCode::InvalidConfig,
+                format!(
+                    "termination.max_legs: {asked} asked; this server allows at most {} legs per session (--max-legs-per-session)",
+                    self.max_legs_per_session
+                ),
+            )
+            .with_field("/termination/max_legs"));
+        }
+        Ok(())
+    }
+
+    /// A tenant holding `held` sessions may create one more, or `409 quota_exceeded`.
+    pub fn check_tenant_sessions(&self, held: usize) -> Result<(), Problem> {
+        if held >= self.max_sessions_per_tenant {
+            return Err(Problem::new(
+                ProblemCode::QuotaExceeded,
+                format!(
+                    "the tenant holds {held} sessions; this server allows at most {} per tenant (--max-sessions-per-tenant): delete finished ones first",
+                    self.max_sessions_per_tenant
+                ),
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// Default body limit: 2 MiB, about 20 000 samples.
@@ -79,6 +171,12 @@ impl Default for ServiceConfig {
             max_import_bytes: export::DEFAULT_MAX_IMPORT_BYTES,
             grid_cache_sessions: grid_caches::DEFAULT_GRID_CACHE_SESSIONS,
             events: events::EventsConfig::default(),
+            fair_use: FairUse::default(),
+            solve_queue: DEFAULT_SOLVE_QUEUE_PER_SLOT * available_cpus(),
+            solve_per_tenant: 0,
+            rate_limit_per_s: crate::auth::DEFAULT_RATE_LIMIT_PER_S,
+            rate_limit_burst: crate::auth::DEFAULT_RATE_LIMIT_BURST,
+            cors_origins: Vec::new(),
         }
     }
 }
@@ -92,6 +190,7 @@ pub struct Service {
     max_import_bytes: usize,
     grid_caches: GridCaches,
     events: events::EventHub,
+    fair_use: FairUse,
 }
 
 impl Service {
@@ -100,6 +199,8 @@ impl Service {
         let solver = SolvePool::new(
             config.solve_concurrency,
             config.solve_timeout,
+            config.solve_queue,
+            config.solve_per_tenant,
             Arc::clone(&metrics),
         );
         Self {
@@ -109,6 +210,7 @@ impl Service {
             max_import_bytes: config.max_import_bytes,
             grid_caches: GridCaches::new(config.grid_cache_sessions),
             events: events::EventHub::new(config.events),
+            fair_use: config.fair_use,
         }
     }
 
@@ -132,6 +234,11 @@ impl Service {
     /// The event streams' settings, slots and wake-up signal.
     pub fn events(&self) -> &events::EventHub {
         &self.events
+    }
+
+    /// The fair-use limits.
+    pub fn limits(&self) -> &FairUse {
+        &self.fair_use
     }
 
     /// Largest accepted body of `POST /v1/sessions/import`, bytes.

@@ -24,9 +24,12 @@ pub(crate) fn parse_session_id(id: &str) -> Result<SessionId, Problem> {
     SessionId::parse(id).ok_or_else(|| session_not_found(id))
 }
 
-/// The stored session `sid` (`id` as the client wrote it), or its 404.
+/// The stored session `sid` (`id` as the client wrote it) of `tenant`, or
+/// its 404: another tenant's session is answered exactly as one that does
+/// not exist, so that its existence does not leak.
 pub(crate) async fn load_session(
     service: &Service,
+    tenant: &str,
     sid: &SessionId,
     id: &str,
 ) -> Result<SessionRecord, ServiceError> {
@@ -34,6 +37,7 @@ pub(crate) async fn load_session(
         .store()
         .get(sid)
         .await?
+        .filter(|record| record.tenant == tenant)
         .ok_or_else(|| session_not_found(id).into())
 }
 

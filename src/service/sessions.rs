@@ -16,12 +16,24 @@ pub const MAX_PAGE_LIMIT: usize = 500;
 /// Server-drawn seeds stay below 2^53 so that any JSON client holds them exactly.
 const SEED_MASK: u64 = (1 << 53) - 1;
 
-/// Create a session (a server-drawn seed when the request has none).
-pub async fn create(service: &Service, body: SessionCreate) -> Result<SessionView, ServiceError> {
+/// Create a session of `tenant` (a server-drawn seed when the request has none).
+pub async fn create(
+    service: &Service,
+    tenant: &str,
+    body: SessionCreate,
+) -> Result<SessionView, ServiceError> {
     let seed = body.seed.unwrap_or_else(|| random_u64() & SEED_MASK);
     let (session, frame) = session_from_request(&body, seed)?;
-    let record = SessionRecord::new(SessionId::generate(), body.uav_id, session, now_ms())
-        .with_frame(frame.as_ref().map(SessionFrame::to_stored));
+    service.limits().check_session(session.config())?;
+    check_tenant_quota(service, tenant).await?;
+    let record = SessionRecord::new(
+        SessionId::generate(),
+        tenant.to_owned(),
+        body.uav_id,
+        session,
+        now_ms(),
+    )
+    .with_frame(frame.as_ref().map(SessionFrame::to_stored));
     let record = service.store().create(record).await?;
     let view = session_view(&record);
     service
@@ -29,6 +41,7 @@ pub async fn create(service: &Service, body: SessionCreate) -> Result<SessionVie
         .session_created(view.config.estimator.as_str());
     tracing::info!(
         session.id = %record.id,
+        tenant = %record.tenant,
         uav.id = %record.uav_id,
         session.seed = view.seed,
         session.estimator = view.config.estimator.as_str(),
@@ -37,8 +50,33 @@ pub async fn create(service: &Service, body: SessionCreate) -> Result<SessionVie
     Ok(view)
 }
 
-/// One page of sessions, oldest first, with the link to the next page.
-pub async fn list(service: &Service, query: ListQuery) -> Result<SessionPage, ServiceError> {
+/// `tenant` may hold no more sessions than `--max-sessions-per-tenant`
+/// (checked before the insert: creates racing each other may overshoot by
+/// the number of them in flight).
+pub(crate) async fn check_tenant_quota(
+    service: &Service,
+    tenant: &str,
+) -> Result<(), ServiceError> {
+    let held = service
+        .store()
+        .list(ListQuery {
+            tenant: tenant.to_owned(),
+            limit: 0,
+            ..ListQuery::default()
+        })
+        .await?
+        .total;
+    service.limits().check_tenant_sessions(held)?;
+    Ok(())
+}
+
+/// One page of `tenant`'s sessions, oldest first, with the link to the next page.
+pub async fn list(
+    service: &Service,
+    tenant: &str,
+    mut query: ListQuery,
+) -> Result<SessionPage, ServiceError> {
+    query.tenant = tenant.to_owned();
     let page = service.store().list(query.clone()).await?;
     let next_offset = query.offset + page.items.len();
     let next = (next_offset < page.total && !page.items.is_empty()).then(|| {
@@ -60,16 +98,18 @@ pub async fn list(service: &Service, query: ListQuery) -> Result<SessionPage, Se
     })
 }
 
-/// The session `id` as the client wrote it.
-pub async fn get(service: &Service, id: &str) -> Result<SessionView, ServiceError> {
+/// The session `id` (as the client wrote it) of `tenant`.
+pub async fn get(service: &Service, tenant: &str, id: &str) -> Result<SessionView, ServiceError> {
     let sid = parse_session_id(id)?;
-    let record = load_session(service, &sid, id).await?;
+    let record = load_session(service, tenant, &sid, id).await?;
     Ok(session_view(&record))
 }
 
-/// Delete session `id` and its legs.
-pub async fn delete(service: &Service, id: &str) -> Result<(), ServiceError> {
+/// Delete session `id` of `tenant` and its legs (the owner is checked
+/// first; it never changes, so the check cannot go stale).
+pub async fn delete(service: &Service, tenant: &str, id: &str) -> Result<(), ServiceError> {
     let sid = parse_session_id(id)?;
+    load_session(service, tenant, &sid, id).await?;
     if service.store().delete(&sid).await? {
         tracing::info!(session.id = %sid, "session deleted");
         Ok(())

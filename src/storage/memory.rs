@@ -5,20 +5,22 @@ use std::collections::{BTreeMap, HashMap};
 use std::sync::{Mutex, MutexGuard, PoisonError};
 
 use super::{
-    LegAppend, ListQuery, Page, SessionId, SessionRecord, SessionStore, StatusCounts, StoreError,
-    StoreFuture,
+    ApiKeyRecord, KeyStore, LegAppend, ListQuery, Page, SessionId, SessionRecord, SessionStore,
+    StatusCounts, StoreError, StoreFuture,
 };
 use rssi_core::session::SessionStatus;
 
 #[derive(Debug, Default)]
 struct Inner {
     sessions: BTreeMap<SessionId, SessionRecord>,
-    /// UAV id → its active session (at most one).
-    active_by_uav: HashMap<String, SessionId>,
+    /// (tenant, UAV id) → its active session (at most one).
+    active_by_uav: HashMap<(String, String), SessionId>,
     /// Insertion order, so that sessions created in the same millisecond list
     /// in the order they were created (a SQL engine uses its row id).
     insertion: HashMap<SessionId, u64>,
     next_insertion: u64,
+    /// API keys in creation order.
+    keys: Vec<ApiKeyRecord>,
 }
 
 /// Sessions kept in process memory; lost on restart.
@@ -46,14 +48,14 @@ impl Inner {
             return Err(StoreError::DuplicateId(record.id));
         }
         if record.status() == SessionStatus::Active {
-            if let Some(existing) = self.active_by_uav.get(&record.uav_id) {
+            let key = (record.tenant.clone(), record.uav_id.clone());
+            if let Some(existing) = self.active_by_uav.get(&key) {
                 return Err(StoreError::ActiveSessionExists {
                     uav_id: record.uav_id,
                     existing: existing.clone(),
                 });
             }
-            self.active_by_uav
-                .insert(record.uav_id.clone(), record.id.clone());
+            self.active_by_uav.insert(key, record.id.clone());
         }
         self.insertion
             .insert(record.id.clone(), self.next_insertion);
@@ -91,10 +93,9 @@ impl Inner {
         record.version += 1;
         record.updated_at_ms = now_ms;
         let updated = record.clone();
-        if updated.status() != SessionStatus::Active
-            && self.active_by_uav.get(&updated.uav_id) == Some(id)
-        {
-            self.active_by_uav.remove(&updated.uav_id);
+        let key = (updated.tenant.clone(), updated.uav_id.clone());
+        if updated.status() != SessionStatus::Active && self.active_by_uav.get(&key) == Some(id) {
+            self.active_by_uav.remove(&key);
         }
         Ok(updated)
     }
@@ -103,6 +104,7 @@ impl Inner {
         let mut matching: Vec<&SessionRecord> = self
             .sessions
             .values()
+            .filter(|r| r.tenant == query.tenant)
             .filter(|r| query.uav_id.as_ref().is_none_or(|u| &r.uav_id == u))
             .filter(|r| query.status.is_none_or(|s| r.status() == s))
             .collect();
@@ -122,8 +124,9 @@ impl Inner {
         match self.sessions.remove(id) {
             Some(record) => {
                 self.insertion.remove(id);
-                if self.active_by_uav.get(&record.uav_id) == Some(id) {
-                    self.active_by_uav.remove(&record.uav_id);
+                let key = (record.tenant, record.uav_id);
+                if self.active_by_uav.get(&key) == Some(id) {
+                    self.active_by_uav.remove(&key);
                 }
                 true
             }
@@ -207,6 +210,57 @@ impl SessionStore for MemoryStore {
     }
 }
 
+impl KeyStore for MemoryStore {
+    fn create_key(&self, key: ApiKeyRecord) -> StoreFuture<'_, ()> {
+        let mut inner = self.lock();
+        let taken = inner
+            .keys
+            .iter()
+            .any(|k| k.id == key.id || k.key_hash == key.key_hash);
+        let result = if taken {
+            Err(StoreError::Backend(format!(
+                "key {} already exists",
+                key.id
+            )))
+        } else {
+            inner.keys.push(key);
+            Ok(())
+        };
+        Box::pin(async move { result })
+    }
+
+    fn find_key<'a>(&'a self, key_hash: &'a str) -> StoreFuture<'a, Option<ApiKeyRecord>> {
+        let found = self
+            .lock()
+            .keys
+            .iter()
+            .find(|k| k.key_hash == key_hash)
+            .cloned();
+        Box::pin(async move { Ok(found) })
+    }
+
+    fn list_keys(&self) -> StoreFuture<'_, Vec<ApiKeyRecord>> {
+        let keys = self.lock().keys.clone();
+        Box::pin(async move { Ok(keys) })
+    }
+
+    fn revoke_key<'a>(&'a self, id: &'a str, now_ms: u64) -> StoreFuture<'a, bool> {
+        let revoked = match self
+            .lock()
+            .keys
+            .iter_mut()
+            .find(|k| k.id == id && k.revoked_at_ms.is_none())
+        {
+            Some(key) => {
+                key.revoked_at_ms = Some(now_ms);
+                true
+            }
+            None => false,
+        };
+        Box::pin(async move { Ok(revoked) })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -219,7 +273,13 @@ mod tests {
     fn record(uav: &str, seed: u64) -> SessionRecord {
         let session = Session::new(SessionConfig::default(), Point3::new(0.0, 0.0, 0.0), seed)
             .expect("default config is valid");
-        SessionRecord::new(SessionId::generate(), uav.to_owned(), session, 1_000)
+        SessionRecord::new(
+            SessionId::generate(),
+            "t".into(),
+            uav.to_owned(),
+            session,
+            1_000,
+        )
     }
 
     fn block_on<T>(f: StoreFuture<'_, T>) -> Result<T, StoreError> {
@@ -272,6 +332,7 @@ mod tests {
         assert_eq!(stored, updated);
 
         let page = block_on(store.list(ListQuery {
+            tenant: "t".into(),
             uav_id: Some("uav-1".into()),
             limit: 10,
             ..ListQuery::default()

@@ -12,10 +12,11 @@
 //! loser re-reads and finds the leg already there, or a conflict to report).
 //! The in-memory engine lives in [`memory`]; the SQLite and PostgreSQL
 //! engines in [`sql`] implement the same trait: `create` is an INSERT guarded
-//! by a partial unique index on `uav_id WHERE status = 'active'` (with the
+//! by a partial unique index on `(tenant, uav_id) WHERE status = 'active'` (with the
 //! leg rows, in the same transaction, of an imported session), `append_leg`
 //! an `UPDATE … WHERE id = $ AND version = $` plus an INSERT of the leg row in
-//! one transaction. [`open`] picks the engine of a `--database-url`.
+//! one transaction. [`open_with_keys`] picks the engine of a `--database-url`
+//! (it also keeps the API keys: [`KeyStore`]).
 
 pub mod memory;
 pub mod sql;
@@ -29,16 +30,6 @@ use rssi_core::session::{Session, SessionStatus};
 
 pub use memory::MemoryStore;
 pub use sql::{DatabaseUrl, PostgresStore, SqliteStore};
-
-/// The engine a database URL names, connected and migrated: `memory:`,
-/// `sqlite://<file>` (its directory must exist) or `postgres://…`.
-pub async fn open(url: &DatabaseUrl) -> Result<std::sync::Arc<dyn SessionStore>, StoreError> {
-    Ok(match url {
-        DatabaseUrl::Memory => std::sync::Arc::new(MemoryStore::new()),
-        DatabaseUrl::Sqlite(u) => std::sync::Arc::new(SqliteStore::connect(u).await?),
-        DatabaseUrl::Postgres(u) => std::sync::Arc::new(PostgresStore::connect(u).await?),
-    })
-}
 
 /// A boxed future, so that `dyn SessionStore` stays object-safe without a
 /// macro crate.
@@ -109,6 +100,8 @@ pub struct LegRecord {
 #[derive(Debug, Clone, PartialEq)]
 pub struct SessionRecord {
     pub id: SessionId,
+    /// The tenant whose key created the session: only it sees the session.
+    pub tenant: String,
     pub uav_id: String,
     pub created_at_ms: u64,
     pub updated_at_ms: u64,
@@ -125,10 +118,17 @@ pub struct SessionRecord {
 }
 
 impl SessionRecord {
-    /// A fresh record at version 1 with no legs.
-    pub fn new(id: SessionId, uav_id: String, session: Session, now_ms: u64) -> Self {
+    /// A fresh record of `tenant` at version 1 with no legs.
+    pub fn new(
+        id: SessionId,
+        tenant: String,
+        uav_id: String,
+        session: Session,
+        now_ms: u64,
+    ) -> Self {
         Self {
             id,
+            tenant,
             uav_id,
             created_at_ms: now_ms,
             updated_at_ms: now_ms,
@@ -188,9 +188,11 @@ pub struct LegAppend {
     pub leg: LegRecord,
 }
 
-/// Filter and page of a session listing, oldest first (creation time, then insertion order).
+/// Filter and page of a session listing, oldest first (creation time, then
+/// insertion order): always one tenant's sessions.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct ListQuery {
+    pub tenant: String,
     pub uav_id: Option<String>,
     pub status: Option<SessionStatus>,
     pub limit: usize,
@@ -287,6 +289,75 @@ pub trait SessionStore: Send + Sync + 'static {
     fn close(&self) -> StoreFuture<'_, ()> {
         Box::pin(async { Ok(()) })
     }
+}
+
+/// One API key as stored: never the key itself, only its SHA-256.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ApiKeyRecord {
+    /// Public identifier (`key_<16 hex>`), named by `keys list` and `keys revoke`.
+    pub id: String,
+    pub tenant: String,
+    pub role: crate::auth::Role,
+    /// SHA-256 of the key, hexadecimal (see [`crate::auth::hash_key`]).
+    pub key_hash: String,
+    pub created_at_ms: u64,
+    /// When the key was revoked; a revoked key authenticates nothing.
+    pub revoked_at_ms: Option<u64>,
+}
+
+/// Where API keys live: the same database as the sessions.
+pub trait KeyStore: Send + Sync + 'static {
+    /// Store a new key (its id and hash are unique).
+    fn create_key(&self, key: ApiKeyRecord) -> StoreFuture<'_, ()>;
+
+    /// The key whose SHA-256 is `key_hash`, revoked or not.
+    fn find_key<'a>(&'a self, key_hash: &'a str) -> StoreFuture<'a, Option<ApiKeyRecord>>;
+
+    /// Every key, oldest first.
+    fn list_keys(&self) -> StoreFuture<'_, Vec<ApiKeyRecord>>;
+
+    /// Revoke key `id` at `now_ms`; `false` when there is no such key or it
+    /// was revoked already.
+    fn revoke_key<'a>(&'a self, id: &'a str, now_ms: u64) -> StoreFuture<'a, bool>;
+}
+
+/// The session and key stores of one engine.
+pub type Stores = (
+    std::sync::Arc<dyn SessionStore>,
+    std::sync::Arc<dyn KeyStore>,
+);
+
+fn both<S: SessionStore + KeyStore>(store: S) -> Stores {
+    let store = std::sync::Arc::new(store);
+    (store.clone(), store)
+}
+
+/// The engine a database URL names, connected and migrated (`memory:`,
+/// `sqlite://<file>` whose directory must exist, or `postgres://…`), as both
+/// the session and the key store.
+pub async fn open_with_keys(url: &DatabaseUrl) -> Result<Stores, StoreError> {
+    Ok(match url {
+        DatabaseUrl::Memory => both(MemoryStore::new()),
+        DatabaseUrl::Sqlite(u) => both(SqliteStore::connect(u).await?),
+        DatabaseUrl::Postgres(u) => both(PostgresStore::connect(u).await?),
+    })
+}
+
+/// The key store of a database URL, opened beside a running server (no
+/// server lock): what `rssi-locator keys` works on. The in-memory engine
+/// keeps nothing between processes, so it has no key store to manage.
+pub async fn open_keys(url: &DatabaseUrl) -> Result<std::sync::Arc<dyn KeyStore>, StoreError> {
+    Ok(match url {
+        DatabaseUrl::Memory => {
+            return Err(StoreError::Unavailable(
+                "the in-memory store (memory:) keeps no keys between processes; \
+                 use a sqlite:// or postgres:// database to manage keys"
+                    .to_owned(),
+            ));
+        }
+        DatabaseUrl::Sqlite(u) => std::sync::Arc::new(SqliteStore::connect_beside_server(u).await?),
+        DatabaseUrl::Postgres(u) => std::sync::Arc::new(PostgresStore::connect(u).await?),
+    })
 }
 
 /// Every `interval`, delete the sessions not written for `ttl` (finished ones

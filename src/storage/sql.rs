@@ -8,8 +8,8 @@
 //! and applied at start.
 //!
 //! - `create` is one transaction: the INSERT of the session row (the partial
-//!   unique index on `uav_id WHERE status = 'active'` makes "one active
-//!   session per UAV" atomic across replicas) and, for an imported session
+//!   unique index on `(tenant, uav_id) WHERE status = 'active'` makes "one active
+//!   session per UAV of a tenant" atomic across replicas) and, for an imported session
 //!   that arrives with legs, the INSERT of each leg row.
 //! - `append_leg` is one transaction: `UPDATE sessions … WHERE id = $ AND
 //!   version = $expected` (zero rows: a conflict, nothing written) and an
@@ -32,8 +32,8 @@ use sqlx::sqlite::{
 };
 
 use super::{
-    LegAppend, LegRecord, ListQuery, Page, SessionId, SessionRecord, SessionStore, StatusCounts,
-    StoreError, StoreFuture,
+    ApiKeyRecord, KeyStore, LegAppend, LegRecord, ListQuery, Page, SessionId, SessionRecord,
+    SessionStore, StatusCounts, StoreError, StoreFuture,
 };
 use rssi_core::session::{Session, SessionStatus};
 
@@ -186,7 +186,7 @@ macro_rules! sql_engine {
         impl $name {
             async fn fetch(&self, id: &SessionId) -> Result<Option<SessionRecord>, StoreError> {
                 let row = sqlx::query(
-                    "SELECT uav_id, created_at_ms, updated_at_ms, version, state, frame \
+                    "SELECT tenant, uav_id, created_at_ms, updated_at_ms, version, state, frame \
                      FROM sessions WHERE id = $1",
                 )
                 .bind(id.as_str())
@@ -220,6 +220,7 @@ macro_rules! sql_engine {
                 }
                 Ok(Some(SessionRecord {
                     id: id.clone(),
+                    tenant: row.try_get("tenant").map_err(db)?,
                     uav_id: row.try_get("uav_id").map_err(db)?,
                     created_at_ms: to_u64(row.try_get("created_at_ms").map_err(db)?)?,
                     updated_at_ms: to_u64(row.try_get("updated_at_ms").map_err(db)?)?,
@@ -252,8 +253,8 @@ macro_rules! sql_engine {
                     .collect::<Result<Vec<String>, StoreError>>()?;
                 let mut tx = conn.begin().await?;
                 let inserted = sqlx::query(
-                    "INSERT INTO sessions (id, uav_id, status, created_at_ms, updated_at_ms, version, state, frame) \
-                     VALUES ($1, $2, $3, $4, $5, $6, $7, $8)",
+                    "INSERT INTO sessions (id, uav_id, status, created_at_ms, updated_at_ms, version, state, frame, tenant) \
+                     VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9)",
                 )
                 .bind(record.id.as_str())
                 .bind(&record.uav_id)
@@ -263,6 +264,7 @@ macro_rules! sql_engine {
                 .bind(to_i64(record.version)?)
                 .bind(&state)
                 .bind(record.frame.as_deref())
+                .bind(&record.tenant)
                 .execute(&mut *tx)
                 .await;
                 if let Err(e) = inserted {
@@ -303,8 +305,9 @@ macro_rules! sql_engine {
                     Err(other) => return other,
                 }
                 let existing: Result<Option<String>, sqlx::Error> = sqlx::query_scalar(
-                    "SELECT id FROM sessions WHERE uav_id = $1 AND status = 'active'",
+                    "SELECT id FROM sessions WHERE tenant = $1 AND uav_id = $2 AND status = 'active'",
                 )
+                .bind(&record.tenant)
                 .bind(&record.uav_id)
                 .fetch_optional(&self.pool)
                 .await;
@@ -418,23 +421,25 @@ macro_rules! sql_engine {
                 let uav = query.uav_id.clone();
                 let status = query.status.map(status_text);
                 let total: i64 = sqlx::query_scalar(
-                    "SELECT COUNT(*) FROM sessions \
-                     WHERE (CAST($1 AS TEXT) IS NULL OR uav_id = $1) AND (CAST($2 AS TEXT) IS NULL OR status = $2)",
+                    "SELECT COUNT(*) FROM sessions WHERE tenant = $3 \
+                     AND (CAST($1 AS TEXT) IS NULL OR uav_id = $1) AND (CAST($2 AS TEXT) IS NULL OR status = $2)",
                 )
                 .bind(uav.as_deref())
                 .bind(status)
+                .bind(&query.tenant)
                 .fetch_one(&self.pool)
                 .await
                 .map_err(db)?;
                 let ids: Vec<String> = sqlx::query_scalar(
-                    "SELECT id FROM sessions \
-                     WHERE (CAST($1 AS TEXT) IS NULL OR uav_id = $1) AND (CAST($2 AS TEXT) IS NULL OR status = $2) \
+                    "SELECT id FROM sessions WHERE tenant = $5 \
+                     AND (CAST($1 AS TEXT) IS NULL OR uav_id = $1) AND (CAST($2 AS TEXT) IS NULL OR status = $2) \
                      ORDER BY created_at_ms, pk LIMIT $3 OFFSET $4",
                 )
                 .bind(uav.as_deref())
                 .bind(status)
                 .bind(i64::try_from(query.limit).unwrap_or(i64::MAX))
                 .bind(i64::try_from(query.offset).unwrap_or(i64::MAX))
+                .bind(&query.tenant)
                 .fetch_all(&self.pool)
                 .await
                 .map_err(db)?;
@@ -605,6 +610,90 @@ macro_rules! sql_engine {
             }
         }
 
+        impl $name {
+            /// A row of `api_keys` as a record.
+            fn key_from_row(
+                row: &<$db as sqlx::Database>::Row,
+            ) -> Result<ApiKeyRecord, StoreError> {
+                let role: String = row.try_get("role").map_err(db)?;
+                Ok(ApiKeyRecord {
+                    id: row.try_get("id").map_err(db)?,
+                    tenant: row.try_get("tenant").map_err(db)?,
+                    role: crate::auth::Role::parse(&role).ok_or_else(|| {
+                        StoreError::Backend(format!("stored key role {role:?} is unknown"))
+                    })?,
+                    key_hash: row.try_get("key_hash").map_err(db)?,
+                    created_at_ms: to_u64(row.try_get("created_at_ms").map_err(db)?)?,
+                    revoked_at_ms: row
+                        .try_get::<Option<i64>, _>("revoked_at_ms")
+                        .map_err(db)?
+                        .map(to_u64)
+                        .transpose()?,
+                })
+            }
+        }
+
+        impl KeyStore for $name {
+            fn create_key(&self, key: ApiKeyRecord) -> StoreFuture<'_, ()> {
+                Box::pin(self.tracked(async move {
+                    sqlx::query(
+                        "INSERT INTO api_keys (id, tenant, role, key_hash, created_at_ms, revoked_at_ms) \
+                         VALUES ($1, $2, $3, $4, $5, NULL)",
+                    )
+                    .bind(&key.id)
+                    .bind(&key.tenant)
+                    .bind(key.role.as_str())
+                    .bind(&key.key_hash)
+                    .bind(to_i64(key.created_at_ms)?)
+                    .execute(&self.pool)
+                    .await
+                    .map(|_| ())
+                    .map_err(db)
+                }))
+            }
+
+            fn find_key<'a>(&'a self, key_hash: &'a str) -> StoreFuture<'a, Option<ApiKeyRecord>> {
+                Box::pin(self.tracked(async move {
+                    let row = sqlx::query(
+                        "SELECT id, tenant, role, key_hash, created_at_ms, revoked_at_ms \
+                         FROM api_keys WHERE key_hash = $1",
+                    )
+                    .bind(key_hash)
+                    .fetch_optional(&self.pool)
+                    .await
+                    .map_err(db)?;
+                    row.map(|r| Self::key_from_row(&r)).transpose()
+                }))
+            }
+
+            fn list_keys(&self) -> StoreFuture<'_, Vec<ApiKeyRecord>> {
+                Box::pin(self.tracked(async move {
+                    let rows = sqlx::query(
+                        "SELECT id, tenant, role, key_hash, created_at_ms, revoked_at_ms \
+                         FROM api_keys ORDER BY created_at_ms, id",
+                    )
+                    .fetch_all(&self.pool)
+                    .await
+                    .map_err(db)?;
+                    rows.iter().map(Self::key_from_row).collect()
+                }))
+            }
+
+            fn revoke_key<'a>(&'a self, id: &'a str, now_ms: u64) -> StoreFuture<'a, bool> {
+                Box::pin(self.tracked(async move {
+                    sqlx::query(
+                        "UPDATE api_keys SET revoked_at_ms = $1 WHERE id = $2 AND revoked_at_ms IS NULL",
+                    )
+                    .bind(to_i64(now_ms)?)
+                    .bind(id)
+                    .execute(&self.pool)
+                    .await
+                    .map(|r| r.rows_affected() > 0)
+                    .map_err(db)
+                }))
+            }
+        }
+
         impl std::fmt::Debug for $name {
             fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
                 f.debug_struct(stringify!($name)).finish_non_exhaustive()
@@ -697,6 +786,17 @@ impl SqliteStore {
     /// `url` (`sqlite://path`); the parent directory must exist. Fails when
     /// another process has the database open through this function.
     pub async fn connect(url: &str) -> Result<Self, StoreError> {
+        Self::connect_with_lock(url, true).await
+    }
+
+    /// Open and migrate the database at `url` without taking the server's
+    /// lock: for `rssi-locator keys`, which writes a key row beside a
+    /// running server (SQLite's own locking orders the two writers).
+    pub async fn connect_beside_server(url: &str) -> Result<Self, StoreError> {
+        Self::connect_with_lock(url, false).await
+    }
+
+    async fn connect_with_lock(url: &str, server_lock: bool) -> Result<Self, StoreError> {
         let options = SqliteConnectOptions::from_str(url)
             .map_err(db)?
             .create_if_missing(true)
@@ -704,7 +804,7 @@ impl SqliteStore {
             .synchronous(SqliteSynchronous::Full)
             .foreign_keys(true)
             .busy_timeout(SQLITE_BUSY_TIMEOUT);
-        let lock = if is_in_memory(url) {
+        let lock = if is_in_memory(url) || !server_lock {
             None
         } else {
             Some(lock_sqlite_file(options.get_filename())?)
@@ -852,7 +952,13 @@ mod tests {
         let store = SqliteStore::connect(&url).await.unwrap();
         let session =
             Session::new(SessionConfig::default(), Point3::new(0.0, 0.0, 0.0), 9).unwrap();
-        let rec = SessionRecord::new(SessionId::generate(), "uav-1".into(), session, 1_000);
+        let rec = SessionRecord::new(
+            SessionId::generate(),
+            "t".into(),
+            "uav-1".into(),
+            session,
+            1_000,
+        );
         let a = store.create(rec.clone()).await.unwrap();
         let mut other = rec.clone();
         other.id = SessionId::generate();
@@ -895,6 +1001,7 @@ mod tests {
         assert_eq!(store.get(&a.id).await.unwrap(), Some(updated));
         let page = store
             .list(ListQuery {
+                tenant: "t".into(),
                 uav_id: Some("uav-1".into()),
                 status: Some(SessionStatus::Active),
                 limit: 10,
@@ -937,7 +1044,13 @@ mod tests {
         session.ingest_leg(&leg(session.start(), first)).unwrap();
         let second = session.next_waypoint().unwrap();
         session.ingest_leg(&leg(first, second)).unwrap();
-        let mut rec = SessionRecord::new(SessionId::generate(), "uav-1".into(), session, 1_000);
+        let mut rec = SessionRecord::new(
+            SessionId::generate(),
+            "t".into(),
+            "uav-1".into(),
+            session,
+            1_000,
+        );
         rec.version = 3;
         rec.legs = (1..=2)
             .map(|sequence| LegRecord {

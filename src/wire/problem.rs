@@ -90,6 +90,17 @@ pub enum ProblemCode {
     RequestTimeout,
     /// 500: a bug or a storage failure; the detail is logged, not returned.
     InternalError,
+    /// 401: no API key, a malformed `Authorization` header, or a key that is unknown or revoked.
+    Unauthorized,
+    /// 403: the key's role does not allow this operation (e.g. a `read` key posting).
+    Forbidden,
+    /// 429: the tenant sent more requests than its rate limit; retry after `Retry-After` seconds.
+    RateLimited,
+    /// 503: more solves are waiting than the queue holds; nothing was stored,
+    /// retry after `Retry-After` seconds.
+    Overloaded,
+    /// 409: the tenant holds as many sessions as `--max-sessions-per-tenant` allows.
+    QuotaExceeded,
 }
 
 impl ProblemCode {
@@ -127,6 +138,11 @@ impl ProblemCode {
             Self::TooManyStreams => "too_many_streams",
             Self::RequestTimeout => "request_timeout",
             Self::InternalError => "internal_error",
+            Self::Unauthorized => "unauthorized",
+            Self::Forbidden => "forbidden",
+            Self::RateLimited => "rate_limited",
+            Self::Overloaded => "overloaded",
+            Self::QuotaExceeded => "quota_exceeded",
         }
     }
 
@@ -155,13 +171,18 @@ impl ProblemCode {
             | Self::SequenceGap
             | Self::LegConflict
             | Self::SessionClosed
-            | Self::ConcurrentUpdate => 409,
+            | Self::ConcurrentUpdate
+            | Self::QuotaExceeded => 409,
             Self::SolveTimeout
             | Self::NotReady
             | Self::StorageUnavailable
-            | Self::TooManyStreams => 503,
+            | Self::TooManyStreams
+            | Self::Overloaded => 503,
             Self::RequestTimeout => 504,
             Self::InternalError => 500,
+            Self::Unauthorized => 401,
+            Self::Forbidden => 403,
+            Self::RateLimited => 429,
         }
     }
 
@@ -199,6 +220,11 @@ impl ProblemCode {
             Self::TooManyStreams => "Too many event streams are open",
             Self::RequestTimeout => "The request was not answered in time",
             Self::InternalError => "Internal error",
+            Self::Unauthorized => "A valid API key is required",
+            Self::Forbidden => "The API key's role does not allow this",
+            Self::RateLimited => "Too many requests",
+            Self::Overloaded => "The service is overloaded",
+            Self::QuotaExceeded => "The tenant's session quota is reached",
         }
     }
 

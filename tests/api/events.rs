@@ -427,7 +427,7 @@ mod postgres {
             matches!(url, DatabaseUrl::Postgres(_)),
             "{NEEDS} is not postgres://"
         );
-        rssi_locator::storage::open(&url).await.unwrap()
+        rssi_locator::storage::open_with_keys(&url).await.unwrap().0
     }
 
     fn uav(name: &str) -> String {

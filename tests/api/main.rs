@@ -3,12 +3,14 @@
 
 #![allow(clippy::unwrap_used, reason = "tests panic on purpose")]
 
+mod auth;
 mod cli;
 mod compat;
 mod errors;
 mod events;
 mod examples;
 mod export;
+mod fair_use;
 mod flights;
 mod geodetic;
 mod hardening;

@@ -22,6 +22,7 @@ const PROMISED: &[(&str, &str)] = &[
     ("rssi_locator_grid_cache_lookups", "counter"),
     ("rssi_locator_solve_duration_seconds", "histogram"),
     ("rssi_locator_solve_timeouts", "counter"),
+    ("rssi_locator_solves_shed", "counter"),
 ];
 
 /// The sample suffixes OpenMetrics allows for a family of `kind`.
@@ -156,6 +157,7 @@ async fn metrics_are_strict_openmetrics_with_every_promised_family() {
     assert_eq!(value("rssi_locator_sessions{status=\"active\"}"), 1.0);
     assert_eq!(value("rssi_locator_sessions{status=\"converged\"}"), 0.0);
     assert_eq!(value("rssi_locator_solve_timeouts_total"), 0.0);
+    assert_eq!(value("rssi_locator_solves_shed_total"), 0.0);
     // Histograms: buckets cumulative, `+Inf` equal to the count.
     let legs = "method=\"POST\",route=\"/v1/sessions/{id}/legs\",status=\"201\"";
     let hist = &families["rssi_locator_http_request_duration_seconds"];
@@ -254,6 +256,14 @@ async fn the_access_log_line_carries_every_field() {
         line["http.duration_ms"]
             .as_f64()
             .is_some_and(|ms| ms >= 0.0),
+        "{line}"
+    );
+    // A server without keys: every request is tenant `default`.
+    assert_eq!(line["tenant"], "default", "{line}");
+    assert!(
+        line["client.address"]
+            .as_str()
+            .is_some_and(|a| a.starts_with("127.0.0.1:")),
         "{line}"
     );
     let span = &line["span"];

@@ -43,8 +43,13 @@ pub async fn spawn_app_with(config: ServiceConfig) -> TestApp {
 
 /// The server on a given store (e.g. a SQLite file in a temporary directory).
 pub async fn spawn_app_on(config: ServiceConfig, store: Arc<dyn SessionStore>) -> TestApp {
-    init_logs();
     let state = AppState::new(&config, store);
+    spawn_app_with_state(config, state).await
+}
+
+/// The server over a given state (e.g. one that requires API keys).
+pub async fn spawn_app_with_state(config: ServiceConfig, state: AppState) -> TestApp {
+    init_logs();
     let router = http::app(&config, state.clone());
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
@@ -76,6 +81,22 @@ pub async fn spawn_app_on(config: ServiceConfig, store: Arc<dyn SessionStore>) -
 impl TestApp {
     pub fn url(&self, path: &str) -> String {
         format!("{}{path}", self.base)
+    }
+
+    /// This server's helpers, each sending `key` as `Authorization: Bearer`
+    /// (for a server that requires API keys).
+    pub fn with_key(mut self, key: &str) -> Self {
+        let mut headers = reqwest::header::HeaderMap::new();
+        headers.insert(
+            reqwest::header::AUTHORIZATION,
+            reqwest::header::HeaderValue::from_str(&format!("Bearer {key}")).unwrap(),
+        );
+        self.http = reqwest::Client::builder()
+            .default_headers(headers)
+            .build()
+            .unwrap();
+        self.api = ApiClient::with_key(&self.base, Duration::from_secs(60), Some(key)).unwrap();
+        self
     }
 
     /// POST a raw body with `Content-Type: application/json`.

@@ -1,7 +1,8 @@
 //! The live pages: served self-contained, and followed in a real headless
 //! Chromium (Debian's `chromium` and `chromedriver`, driven over the W3C
 //! WebDriver protocol with reqwest): legs posted to the API appear on the
-//! open page without a reload.
+//! open page without a reload, on a server without keys and on one that
+//! requires them (the page asks for a key and sends it).
 //!
 //! Without Chromium the browser test prints `SKIPPED browser test: …` and
 //! passes, unless `RSSI_LOCATOR_REQUIRE_BROWSER=1` (CI, `.ci/browser-checks.sh`)
@@ -11,14 +12,19 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
+use std::sync::Arc;
 use std::time::Duration;
 
 use base64::Engine as _;
 use rssi_core::geometry::Point3;
+use rssi_locator::auth::{Role, generate_key};
+use rssi_locator::http::AppState;
+use rssi_locator::service::ServiceConfig;
+use rssi_locator::storage::{KeyStore as _, MemoryStore};
 use rssi_locator::wire::SessionCreate;
 use serde_json::{Value, json};
 
-use crate::support::{TempDir, post_next_leg, spawn_app};
+use crate::support::{TempDir, TestApp, post_next_leg, spawn_app, spawn_app_with_state};
 
 const SOURCE: Point3 = Point3::new(120.0, 80.0, 0.0);
 /// How long the page may take to show what was posted.
@@ -213,6 +219,14 @@ impl Driver {
         }
     }
 
+    /// End the browser session.
+    async fn close(&self) {
+        let path = format!("/session/{}", self.session);
+        self.call(reqwest::Method::DELETE, &path, None)
+            .await
+            .unwrap();
+    }
+
     async fn screenshot(&self, path: &Path) {
         let b64 = self.command(reqwest::Method::GET, "screenshot", None).await;
         let png = base64::engine::general_purpose::STANDARD
@@ -226,18 +240,26 @@ impl Driver {
     }
 }
 
-#[tokio::test]
-async fn the_live_page_shows_each_new_estimate_without_a_reload() {
+/// chromedriver with Chromium, or `None` (after saying why) when there is
+/// none and none is required.
+async fn browser() -> Option<Driver> {
     let required = std::env::var("RSSI_LOCATOR_REQUIRE_BROWSER").is_ok_and(|v| v == "1");
-    let driver = match Driver::start().await {
-        Ok(driver) => driver,
+    match Driver::start().await {
+        Ok(driver) => Some(driver),
         Err(why) if !required => {
             eprintln!(
                 "SKIPPED browser test: {why} (RSSI_LOCATOR_REQUIRE_BROWSER=1 makes this a failure)"
             );
-            return;
+            None
         }
         Err(why) => panic!("browser test required but Chromium is unusable: {why}"),
+    }
+}
+
+#[tokio::test]
+async fn the_live_page_shows_each_new_estimate_without_a_reload() {
+    let Some(driver) = browser().await else {
+        return;
     };
     let app = spawn_app().await;
     let mut req = SessionCreate::new("uav-live-page", -300.0, 250.0);
@@ -252,7 +274,100 @@ async fn the_live_page_shows_each_new_estimate_without_a_reload() {
             &format!("return !!document.querySelector('tr[data-session=\"{id}\"] a');"),
         )
         .await;
+    assert_eq!(
+        driver
+            .run("return document.getElementById('key-form').hidden;")
+            .await,
+        true,
+        "a server without keys asks for none"
+    );
 
+    follow_four_legs(&driver, &app, &id).await;
+
+    let artefact =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("target/browser-artefacts/live-page.png");
+    driver.screenshot(&artefact).await;
+    if let Some(extra) = std::env::var_os("RSSI_LOCATOR_SCREENSHOT") {
+        driver.screenshot(Path::new(&extra)).await;
+    }
+    driver.close().await;
+}
+
+#[tokio::test]
+async fn on_a_server_with_keys_the_page_asks_for_one_and_follows_with_it() {
+    let Some(driver) = browser().await else {
+        return;
+    };
+    let config = ServiceConfig::default();
+    let store = Arc::new(MemoryStore::new());
+    let state = AppState::with_keys(&config, store.clone(), store.clone(), true);
+    // The page gets a read key; the test's own posts a write key of the same tenant.
+    let (reader, record) = generate_key("ground", Role::Read, 1).unwrap();
+    store.create_key(record).await.unwrap();
+    let (writer, record) = generate_key("ground", Role::Write, 1).unwrap();
+    store.create_key(record).await.unwrap();
+    let app = spawn_app_with_state(config, state).await.with_key(&writer);
+    let mut req = SessionCreate::new("uav-keyed-page", -300.0, 250.0);
+    req.seed = Some(12);
+    let id = app.create_session(&req).await.id;
+
+    // Without a key the API refuses the page, which asks for one and shows no session.
+    driver.goto(&app.url("/ui/")).await;
+    driver
+        .wait_for(
+            "the key form after the API's 401",
+            "return !document.getElementById('key-form').hidden \
+             && document.getElementById('connection').textContent === 'API key needed';",
+        )
+        .await;
+    assert_eq!(
+        driver
+            .run("return document.querySelectorAll('#sessions tbody tr').length;")
+            .await,
+        0,
+        "nothing is listed without a key"
+    );
+    // A wrong key: still refused, the form stays.
+    driver
+        .run(
+            "document.getElementById('api-key').value = 'rsl_not_a_key'; \
+             document.getElementById('key-use').click(); return true;",
+        )
+        .await;
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    driver
+        .wait_for(
+            "the key form again after a wrong key",
+            "return document.readyState === 'complete' \
+             && !document.getElementById('key-form').hidden;",
+        )
+        .await;
+    // The read key, typed into the field: the list shows the session.
+    driver
+        .run(&format!(
+            "document.getElementById('api-key').value = '{reader}'; \
+             document.getElementById('key-use').click(); return true;"
+        ))
+        .await;
+    driver
+        .wait_for(
+            "the session in the list, with the key",
+            &format!(
+                "return !!document.querySelector('tr[data-session=\"{id}\"] a') \
+                      && document.getElementById('key-form').hidden \
+                      && !document.getElementById('key-forget').hidden;"
+            ),
+        )
+        .await;
+    // The key stays with the tab: the session page follows the stream with it.
+    follow_four_legs(&driver, &app, &id).await;
+    driver.close().await;
+}
+
+/// Open session `id`'s live page and post legs until four are shown (or
+/// the session stops): each new estimate appears, the number the API
+/// answered, one table row per leg, without a reload.
+async fn follow_four_legs(driver: &Driver, app: &TestApp, id: &str) {
     driver.goto(&app.url(&format!("/ui/sessions/{id}"))).await;
     driver
         .wait_for(
@@ -268,7 +383,7 @@ async fn the_live_page_shows_each_new_estimate_without_a_reload() {
 
     let mut total_samples = 0;
     for sequence in 1..=4u64 {
-        let answer = post_next_leg(&app, &id, SOURCE).await;
+        let answer = post_next_leg(app, id, SOURCE).await;
         total_samples += answer["sample_count"].as_u64().unwrap();
         driver
             .wait_for(
@@ -317,16 +432,4 @@ async fn the_live_page_shows_each_new_estimate_without_a_reload() {
         )
         .await;
     assert_eq!(parts, json!([]), "missing from the plot");
-
-    let artefact =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("target/browser-artefacts/live-page.png");
-    driver.screenshot(&artefact).await;
-    if let Some(extra) = std::env::var_os("RSSI_LOCATOR_SCREENSHOT") {
-        driver.screenshot(Path::new(&extra)).await;
-    }
-    let path = format!("/session/{}", driver.session);
-    driver
-        .call(reqwest::Method::DELETE, &path, None)
-        .await
-        .unwrap();
 }

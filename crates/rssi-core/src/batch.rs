@@ -692,6 +692,9 @@ fn best_fit(
     let mut evaluations = 0;
     let mut fits: Vec<Fit> = Vec::with_capacity(starts.len());
     for start in starts {
+        if !fits.is_empty() && crate::cancel::cancelled() {
+            break;
+        }
         let mut x = start.clone();
         x.resize(problem.parameters(), 1.0);
         let fit = fit_from(problem.clone(), &x, &lower, &upper, &ls_config, sigma);
@@ -1601,7 +1604,14 @@ impl GridCache {
         let Some(layout) = &self.layout else {
             return;
         };
-        for sample in &samples[self.seen..] {
+        for (index, sample) in samples.iter().enumerate().skip(self.seen) {
+            if crate::cancel::cancelled() {
+                // Sums over the samples before `index` exactly: a later
+                // update goes on from there.
+                self.seen = index;
+                self.last = index.checked_sub(1).and_then(|i| samples.get(i)).copied();
+                return;
+            }
             if layout
                 .sensor_floor_dbm
                 .is_some_and(|f| sample.rssi_dbm <= f)

@@ -9,6 +9,7 @@
 
 pub mod baselines;
 pub mod batch;
+pub mod cancel;
 pub mod channel;
 pub mod confidence;
 pub mod config;

@@ -194,6 +194,10 @@ impl<M: ResidualModel> LeastSquaresProblem<f64, Dyn, Dyn> for Adapter<'_, M> {
     }
 
     fn residuals(&self) -> Option<DVector<f64>> {
+        // A cancelled solve: no residuals ends the minimisation at once.
+        if crate::cancel::cancelled() {
+            return None;
+        }
         let r = self.model.residuals(self.x.as_slice());
         r.iter().all(|v| v.is_finite()).then_some(r)
     }

@@ -74,6 +74,9 @@ where
     let mut iterations = 0;
     let mut stop = PsoStop::MaxIterations;
     while iterations < config.max_iterations {
+        if crate::cancel::cancelled() {
+            break;
+        }
         iterations += 1;
         let previous = global_cost;
         for i in 0..n {
@@ -142,6 +145,38 @@ mod tests {
             + x.iter()
                 .map(|v| v * v - 10.0 * (std::f64::consts::TAU * v).cos())
                 .sum::<f64>()
+    }
+
+    #[test]
+    fn a_cancelled_swarm_stops_after_the_iteration_it_was_cancelled_in() {
+        use crate::cancel::{CancelFlag, with_cancel};
+        use std::cell::Cell;
+        let cfg = PsoConfig {
+            particles: 10,
+            max_iterations: 1_000,
+            stall_iterations: 1_000,
+            ..PsoConfig::default()
+        };
+        let flag = CancelFlag::new();
+        let calls = Cell::new(0);
+        let cost = |x: &[f64]| {
+            calls.set(calls.get() + 1);
+            // 10 evaluations to start, then 10 per iteration: the 35th is in iteration 3.
+            if calls.get() == 35 {
+                flag.cancel();
+            }
+            rastrigin(x)
+        };
+        let mut rng = SeededRng::from_seed(1);
+        let r = with_cancel(&flag, || {
+            minimise(cost, &[-5.12, -5.12], &[5.12, 5.12], &cfg, &mut rng)
+        });
+        assert_eq!(r.iterations, 3);
+        assert_eq!(r.evaluations, 40);
+        // Without a flag the same swarm runs on (the check changes nothing else).
+        let mut rng = SeededRng::from_seed(1);
+        let free = minimise(rastrigin, &[-5.12, -5.12], &[5.12, 5.12], &cfg, &mut rng);
+        assert!(free.iterations > 3, "{}", free.iterations);
     }
 
     #[test]
