@@ -98,10 +98,12 @@ for line in open(sys.argv[1]):
         continue
     if entry.get("message") == "request":
         statuses[entry.get("http.status", 0) // 100] += 1
-total = sum(statuses.values())
+        if entry.get("http.status") == 401:
+            statuses["401"] += 1
+total = sum(v for k, v in statuses.items() if k != "401")
 share = statuses[2] / total if total else 0.0
 print(f"schemathesis: {total} requests served: {statuses[2]} 2xx ({share:.1%}), "
-      f"{statuses[4]} 4xx, {statuses[5]} 5xx")
+      f"{statuses[4]} 4xx ({statuses['401']} of them 401 without the key), {statuses[5]} 5xx")
 if statuses[5]:
     sys.exit("error: the server answered 5xx")
 PY
@@ -111,7 +113,14 @@ if [ "$schemathesis_rc" -ne 0 ]; then
 fi
 
 echo "== openapi-python-client $OPENAPI_PYTHON_CLIENT_VERSION: generate with no warning"
-printf 'post_hooks: []\n' >"$work/opc.yaml"
+# The generator knows no OpenMetrics media type (GET /metrics, a text
+# format): it is told to read it as the text it is, instead of warning and
+# dropping the answer.
+cat >"$work/opc.yaml" <<'YAML'
+post_hooks: []
+content_type_overrides:
+  "application/openmetrics-text; version=1.0.0; charset=utf-8": text/plain
+YAML
 (cd "$work" && "$work/venv/bin/openapi-python-client" generate \
     --path "$OLDPWD/openapi/openapi.json" --meta none --config "$work/opc.yaml" >"$work/generate.log" 2>&1) || {
     cat "$work/generate.log" >&2; exit 1; }
