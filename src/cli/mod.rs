@@ -69,7 +69,9 @@ pub struct ServeArgs {
     pub listen: SocketAddr,
     /// Serve on a non-loopback address without API keys: anyone who reaches
     /// the port can read and change every session. Only behind a trusted proxy.
-    #[arg(long, env = "RSSI_LOCATOR_INSECURE_NO_AUTH", default_value_t = false)]
+    /// (The variable takes `true`/`false`, `1`/`0`, `yes`/`no`, `on`/`off`.)
+    #[arg(long, env = "RSSI_LOCATOR_INSECURE_NO_AUTH", default_value_t = false,
+          value_parser = clap::builder::BoolishValueParser::new())]
     pub insecure_no_auth: bool,
     /// Origin allowed to call the API from a browser (CORS), e.g.
     /// `https://ops.example.com`; repeat for more (comma-separated in the

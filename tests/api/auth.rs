@@ -342,33 +342,65 @@ fn serve_refuses_a_non_loopback_address_without_keys_unless_told() {
         stderr.contains("refusing to serve on 0.0.0.0:0 without API keys"),
         "{stderr}"
     );
-    // With the explicit opt-out it serves (and says it is unauthenticated).
-    let mut child = Command::new(BIN)
+    // With the explicit opt-out it serves (and says it is unauthenticated):
+    // the flag, or its variable as a container sets it (`1`, `true`).
+    for (flag, env) in [
+        (Some("--insecure-no-auth"), None),
+        (None, Some("1")),
+        (None, Some("true")),
+    ] {
+        let mut command = Command::new(BIN);
+        command
+            .args([
+                "serve",
+                "--listen",
+                "0.0.0.0:0",
+                "--database-url",
+                "memory:",
+                "--log-format",
+                "json",
+            ])
+            .args(flag)
+            .env_remove("RSSI_LOCATOR_INSECURE_NO_AUTH");
+        if let Some(value) = env {
+            command.env("RSSI_LOCATOR_INSECURE_NO_AUTH", value);
+        }
+        let mut child = command
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let stderr = child.stderr.take().unwrap();
+        let (mut warned, mut serving) = (false, false);
+        for line in std::io::BufRead::lines(std::io::BufReader::new(stderr)).map_while(Result::ok) {
+            warned |= line.contains("WITHOUT authentication");
+            if line.contains("rssi-locator serving") {
+                serving = true;
+                break;
+            }
+        }
+        let _ = child.kill();
+        let _ = child.wait();
+        assert!(serving, "{flag:?} {env:?}: the server starts");
+        assert!(warned, "{flag:?} {env:?}: the open server logs a warning");
+    }
+    // `0` is not the opt-out.
+    let out = Command::new(BIN)
         .args([
             "serve",
             "--listen",
             "0.0.0.0:0",
             "--database-url",
             "memory:",
-            "--insecure-no-auth",
-            "--log-format",
-            "json",
         ])
+        .env("RSSI_LOCATOR_INSECURE_NO_AUTH", "0")
         .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
+        .output()
         .unwrap();
-    let stderr = child.stderr.take().unwrap();
-    let mut warned = false;
-    for line in std::io::BufRead::lines(std::io::BufReader::new(stderr)).map_while(Result::ok) {
-        warned |= line.contains("WITHOUT authentication");
-        if line.contains("rssi-locator serving") {
-            break;
-        }
-    }
-    let _ = child.kill();
-    let _ = child.wait();
-    assert!(warned, "the open server logs a warning");
+    assert!(
+        !out.status.success(),
+        "RSSI_LOCATOR_INSECURE_NO_AUTH=0 still refuses"
+    );
 }
 
 fn keys_cli(url: &str, args: &[&str]) -> std::process::Output {
