@@ -1,12 +1,14 @@
 //! Criterion benchmarks of the numerical core: one per-leg solve (11
-//! samples), one batch solve over 110 and 330 samples, a whole 30-leg session.
+//! samples), one batch solve over 11–330 samples (coarse-to-fine, the
+//! default, and the exhaustive grid it replaced), the incremental batch solve
+//! of a session's 30th leg, a whole 30-leg session.
 //! Figures and machine: docs/PERFORMANCE.md. Run: `cargo bench --bench core`.
 
 use std::hint::black_box;
 
-use criterion::{Criterion, criterion_group, criterion_main};
-use rssi_core::batch::{BatchSolverConfig, estimate_batch};
-use rssi_core::config::{EstimatorKind, PlanningMode, SessionConfig};
+use criterion::{BatchSize, Criterion, criterion_group, criterion_main};
+use rssi_core::batch::{BatchSolverConfig, GridCache, estimate_batch, estimate_batch_with_cache};
+use rssi_core::config::{EstimatorKind, GridSearch, PlanningMode, SessionConfig};
 use rssi_core::geometry::{Point3, Sample};
 use rssi_core::leg::{LegSolverConfig, estimate_leg};
 use rssi_core::rng::SeededRng;
@@ -47,15 +49,63 @@ fn per_leg(c: &mut Criterion) {
     });
 }
 
+/// The default configuration with the grid searched by `search`.
+fn searched(search: GridSearch) -> SessionConfig {
+    let mut config = SessionConfig::default();
+    config.batch.grid_search = search;
+    config
+}
+
+/// Suffix of a benchmark of the exhaustive grid (the search before coarse-to-fine).
+fn suffix(search: GridSearch) -> &'static str {
+    match search {
+        GridSearch::CoarseToFine => "",
+        GridSearch::Exhaustive => "_exhaustive",
+    }
+}
+
 fn batch(c: &mut Criterion) {
-    let config = SessionConfig::default();
-    let solver = BatchSolverConfig::from_session(&config);
-    for legs in [10, 30] {
-        let samples = flown_samples(legs);
-        let name = format!("batch_ml_{}_samples", samples.len());
+    for search in [GridSearch::CoarseToFine, GridSearch::Exhaustive] {
+        let config = searched(search);
+        let solver = BatchSolverConfig::from_session(&config);
+        for legs in [1, 3, 10, 30] {
+            let samples = flown_samples(legs);
+            let name = format!("batch_ml_{}_samples{}", samples.len(), suffix(search));
+            c.bench_function(&name, |b| {
+                let mut rng = SeededRng::from_seed(1);
+                b.iter(|| estimate_batch(black_box(&samples), solver, &[], &mut rng))
+            });
+        }
+    }
+}
+
+/// Leg 30 of a batch session: the grid sums hold legs 1–29, the previous
+/// estimate is an extra start (what `Session` does on every leg).
+fn incremental(c: &mut Criterion) {
+    let samples = flown_samples(30);
+    let before = samples.len() - 11;
+    for search in [GridSearch::CoarseToFine, GridSearch::Exhaustive] {
+        let config = searched(search);
+        let solver = BatchSolverConfig::from_session(&config);
+        let mut cache = GridCache::default();
+        let mut rng = SeededRng::from_seed(1);
+        let previous =
+            estimate_batch_with_cache(&samples[..before], solver, &[], &mut rng, &mut cache);
+        let name = format!("batch_ml_incremental_leg_30{}", suffix(search));
         c.bench_function(&name, |b| {
-            let mut rng = SeededRng::from_seed(1);
-            b.iter(|| estimate_batch(black_box(&samples), solver, &[], &mut rng))
+            b.iter_batched(
+                || cache.clone(),
+                |mut cache| {
+                    estimate_batch_with_cache(
+                        black_box(&samples),
+                        solver,
+                        &[previous.estimate],
+                        &mut rng,
+                        &mut cache,
+                    )
+                },
+                BatchSize::SmallInput,
+            )
         });
     }
 }
@@ -81,5 +131,5 @@ fn session(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, per_leg, batch, session);
+criterion_group!(benches, per_leg, batch, incremental, session);
 criterion_main!(benches);

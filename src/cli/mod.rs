@@ -1,6 +1,7 @@
-//! The `rssi-locator` command line: `serve`, `backup`, `fly`, `replay`, `experiment`, `openapi`, `healthcheck`.
+//! The `rssi-locator` command line: `serve`, `backup`, `fly`, `replay`, `experiment`, `openapi`, `healthcheck`, `bench-load`.
 //! Every flag can also be set by the `RSSI_LOCATOR_*` variable named in its help.
 
+pub mod bench_load;
 pub mod fly;
 pub mod replay;
 
@@ -50,6 +51,9 @@ pub enum Command {
     Healthcheck(HealthcheckArgs),
     /// Run a Monte Carlo experiment of the paper's evaluation (CSV tables, SVG/PNG figures).
     Experiment(crate::experiments::args::ExperimentArgs),
+    /// Load-test a fresh server per store and estimator on loopback: concurrent
+    /// simulated UAVs, legs/s, latency, errors, RSS per session, /healthz ceiling.
+    BenchLoad(bench_load::BenchLoadArgs),
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -327,6 +331,7 @@ pub fn main() -> ExitCode {
         }
         Command::Healthcheck(args) => run_healthcheck(args),
         Command::Experiment(args) => crate::experiments::args::run(&args),
+        Command::BenchLoad(args) => bench_load::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

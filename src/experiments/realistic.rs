@@ -21,7 +21,9 @@ use super::summary::{SUCCESS_RADIUS_M, quantile};
 use super::{CAUCHY_SCALE, ExperimentOptions, progress_counter, write_file};
 use crate::simulation::{REALISTIC_ROI, RealisticConditions, RealisticTrial, Route, fly_realistic};
 use rssi_core::baselines::{GRID_FIT_STEP_M, grid_fit, weighted_centroid};
-use rssi_core::config::{EstimatorKind, GlobalStart, PlanningMode, RobustLoss, SessionConfig};
+use rssi_core::config::{
+    EstimatorKind, GlobalStart, GridSearch, PlanningMode, RobustLoss, SessionConfig,
+};
 use rssi_core::geometry::Point3;
 
 /// Errors below this count as a success at real-air flight lengths, m.
@@ -54,6 +56,7 @@ pub struct RealisticRow {
 #[rustfmt::skip]
 pub const REALISTIC_ROWS: &[RealisticRow] = &[
     RealisticRow { name: "defaults", configure: |_| {} },
+    RealisticRow { name: "batch.grid_search=exhaustive", configure: |c| c.batch.grid_search = GridSearch::Exhaustive },
     RealisticRow { name: "batch.estimate_decorrelation=false", configure: |c| c.batch.estimate_decorrelation = false },
     RealisticRow { name: "batch.estimate_nugget=true", configure: |c| c.batch.estimate_nugget = true },
     RealisticRow { name: "batch.estimate_exponent=true", configure: |c| c.batch.estimate_exponent = true },

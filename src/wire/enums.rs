@@ -123,6 +123,41 @@ pub enum GlobalStartDto {
     Pso,
 }
 
+/// How the grid of the `grid_multistart` start is searched.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum GridSearchDto {
+    /// Every cell of the `grid_points_per_axis` grid, LM from its best
+    /// `multistarts` local minima, the whitened refit from all of them again
+    /// (what an export written before the setting existed gets on import, so
+    /// it replays bit for bit).
+    Exhaustive,
+    /// A grid of two thirds of `grid_points_per_axis` per axis (32 × 32 by
+    /// default), LM from its best 6
+    /// local minima, the previous estimate and its mirror image across the
+    /// flight (the default).
+    #[default]
+    CoarseToFine,
+}
+
+impl From<GridSearch> for GridSearchDto {
+    fn from(g: GridSearch) -> Self {
+        match g {
+            GridSearch::Exhaustive => Self::Exhaustive,
+            GridSearch::CoarseToFine => Self::CoarseToFine,
+        }
+    }
+}
+
+impl From<GridSearchDto> for GridSearch {
+    fn from(g: GridSearchDto) -> Self {
+        match g {
+            GridSearchDto::Exhaustive => Self::Exhaustive,
+            GridSearchDto::CoarseToFine => Self::CoarseToFine,
+        }
+    }
+}
+
 /// Loss of the batch fit, on residuals in units of σ; robust losses are
 /// solved by iteratively reweighted least squares (IRLS).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ToSchema)]

@@ -26,8 +26,8 @@ use utoipa::ToSchema;
 use rssi_core::batch::BatchEstimate;
 use rssi_core::config::{
     BatchConfig, ChannelConfig, ConfidenceConfig, ConfidenceMode, EstimatorKind, FusionConfig,
-    FusionWeighting, GlobalStart, LegEstimatorConfig, LmConfig, PlannerConfig, PlanningMode,
-    PsoConfig, ReferenceCovariance, RobustLoss, SessionConfig, TerminationConfig,
+    FusionWeighting, GlobalStart, GridSearch, LegEstimatorConfig, LmConfig, PlannerConfig,
+    PlanningMode, PsoConfig, ReferenceCovariance, RobustLoss, SessionConfig, TerminationConfig,
 };
 use rssi_core::geometry::{Covariance, ErrorEllipse, Point3, RegionOfInterest, Sample};
 use rssi_core::leg::LegEstimate;

@@ -405,6 +405,9 @@ impl LmSettings {
 pub struct BatchSettings {
     /// Global start of the solve (default `grid_multistart`).
     pub global_start: GlobalStartDto,
+    /// Search of the `grid_multistart` grid (default `coarse_to_fine`;
+    /// `exhaustive` is the search of exports written before the field existed).
+    pub grid_search: GridSearchDto,
     /// Grid points per horizontal axis, 2–1000 (default 48).
     pub grid_points_per_axis: u32,
     /// LM runs from this many of the best grid cells, 1–100 (default 8).
@@ -503,6 +506,7 @@ impl From<&BatchConfig> for BatchSettings {
                 GlobalStart::GridMultistart => GlobalStartDto::GridMultistart,
                 GlobalStart::Pso => GlobalStartDto::Pso,
             },
+            grid_search: b.grid_search.into(),
             grid_points_per_axis: to_u32(b.grid_points_per_axis),
             multistarts: to_u32(b.multistarts),
             loss: b.loss.into(),
@@ -533,6 +537,7 @@ impl BatchSettings {
             GlobalStartDto::GridMultistart => GlobalStart::GridMultistart,
             GlobalStartDto::Pso => GlobalStart::Pso,
         };
+        b.grid_search = self.grid_search.into();
         b.grid_points_per_axis = self.grid_points_per_axis as usize;
         b.multistarts = self.multistarts as usize;
         b.loss = self.loss.into();

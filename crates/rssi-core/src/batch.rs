@@ -10,9 +10,12 @@ use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
 use super::channel::{MIN_DISTANCE_M, innovation_std, shadowing_correlation};
-use super::config::{BatchConfig, ChannelConfig, GlobalStart, LmConfig, PsoConfig, RobustLoss};
+use super::config::{
+    BatchConfig, ChannelConfig, GlobalStart, GridSearch, LmConfig, PsoConfig, RobustLoss,
+};
 use super::geometry::{Covariance, Point3, RegionOfInterest, Sample, chi_square_2d};
 use super::information::FisherInformation;
+use super::leg::mirror_across_track;
 use super::lm::{self, LmStop, ResidualModel};
 use super::pso;
 use super::rng::SeededRng;
@@ -801,23 +804,45 @@ pub fn estimate_batch_with_cache(
         .with_sensor_floor(config.batch.sensor_floor_dbm)
         .with_decorrelation(config.batch.decorrelation_m);
     let (lower, upper) = config.roi.bounds();
+    let coarse_to_fine = config.batch.global_start == GlobalStart::GridMultistart
+        && config.batch.grid_search == GridSearch::CoarseToFine;
     let (mut starts, mut evaluations) = match config.batch.global_start {
-        GlobalStart::GridMultistart => grid_starts(samples, &config, cache),
+        GlobalStart::GridMultistart if coarse_to_fine => grid_starts(
+            samples,
+            &config,
+            cache,
+            (config.batch.grid_points_per_axis as f64 * config.batch.coarse_grid_fraction).round()
+                as usize,
+            config.batch.coarse_multistarts,
+        ),
+        GlobalStart::GridMultistart => grid_starts(
+            samples,
+            &config,
+            cache,
+            config.batch.grid_points_per_axis,
+            config.batch.multistarts,
+        ),
         GlobalStart::Pso => {
             let r = pso::minimise(|x| problem.cost(x), &lower, &upper, config.pso, rng);
             (vec![r.best], r.evaluations)
         }
     };
+    let as_start = |p: &Point3| -> Vec<f64> {
+        config
+            .roi
+            .clamp(p)
+            .to_vector(dims)
+            .iter()
+            .copied()
+            .collect()
+    };
     for s in extra_starts {
-        starts.push(
-            config
-                .roi
-                .clamp(s)
-                .to_vector(dims)
-                .iter()
-                .copied()
-                .collect(),
-        );
+        starts.push(as_start(s));
+        // The coarse search warm-starts from the previous estimate's mirror
+        // image too: the ambiguity a flight along a line leaves open.
+        if coarse_to_fine && let Some(image) = mirror_across_track(samples, s) {
+            starts.push(as_start(&image));
+        }
     }
     let sigma = config.channel.shadowing_sigma_db;
     let mut model = fit_model(&problem, &starts, &config);
@@ -852,6 +877,9 @@ pub fn estimate_batch_with_cache(
         let whitened = problem
             .clone()
             .with_correlation(Some(structure.decorrelation_m), structure.nugget_fraction);
+        // The whitening can move the optimum to another basin: every
+        // start again (warm-starting from the i.i.d. optimum and its
+        // mirror image alone missed it in 3 % of the agreement test's solves).
         starts.push(model.fit.x[..dims].to_vec());
         model = fit_model(&whitened, &starts, &config);
         evaluations += model.evaluations;
@@ -1652,18 +1680,20 @@ impl GridCache {
     }
 }
 
-/// Grid over the box; LM starts at the lowest local minima of the grid, then
-/// the lowest cells, `multistarts` in all.
+/// Grid of `points_per_axis` over the box; LM starts at the lowest local
+/// minima of the grid, then the lowest cells, `multistarts` in all.
 fn grid_starts(
     samples: &[Sample],
     config: &BatchSolverConfig<'_>,
     cache: &mut GridCache,
+    points_per_axis: usize,
+    multistarts: usize,
 ) -> (Vec<Vec<f64>>, usize) {
     let (lower, upper) = config.roi.bounds();
     let dims = lower.len();
     let layout = GridLayout {
         channel: *config.channel,
-        points_per_axis: config.batch.grid_points_per_axis.max(2),
+        points_per_axis: points_per_axis.max(2),
         lower,
         upper,
         z_fixed_m: config.roi.z_min_m,
@@ -1710,12 +1740,12 @@ fn grid_starts(
     }
     let by_cost = |a: &usize, b: &usize| costs[*a].total_cmp(&costs[*b]);
     minima.sort_by(by_cost);
-    let mut chosen: Vec<usize> = minima.into_iter().take(config.batch.multistarts).collect();
-    if chosen.len() < config.batch.multistarts {
+    let mut chosen: Vec<usize> = minima.into_iter().take(multistarts).collect();
+    if chosen.len() < multistarts {
         let mut all: Vec<usize> = (0..costs.len()).collect();
         all.sort_by(by_cost);
         for i in all {
-            if chosen.len() >= config.batch.multistarts {
+            if chosen.len() >= multistarts {
                 break;
             }
             if !chosen.contains(&i) {

@@ -329,6 +329,32 @@ pub enum GlobalStart {
     Pso,
 }
 
+/// How the grid of the [`GlobalStart::GridMultistart`] start is searched.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum GridSearch {
+    /// Every cell of the `grid_points_per_axis` grid; LM from its best
+    /// `multistarts` local minima, and the whitened refit from all of them
+    /// again. What every session stored before this setting existed used
+    /// (a stored configuration without the field reads as this one, so it
+    /// replays bit for bit).
+    Exhaustive,
+    /// A grid of `coarse_grid_fraction` of the points per axis; LM from its best
+    /// `coarse_multistarts` local minima, the extra starts (a session's
+    /// previous estimate) and their mirror images across the flight (the
+    /// default: the same minimum as a dense grid and LM in the agreement
+    /// test, tests/batch_agreement.rs, for a fraction of the grid's cost).
+    #[default]
+    CoarseToFine,
+}
+
+impl GridSearch {
+    /// The search a stored configuration without the field used.
+    pub fn stored_before_the_setting() -> Self {
+        Self::Exhaustive
+    }
+}
+
 /// The loss of the batch fit, on residuals in units of σ.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case", tag = "kind")]
@@ -346,10 +372,20 @@ pub enum RobustLoss {
 #[serde(default)]
 pub struct BatchConfig {
     pub global_start: GlobalStart,
+    /// Exhaustive or coarse-to-fine search of the grid start.
+    /// (Absent from a stored configuration: exhaustive, as before the option existed.)
+    #[serde(default = "GridSearch::stored_before_the_setting")]
+    pub grid_search: GridSearch,
     /// Grid points per horizontal axis (the z axis, when searched, gets a third of them).
     pub grid_points_per_axis: usize,
     /// LM runs from this many of the best grid cells (local minima first).
     pub multistarts: usize,
+    /// Grid points per horizontal axis of the coarse-to-fine search, as a
+    /// fraction of `grid_points_per_axis` (rounded; 48 → 32), so that a finer
+    /// grid asked for stays finer.
+    pub coarse_grid_fraction: f64,
+    /// LM runs from this many of the best coarse grid cells (local minima first).
+    pub coarse_multistarts: usize,
     /// Robust loss, solved by iteratively reweighted least squares.
     pub loss: RobustLoss,
     /// At most this many reweighting rounds of IRLS.
@@ -457,8 +493,11 @@ impl Default for BatchConfig {
     fn default() -> Self {
         Self {
             global_start: GlobalStart::GridMultistart,
+            grid_search: GridSearch::CoarseToFine,
             grid_points_per_axis: 48,
             multistarts: 8,
+            coarse_grid_fraction: 2.0 / 3.0,
+            coarse_multistarts: 6,
             loss: RobustLoss::LeastSquares,
             irls_iterations: 20,
             robust_starts: 2,

@@ -1,7 +1,7 @@
 //! The paper's per-leg estimate: distance ratios solved by PSO then LM
 //! (docs/METHOD.md §2), with the mirror ambiguity resolved against a prior.
 
-use nalgebra::{DMatrix, DVector};
+use nalgebra::{DMatrix, DVector, DVectorView};
 use serde::{Deserialize, Serialize};
 
 use super::channel::MIN_DISTANCE_M;
@@ -62,16 +62,40 @@ impl DistanceRatioProblem {
     }
 }
 
-impl ResidualModel for DistanceRatioProblem {
-    fn residuals(&self, x: &[f64]) -> DVector<f64> {
+/// Residuals a cost evaluation holds on the stack; longer legs allocate.
+const COST_STACK_RESIDUALS: usize = 64;
+
+impl DistanceRatioProblem {
+    /// The residuals at `x` into `out` (one per ratio).
+    fn residuals_into(&self, x: &[f64], out: &mut [f64]) {
         let point = self.point(x);
         let d1 = point.distance_m(&self.positions[0]).max(MIN_DISTANCE_M);
-        DVector::from_iterator(
-            self.ratios.len(),
-            self.ratios.iter().enumerate().map(|(j, rho)| {
-                point.distance_m(&self.positions[j + 1]).max(MIN_DISTANCE_M) / d1 - rho
-            }),
-        )
+        for ((r, rho), p) in out.iter_mut().zip(&self.ratios).zip(&self.positions[1..]) {
+            *r = point.distance_m(p).max(MIN_DISTANCE_M) / d1 - rho;
+        }
+    }
+}
+
+impl ResidualModel for DistanceRatioProblem {
+    fn residuals(&self, x: &[f64]) -> DVector<f64> {
+        let mut r = DVector::zeros(self.ratios.len());
+        self.residuals_into(x, r.as_mut_slice());
+        r
+    }
+
+    /// The default `½‖r‖²` without allocating the residuals (the swarm
+    /// evaluates it thousands of times per leg): the same sum through the
+    /// same nalgebra reduction, so the same bits.
+    fn cost(&self, x: &[f64]) -> f64 {
+        let m = self.ratios.len();
+        let c = if m <= COST_STACK_RESIDUALS {
+            let mut buffer = [0.0; COST_STACK_RESIDUALS];
+            self.residuals_into(x, &mut buffer[..m]);
+            0.5 * DVectorView::from_slice(&buffer[..m], m).norm_squared()
+        } else {
+            0.5 * self.residuals(x).norm_squared()
+        };
+        if c.is_finite() { c } else { f64::INFINITY }
     }
 
     /// `∂/∂x (d_j/d_1) = (u_j − (d_j/d_1)·u_1)/d_1`, `u_k = (x − p_k)/d_k`.

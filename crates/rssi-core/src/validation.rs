@@ -233,6 +233,19 @@ fn validate_config(config: &SessionConfig) -> Result<(), ConfigError> {
             format!("must be between 1 and {MAX_MULTISTARTS}"),
         ));
     }
+    let fraction = config.batch.coarse_grid_fraction;
+    if !(fraction.is_finite() && fraction > 0.0 && fraction <= 1.0) {
+        return Err(config_error(
+            "batch.coarse_grid_fraction",
+            "must be a fraction in (0, 1]",
+        ));
+    }
+    if config.batch.coarse_multistarts == 0 || config.batch.coarse_multistarts > MAX_MULTISTARTS {
+        return Err(config_error(
+            "batch.coarse_multistarts",
+            format!("must be between 1 and {MAX_MULTISTARTS}"),
+        ));
+    }
     let (lo, hi) = config.batch.decorrelation_range_m;
     if !(finite_pos(lo)
         && finite_pos(hi)
