@@ -96,7 +96,8 @@ impl From<BenchGridSearch> for GridSearchDto {
 const CLIENT_TIMEOUT: Duration = Duration::from_secs(120);
 /// How long the server may take to answer its first `/healthz`.
 const SERVER_START_TIMEOUT: Duration = Duration::from_secs(30);
-/// Connections the server accepts at once: above the largest UAV count.
+/// Connections the server accepts at once, in all and from one address (every
+/// simulated UAV connects from loopback): above the largest UAV count.
 const SERVER_MAX_CONNECTIONS: &str = "8192";
 /// Shadowing σ of the simulated flights, dB.
 const SIGMA_DB: f64 = 2.0;
@@ -190,6 +191,8 @@ async fn start_server(
             "--database-url",
             &url,
             "--max-connections",
+            SERVER_MAX_CONNECTIONS,
+            "--max-connections-per-client",
             SERVER_MAX_CONNECTIONS,
             "--log",
             "error",
