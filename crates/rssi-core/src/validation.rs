@@ -678,6 +678,33 @@ mod tests {
     }
 
     #[test]
+    fn the_coarse_search_settings_are_checked() {
+        assert_eq!(
+            rejected(|c| c.batch.coarse_grid_fraction = 0.0),
+            "batch.coarse_grid_fraction"
+        );
+        assert_eq!(
+            rejected(|c| c.batch.coarse_grid_fraction = 1.5),
+            "batch.coarse_grid_fraction"
+        );
+        assert_eq!(
+            rejected(|c| c.batch.coarse_grid_fraction = f64::NAN),
+            "batch.coarse_grid_fraction"
+        );
+        assert_eq!(
+            rejected(|c| c.batch.coarse_multistarts = 0),
+            "batch.coarse_multistarts"
+        );
+        assert_eq!(
+            rejected(|c| c.batch.coarse_multistarts = MAX_MULTISTARTS + 1),
+            "batch.coarse_multistarts"
+        );
+        let mut whole_grid = SessionConfig::default();
+        whole_grid.batch.coarse_grid_fraction = 1.0;
+        assert_eq!(whole_grid.validate(), Ok(()));
+    }
+
+    #[test]
     fn every_solver_rule_lives_in_the_core() {
         let cases: [(Change, &str); 20] = [
             (
