@@ -233,6 +233,19 @@ fn validate_config(config: &SessionConfig) -> Result<(), ConfigError> {
             format!("must be between 1 and {MAX_MULTISTARTS}"),
         ));
     }
+    let fraction = config.batch.coarse_grid_fraction;
+    if !(fraction.is_finite() && fraction > 0.0 && fraction <= 1.0) {
+        return Err(config_error(
+            "batch.coarse_grid_fraction",
+            "must be a fraction in (0, 1]",
+        ));
+    }
+    if config.batch.coarse_multistarts == 0 || config.batch.coarse_multistarts > MAX_MULTISTARTS {
+        return Err(config_error(
+            "batch.coarse_multistarts",
+            format!("must be between 1 and {MAX_MULTISTARTS}"),
+        ));
+    }
     let (lo, hi) = config.batch.decorrelation_range_m;
     if !(finite_pos(lo)
         && finite_pos(hi)
@@ -662,6 +675,33 @@ mod tests {
     #[test]
     fn the_default_configuration_is_valid() {
         assert_eq!(SessionConfig::default().validate(), Ok(()));
+    }
+
+    #[test]
+    fn the_coarse_search_settings_are_checked() {
+        assert_eq!(
+            rejected(|c| c.batch.coarse_grid_fraction = 0.0),
+            "batch.coarse_grid_fraction"
+        );
+        assert_eq!(
+            rejected(|c| c.batch.coarse_grid_fraction = 1.5),
+            "batch.coarse_grid_fraction"
+        );
+        assert_eq!(
+            rejected(|c| c.batch.coarse_grid_fraction = f64::NAN),
+            "batch.coarse_grid_fraction"
+        );
+        assert_eq!(
+            rejected(|c| c.batch.coarse_multistarts = 0),
+            "batch.coarse_multistarts"
+        );
+        assert_eq!(
+            rejected(|c| c.batch.coarse_multistarts = MAX_MULTISTARTS + 1),
+            "batch.coarse_multistarts"
+        );
+        let mut whole_grid = SessionConfig::default();
+        whole_grid.batch.coarse_grid_fraction = 1.0;
+        assert_eq!(whole_grid.validate(), Ok(()));
     }
 
     #[test]
