@@ -167,10 +167,16 @@ podman rm -v "$name" >/dev/null
 
 echo "-- docker/compose.yaml under podman-compose (the image built above)"
 export RSSI_LOCATOR_PORT="$compose_port"
-# The first key, by a one-off container of the service in its own volume
-# (the README's command); podman-compose prints its own lines around it.
-# Bounded: a hanging podman-compose fails the run instead of stalling it.
-timeout 120 "${compose[@]}" run --rm rssi-locator keys create --tenant ops --role admin >"$tmp/compose-key" 2>&1 \
+# The first key, in the service's own volume. Docker Compose does it with a
+# one-off `run` of the service (the README's command); podman-compose 1.0.3
+# (Debian 12) cannot run this service (it consumes the health check's "CMD"
+# twice and stops with "unknown healthcheck test type"), so, as the README
+# says for podman-compose, the key is made by podman in the volume
+# podman-compose names after the compose file's folder (docker_...).
+compose_volume="docker_rssi-locator-data"
+podman volume create "$compose_volume" >/dev/null
+podman run --rm -v "$compose_volume:/data" --ulimit nofile=1024:1024 --ulimit nproc=1024:1024 \
+    "$image" keys create --tenant ops --role admin >"$tmp/compose-key" 2>&1 \
     || { cat "$tmp/compose-key" >&2; exit 1; }
 compose_key="$(grep -oE 'rsl_[0-9a-f]{64}' "$tmp/compose-key" | head -n 1)"
 [ -n "$compose_key" ] || { echo "error: no key in the output of compose run:" >&2; cat "$tmp/compose-key" >&2; exit 1; }
