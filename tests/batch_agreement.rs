@@ -138,9 +138,15 @@ fn sweep_of_coarse_settings() {
 
 #[test]
 fn a_stored_configuration_without_the_setting_keeps_the_exhaustive_search() {
-    let mut stored = serde_json::to_value(BatchConfig::default()).unwrap();
+    // Whatever the rest of the stored configuration says, a missing
+    // `grid_search` is the search that existed before the setting.
+    let coarse = BatchConfig {
+        grid_search: GridSearch::CoarseToFine,
+        ..BatchConfig::default()
+    };
+    let mut stored = serde_json::to_value(coarse).unwrap();
     stored.as_object_mut().unwrap().remove("grid_search");
     let read: BatchConfig = serde_json::from_value(stored).unwrap();
     assert_eq!(read.grid_search, GridSearch::Exhaustive);
-    assert_eq!(BatchConfig::default().grid_search, GridSearch::CoarseToFine);
+    assert_eq!(BatchConfig::default().grid_search, GridSearch::Exhaustive);
 }

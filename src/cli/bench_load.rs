@@ -39,9 +39,8 @@ pub struct BenchLoadArgs {
     #[arg(long, value_delimiter = ',', value_enum, default_values_t = [FlyEstimator::BatchMl, FlyEstimator::Progressive])]
     pub estimators: Vec<FlyEstimator>,
     /// Batch grid searches of the `batch_ml` sessions, one run each
-    /// (`exhaustive`: the search before coarse-to-fine; other estimators run
-    /// once, with the default).
-    #[arg(long, value_delimiter = ',', value_enum, default_values_t = [BenchGridSearch::CoarseToFine])]
+    /// (`exhaustive`: the default search; other estimators run once).
+    #[arg(long, value_delimiter = ',', value_enum, default_values_t = [BenchGridSearch::Exhaustive])]
     pub grid_searches: Vec<BenchGridSearch>,
     /// Seconds of leg load per run.
     #[arg(long, default_value_t = 10)]
