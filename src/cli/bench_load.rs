@@ -416,6 +416,27 @@ fn optional(v: Option<f64>, digits: usize) -> String {
     v.map_or_else(|| "-".to_owned(), |v| format!("{v:.digits$}"))
 }
 
+/// The cells of one row, in the CSV header's order: rounded for the
+/// Markdown table, or with more digits for the CSV (`precise`).
+fn row_cells(r: &LoadRow, precise: bool) -> [String; 13] {
+    let (rate_digits, latency_digits, solve_digits) = if precise { (1, 3, 4) } else { (0, 2, 3) };
+    [
+        name(&r.store),
+        name(&r.estimator),
+        r.grid_search.as_ref().map_or_else(|| "-".to_owned(), name),
+        r.uavs.to_string(),
+        r.legs.to_string(),
+        format!("{:.rate_digits$}", r.legs_per_s),
+        format!("{:.latency_digits$}", r.p50_ms),
+        format!("{:.latency_digits$}", r.p99_ms),
+        r.errors.to_string(),
+        r.sessions.to_string(),
+        optional(r.mean_solve_ms, solve_digits),
+        format!("{:.0}", r.healthz_per_s),
+        optional(r.rss_kib_per_session, 1),
+    ]
+}
+
 /// Run every combination and print a Markdown table (and the CSV when asked).
 pub fn run(args: &BenchLoadArgs) -> anyhow::Result<()> {
     let runtime = tokio::runtime::Builder::new_multi_thread()
@@ -441,39 +462,9 @@ pub fn run(args: &BenchLoadArgs) -> anyhow::Result<()> {
                 .flat_map(|g| args.uavs.iter().map(move |u| (*g, u)))
             {
                 let r = runtime.block_on(run_one(args, store, estimator, grid_search, uavs))?;
-                let search = r.grid_search.as_ref().map_or_else(|| "-".to_owned(), name);
-                println!(
-                    "| {} | {} | {} | {} | {} | {:.0} | {:.2} | {:.2} | {} | {} | {} | {:.0} | {} |",
-                    name(&r.store),
-                    name(&r.estimator),
-                    search,
-                    r.uavs,
-                    r.legs,
-                    r.legs_per_s,
-                    r.p50_ms,
-                    r.p99_ms,
-                    r.errors,
-                    r.sessions,
-                    optional(r.mean_solve_ms, 3),
-                    r.healthz_per_s,
-                    optional(r.rss_kib_per_session, 1),
-                );
-                csv.push_str(&format!(
-                    "{},{},{},{},{},{:.1},{:.3},{:.3},{},{},{},{:.0},{}\n",
-                    name(&r.store),
-                    name(&r.estimator),
-                    search,
-                    r.uavs,
-                    r.legs,
-                    r.legs_per_s,
-                    r.p50_ms,
-                    r.p99_ms,
-                    r.errors,
-                    r.sessions,
-                    optional(r.mean_solve_ms, 4),
-                    r.healthz_per_s,
-                    optional(r.rss_kib_per_session, 1),
-                ));
+                println!("| {} |", row_cells(&r, false).join(" | "));
+                csv.push_str(&row_cells(&r, true).join(","));
+                csv.push('\n');
                 rows.push(r);
             }
         }
