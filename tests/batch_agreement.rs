@@ -3,6 +3,10 @@
 
 #![allow(clippy::unwrap_used, reason = "tests panic on purpose")]
 
+#[path = "common/random_walk.rs"]
+mod random_walk;
+
+use random_walk::random_walk;
 use rssi_core::batch::{BatchEstimate, BatchSolverConfig, estimate_batch};
 use rssi_core::config::{BatchConfig, GridSearch, SessionConfig};
 use rssi_core::geometry::{Point3, Sample};
@@ -34,19 +38,7 @@ fn flight(rng: &mut SeededRng) -> Vec<Sample> {
     world_config.channel.shadowing_sigma_db = rng.uniform_in(2.0, 6.0);
     let mut world = World::new(world_config, rng.next_seed());
     let legs = 1 + (rng.uniform() * 12.0) as usize;
-    let mut at = Point3::new(
-        rng.uniform_in(-500.0, 500.0),
-        rng.uniform_in(-500.0, 500.0),
-        100.0,
-    );
-    let mut samples = Vec::new();
-    for _ in 0..legs {
-        let h = rng.uniform_in(0.0, std::f64::consts::TAU);
-        let to = Point3::new(at.x_m + 100.0 * h.cos(), at.y_m + 100.0 * h.sin(), 100.0);
-        samples.extend(world.fly_leg(&at, &to, 10.0));
-        at = to;
-    }
-    samples
+    random_walk(&mut world, rng, legs)
 }
 
 /// `fast` reached the minimum `reference` found: no higher cost, or the same point.

@@ -4,6 +4,9 @@
 
 #[path = "common/batch_solver.rs"]
 mod batch_solver;
+#[path = "common/random_walk.rs"]
+mod random_walk;
+use random_walk::random_walk;
 #[path = "common/square.rs"]
 mod square;
 
@@ -91,19 +94,7 @@ fn random_case(rng: &mut SeededRng, case: u64) -> (Vec<Sample>, Point3) {
 fn random_flight(rng: &mut SeededRng) -> (Vec<Sample>, Point3) {
     let (mut world, source) = random_world(rng, 625.0);
     let legs = 1 + (rng.uniform() * 6.0) as usize;
-    let mut at = Point3::new(
-        rng.uniform_in(-500.0, 500.0),
-        rng.uniform_in(-500.0, 500.0),
-        100.0,
-    );
-    let mut samples = Vec::new();
-    for _ in 0..legs {
-        let h = rng.uniform_in(0.0, std::f64::consts::TAU);
-        let to = Point3::new(at.x_m + 100.0 * h.cos(), at.y_m + 100.0 * h.sin(), 100.0);
-        samples.extend(world.fly_leg(&at, &to, 10.0));
-        at = to;
-    }
-    (samples, source)
+    (random_walk(&mut world, rng, legs), source)
 }
 
 #[test]
