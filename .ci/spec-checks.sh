@@ -77,20 +77,16 @@ echo "== schemathesis $SCHEMATHESIS_VERSION: all checks, all phases, $MAX_EXAMPL
     --checks all --phases examples,coverage,fuzzing,stateful \
     --max-examples "$MAX_EXAMPLES" --seed "$SEED" --workers 2 \
     --suppress-health-check all --no-color \
-    --exclude-operation-id session_events \
-    --exclude-operation-id session_export || schemathesis_rc=$?
-# Two operations are excluded, each a known gap, not a pass:
-# - session_events: an event stream of an active session never ends, so each
-#   generated request would hold a worker until its timeout
-#   (tests/api/events.rs checks the stream, its ids and its errors);
-# - session_export: its 200 answer is declared as the session export only,
-#   while ?format=geojson|kml|plan answers a map document (schemathesis
-#   finding ST108, open: the spec must describe each format's answer;
-#   tests/api/map_export.rs validates the documents themselves).
+    --exclude-operation-id session_events || schemathesis_rc=$?
+# One operation is excluded, a known gap, not a pass: session_events, the
+# event stream of an active session, never ends, so each generated request
+# would hold a worker until its timeout (tests/api/events.rs checks the
+# stream, its ids and its errors).
 
 python3 - "$work/server.log" <<'PY'
 import collections, json, sys
 statuses = collections.Counter()
+per_route = collections.defaultdict(collections.Counter)
 for line in open(sys.argv[1]):
     try:
         entry = json.loads(line)
@@ -100,6 +96,21 @@ for line in open(sys.argv[1]):
         statuses[entry.get("http.status", 0) // 100] += 1
         if entry.get("http.status") == 401:
             statuses["401"] += 1
+        span = entry.get("span", {})
+        route = f'{span.get("http.method", "?")} {span.get("http.route", "?")}'
+        per_route[route][entry.get("http.status", 0)] += 1
+# Per route: requests, 2xx and the commonest statuses (routes the fuzzer
+# only probed with undeclared methods, all 405, summed on one line).
+probed = 0
+for route, counts in sorted(per_route.items()):
+    total_route = sum(counts.values())
+    if set(counts) == {405}:
+        probed += total_route
+        continue
+    ok = sum(v for k, v in counts.items() if 200 <= k < 300)
+    top = ", ".join(f"{k}: {v}" for k, v in counts.most_common(4))
+    print(f"  {route}: {total_route} requests, {ok} 2xx ({top})")
+print(f"  undeclared methods: {probed} requests, all 405")
 total = sum(v for k, v in statuses.items() if k != "401")
 share = statuses[2] / total if total else 0.0
 print(f"schemathesis: {total} requests served: {statuses[2]} 2xx ({share:.1%}), "

@@ -10,25 +10,27 @@ use rssi_core::session::Session;
 use serde_json::{Value, json};
 
 use super::translate::SessionFrame;
-use crate::wire::{EstimateView, GeoPosition};
+use crate::wire::{
+    EstimateView, GeoPosition, QgcGeoFence, QgcMission, QgcMissionItem, QgcPlan, QgcRallyPoints,
+};
 
 /// Vertices of the 95 % ellipse's ring (the first repeated at the end).
 const ELLIPSE_VERTICES: usize = 72;
 /// MAVLink `MAV_CMD_NAV_WAYPOINT`.
-pub const MAV_CMD_NAV_WAYPOINT: u64 = 16;
+pub const MAV_CMD_NAV_WAYPOINT: u32 = 16;
 /// MAVLink `MAV_FRAME_GLOBAL_RELATIVE_ALT`: altitude relative to home (the origin).
-pub const MAV_FRAME_GLOBAL_RELATIVE_ALT: u64 = 3;
+pub const MAV_FRAME_GLOBAL_RELATIVE_ALT: u32 = 3;
 /// MAVLink `MAV_AUTOPILOT_GENERIC`: the plan suits any autopilot.
-const MAV_AUTOPILOT_GENERIC: u64 = 0;
+const MAV_AUTOPILOT_GENERIC: u32 = 0;
 /// MAVLink `MAV_TYPE_QUADROTOR`.
-const MAV_TYPE_QUADROTOR: u64 = 2;
+const MAV_TYPE_QUADROTOR: u32 = 2;
 /// QGroundControl's `.plan` file and mission object versions.
-const PLAN_FILE_VERSION: u64 = 1;
-const PLAN_MISSION_VERSION: u64 = 2;
-const PLAN_GEOFENCE_VERSION: u64 = 2;
-const PLAN_RALLY_VERSION: u64 = 2;
+const PLAN_FILE_VERSION: u32 = 1;
+const PLAN_MISSION_VERSION: u32 = 2;
+const PLAN_GEOFENCE_VERSION: u32 = 2;
+const PLAN_RALLY_VERSION: u32 = 2;
 /// QGroundControl's "altitude relative to launch" plan altitude mode.
-const QGC_ALTITUDE_MODE_RELATIVE: u64 = 1;
+const QGC_ALTITUDE_MODE_RELATIVE: u32 = 1;
 /// Speeds written into the mission for QGroundControl's time estimates, m/s.
 const PLAN_CRUISE_SPEED_M_S: f64 = 15.0;
 const PLAN_HOVER_SPEED_M_S: f64 = 5.0;
@@ -317,51 +319,66 @@ pub fn kml(m: &MapSession<'_>) -> String {
     out
 }
 
-fn plan_waypoint(jump_id: u64, g: &GeoPosition, altitude_m: f64) -> Value {
-    json!({
-        "type": "SimpleItem",
-        "autoContinue": true,
-        "command": MAV_CMD_NAV_WAYPOINT,
-        "doJumpId": jump_id,
-        "frame": MAV_FRAME_GLOBAL_RELATIVE_ALT,
+fn plan_waypoint(jump_id: u32, g: &GeoPosition, altitude_m: f64) -> QgcMissionItem {
+    QgcMissionItem {
+        item_type: "SimpleItem".to_owned(),
+        auto_continue: true,
+        command: MAV_CMD_NAV_WAYPOINT,
+        do_jump_id: jump_id,
+        frame: MAV_FRAME_GLOBAL_RELATIVE_ALT,
         // hold 0 s, acceptance radius and pass radius to the autopilot, yaw unchanged.
-        "params": [0, 0, 0, null, g.lat_deg, g.lon_deg, altitude_m],
-        "Altitude": altitude_m,
-        "AltitudeMode": QGC_ALTITUDE_MODE_RELATIVE,
-        "AMSLAltAboveTerrain": null,
-    })
+        params: [
+            Some(0.0),
+            Some(0.0),
+            Some(0.0),
+            None,
+            Some(g.lat_deg),
+            Some(g.lon_deg),
+            Some(altitude_m),
+        ],
+        altitude_m,
+        altitude_mode: QGC_ALTITUDE_MODE_RELATIVE,
+        amsl_alt_above_terrain_m: None,
+    }
 }
 
 /// The next leg as a QGroundControl `.plan`: two `MAV_CMD_NAV_WAYPOINT`
 /// items, the leg's start and its end, at the flight altitude relative to
 /// home (`MAV_FRAME_GLOBAL_RELATIVE_ALT`), home planned at the origin.
 /// `None` once the session has stopped (there is no next leg).
-pub fn plan(m: &MapSession<'_>) -> Option<Value> {
+pub fn plan(m: &MapSession<'_>) -> Option<QgcPlan> {
     let end = m.session.next_waypoint()?;
     let altitude_m = m.session.config().planner.altitude_m;
     let start = m.geo(m.next_leg_start());
     let end = m.geo(end);
     let origin = m.frame.local.origin();
-    Some(json!({
-        "fileType": "Plan",
-        "version": PLAN_FILE_VERSION,
-        "groundStation": concat!("rssi-locator ", env!("CARGO_PKG_VERSION")),
-        "mission": {
-            "version": PLAN_MISSION_VERSION,
-            "firmwareType": MAV_AUTOPILOT_GENERIC,
-            "vehicleType": MAV_TYPE_QUADROTOR,
-            "cruiseSpeed": PLAN_CRUISE_SPEED_M_S,
-            "hoverSpeed": PLAN_HOVER_SPEED_M_S,
-            "globalPlanAltitudeMode": QGC_ALTITUDE_MODE_RELATIVE,
-            "plannedHomePosition": [origin.lat_deg, origin.lon_deg, m.frame.origin.height_m],
-            "items": [
+    Some(QgcPlan {
+        file_type: "Plan".to_owned(),
+        version: PLAN_FILE_VERSION,
+        ground_station: concat!("rssi-locator ", env!("CARGO_PKG_VERSION")).to_owned(),
+        mission: QgcMission {
+            version: PLAN_MISSION_VERSION,
+            firmware_type: MAV_AUTOPILOT_GENERIC,
+            vehicle_type: MAV_TYPE_QUADROTOR,
+            cruise_speed: PLAN_CRUISE_SPEED_M_S,
+            hover_speed: PLAN_HOVER_SPEED_M_S,
+            global_plan_altitude_mode: QGC_ALTITUDE_MODE_RELATIVE,
+            planned_home_position: [origin.lat_deg, origin.lon_deg, m.frame.origin.height_m],
+            items: vec![
                 plan_waypoint(1, &start, altitude_m),
                 plan_waypoint(2, &end, altitude_m),
             ],
         },
-        "geoFence": {"circles": [], "polygons": [], "version": PLAN_GEOFENCE_VERSION},
-        "rallyPoints": {"points": [], "version": PLAN_RALLY_VERSION},
-    }))
+        geo_fence: QgcGeoFence {
+            circles: Vec::new(),
+            polygons: Vec::new(),
+            version: PLAN_GEOFENCE_VERSION,
+        },
+        rally_points: QgcRallyPoints {
+            points: Vec::new(),
+            version: PLAN_RALLY_VERSION,
+        },
+    })
 }
 
 #[cfg(test)]

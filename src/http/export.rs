@@ -6,7 +6,9 @@ use axum::Json;
 use axum::extract::{Request, State};
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
-use utoipa::IntoParams;
+use serde::Deserialize;
+use serde::de::IntoDeserializer as _;
+use utoipa::{IntoParams, ToSchema};
 
 use super::auth::Caller;
 use super::extract::{ApiPath, ApiQuery, json_body_with_limit};
@@ -14,7 +16,7 @@ use super::{AppState, location_headers};
 use crate::service::checks::{UAV_ID_RULE, valid_uav_id};
 use crate::service::export::{self as use_case, MapFormat};
 use crate::wire::problem::Problem;
-use crate::wire::{SessionExport, SessionView};
+use crate::wire::{ExportJson, SessionExport, SessionView};
 
 /// What `GET /v1/sessions/{id}/export` writes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -36,7 +38,18 @@ pub struct ExportParams {
     /// KML for Google Earth. `plan`: the next leg as a QGroundControl `.plan`
     /// mission (`MAV_CMD_NAV_WAYPOINT` items). The map formats need a
     /// session with a geodetic origin (`frame`).
+    #[param(value_type = Option<ExportFormatName>)]
     pub format: Option<String>,
+}
+
+/// The values of `format` of `GET /v1/sessions/{id}/export`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum ExportFormatName {
+    Session,
+    Geojson,
+    Kml,
+    Plan,
 }
 
 fn parse_export_query(pairs: Vec<(String, String)>) -> Result<ExportFormat, Problem> {
@@ -44,17 +57,18 @@ fn parse_export_query(pairs: Vec<(String, String)>) -> Result<ExportFormat, Prob
     for (name, value) in pairs {
         match name.as_str() {
             "format" => {
-                format = match value.as_str() {
-                    "session" => ExportFormat::Session,
-                    "geojson" => ExportFormat::Map(MapFormat::GeoJson),
-                    "kml" => ExportFormat::Map(MapFormat::Kml),
-                    "plan" => ExportFormat::Map(MapFormat::QgcPlan),
-                    _ => {
-                        return Err(Problem::invalid_parameter(
+                let name = ExportFormatName::deserialize(value.as_str().into_deserializer())
+                    .map_err(|_: serde::de::value::Error| {
+                        Problem::invalid_parameter(
                             "format",
-                            "format must be session, geojson, kml or plan",
-                        ));
-                    }
+                            "format must be one of session, geojson, kml, plan",
+                        )
+                    })?;
+                format = match name {
+                    ExportFormatName::Session => ExportFormat::Session,
+                    ExportFormatName::Geojson => ExportFormat::Map(MapFormat::GeoJson),
+                    ExportFormatName::Kml => ExportFormat::Map(MapFormat::Kml),
+                    ExportFormatName::Plan => ExportFormat::Map(MapFormat::QgcPlan),
                 };
             }
             other => {
@@ -79,9 +93,9 @@ fn parse_export_query(pairs: Vec<(String, String)>) -> Result<ExportFormat, Prob
     tag = "sessions",
     params(("id" = String, Path, description = "Session id (32 hex digits)."), ExportParams),
     responses(
-        (status = 200, description = "The export (`format=session`), or the map document of `format`.",
+        (status = 200, description = "The session export (`format=session`, JSON), the next leg as a QGroundControl plan (`format=plan`, JSON), GeoJSON (`format=geojson`) or KML (`format=kml`).",
             content(
-                (SessionExport = "application/json"),
+                (ExportJson = "application/json"),
                 (Object = "application/geo+json"),
                 (String = "application/vnd.google-earth.kml+xml"),
             ),
@@ -102,7 +116,7 @@ pub async fn session_export(
     let (body, content_type, extension) = match format {
         ExportFormat::Session => {
             let export = use_case::export(state.service(), caller.tenant(), &id).await?;
-            let mut response = Json(export).into_response();
+            let mut response = Json(ExportJson::Session(Box::new(export))).into_response();
             attach(response.headers_mut(), &id, "json");
             return Ok(response);
         }

@@ -160,6 +160,7 @@ errors are RFC 9457 problem details \
     components(schemas(
         Problem,
         ProblemCode,
+        export::ExportFormatName,
         crate::wire::StatusEvent,
         crate::wire::WaypointEvent,
         crate::wire::StreamEndEvent

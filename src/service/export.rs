@@ -14,6 +14,7 @@ use super::{Service, ServiceError};
 use crate::geodesy::exports::{self, MapSession};
 use crate::geodesy::translate::{SessionFrame, request_frame};
 use crate::storage::{LegRecord, ListQuery, SessionId, SessionRecord, StoreError};
+use crate::wire::ExportJson;
 use crate::wire::problem::{Problem, ProblemCode};
 use crate::wire::{EstimatorDto, SessionExport, SessionStatusDto, SessionView, enu_samples};
 use rssi_core::geometry::Sample;
@@ -225,14 +226,16 @@ pub async fn map_export(
     let text = match format {
         MapFormat::GeoJson => exports::geojson(&map).to_string(),
         MapFormat::Kml => exports::kml(&map),
-        MapFormat::QgcPlan => exports::plan(&map)
-            .ok_or_else(|| {
+        MapFormat::QgcPlan => {
+            let plan = exports::plan(&map).ok_or_else(|| {
                 session_closed(
                     record.status().into(),
                     "the session has stopped: there is no next leg to plan",
                 )
-            })?
-            .to_string(),
+            })?;
+            serde_json::to_string(&ExportJson::Plan(Box::new(plan)))
+                .map_err(|e| ServiceError::internal(format!("plan serialisation: {e}")))?
+        }
     };
     Ok(text)
 }

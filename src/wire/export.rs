@@ -164,3 +164,106 @@ impl SessionCreate {
         (request.to_config() == *session.config()).then_some(request)
     }
 }
+
+/// The JSON answers of `GET /v1/sessions/{id}/export`: the session export
+/// (`format=session`, the default) or the next leg as a QGroundControl plan
+/// (`format=plan`). Told apart by their required fields (`format` and
+/// `fileType`).
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+#[serde(untagged)]
+pub enum ExportJson {
+    Session(Box<SessionExport>),
+    Plan(Box<QgcPlan>),
+}
+
+/// The next leg as a QGroundControl `.plan` file (`format=plan`): the fields
+/// QGroundControl's Plan file format requires, with the leg's start and end
+/// as the mission's two waypoints.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+#[serde(rename_all = "camelCase")]
+pub struct QgcPlan {
+    /// Always `Plan`.
+    pub file_type: String,
+    /// Plan file format version (1).
+    pub version: u32,
+    /// The writer: `rssi-locator <version>`.
+    pub ground_station: String,
+    pub mission: QgcMission,
+    /// Empty: the service plans no geofence.
+    pub geo_fence: QgcGeoFence,
+    /// Empty: the service plans no rally points.
+    pub rally_points: QgcRallyPoints,
+}
+
+/// The mission of a QGroundControl plan.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+#[serde(rename_all = "camelCase")]
+pub struct QgcMission {
+    /// Mission object version (2).
+    pub version: u32,
+    /// MAVLink `MAV_AUTOPILOT` (0, generic: any autopilot).
+    pub firmware_type: u32,
+    /// MAVLink `MAV_TYPE` (2, quadrotor).
+    pub vehicle_type: u32,
+    /// Cruise speed for QGroundControl's time estimates, m/s.
+    pub cruise_speed: f64,
+    /// Hover speed for QGroundControl's time estimates, m/s.
+    pub hover_speed: f64,
+    /// QGroundControl's altitude mode (1: relative to launch).
+    pub global_plan_altitude_mode: u32,
+    /// Home: latitude and longitude in degrees, height in metres (the
+    /// session's geodetic origin).
+    pub planned_home_position: [f64; 3],
+    /// The leg's start, then its end.
+    pub items: Vec<QgcMissionItem>,
+}
+
+/// One `MAV_CMD_NAV_WAYPOINT` item of a QGroundControl mission.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct QgcMissionItem {
+    /// Always `SimpleItem`.
+    #[serde(rename = "type")]
+    pub item_type: String,
+    #[serde(rename = "autoContinue")]
+    pub auto_continue: bool,
+    /// MAVLink command (16, `MAV_CMD_NAV_WAYPOINT`).
+    pub command: u32,
+    /// 1-based item number.
+    #[serde(rename = "doJumpId")]
+    pub do_jump_id: u32,
+    /// MAVLink frame (3, `MAV_FRAME_GLOBAL_RELATIVE_ALT`).
+    pub frame: u32,
+    /// The command's seven parameters: hold time (s), acceptance radius and
+    /// pass radius (0: the autopilot's own), yaw (null: unchanged),
+    /// latitude and longitude in degrees, altitude in metres above home.
+    pub params: [Option<f64>; 7],
+    /// Altitude above home, m.
+    #[serde(rename = "Altitude")]
+    pub altitude_m: f64,
+    /// QGroundControl's altitude mode (1: relative to launch).
+    #[serde(rename = "AltitudeMode")]
+    pub altitude_mode: u32,
+    /// Always null (no terrain following).
+    #[serde(rename = "AMSLAltAboveTerrain")]
+    pub amsl_alt_above_terrain_m: Option<f64>,
+}
+
+/// The geofence of a QGroundControl plan: always empty.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct QgcGeoFence {
+    #[schema(value_type = Vec<Object>)]
+    pub circles: Vec<serde_json::Value>,
+    #[schema(value_type = Vec<Object>)]
+    pub polygons: Vec<serde_json::Value>,
+    /// Geofence object version (2).
+    pub version: u32,
+}
+
+/// The rally points of a QGroundControl plan: always empty.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct QgcRallyPoints {
+    #[schema(value_type = Vec<Object>)]
+    pub points: Vec<serde_json::Value>,
+    /// Rally point object version (2).
+    pub version: u32,
+}

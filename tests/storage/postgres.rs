@@ -197,3 +197,125 @@ async fn postgres_export_imports_on_another_replica_and_continues_identically() 
         crate::support::fingerprint(&copy)
     );
 }
+
+/// A client that sends `key` as `Authorization: Bearer` on every request.
+fn client_with_key(key: &str) -> reqwest::Client {
+    let mut headers = reqwest::header::HeaderMap::new();
+    headers.insert(
+        reqwest::header::AUTHORIZATION,
+        reqwest::header::HeaderValue::from_str(&format!("Bearer {key}")).unwrap(),
+    );
+    reqwest::Client::builder()
+        .default_headers(headers)
+        .timeout(std::time::Duration::from_secs(60))
+        .build()
+        .unwrap()
+}
+
+/// `rssi-locator keys create` of `tenant` with `role` in the store at `url`: the key.
+fn create_key(url: &str, tenant: &str, role: &str) -> String {
+    let out = std::process::Command::new(crate::support::BIN)
+        .args(["keys", "create", "--tenant", tenant, "--role", role])
+        .args(["--database-url", url])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap().trim().to_owned()
+}
+
+/// Issue 12's isolation on PostgreSQL: keys in the database, two replicas,
+/// and another tenant's session answers 404 to every operation on either
+/// replica, is absent from its listing, leaves the UAV name free for it, and
+/// stays intact for its owner. A database of its own: once a store holds a
+/// key every request needs one, which the other tests here do not send.
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+#[ignore = "needs PostgreSQL: set RSSI_LOCATOR_TEST_POSTGRES_URL (run by .ci/run)"]
+async fn postgres_another_tenants_session_is_404_on_every_replica_and_stays_intact() {
+    use sqlx::Connection as _;
+    let admin_url = url();
+    let database = format!("rssi_tenants_{}", run_tag().replace('-', "_"));
+    let mut admin = sqlx::PgConnection::connect(&admin_url).await.unwrap();
+    sqlx::query(&format!("CREATE DATABASE {database}"))
+        .execute(&mut admin)
+        .await
+        .unwrap();
+    let (prefix, _) = admin_url.rsplit_once('/').unwrap();
+    let url = format!("{prefix}/{database}");
+
+    let owner = client_with_key(&create_key(&url, "acme", "write"));
+    let rival = client_with_key(&create_key(&url, "rival", "admin"));
+    let (a, b) = (Server::start(&url), Server::start(&url));
+    let uav = "uav-tenant";
+    let mut flight = Flight::create(&owner, &a.base, spec(uav, 31, 10)).await;
+    for _ in 0..2 {
+        let leg = flight.next_leg().expect("a 10-leg flight goes on");
+        assert_eq!(
+            flight.post_until_acknowledged(&owner, &a.base, &leg).await,
+            201
+        );
+    }
+    let id = flight.session_id.clone();
+    let (status, before) = get_json(&owner, &format!("{}/v1/sessions/{id}", b.base)).await;
+    assert_eq!(status, 200, "{before}");
+    let next = flight.next_leg().expect("a 10-leg flight goes on");
+    let next_body = serde_json::to_value(&next).unwrap();
+
+    // Without a key: 401 on both replicas.
+    for server in [&a, &b] {
+        let r = http()
+            .get(format!("{}/v1/sessions/{id}", server.base))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 401);
+    }
+    for server in [&a, &b] {
+        let base = &server.base;
+        let attempts = [
+            rival.get(format!("{base}/v1/sessions/{id}")),
+            rival.get(format!("{base}/v1/sessions/{id}/legs")),
+            rival.get(format!("{base}/v1/sessions/{id}/legs/1")),
+            rival.get(format!("{base}/v1/sessions/{id}/export")),
+            rival
+                .post(format!("{base}/v1/sessions/{id}/legs"))
+                .json(&next_body),
+            rival.delete(format!("{base}/v1/sessions/{id}")),
+        ];
+        for attempt in attempts {
+            let r = attempt.send().await.unwrap();
+            let url = r.url().to_string();
+            assert_eq!(r.status(), 404, "{url}");
+            let body: Value = r.json().await.unwrap();
+            assert_eq!(body["code"], "session_not_found", "{url}: {body}");
+        }
+        let (status, list) = get_json(&rival, &format!("{base}/v1/sessions")).await;
+        assert_eq!(status, 200);
+        assert_eq!(list["total"], 0, "{list}");
+    }
+    // The same UAV name is free for the rival (no 409 naming the owner's session).
+    let theirs =
+        crate::support::create(&rival, &b.base, &spec(uav, 32, 10).session_request()).await;
+    assert_ne!(theirs.id, id);
+
+    // The owner's session is as it was, on either replica, and flies on.
+    let (status, after) = get_json(&owner, &format!("{}/v1/sessions/{id}", a.base)).await;
+    assert_eq!(status, 200);
+    assert_eq!(after, before, "another tenant's attempts changed nothing");
+    let (status, list) = get_json(&owner, &format!("{}/v1/sessions", a.base)).await;
+    assert_eq!(status, 200);
+    assert_eq!(list["total"], 1, "{list}");
+    assert_eq!(
+        flight.post_until_acknowledged(&owner, &b.base, &next).await,
+        201
+    );
+
+    drop((a, b));
+    sqlx::query(&format!("DROP DATABASE {database} WITH (FORCE)"))
+        .execute(&mut admin)
+        .await
+        .unwrap();
+}
