@@ -8,6 +8,7 @@
 #![allow(clippy::unwrap_used, reason = "tests panic on purpose")]
 
 use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use axum::body::Body;
 use axum::http::Request;
@@ -129,6 +130,12 @@ fn app_with_session(runtime: &tokio::runtime::Runtime) -> (axum::Router, String)
     (app, id)
 }
 
+/// Requests posted to the application so far, and how many were answered 2xx.
+static POSTED: AtomicU64 = AtomicU64::new(0);
+static ACCEPTED: AtomicU64 = AtomicU64::new(0);
+/// A running tally on stderr every this many requests (seen with `--nocapture`).
+const TALLY_EVERY: u64 = 1000;
+
 async fn post(app: &axum::Router, path: &str, body: String) -> (u16, Value) {
     let request = Request::post(path)
         .header("content-type", "application/json")
@@ -136,6 +143,12 @@ async fn post(app: &axum::Router, path: &str, body: String) -> (u16, Value) {
         .unwrap();
     let response = app.clone().oneshot(request).await.unwrap();
     let status = response.status().as_u16();
+    let accepted = ACCEPTED.fetch_add(u64::from(response.status().is_success()), Ordering::Relaxed)
+        + u64::from(response.status().is_success());
+    let posted = POSTED.fetch_add(1, Ordering::Relaxed) + 1;
+    if posted.is_multiple_of(TALLY_EVERY) {
+        eprintln!("proptest_wire: {posted} requests to the application, {accepted} of them 2xx");
+    }
     let content_type = response
         .headers()
         .get("content-type")
