@@ -93,6 +93,11 @@ pub struct ServeArgs {
     #[arg(long, env = "RSSI_LOCATOR_MAX_SAMPLES_PER_LEG", default_value_t = service::DEFAULT_MAX_SAMPLES_PER_LEG as u64,
           value_parser = clap::value_parser!(u64).range(1..=10_000))]
     pub max_samples_per_leg: u64,
+    /// Samples all legs of one session may hold together, imports included
+    /// (422 `too_many_samples` beyond).
+    #[arg(long, env = "RSSI_LOCATOR_MAX_SAMPLES_PER_SESSION", default_value_t = service::DEFAULT_MAX_SAMPLES_PER_SESSION as u64,
+          value_parser = clap::value_parser!(u64).range(1..))]
+    pub max_samples_per_session: u64,
     /// Legs a session may ask for (`termination.max_legs`; 422 `invalid_config` beyond).
     #[arg(long, env = "RSSI_LOCATOR_MAX_LEGS_PER_SESSION", default_value_t = service::DEFAULT_MAX_LEGS_PER_SESSION as u64,
           value_parser = clap::value_parser!(u64).range(1..=10_000))]
@@ -110,6 +115,13 @@ pub struct ServeArgs {
     /// their queue, at least the solvers].
     #[arg(long, env = "RSSI_LOCATOR_SOLVE_PER_TENANT", value_parser = clap::value_parser!(u64).range(1..))]
     pub solve_per_tenant: Option<u64>,
+    /// Time constant of each tenant's decayed solver time, ms: a free solver
+    /// goes to the waiting tenant that used the least solver time, counting
+    /// what it used this long ago 1/e.
+    #[arg(long, env = "RSSI_LOCATOR_SOLVE_USAGE_DECAY_MS",
+          default_value_t = service::solve::DEFAULT_SOLVE_USAGE_DECAY.as_millis() as u64,
+          value_parser = clap::value_parser!(u64).range(1..))]
+    pub solve_usage_decay_ms: u64,
     /// Log format.
     #[arg(long, env = "RSSI_LOCATOR_LOG_FORMAT", value_enum, default_value_t = LogFormat::Plain)]
     pub log_format: LogFormat,
@@ -496,6 +508,7 @@ fn run_serve(args: ServeArgs) -> anyhow::Result<()> {
         },
         fair_use: service::FairUse {
             max_samples_per_leg: as_usize(args.max_samples_per_leg),
+            max_samples_per_session: as_usize(args.max_samples_per_session),
             max_legs_per_session: as_usize(args.max_legs_per_session),
             max_sessions_per_tenant: as_usize(args.max_sessions_per_tenant),
         },
@@ -504,6 +517,7 @@ fn run_serve(args: ServeArgs) -> anyhow::Result<()> {
             as_usize,
         ),
         solve_per_tenant: args.solve_per_tenant.map_or(0, as_usize),
+        solve_usage_decay: Duration::from_millis(args.solve_usage_decay_ms),
         rate_limit_per_s: args.rate_limit_per_s,
         rate_limit_burst: args.rate_limit_burst,
         cors_origins: args.cors_origins.clone(),
@@ -567,7 +581,9 @@ fn run_serve(args: ServeArgs) -> anyhow::Result<()> {
             rate_limit.burst = config.rate_limit_burst,
             solve.queue = config.solve_queue,
             solve.per_tenant = config.solve_per_tenant,
+            solve.usage_decay_ms = args.solve_usage_decay_ms,
             limits.max_samples_per_leg = config.fair_use.max_samples_per_leg,
+            limits.max_samples_per_session = config.fair_use.max_samples_per_session,
             limits.max_legs_per_session = config.fair_use.max_legs_per_session,
             limits.max_sessions_per_tenant = config.fair_use.max_sessions_per_tenant,
             cors.origins = config.cors_origins.len(),

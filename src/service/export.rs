@@ -71,10 +71,16 @@ async fn import_replayed(
     refuse_busy_uav(service, tenant, &doc, &uav_id).await?;
     let estimator = EstimatorDto::from(replay.session().config().estimator);
     let kind = solve_kind(estimator);
+    let mut held = 0_usize;
+    for leg in &doc.export().legs {
+        service.limits().check_leg(leg.samples.len())?;
+        service
+            .limits()
+            .check_session_samples(held, leg.samples.len())
+            .map_err(|p| p.with_field("/legs"))?;
+        held = held.saturating_add(leg.samples.len());
+    }
     for index in 0..doc.leg_count() {
-        if let Some(leg) = doc.export().legs.get(index) {
-            service.limits().check_leg(leg.samples.len())?;
-        }
         let leg_doc = Arc::clone(&doc);
         let (back, result) = service
             .solver()

@@ -144,6 +144,7 @@ async fn ingest_with_retries(
 ) -> Result<Ingested, ServiceError> {
     let Target { tenant, sid, id } = target;
     let mut checked: Option<Arc<ValidLeg>> = None;
+    let adding = samples.len();
     for _attempt in 0..MAX_CAS_ATTEMPTS {
         let record = load_session(service, tenant, sid, id).await?;
         if let Plan::Replay(index) = plan(&record, sequence, &print)? {
@@ -165,6 +166,9 @@ async fn ingest_with_retries(
                 Arc::clone(checked.insert(Arc::new(leg)))
             }
         };
+        // The session may have grown since the last attempt: checked each time.
+        let held = record.session.legs().iter().map(Vec::len).sum();
+        service.limits().check_session_samples(held, adding)?;
         let session = solve_leg(service, tenant, sid, &record, leg).await?;
         let leg_record = LegRecord {
             sequence,

@@ -66,6 +66,9 @@ pub struct ServiceConfig {
     /// Running plus waiting solves one tenant may hold (0: half of
     /// `solve_concurrency + solve_queue`, at least `solve_concurrency`).
     pub solve_per_tenant: usize,
+    /// Time constant of each tenant's decayed solver time, by which a free
+    /// solver goes to the tenant that used the least recently.
+    pub solve_usage_decay: Duration,
     /// Requests per second of one tenant (0: no limit) and its burst.
     pub rate_limit_per_s: u32,
     pub rate_limit_burst: u32,
@@ -79,6 +82,9 @@ pub struct ServiceConfig {
 pub struct FairUse {
     /// Samples of one leg (below the core's own cap of 10 000).
     pub max_samples_per_leg: usize,
+    /// Samples of all a session's legs together, so that one batch solve
+    /// (which re-fits every sample of its session) costs a bounded time.
+    pub max_samples_per_session: usize,
     /// `termination.max_legs` a session may ask for.
     pub max_legs_per_session: usize,
     /// Sessions one tenant may hold (finished ones count until deleted or expired).
@@ -88,6 +94,12 @@ pub struct FairUse {
 /// Default samples per leg: a 1 km leg sampled every metre; the default
 /// flight samples 21 per leg, and a 10 000-sample leg took 1.3 s (issue 12).
 pub const DEFAULT_MAX_SAMPLES_PER_LEG: usize = 1_000;
+/// Default samples of a whole session: 8× the README's default flight (30
+/// legs of 21 samples, 630) and 10× the longest real recording (about 500
+/// samples a route); it bounds one batch leg's solve to 5 000 samples, well
+/// under the time a normal leg waits for a solver (docs/RELIABILITY.md,
+/// Starvation).
+pub const DEFAULT_MAX_SAMPLES_PER_SESSION: usize = 5_000;
 /// Default leg budget a session may ask for (the default asks for 30).
 pub const DEFAULT_MAX_LEGS_PER_SESSION: usize = 1_000;
 /// Default sessions per tenant.
@@ -99,6 +111,7 @@ impl Default for FairUse {
     fn default() -> Self {
         Self {
             max_samples_per_leg: DEFAULT_MAX_SAMPLES_PER_LEG,
+            max_samples_per_session: DEFAULT_MAX_SAMPLES_PER_SESSION,
             max_legs_per_session: DEFAULT_MAX_LEGS_PER_SESSION,
             max_sessions_per_tenant: DEFAULT_MAX_SESSIONS_PER_TENANT,
         }
@@ -114,6 +127,23 @@ impl FairUse {
                 format!(
                     "the leg has {samples} samples; this server takes at most {} per leg (--max-samples-per-leg)",
                     self.max_samples_per_leg
+                ),
+            )
+            .with_field("/samples"));
+        }
+        Ok(())
+    }
+
+    /// A leg of `adding` samples onto a session holding `held`, or
+    /// `422 too_many_samples` naming the limit.
+    pub fn check_session_samples(&self, held: usize, adding: usize) -> Result<(), Problem> {
+        let total = held.saturating_add(adding);
+        if total > self.max_samples_per_session {
+            return Err(Problem::new(
+                ProblemCode::TooManySamples,
+                format!(
+                    "the session holds {held} samples and the leg adds {adding}, {total} in all; this server takes at most {} per session (--max-samples-per-session): start a new session",
+                    self.max_samples_per_session
                 ),
             )
             .with_field("/samples"));
@@ -174,6 +204,7 @@ impl Default for ServiceConfig {
             fair_use: FairUse::default(),
             solve_queue: DEFAULT_SOLVE_QUEUE_PER_SLOT * available_cpus(),
             solve_per_tenant: 0,
+            solve_usage_decay: solve::DEFAULT_SOLVE_USAGE_DECAY,
             rate_limit_per_s: crate::auth::DEFAULT_RATE_LIMIT_PER_S,
             rate_limit_burst: crate::auth::DEFAULT_RATE_LIMIT_BURST,
             cors_origins: Vec::new(),
@@ -202,7 +233,8 @@ impl Service {
             config.solve_queue,
             config.solve_per_tenant,
             Arc::clone(&metrics),
-        );
+        )
+        .with_usage_decay(config.solve_usage_decay);
         Self {
             store,
             solver,

@@ -1,7 +1,8 @@
-//! Fair use (issue 12): limits on samples per leg, legs per session and
-//! sessions per tenant, each a 4xx problem naming its flag; load shedding in
-//! front of the solvers; a timed-out solve cancelled so that its permit is
-//! free at once. (The import size limit: `tests/api/export.rs`,
+//! Fair use (issue 12): limits on samples per leg and per session, legs per
+//! session and sessions per tenant, each a 4xx problem naming its flag; load
+//! shedding in front of the solvers; a free solver given to the tenant that
+//! used the least solver time; a timed-out solve cancelled so that its
+//! permit is free at once. (The import size limit: `tests/api/export.rs`,
 //! `an_import_over_the_limit_is_413`.)
 
 use std::sync::Arc;
@@ -10,12 +11,14 @@ use std::time::{Duration, Instant};
 use reqwest::StatusCode;
 use rssi_core::geometry::Point3;
 use rssi_locator::service::metrics::Metrics;
-use rssi_locator::service::solve::SolvePool;
+use rssi_locator::service::solve::{PoolLoad, SolvePool};
 use rssi_locator::service::{FairUse, ServiceConfig, ServiceError};
 use rssi_locator::wire::problem::{Problem, ProblemCode};
 use rssi_locator::wire::{SampleDto, SessionCreate};
 
-use crate::support::{ProblemResponse, leg_between, point, spawn_app_with};
+use crate::support::{
+    ProblemResponse, leg_between, next_leg, point, post_next_leg, spawn_app_with,
+};
 
 fn limited(fair_use: FairUse) -> ServiceConfig {
     ServiceConfig {
@@ -56,6 +59,71 @@ async fn a_leg_over_the_sample_limit_is_422_naming_the_limit() {
         .post_json(&path, &serde_json::to_value(&leg).unwrap())
         .await;
     assert_eq!(r.status(), StatusCode::CREATED, "at the limit it is taken");
+}
+
+#[tokio::test]
+async fn a_session_over_its_sample_total_is_422_naming_the_limit_and_so_is_its_import() {
+    let source = Point3::new(200.0, 150.0, 0.0);
+    // Two default legs of 21 samples fit in 50, a third does not.
+    let app = spawn_app_with(limited(FairUse {
+        max_samples_per_session: 50,
+        ..FairUse::default()
+    }))
+    .await;
+    let s = app
+        .create_session(&SessionCreate::new("uav-1", 0.0, 0.0))
+        .await;
+    post_next_leg(&app, &s.id, source).await;
+    let second = next_leg(&app, &s.id, source).await;
+    let second = serde_json::to_value(&second).unwrap();
+    let path = format!("/v1/sessions/{}/legs", s.id);
+    assert_eq!(
+        app.post_json(&path, &second).await.status(),
+        StatusCode::CREATED
+    );
+    let third = next_leg(&app, &s.id, source).await;
+    assert_eq!(third.samples.len(), 21);
+    let r = app
+        .post_json(&path, &serde_json::to_value(&third).unwrap())
+        .await;
+    let p = ProblemResponse::from(r).await;
+    let body = p.assert(422, "too_many_samples");
+    assert_eq!(body["field"], "/samples");
+    let detail = body["detail"].as_str().unwrap();
+    assert!(
+        detail.contains("--max-samples-per-session")
+            && detail.contains("42")
+            && detail.contains("63"),
+        "{detail}"
+    );
+    // A retry of a stored leg is still answered from the store.
+    assert_eq!(app.post_json(&path, &second).await.status(), StatusCode::OK);
+    let view = app.api.get_session(&s.id).await.unwrap();
+    assert_eq!(view.next_sequence, 3, "nothing was stored");
+
+    // Its export (42 samples) imports where 50 are allowed, not where 41 are.
+    let doc: serde_json::Value = app.get_json(&format!("/v1/sessions/{}/export", s.id)).await;
+    app.api.delete_session(&s.id).await.unwrap();
+    let r = app.post_json("/v1/sessions/import", &doc).await;
+    assert_eq!(r.status(), StatusCode::CREATED, "at the limit it is taken");
+    let strict = spawn_app_with(limited(FairUse {
+        max_samples_per_session: 41,
+        ..FairUse::default()
+    }))
+    .await;
+    let r = strict.post_json("/v1/sessions/import", &doc).await;
+    let p = ProblemResponse::from(r).await;
+    let body = p.assert(422, "too_many_samples");
+    assert_eq!(body["field"], "/legs");
+    assert!(
+        body["detail"]
+            .as_str()
+            .unwrap()
+            .contains("--max-samples-per-session"),
+        "{body}"
+    );
+    let list: serde_json::Value = strict.get("/v1/sessions").await.json().await.unwrap();
+    assert_eq!(list["total"], 0, "nothing was imported");
 }
 
 #[tokio::test]
@@ -199,6 +267,64 @@ async fn a_tenant_beyond_its_share_is_shed_while_another_is_admitted() {
     );
 }
 
+/// Poll `pool` until `holds`, at most 10 s.
+async fn until_load(pool: &SolvePool, holds: impl Fn(PoolLoad) -> bool) {
+    let started = Instant::now();
+    while !holds(pool.load()) {
+        assert!(
+            started.elapsed() < Duration::from_secs(10),
+            "{:?}",
+            pool.load()
+        );
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_free_solver_goes_to_the_tenant_that_used_the_least_not_the_first_to_queue() {
+    // One solver (first come, first served would run `heavy` first).
+    let pool = SolvePool::new(1, Duration::from_secs(30), 8, 0, Arc::new(Metrics::new()));
+    pool.run("heavy", "test", || {
+        std::thread::sleep(Duration::from_millis(100))
+    })
+    .await
+    .unwrap();
+    let (release, gate) = std::sync::mpsc::channel::<()>();
+    let busy = {
+        let pool = pool.clone();
+        tokio::spawn(async move {
+            pool.run("busy", "test", move || {
+                let _ = gate.recv();
+            })
+            .await
+        })
+    };
+    until_load(&pool, |l| l.running == 1).await;
+    let order = Arc::new(std::sync::Mutex::new(Vec::new()));
+    let queue = |tenant: &'static str| {
+        let pool = pool.clone();
+        let order = Arc::clone(&order);
+        tokio::spawn(async move {
+            pool.run(tenant, "test", move || order.lock().unwrap().push(tenant))
+                .await
+        })
+    };
+    let heavy = queue("heavy");
+    until_load(&pool, |l| l.waiting == 1).await;
+    let light = queue("light");
+    until_load(&pool, |l| l.waiting == 2).await;
+    release.send(()).unwrap();
+    for h in [
+        busy.await.unwrap(),
+        heavy.await.unwrap(),
+        light.await.unwrap(),
+    ] {
+        assert!(h.is_ok());
+    }
+    assert_eq!(*order.lock().unwrap(), ["light", "heavy"]);
+    assert_eq!(pool.load(), PoolLoad::default(), "every place given back");
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_timed_out_solve_is_cancelled_and_frees_its_permit_at_once() {
     let pool = SolvePool::new(
@@ -295,8 +421,17 @@ async fn a_real_solve_that_times_out_is_cancelled_and_the_solver_is_free_at_once
     );
 }
 
+/// What one UAV flew: every leg post's latency and how many were stored.
+#[derive(Default)]
+struct Flown {
+    latencies: Vec<Duration>,
+    stored: usize,
+    /// How many leg posts were answered with each status.
+    statuses: std::collections::BTreeMap<u16, usize>,
+}
+
 /// One UAV flying sessions back to back for `run` against `base` with
-/// `key`: every leg's latency (the default flight: 21 samples a leg).
+/// `key` (the default flight: 21 samples a leg).
 async fn fly_for(
     http: reqwest::Client,
     base: String,
@@ -305,10 +440,12 @@ async fn fly_for(
     run: Duration,
     leg_samples: Option<usize>,
     max_legs: u32,
-) -> Vec<Duration> {
+) -> Flown {
     let source = Point3::new(200.0, 150.0, 0.0);
     let started = Instant::now();
     let mut latencies = Vec::new();
+    let mut stored = 0;
+    let mut statuses = std::collections::BTreeMap::new();
     let mut seed = 0;
     while started.elapsed() < run {
         seed += 1;
@@ -343,6 +480,13 @@ async fn fly_for(
                 .await
                 .unwrap();
             let status = r.status();
+            *statuses.entry(status.as_u16()).or_insert(0) += 1;
+            if status == StatusCode::UNPROCESSABLE_ENTITY {
+                // The session is full (its sample total): an abuser starts
+                // another one.
+                latencies.push(sent.elapsed());
+                break;
+            }
             if status != StatusCode::CREATED {
                 // Shed, limited or timed out: an abuser keeps trying (a
                 // pause, so that this test's own client does not spin).
@@ -354,6 +498,7 @@ async fn fly_for(
                 continue;
             }
             latencies.push(sent.elapsed());
+            stored += 1;
             let o: rssi_locator::wire::LegOutcomeView = r.json().await.unwrap();
             match o.next_waypoint {
                 Some(next) if started.elapsed() < run => {
@@ -370,7 +515,11 @@ async fn fly_for(
             .send()
             .await;
     }
-    latencies
+    Flown {
+        latencies,
+        stored,
+        statuses,
+    }
 }
 
 fn p99(mut all: Vec<Duration>) -> (usize, Duration, Duration) {
@@ -380,16 +529,23 @@ fn p99(mut all: Vec<Duration>) -> (usize, Duration, Duration) {
     (n, at(0.5), at(0.99))
 }
 
+/// One round's figures: the normal UAVs' legs, median and p99 latency,
+/// and the abusive legs stored.
+struct Round {
+    legs: usize,
+    median: Duration,
+    p99: Duration,
+    abusive_stored: usize,
+    /// The abusive leg posts' answers, by status.
+    abusive_statuses: std::collections::BTreeMap<u16, usize>,
+}
+
 /// 20 normal UAVs (one tenant each, default legs) for `run`, with or
 /// without two abusive tenants posting maximal legs from 8 connections
-/// each: the normal UAVs' legs, median and p99 latency.
-async fn starvation_round(abusers: bool, run: Duration) -> (usize, Duration, Duration) {
+/// each, on a server with the default settings.
+async fn starvation_round(abusers: bool, run: Duration) -> Round {
     let store = Arc::new(rssi_locator::storage::MemoryStore::new());
-    // Each tenant at most one running or waiting solve per solver.
-    let config = ServiceConfig {
-        solve_per_tenant: rssi_locator::service::available_cpus(),
-        ..ServiceConfig::default()
-    };
+    let config = ServiceConfig::default();
     let state =
         rssi_locator::http::AppState::with_keys(&config, store.clone(), store.clone(), true);
     let app = crate::support::spawn_app_with_state(config, state).await;
@@ -441,12 +597,25 @@ async fn starvation_round(abusers: bool, run: Duration) -> (usize, Duration, Dur
     }
     let mut all = Vec::new();
     for h in normal {
-        all.extend(h.await.unwrap());
+        all.extend(h.await.unwrap().latencies);
     }
+    let mut abusive_stored = 0;
+    let mut abusive_statuses = std::collections::BTreeMap::new();
     for h in abusive {
-        h.await.unwrap();
+        let flown = h.await.unwrap();
+        abusive_stored += flown.stored;
+        for (status, n) in flown.statuses {
+            *abusive_statuses.entry(status).or_insert(0) += n;
+        }
     }
-    p99(all)
+    let (legs, median, p99) = p99(all);
+    Round {
+        legs,
+        median,
+        p99,
+        abusive_stored,
+        abusive_statuses,
+    }
 }
 
 /// The starvation measurement of issue 12 (slow: two 30 s rounds), figures
@@ -455,12 +624,28 @@ async fn starvation_round(abusers: bool, run: Duration) -> (usize, Duration, Dur
 #[ignore = "a 60 s measurement; run by hand"]
 async fn starvation_normal_uavs_p99_with_two_abusers_is_within_twice_without() {
     let run = Duration::from_secs(30);
-    let (n0, med0, p0) = starvation_round(false, run).await;
-    let (n1, med1, p1) = starvation_round(true, run).await;
+    let without = starvation_round(false, run).await;
+    let with = starvation_round(true, run).await;
+    let per_s = |n: usize| n as f64 / run.as_secs_f64();
     println!(
-        "without abusers: {n0} legs ({:.1}/s), median {med0:?}, p99 {p0:?}; with two: {n1} legs ({:.1}/s), median {med1:?}, p99 {p1:?}",
-        n0 as f64 / run.as_secs_f64(),
-        n1 as f64 / run.as_secs_f64()
+        "without abusers: {} legs ({:.1}/s), median {:?}, p99 {:?}; with two: {} legs ({:.1}/s), median {:?}, p99 {:?}, {} abusive legs of {} samples stored ({:.1}/s), abusive leg posts by status {:?}",
+        without.legs,
+        per_s(without.legs),
+        without.median,
+        without.p99,
+        with.legs,
+        per_s(with.legs),
+        with.median,
+        with.p99,
+        with.abusive_stored,
+        rssi_locator::service::DEFAULT_MAX_SAMPLES_PER_LEG,
+        per_s(with.abusive_stored),
+        with.abusive_statuses,
     );
-    assert!(p1 <= p0 * 2, "p99 {p1:?} with abusers, {p0:?} without");
+    assert!(
+        with.p99 <= without.p99 * 2,
+        "p99 {:?} with abusers, {:?} without",
+        with.p99,
+        without.p99
+    );
 }
