@@ -7,7 +7,7 @@ use rssi_core::geometry::Sample;
 use super::time::rfc3339_utc;
 use super::{Service, ServiceError};
 use crate::geodesy::translate::SessionFrame;
-use crate::storage::{SessionId, SessionRecord};
+use crate::storage::{SessionId, SessionListing, SessionRecord};
 use crate::wire::problem::{Problem, ProblemCode};
 use crate::wire::{
     EstimateView, LegOutcomeView, Position, SessionConfigView, SessionLinks, SessionSummary,
@@ -53,8 +53,12 @@ pub fn session_not_found(id: &str) -> Problem {
 /// frame that does not read back is a bug: logged, and the answers go
 /// without their geodetic copy rather than fail.
 pub(crate) fn record_frame(record: &SessionRecord) -> Option<SessionFrame> {
-    SessionFrame::from_stored(record.frame.as_deref()).unwrap_or_else(|p| {
-        tracing::error!(session.id = %record.id, error = %p.detail, "stored frame unreadable");
+    stored_frame(&record.id, record.frame.as_deref())
+}
+
+fn stored_frame(id: &SessionId, frame: Option<&str>) -> Option<SessionFrame> {
+    SessionFrame::from_stored(frame).unwrap_or_else(|p| {
+        tracing::error!(session.id = %id, error = %p.detail, "stored frame unreadable");
         None
     })
 }
@@ -92,18 +96,18 @@ pub(crate) fn session_view(record: &SessionRecord) -> SessionView {
     }
 }
 
-pub(crate) fn session_summary(record: &SessionRecord) -> SessionSummary {
-    let s = &record.session;
+pub(crate) fn session_summary(record: &SessionListing) -> SessionSummary {
+    let s = &record.head;
     SessionSummary {
         id: record.id.to_string(),
         uav_id: record.uav_id.clone(),
         status: s.status().into(),
         estimator: s.config().estimator.into(),
-        legs_ingested: s.legs().len() as u64,
-        estimate: s.last_outcome().map(|o| o.estimate.into()),
-        estimate_geodetic: record_frame(record)
-            .zip(s.last_outcome())
-            .map(|(f, o)| f.geo_position(o.estimate)),
+        legs_ingested: s.leg_count() as u64,
+        estimate: s.last_estimate().map(Into::into),
+        estimate_geodetic: stored_frame(&record.id, record.frame.as_deref())
+            .zip(s.last_estimate())
+            .map(|(f, e)| f.geo_position(e)),
         created_at: rfc3339_utc(record.created_at_ms),
         updated_at: rfc3339_utc(record.updated_at_ms),
         links: SessionLinks::for_id(record.id.as_str()),

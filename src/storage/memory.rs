@@ -5,8 +5,8 @@ use std::collections::{BTreeMap, HashMap};
 use std::sync::{Mutex, MutexGuard, PoisonError};
 
 use super::{
-    ApiKeyRecord, KeyStore, LegAppend, ListQuery, Page, SessionId, SessionRecord, SessionStore,
-    StatusCounts, StoreError, StoreFuture,
+    ApiKeyRecord, KeyStore, LegAppend, ListQuery, Page, SessionId, SessionListing, SessionRecord,
+    SessionStore, StatusCounts, StoreError, StoreFuture,
 };
 use rssi_core::session::SessionStatus;
 
@@ -115,7 +115,7 @@ impl Inner {
             .into_iter()
             .skip(query.offset)
             .take(query.limit)
-            .cloned()
+            .map(SessionListing::of)
             .collect();
         Page { items, total }
     }

@@ -2,9 +2,13 @@
 //!
 //! A [`SessionRecord`] is everything a replica needs to serve a session: its
 //! metadata (id, UAV, times, `version`), the core [`Session`] (config, RNG
-//! state, every leg and outcome: it is `Serialize + Deserialize`, so a SQL
-//! engine stores it as one JSON/BLOB column) and one [`LegRecord`] per leg
-//! holding the fingerprint of the leg's request body for idempotent retries.
+//! state, every leg and outcome) and one [`LegRecord`] per leg holding the
+//! fingerprint of the leg's request body for idempotent retries. A SQL
+//! engine stores the session as its head ([`SessionHead`]: config, RNG and
+//! fusion state, status, leg count; small, rewritten by each leg) in the
+//! session's row and each leg ([`rssi_core::session::SessionLeg`]: samples
+//! and answer) in that leg's row, written once: a leg costs the same bytes
+//! whatever its number. A listing reads heads only ([`SessionListing`]).
 //!
 //! Writes are compare-and-swap on `version`: [`SessionStore::append_leg`]
 //! succeeds only when the stored version is still the one the caller read,
@@ -14,8 +18,8 @@
 //! engines in [`sql`] implement the same trait: `create` is an INSERT guarded
 //! by a partial unique index on `(tenant, uav_id) WHERE status = 'active'` (with the
 //! leg rows, in the same transaction, of an imported session), `append_leg`
-//! an `UPDATE … WHERE id = $ AND version = $` plus an INSERT of the leg row in
-//! one transaction. [`open_with_keys`] picks the engine of a `--database-url`
+//! an `UPDATE … WHERE id = $ AND version = $` of the head plus an INSERT of
+//! the leg row in one transaction. [`open_with_keys`] picks the engine of a `--database-url`
 //! (it also keeps the API keys: [`KeyStore`]).
 
 pub mod memory;
@@ -26,7 +30,7 @@ use std::pin::Pin;
 
 use thiserror::Error;
 
-use rssi_core::session::{Session, SessionStatus};
+use rssi_core::session::{Session, SessionHead, SessionStatus};
 
 pub use memory::MemoryStore;
 pub use sql::{DatabaseUrl, PostgresStore, SqliteStore};
@@ -183,7 +187,10 @@ impl SessionRecord {
 pub struct LegAppend {
     /// The version the caller read; the write fails when it has moved on.
     pub expected_version: u64,
-    /// The session after `ingest_leg`.
+    /// The session after `ingest_leg` into the record read at
+    /// `expected_version`. A SQL engine writes its head and its last leg
+    /// only: the earlier legs are the stored ones, which the version check
+    /// guarantees.
     pub session: Session,
     pub leg: LegRecord,
 }
@@ -199,10 +206,42 @@ pub struct ListQuery {
     pub offset: usize,
 }
 
+/// A session as a listing shows it: its metadata and head, none of its legs
+/// (a SQL engine reads and decodes the session row only).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SessionListing {
+    pub id: SessionId,
+    pub tenant: String,
+    pub uav_id: String,
+    pub created_at_ms: u64,
+    pub updated_at_ms: u64,
+    pub version: u64,
+    /// Config, status, leg count, last estimate (see [`SessionHead`]).
+    pub head: SessionHead,
+    /// The declared frame, as in [`SessionRecord::frame`].
+    pub frame: Option<String>,
+}
+
+impl SessionListing {
+    /// The listing of `record` (what `list` answers for it).
+    pub fn of(record: &SessionRecord) -> Self {
+        Self {
+            id: record.id.clone(),
+            tenant: record.tenant.clone(),
+            uav_id: record.uav_id.clone(),
+            created_at_ms: record.created_at_ms,
+            updated_at_ms: record.updated_at_ms,
+            version: record.version,
+            head: record.session.head(),
+            frame: record.frame.clone(),
+        }
+    }
+}
+
 /// One page of a listing and the number of sessions matching the filter.
 #[derive(Debug, Clone)]
 pub struct Page {
-    pub items: Vec<SessionRecord>,
+    pub items: Vec<SessionListing>,
     pub total: usize,
 }
 

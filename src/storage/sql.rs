@@ -16,9 +16,22 @@
 //!   INSERT of the leg row, whose primary key `(session_id, sequence)` makes
 //!   a duplicate leg impossible even past the version check. The leg is
 //!   acknowledged only after COMMIT (SQLite: WAL with `synchronous=FULL`).
-//! - The core session is stored as JSON (serde_json with `float_roundtrip`:
-//!   every f64, the RNG state included, reads back bit for bit). Each write
-//!   checks that the JSON reads back equal before committing it.
+//! - A session is stored split (layout 2, `sessions.layout`): its head
+//!   ([`SessionHead`]: config, RNG and fusion state, status, leg count, last
+//!   estimate) as JSON in `sessions.state`, rewritten by every leg, and each
+//!   leg ([`SessionLeg`]: samples and answer) in `legs.body`, written once by
+//!   its own append; so a leg writes the same bytes whatever its number. A
+//!   body is CBOR (ciborium: binary floats, shortened only where no bit is
+//!   lost) with field names numbered ([`LEG_FIELDS`]), deflated (miniz_oxide):
+//!   about 450 bytes for an 11-sample leg. JSON (serde_json with
+//!   `float_roundtrip`) and CBOR both give back every f64 bit for bit, the
+//!   RNG state included; each write checks that what it
+//!   encoded reads back equal before committing it. A listing decodes heads
+//!   only; `get` decodes every leg and rebuilds the session
+//!   ([`Session::from_parts`], which checks that head and legs agree).
+//! - Rows of layout 1 (before issue 14: the whole session as JSON in
+//!   `sessions.state`) are converted at connect, one session per
+//!   transaction, and read as they are should one remain.
 
 use std::str::FromStr as _;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -32,10 +45,10 @@ use sqlx::sqlite::{
 };
 
 use super::{
-    ApiKeyRecord, KeyStore, LegAppend, LegRecord, ListQuery, Page, SessionId, SessionRecord,
-    SessionStore, StatusCounts, StoreError, StoreFuture,
+    ApiKeyRecord, KeyStore, LegAppend, LegRecord, ListQuery, Page, SessionId, SessionListing,
+    SessionRecord, SessionStore, StatusCounts, StoreError, StoreFuture,
 };
-use rssi_core::session::{Session, SessionStatus};
+use rssi_core::session::{Session, SessionHead, SessionLeg, SessionStatus};
 
 /// How long a connection waits for SQLite's write lock before a write fails.
 const SQLITE_BUSY_TIMEOUT: Duration = Duration::from_secs(10);
@@ -131,23 +144,204 @@ fn to_u64(v: i64) -> Result<u64, StoreError> {
     u64::try_from(v).map_err(|_| StoreError::Backend(format!("stored value {v} is negative")))
 }
 
-/// The session as JSON, checked to read back equal (a non-finite number,
+/// `sessions.layout` of a row holding the whole session as JSON in `state`
+/// (before issue 14); converted at connect.
+const LAYOUT_WHOLE: i64 = 1;
+/// `sessions.layout` of a row holding the head as JSON in `state`, each leg
+/// in its own `legs.body`.
+const LAYOUT_SPLIT: i64 = 2;
+/// Sessions of layout 1 converted per query of the conversion at connect.
+const CONVERSION_BATCH: i64 = 100;
+
+/// The head as JSON, checked to read back equal (a non-finite number,
 /// which JSON cannot hold, would otherwise be lost at the next restart).
-fn encode_session(session: &Session) -> Result<String, StoreError> {
-    let json = serde_json::to_string(session).map_err(backend)?;
-    let back: Session = serde_json::from_str(&json)
-        .map_err(|e| StoreError::Backend(format!("session state does not read back: {e}")))?;
-    if &back != session {
+fn encode_head(head: &SessionHead) -> Result<String, StoreError> {
+    let json = serde_json::to_string(head).map_err(backend)?;
+    let back: SessionHead = serde_json::from_str(&json)
+        .map_err(|e| StoreError::Backend(format!("session head does not read back: {e}")))?;
+    if &back != head {
         return Err(StoreError::Backend(
-            "session state does not read back equal from JSON".to_owned(),
+            "session head does not read back equal from JSON".to_owned(),
         ));
     }
     Ok(json)
 }
 
+fn decode_head(json: &str) -> Result<SessionHead, StoreError> {
+    serde_json::from_str(json)
+        .map_err(|e| StoreError::Backend(format!("stored session head is unreadable: {e}")))
+}
+
+/// Field names of a [`SessionLeg`] written as their index in this list in a
+/// stored leg body, instead of the name: append only, never reorder (the
+/// bodies already stored name fields by these numbers). A name missing here
+/// is written as text and reads back as well.
+const LEG_FIELDS: &[&str] = &[
+    "samples",
+    "outcome",
+    "position",
+    "x_m",
+    "y_m",
+    "z_m",
+    "rssi_dbm",
+    "timestamp_s",
+    "leg_number",
+    "leg",
+    "estimate",
+    "cost",
+    "kappa_db",
+    "pso_iterations",
+    "pso_stop",
+    "lm_evaluations",
+    "lm_termination",
+    "mirror_ambiguous",
+    "ambiguity_resolved",
+    "covariance",
+    "dims",
+    "values_m2",
+    "leg_confidence",
+    "estimator",
+    "estimate_confidence",
+    "error_ellipse",
+    "reference_covariance",
+    "on_roi_boundary",
+    "batch",
+    "next_waypoint",
+    "next_leg_plan",
+    "status",
+    "stop_reason",
+    "kind",
+    "probability",
+    "semi_major_m",
+    "semi_minor_m",
+    "orientation_deg",
+    "power_dbm",
+    "residual_sigma_db",
+    "covariance_sigma_db",
+    "exponent",
+    "exponent_fallback",
+    "outliers",
+    "censored",
+    "decorrelation_m",
+    "nugget_fraction",
+    "decorrelation_estimated",
+    "effective_samples",
+    "curvature_covariance",
+    "overhead_excluded",
+    "residual_spread_db",
+    "robust_scale_db",
+    "irls_iterations",
+    "starts",
+    "evaluations",
+    "moved_m",
+    "threshold_m",
+    "window_legs",
+    "radius95_m",
+    "target_m",
+    "max_legs",
+];
+/// Deflate level of a leg body (miniz: 0 none … 10 smallest).
+const LEG_DEFLATE_LEVEL: u8 = 6;
+/// Largest inflated leg body read back (a leg holds at most a few thousand
+/// samples: far less).
+const MAX_LEG_BODY_BYTES: usize = 64 * 1024 * 1024;
+
+/// Every map key of `value` that names a field of [`LEG_FIELDS`], as its index.
+fn number_fields(value: &mut ciborium::Value) {
+    match value {
+        ciborium::Value::Map(entries) => {
+            for (key, v) in entries.iter_mut() {
+                if let Some(i) = key
+                    .as_text()
+                    .and_then(|k| LEG_FIELDS.iter().position(|f| *f == k))
+                {
+                    *key = ciborium::Value::Integer(i.into());
+                }
+                number_fields(v);
+            }
+        }
+        ciborium::Value::Array(items) => items.iter_mut().for_each(number_fields),
+        ciborium::Value::Tag(_, inner) => number_fields(inner),
+        _ => {}
+    }
+}
+
+/// [`number_fields`] undone: every integer map key as its field name.
+fn name_fields(value: &mut ciborium::Value) -> Result<(), StoreError> {
+    match value {
+        ciborium::Value::Map(entries) => {
+            for (key, v) in entries.iter_mut() {
+                if let Some(i) = key.as_integer() {
+                    let name = usize::try_from(i)
+                        .ok()
+                        .and_then(|i| LEG_FIELDS.get(i))
+                        .ok_or_else(|| backend("stored leg names an unknown field number"))?;
+                    *key = ciborium::Value::Text((*name).to_owned());
+                }
+                name_fields(v)?;
+            }
+        }
+        ciborium::Value::Array(items) => {
+            for item in items {
+                name_fields(item)?;
+            }
+        }
+        ciborium::Value::Tag(_, inner) => name_fields(inner)?,
+        _ => {}
+    }
+    Ok(())
+}
+
+/// A leg as its stored body: CBOR (field names numbered, see [`LEG_FIELDS`]),
+/// deflated; checked to read back equal.
+fn encode_leg(leg: &SessionLeg) -> Result<Vec<u8>, StoreError> {
+    let mut value = ciborium::Value::serialized(leg).map_err(backend)?;
+    number_fields(&mut value);
+    let mut cbor = Vec::new();
+    ciborium::into_writer(&value, &mut cbor).map_err(backend)?;
+    let bytes = miniz_oxide::deflate::compress_to_vec(&cbor, LEG_DEFLATE_LEVEL);
+    let back = decode_leg(&bytes)?;
+    if &back != leg {
+        return Err(StoreError::Backend(
+            "leg does not read back equal from its body".to_owned(),
+        ));
+    }
+    Ok(bytes)
+}
+
+fn decode_leg(bytes: &[u8]) -> Result<SessionLeg, StoreError> {
+    let unreadable = |e: String| StoreError::Backend(format!("stored leg is unreadable: {e}"));
+    let cbor = miniz_oxide::inflate::decompress_to_vec_with_limit(bytes, MAX_LEG_BODY_BYTES)
+        .map_err(|e| unreadable(e.to_string()))?;
+    let mut value: ciborium::Value =
+        ciborium::from_reader(cbor.as_slice()).map_err(|e| unreadable(e.to_string()))?;
+    name_fields(&mut value)?;
+    value.deserialized().map_err(|e| unreadable(e.to_string()))
+}
+
+/// Leg `index` (0-based) of `session`, encoded.
+fn encoded_leg(session: &Session, index: usize) -> Result<Vec<u8>, StoreError> {
+    let leg = session
+        .leg_part(index)
+        .ok_or_else(|| backend(format!("the session has no leg {}", index + 1)))?;
+    encode_leg(&leg)
+}
+
+/// A whole session as layout 1 stored it.
 fn decode_session(json: &str) -> Result<Session, StoreError> {
     serde_json::from_str(json)
         .map_err(|e| StoreError::Backend(format!("stored session state is unreadable: {e}")))
+}
+
+/// The head of a `sessions.state` of `layout`.
+fn decode_state_head(layout: i64, state: &str) -> Result<SessionHead, StoreError> {
+    match layout {
+        LAYOUT_SPLIT => decode_head(state),
+        LAYOUT_WHOLE => Ok(decode_session(state)?.head()),
+        other => Err(StoreError::Backend(format!(
+            "stored session layout {other} is unknown"
+        ))),
+    }
 }
 
 fn is_unique_violation(e: &sqlx::Error) -> bool {
@@ -186,7 +380,7 @@ macro_rules! sql_engine {
         impl $name {
             async fn fetch(&self, id: &SessionId) -> Result<Option<SessionRecord>, StoreError> {
                 let row = sqlx::query(
-                    "SELECT tenant, uav_id, created_at_ms, updated_at_ms, version, state, frame \
+                    "SELECT tenant, uav_id, created_at_ms, updated_at_ms, version, state, frame, layout \
                      FROM sessions WHERE id = $1",
                 )
                 .bind(id.as_str())
@@ -194,30 +388,54 @@ macro_rules! sql_engine {
                 .await
                 .map_err(db)?;
                 let Some(row) = row else { return Ok(None) };
-                let session = decode_session(row.try_get::<&str, _>("state").map_err(db)?)?;
-                // Legs are append-only: read after the state, cut to the
-                // state's length, they are the state's legs exactly.
+                let layout: i64 = row.try_get("layout").map_err(db)?;
+                let state: &str = row.try_get("state").map_err(db)?;
+                let (head, whole) = match layout {
+                    LAYOUT_WHOLE => {
+                        let session = decode_session(state)?;
+                        (session.head(), Some(session))
+                    }
+                    _ => (decode_state_head(layout, state)?, None),
+                };
+                let count = head.leg_count();
+                // Legs are append-only: read after the head, cut to the
+                // head's count, they are the head's legs exactly.
                 let rows = sqlx::query(
-                    "SELECT sequence, fingerprint, received_at_ms FROM legs \
+                    "SELECT sequence, fingerprint, received_at_ms, body FROM legs \
                      WHERE session_id = $1 AND sequence <= $2 ORDER BY sequence",
                 )
                 .bind(id.as_str())
-                .bind(session.legs().len() as i64)
+                .bind(i64::try_from(count).map_err(backend)?)
                 .fetch_all(&self.pool)
                 .await
                 .map_err(db)?;
+                if rows.len() != count {
+                    // Deleted between the two reads.
+                    return Ok(None);
+                }
                 let mut legs = Vec::with_capacity(rows.len());
+                let mut parts = Vec::with_capacity(rows.len());
                 for r in rows {
+                    let sequence = to_u64(r.try_get("sequence").map_err(db)?)?;
+                    if whole.is_none() {
+                        let body: Option<&[u8]> = r.try_get("body").map_err(db)?;
+                        let body = body.ok_or_else(|| {
+                            backend(format!("leg {sequence} of session {id} has no body"))
+                        })?;
+                        parts.push(decode_leg(body)?);
+                    }
                     legs.push(LegRecord {
-                        sequence: to_u64(r.try_get("sequence").map_err(db)?)?,
+                        sequence,
                         fingerprint: r.try_get("fingerprint").map_err(db)?,
                         received_at_ms: to_u64(r.try_get("received_at_ms").map_err(db)?)?,
                     });
                 }
-                if legs.len() != session.legs().len() {
-                    // Deleted between the two reads.
-                    return Ok(None);
-                }
+                let session = match whole {
+                    Some(session) => session,
+                    None => Session::from_parts(head, parts).map_err(|e| {
+                        backend(format!("stored session {id} does not rebuild: {e}"))
+                    })?,
+                };
                 Ok(Some(SessionRecord {
                     id: id.clone(),
                     tenant: row.try_get("tenant").map_err(db)?,
@@ -229,6 +447,96 @@ macro_rules! sql_engine {
                     legs,
                     frame: row.try_get("frame").map_err(db)?,
                 }))
+            }
+
+            /// Convert every session of layout 1 (the whole session as JSON in
+            /// `sessions.state`) to layout 2 (head in `state`, each leg in its
+            /// `legs.body`), one session per transaction; the version stays (the
+            /// session is the same). Returns how many were converted. Replicas
+            /// converting together convert each session once (the UPDATE is
+            /// guarded by the layout).
+            async fn convert_whole_sessions(&self) -> Result<u64, StoreError> {
+                let mut converted = 0;
+                loop {
+                    let ids: Vec<String> = sqlx::query_scalar(
+                        "SELECT id FROM sessions WHERE layout = $1 ORDER BY pk LIMIT $2",
+                    )
+                    .bind(LAYOUT_WHOLE)
+                    .bind(CONVERSION_BATCH)
+                    .fetch_all(&self.pool)
+                    .await
+                    .map_err(db)?;
+                    if ids.is_empty() {
+                        return Ok(converted);
+                    }
+                    let mut progress = false;
+                    for id in &ids {
+                        let mut conn = WriteConn::acquire(&self.pool).await?;
+                        let result = Self::convert_on(&mut conn, id).await;
+                        conn.finish(&result);
+                        if result? {
+                            converted += 1;
+                        }
+                        progress = true;
+                    }
+                    if !progress {
+                        return Ok(converted);
+                    }
+                }
+            }
+
+            /// Convert session `id` if it is still of layout 1; `true` when it was.
+            async fn convert_on(conn: &mut WriteConn<$db>, id: &str) -> Result<bool, StoreError> {
+                let mut tx = conn.begin().await?;
+                let state: Option<String> =
+                    sqlx::query_scalar("SELECT state FROM sessions WHERE id = $1 AND layout = $2")
+                        .bind(id)
+                        .bind(LAYOUT_WHOLE)
+                        .fetch_optional(&mut *tx)
+                        .await
+                        .map_err(db)?;
+                let Some(state) = state else {
+                    tx.rollback().await.map_err(db)?;
+                    return Ok(false);
+                };
+                let session = decode_session(&state)?;
+                let head = encode_head(&session.head())?;
+                let updated = sqlx::query(
+                    "UPDATE sessions SET state = $1, layout = $2 WHERE id = $3 AND layout = $4",
+                )
+                .bind(&head)
+                .bind(LAYOUT_SPLIT)
+                .bind(id)
+                .bind(LAYOUT_WHOLE)
+                .execute(&mut *tx)
+                .await
+                .map_err(db)?;
+                if updated.rows_affected() == 0 {
+                    tx.rollback().await.map_err(db)?;
+                    return Ok(false);
+                }
+                for k in 0..session.legs().len() {
+                    let body = encoded_leg(&session, k)?;
+                    let leg = sqlx::query(
+                        "UPDATE legs SET body = $1 WHERE session_id = $2 AND sequence = $3",
+                    )
+                    .bind(body.as_slice())
+                    .bind(id)
+                    .bind(to_i64(k as u64 + 1)?)
+                    .execute(&mut *tx)
+                    .await
+                    .map_err(db)?;
+                    if leg.rows_affected() != 1 {
+                        tx.rollback().await.map_err(db)?;
+                        return Err(StoreError::Backend(format!(
+                            "session {id} holds {} legs in its state but has no row of leg {}",
+                            session.legs().len(),
+                            k + 1
+                        )));
+                    }
+                }
+                tx.commit().await.map_err(db)?;
+                Ok(true)
             }
 
             async fn insert(&self, record: SessionRecord) -> Result<SessionRecord, StoreError> {
@@ -244,17 +552,14 @@ macro_rules! sql_engine {
                 record: SessionRecord,
             ) -> Result<SessionRecord, StoreError> {
                 record.check_legs()?;
-                let state = encode_session(&record.session)?;
-                let outcomes = record
-                    .session
-                    .outcomes()
-                    .iter()
-                    .map(|o| serde_json::to_string(o).map_err(backend))
-                    .collect::<Result<Vec<String>, StoreError>>()?;
+                let state = encode_head(&record.session.head())?;
+                let bodies = (0..record.legs.len())
+                    .map(|k| encoded_leg(&record.session, k))
+                    .collect::<Result<Vec<Vec<u8>>, StoreError>>()?;
                 let mut tx = conn.begin().await?;
                 let inserted = sqlx::query(
-                    "INSERT INTO sessions (id, uav_id, status, created_at_ms, updated_at_ms, version, state, frame, tenant) \
-                     VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9)",
+                    "INSERT INTO sessions (id, uav_id, status, created_at_ms, updated_at_ms, version, state, frame, tenant, layout) \
+                     VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10)",
                 )
                 .bind(record.id.as_str())
                 .bind(&record.uav_id)
@@ -265,6 +570,7 @@ macro_rules! sql_engine {
                 .bind(&state)
                 .bind(record.frame.as_deref())
                 .bind(&record.tenant)
+                .bind(LAYOUT_SPLIT)
                 .execute(&mut *tx)
                 .await;
                 if let Err(e) = inserted {
@@ -273,16 +579,16 @@ macro_rules! sql_engine {
                 }
                 // An imported session arrives with its legs: their rows go in
                 // the same transaction, so a failed import leaves nothing.
-                for (leg, outcome) in record.legs.iter().zip(&outcomes) {
+                for (leg, body) in record.legs.iter().zip(&bodies) {
                     let row = sqlx::query(
-                        "INSERT INTO legs (session_id, sequence, fingerprint, received_at_ms, outcome) \
+                        "INSERT INTO legs (session_id, sequence, fingerprint, received_at_ms, body) \
                          VALUES ($1, $2, $3, $4, $5)",
                     )
                     .bind(record.id.as_str())
                     .bind(to_i64(leg.sequence)?)
                     .bind(&leg.fingerprint)
                     .bind(to_i64(leg.received_at_ms)?)
-                    .bind(outcome)
+                    .bind(body.as_slice())
                     .execute(&mut *tx)
                     .await;
                     if let Err(e) = row {
@@ -355,52 +661,78 @@ macro_rules! sql_engine {
                         legs: append.session.legs().len().saturating_sub(1) as u64,
                     });
                 }
-                let outcome = append
-                    .session
-                    .outcomes()
-                    .last()
-                    .ok_or_else(|| backend("the appended session has no outcome"))?;
-                let outcome = serde_json::to_string(outcome).map_err(backend)?;
-                let state = encode_session(&append.session)?;
+                // This leg's row and the head: nothing of the earlier legs.
+                let body = encoded_leg(&append.session, append.session.legs().len() - 1)?;
+                let state = encode_head(&append.session.head())?;
+                let now = to_i64(now_ms)?;
+                let expected = to_i64(append.expected_version)?;
                 let mut tx = conn.begin().await?;
-                let updated = sqlx::query(
-                    "UPDATE sessions SET version = version + 1, status = $1, state = $2, updated_at_ms = $3 \
-                     WHERE id = $4 AND version = $5",
-                )
-                .bind(status_text(append.session.status()))
-                .bind(&state)
-                .bind(to_i64(now_ms)?)
-                .bind(id.as_str())
-                .bind(to_i64(append.expected_version)?)
-                .execute(&mut *tx)
-                .await
-                .map_err(db)?;
+                let update = |layout: Option<i64>| {
+                    sqlx::query(
+                        "UPDATE sessions SET version = version + 1, status = $1, state = $2, updated_at_ms = $3, layout = $6 \
+                         WHERE id = $4 AND version = $5 AND (CAST($7 AS BIGINT) IS NULL OR layout = $7)",
+                    )
+                    .bind(status_text(append.session.status()))
+                    .bind(state.clone())
+                    .bind(now)
+                    .bind(id.as_str())
+                    .bind(expected)
+                    .bind(LAYOUT_SPLIT)
+                    .bind(layout)
+                };
+                let updated = update(Some(LAYOUT_SPLIT))
+                    .execute(&mut *tx)
+                    .await
+                    .map_err(db)?;
                 if updated.rows_affected() == 0 {
-                    let current: Option<i64> =
-                        sqlx::query_scalar("SELECT version FROM sessions WHERE id = $1")
+                    let current: Option<(i64, i64)> =
+                        sqlx::query_as("SELECT version, layout FROM sessions WHERE id = $1")
                             .bind(id.as_str())
                             .fetch_optional(&mut *tx)
                             .await
                             .map_err(db)?;
-                    tx.rollback().await.map_err(db)?;
-                    return match current {
-                        None => Err(StoreError::NotFound(id.clone())),
-                        Some(current) => Err(StoreError::VersionConflict {
-                            id: id.clone(),
-                            expected: append.expected_version,
-                            current: to_u64(current)?,
-                        }),
-                    };
+                    match current {
+                        Some((version, LAYOUT_WHOLE))
+                            if to_u64(version)? == append.expected_version =>
+                        {
+                            // A session still of layout 1: this append converts
+                            // it, writing the bodies of its earlier legs too.
+                            update(None).execute(&mut *tx).await.map_err(db)?;
+                            for k in 0..append.session.legs().len() - 1 {
+                                let earlier = encoded_leg(&append.session, k)?;
+                                sqlx::query(
+                                    "UPDATE legs SET body = $1 WHERE session_id = $2 AND sequence = $3",
+                                )
+                                .bind(earlier.as_slice())
+                                .bind(id.as_str())
+                                .bind(to_i64(k as u64 + 1)?)
+                                .execute(&mut *tx)
+                                .await
+                                .map_err(db)?;
+                            }
+                        }
+                        current => {
+                            tx.rollback().await.map_err(db)?;
+                            return match current {
+                                None => Err(StoreError::NotFound(id.clone())),
+                                Some((current, _)) => Err(StoreError::VersionConflict {
+                                    id: id.clone(),
+                                    expected: append.expected_version,
+                                    current: to_u64(current)?,
+                                }),
+                            };
+                        }
+                    }
                 }
                 let leg = sqlx::query(
-                    "INSERT INTO legs (session_id, sequence, fingerprint, received_at_ms, outcome) \
+                    "INSERT INTO legs (session_id, sequence, fingerprint, received_at_ms, body) \
                      VALUES ($1, $2, $3, $4, $5)",
                 )
                 .bind(id.as_str())
                 .bind(to_i64(sequence)?)
                 .bind(&append.leg.fingerprint)
                 .bind(to_i64(append.leg.received_at_ms)?)
-                .bind(&outcome)
+                .bind(body.as_slice())
                 .execute(&mut *tx)
                 .await;
                 if let Err(e) = leg {
@@ -430,8 +762,10 @@ macro_rules! sql_engine {
                 .fetch_one(&self.pool)
                 .await
                 .map_err(db)?;
-                let ids: Vec<String> = sqlx::query_scalar(
-                    "SELECT id FROM sessions WHERE tenant = $5 \
+                // The session rows only: a listing decodes heads, no leg.
+                let rows = sqlx::query(
+                    "SELECT id, tenant, uav_id, created_at_ms, updated_at_ms, version, state, frame, layout \
+                     FROM sessions WHERE tenant = $5 \
                      AND (CAST($1 AS TEXT) IS NULL OR uav_id = $1) AND (CAST($2 AS TEXT) IS NULL OR status = $2) \
                      ORDER BY created_at_ms, pk LIMIT $3 OFFSET $4",
                 )
@@ -443,11 +777,23 @@ macro_rules! sql_engine {
                 .fetch_all(&self.pool)
                 .await
                 .map_err(db)?;
-                let mut items = Vec::with_capacity(ids.len());
-                for id in ids.iter().filter_map(|i| SessionId::parse(i)) {
-                    if let Some(record) = self.fetch(&id).await? {
-                        items.push(record);
-                    }
+                let mut items = Vec::with_capacity(rows.len());
+                for row in rows {
+                    let id: String = row.try_get("id").map_err(db)?;
+                    let Some(id) = SessionId::parse(&id) else {
+                        continue;
+                    };
+                    let layout: i64 = row.try_get("layout").map_err(db)?;
+                    items.push(SessionListing {
+                        id,
+                        tenant: row.try_get("tenant").map_err(db)?,
+                        uav_id: row.try_get("uav_id").map_err(db)?,
+                        created_at_ms: to_u64(row.try_get("created_at_ms").map_err(db)?)?,
+                        updated_at_ms: to_u64(row.try_get("updated_at_ms").map_err(db)?)?,
+                        version: to_u64(row.try_get("version").map_err(db)?)?,
+                        head: decode_state_head(layout, row.try_get("state").map_err(db)?)?,
+                        frame: row.try_get("frame").map_err(db)?,
+                    });
                 }
                 Ok(Page {
                     items,
@@ -501,6 +847,19 @@ macro_rules! sql_engine {
         }
 
         impl $name {
+            /// The conversion of layout-1 sessions, logged when it converted any.
+            async fn convert_at_connect(&self) -> Result<(), StoreError> {
+                let converted = self.convert_whole_sessions().await?;
+                if converted > 0 {
+                    tracing::info!(
+                        store = $engine,
+                        sessions.converted = converted,
+                        "stored sessions converted to one row per leg"
+                    );
+                }
+                Ok(())
+            }
+
             /// `write`'s result, noting whether the engine works: the first
             /// failure is logged and sends [`SessionStore::ping`] to the write
             /// probe; the next success is logged as the recovery.
@@ -819,11 +1178,13 @@ impl SqliteStore {
             .run(&pool)
             .await
             .map_err(|e| StoreError::Unavailable(e.to_string()))?;
-        Ok(Self {
+        let store = Self {
             pool,
             failing: AtomicBool::new(false),
             _lock: lock,
-        })
+        };
+        store.convert_at_connect().await?;
+        Ok(store)
     }
 
     /// Checkpoint the whole write-ahead log into the database file and
@@ -921,10 +1282,12 @@ impl PostgresStore {
             .run(&pool)
             .await
             .map_err(|e| StoreError::Unavailable(e.to_string()))?;
-        Ok(Self {
+        let store = Self {
             pool,
             failing: AtomicBool::new(false),
-        })
+        };
+        store.convert_at_connect().await?;
+        Ok(store)
     }
 
     /// Close every connection (the server owns durability).
@@ -1079,15 +1442,15 @@ mod tests {
         drop(store);
         let store = SqliteStore::connect(&url).await.unwrap();
         assert_eq!(store.get(&rec.id).await.unwrap(), Some(rec.clone()));
-        let outcomes: Vec<String> =
-            sqlx::query_scalar("SELECT outcome FROM legs WHERE session_id = $1 ORDER BY sequence")
+        let bodies: Vec<Vec<u8>> =
+            sqlx::query_scalar("SELECT body FROM legs WHERE session_id = $1 ORDER BY sequence")
                 .bind(rec.id.as_str())
                 .fetch_all(&store.pool)
                 .await
                 .unwrap();
-        let outcomes: Vec<rssi_core::session::LegOutcome> = outcomes
+        let outcomes: Vec<rssi_core::session::LegOutcome> = bodies
             .iter()
-            .map(|o| serde_json::from_str(o).unwrap())
+            .map(|b| decode_leg(b).unwrap().outcome)
             .collect();
         assert_eq!(outcomes.as_slice(), rec.session.outcomes());
         let _ = std::fs::remove_dir_all(&dir);

@@ -10,6 +10,7 @@ mod backup;
 mod bench;
 mod disk_full;
 mod expiry;
+mod legstore;
 mod postgres;
 mod restart;
 mod support;

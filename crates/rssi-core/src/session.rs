@@ -617,3 +617,315 @@ impl Session {
         (SessionStatus::Active, None)
     }
 }
+
+/// The part of a [`Session`] that does not grow with its legs: everything
+/// but the legs' samples and outcomes, plus the number of legs and the last
+/// estimate (so that a listing needs no leg). A store keeps it in one small
+/// record rewritten per leg, and each leg ([`SessionLeg`]) in a record of its
+/// own written once: [`Session::into_parts`] splits a session so,
+/// [`Session::from_parts`] rebuilds it, checked.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SessionHead {
+    config: SessionConfig,
+    seed: u64,
+    rng: SeededRng,
+    start: Point3,
+    first_waypoint: Point3,
+    fusion: Option<FusionState>,
+    status: SessionStatus,
+    no_fly_zones: Vec<Polygon>,
+    /// How many legs the session holds.
+    leg_count: usize,
+    /// The session's estimate after its last leg (`None` before the first).
+    last_estimate: Option<Point3>,
+}
+
+impl SessionHead {
+    pub fn config(&self) -> &SessionConfig {
+        &self.config
+    }
+
+    pub fn seed(&self) -> u64 {
+        self.seed
+    }
+
+    pub fn status(&self) -> SessionStatus {
+        self.status
+    }
+
+    /// How many legs the session holds.
+    pub fn leg_count(&self) -> usize {
+        self.leg_count
+    }
+
+    /// The session's estimate after its last leg (`None` before the first).
+    pub fn last_estimate(&self) -> Option<Point3> {
+        self.last_estimate
+    }
+}
+
+/// One ingested leg of a [`Session`]: its samples and the session's answer to it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SessionLeg {
+    pub samples: Vec<Sample>,
+    pub outcome: LegOutcome,
+}
+
+/// Why [`Session::from_parts`] refused a head and legs: they do not make one session.
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+pub enum PartsError {
+    #[error("the head counts {head} legs, {given} were given")]
+    LegCount { head: usize, given: usize },
+    #[error("leg {index} (1-based) answers as leg {leg_number}")]
+    LegNumber { index: usize, leg_number: usize },
+    #[error("leg {index} (1-based) holds no samples")]
+    NoSamples { index: usize },
+    #[error("leg {index} (1-based) was answered by another estimator than the session's")]
+    Estimator { index: usize },
+    #[error("leg {index} (1-based) stopped the session, yet more legs follow it")]
+    StoppedEarly { index: usize },
+    #[error("the head's status is {head:?}, the last leg left the session {last:?}")]
+    Status {
+        head: SessionStatus,
+        last: SessionStatus,
+    },
+    #[error("the head's last estimate is not the last leg's estimate")]
+    LastEstimate,
+}
+
+impl Session {
+    /// The head of this session (a copy; the legs stay).
+    pub fn head(&self) -> SessionHead {
+        SessionHead {
+            config: self.config,
+            seed: self.seed,
+            rng: self.rng.clone(),
+            start: self.start,
+            first_waypoint: self.first_waypoint,
+            fusion: self.fusion.clone(),
+            status: self.status,
+            no_fly_zones: self.no_fly_zones.clone(),
+            leg_count: self.legs.len(),
+            last_estimate: self.outcomes.last().map(|o| o.estimate),
+        }
+    }
+
+    /// Leg `index` (0-based) of this session, copied: what a store appends.
+    pub fn leg_part(&self, index: usize) -> Option<SessionLeg> {
+        Some(SessionLeg {
+            samples: self.legs.get(index)?.clone(),
+            outcome: self.outcomes.get(index)?.clone(),
+        })
+    }
+
+    /// The head and every leg, in order. [`Session::from_parts`] rebuilds the
+    /// same session (the batch solver's grid sums, derived state, are dropped
+    /// and rebuilt on the next leg, with the same answers).
+    pub fn into_parts(self) -> (SessionHead, Vec<SessionLeg>) {
+        let head = self.head();
+        let legs = self
+            .legs
+            .into_iter()
+            .zip(self.outcomes)
+            .map(|(samples, outcome)| SessionLeg { samples, outcome })
+            .collect();
+        (head, legs)
+    }
+
+    /// The session of `head` and `legs` (in order), checked to be one: as
+    /// many legs as the head counts, numbered 1, 2, …, none empty, all
+    /// answered by the session's estimator, only the last one stopping the
+    /// session and leaving it in the head's status, the head's last estimate
+    /// the last leg's.
+    pub fn from_parts(head: SessionHead, legs: Vec<SessionLeg>) -> Result<Self, PartsError> {
+        if legs.len() != head.leg_count {
+            return Err(PartsError::LegCount {
+                head: head.leg_count,
+                given: legs.len(),
+            });
+        }
+        for (leg, index) in legs.iter().zip(1usize..) {
+            if leg.outcome.leg_number != index {
+                return Err(PartsError::LegNumber {
+                    index,
+                    leg_number: leg.outcome.leg_number,
+                });
+            }
+            if leg.samples.is_empty() {
+                return Err(PartsError::NoSamples { index });
+            }
+            if leg.outcome.estimator != head.config.estimator {
+                return Err(PartsError::Estimator { index });
+            }
+            if index < legs.len() && leg.outcome.status != SessionStatus::Active {
+                return Err(PartsError::StoppedEarly { index });
+            }
+        }
+        let last = legs
+            .last()
+            .map_or(SessionStatus::Active, |l| l.outcome.status);
+        if last != head.status {
+            return Err(PartsError::Status {
+                head: head.status,
+                last,
+            });
+        }
+        if legs.last().map(|l| l.outcome.estimate) != head.last_estimate {
+            return Err(PartsError::LastEstimate);
+        }
+        let (samples, outcomes) = legs.into_iter().map(|l| (l.samples, l.outcome)).unzip();
+        Ok(Self {
+            config: head.config,
+            seed: head.seed,
+            rng: head.rng,
+            start: head.start,
+            first_waypoint: head.first_waypoint,
+            legs: samples,
+            outcomes,
+            fusion: head.fusion,
+            status: head.status,
+            no_fly_zones: head.no_fly_zones,
+            grid_cache: DerivedGridCache::default(),
+        })
+    }
+}
+
+#[cfg(test)]
+mod parts_tests {
+    #![allow(clippy::unwrap_used, reason = "tests panic on purpose")]
+
+    use super::*;
+
+    /// Eleven noise-free samples from `from` to `to`, a source at (40, 300).
+    fn leg(from: Point3, to: Point3) -> Vec<Sample> {
+        (0..=10)
+            .map(|k| {
+                let t = f64::from(k) / 10.0;
+                let p = Point3::new(
+                    from.x_m + t * (to.x_m - from.x_m),
+                    from.y_m + t * (to.y_m - from.y_m),
+                    from.z_m + t * (to.z_m - from.z_m),
+                );
+                let d_m = (p.x_m - 40.0).hypot(p.y_m - 300.0).hypot(p.z_m);
+                Sample::new(p, -40.0 - 20.0 * (d_m / 10.0).log10())
+            })
+            .collect()
+    }
+
+    /// A session of `estimator` after `legs` legs (fewer if it stopped).
+    fn flown(estimator: EstimatorKind, legs: usize) -> Session {
+        let config = SessionConfig {
+            estimator,
+            ..SessionConfig::default()
+        };
+        let mut s = Session::new(config, Point3::new(10.0, -20.0, 0.0), 77).unwrap();
+        let mut from = s.start();
+        for _ in 0..legs {
+            let Some(to) = s.next_waypoint() else { break };
+            s.ingest_leg(&leg(from, to)).unwrap();
+            from = to;
+        }
+        s
+    }
+
+    #[test]
+    fn rebuilt_session_equals_the_original_and_flies_on_bit_for_bit() {
+        for estimator in [
+            EstimatorKind::Progressive,
+            EstimatorKind::BatchMl,
+            EstimatorKind::WeightedCentroid,
+        ] {
+            for legs in [0, 1, 4] {
+                let mut original = flown(estimator, legs);
+                let (head, parts) = original.clone().into_parts();
+                assert_eq!(head, original.head());
+                assert_eq!(head.leg_count(), original.legs().len());
+                assert_eq!(
+                    head.last_estimate(),
+                    original.last_outcome().map(|o| o.estimate)
+                );
+                for (k, part) in parts.iter().enumerate() {
+                    assert_eq!(original.leg_part(k).as_ref(), Some(part));
+                }
+                let mut rebuilt = Session::from_parts(head, parts).unwrap();
+                assert_eq!(rebuilt, original, "{estimator:?} after {legs} legs");
+                // The next leg: the same answer, every bit (Debug prints each f64 exactly).
+                let Some(to) = original.next_waypoint() else {
+                    continue;
+                };
+                let from = original.legs().last().map_or(original.start(), |l| {
+                    l.last().map_or(original.start(), |s| s.position)
+                });
+                let next = leg(from, to);
+                let a = original.ingest_leg(&next).unwrap();
+                let b = rebuilt.ingest_leg(&next).unwrap();
+                assert_eq!(format!("{a:?}"), format!("{b:?}"));
+                assert_eq!(rebuilt, original);
+            }
+        }
+    }
+
+    #[test]
+    fn parts_that_are_not_one_session_are_refused() {
+        let session = flown(EstimatorKind::WeightedCentroid, 3);
+        assert_eq!(session.legs().len(), 3, "the fixture flies three legs");
+        let (head, legs) = session.into_parts();
+
+        let mut short = legs.clone();
+        short.pop();
+        assert_eq!(
+            Session::from_parts(head.clone(), short),
+            Err(PartsError::LegCount { head: 3, given: 2 })
+        );
+
+        let mut swapped = legs.clone();
+        swapped.swap(0, 1);
+        assert_eq!(
+            Session::from_parts(head.clone(), swapped),
+            Err(PartsError::LegNumber {
+                index: 1,
+                leg_number: 2
+            })
+        );
+
+        let mut empty = legs.clone();
+        empty[1].samples.clear();
+        assert_eq!(
+            Session::from_parts(head.clone(), empty),
+            Err(PartsError::NoSamples { index: 2 })
+        );
+
+        let mut other = legs.clone();
+        other[2].outcome.estimator = EstimatorKind::BatchMl;
+        assert_eq!(
+            Session::from_parts(head.clone(), other),
+            Err(PartsError::Estimator { index: 3 })
+        );
+
+        let mut stopped = legs.clone();
+        stopped[0].outcome.status = SessionStatus::Converged;
+        assert_eq!(
+            Session::from_parts(head.clone(), stopped),
+            Err(PartsError::StoppedEarly { index: 1 })
+        );
+
+        let mut closed = head.clone();
+        closed.status = SessionStatus::Terminated;
+        assert_eq!(
+            Session::from_parts(closed, legs.clone()),
+            Err(PartsError::Status {
+                head: SessionStatus::Terminated,
+                last: SessionStatus::Active
+            })
+        );
+
+        let mut moved = head.clone();
+        moved.last_estimate = Some(Point3::new(1.0, 2.0, 3.0));
+        assert_eq!(
+            Session::from_parts(moved, legs.clone()),
+            Err(PartsError::LastEstimate)
+        );
+
+        assert!(Session::from_parts(head, legs).is_ok());
+    }
+}
