@@ -1,13 +1,14 @@
 #!/usr/bin/env bash
-# Spec gates (issue 12, items 5 and 6), against a live server started here:
+# Spec gates (issue 12, items 5 and 6), against live servers started here:
 # 1. schemathesis (pinned), every check, all phases including stateful, a
-#    bounded example count; any finding fails;
+#    bounded example count, against a server that requires API keys and
+#    one that runs without (the one-command start); any finding fails;
 # 2. openapi-python-client (pinned) generates a client from
 #    openapi/openapi.json with no warning, and .ci/spec_client_flight.py
 #    drives one whole session with it.
-# Uses the binary the earlier `cargo test` built (release if present). The
-# server requires an API key, which both send.
-# SPEC_MAX_EXAMPLES raises the example count for a longer run by hand.
+# Uses the binary the earlier `cargo test` built (release if present).
+# SPEC_MAX_EXAMPLES (and SPEC_OPEN_MAX_EXAMPLES for the server without
+# keys) raise the example counts for a longer run by hand.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -15,13 +16,16 @@ SCHEMATHESIS_VERSION=4.32.5
 OPENAPI_PYTHON_CLIENT_VERSION=0.29.1
 # Examples per operation and phase: 40 took 236 s on the (loaded) 2-core VM.
 MAX_EXAMPLES="${SPEC_MAX_EXAMPLES:-40}"
+# The same for the run against a server without keys (shorter: the same
+# operations, only the authentication differs).
+OPEN_MAX_EXAMPLES="${SPEC_OPEN_MAX_EXAMPLES:-20}"
 # Fixed, so that a finding can be replayed.
 SEED=20261217
 
 work="$(mktemp -d)"
-server_pid=""
+server_pids=()
 cleanup() {
-    if [ -n "$server_pid" ]; then kill "$server_pid" 2>/dev/null || true; wait "$server_pid" 2>/dev/null || true; fi
+    for pid in "${server_pids[@]}"; do kill "$pid" 2>/dev/null || true; wait "$pid" 2>/dev/null || true; done
     rm -rf "$work"
     if [ -n "${store_dir:-}" ] && [ "$store_dir" != "$work" ]; then rm -rf "$store_dir"; fi
 }
@@ -51,39 +55,42 @@ bin=target/release/rssi-locator
 # of the limit, not of the API (tests/api/auth.rs checks the limit).
 store_dir="$work"
 [ -d /dev/shm ] && [ -w /dev/shm ] && store_dir="$(mktemp -d -p /dev/shm)"
-db="sqlite://$store_dir/spec.db"
-key="$("$bin" keys create --tenant spec-checks --role admin --database-url "$db" 2>"$work/keys.log")" || {
-    cat "$work/keys.log" >&2; exit 1; }
-"$bin" serve --listen 127.0.0.1:0 --database-url "$db" --rate-limit-per-s 0 \
-    --log-format json 2>"$work/server.log" &
-server_pid=$!
-base=""
-for _ in $(seq 1 100); do
-    base="$(python3 -c 'import json,sys
+
+# start_server LOG ARGS...: `serve ARGS` on a free loopback port, logging
+# JSON to LOG; sets $base once it serves and adds its pid to $server_pids.
+start_server() {
+    local log="$1"; shift
+    "$bin" serve --listen 127.0.0.1:0 "$@" --rate-limit-per-s 0 --log-format json 2>"$log" &
+    server_pids+=("$!")
+    base=""
+    for _ in $(seq 1 100); do
+        base="$(python3 -c 'import json,sys
 for line in open(sys.argv[1]):
     try: e = json.loads(line)
     except ValueError: continue
-    if e.get("message") == "rssi-locator serving": print("http://" + e["listen"]); break' "$work/server.log")"
-    [ -n "$base" ] && break
-    sleep 0.1
-done
-[ -n "$base" ] || { echo "error: the server did not start" >&2; cat "$work/server.log" >&2; exit 1; }
-echo "server at $base"
+    if e.get("message") == "rssi-locator serving": print("http://" + e["listen"]); break' "$log")"
+        [ -n "$base" ] && return 0
+        sleep 0.1
+    done
+    echo "error: the server did not start" >&2; cat "$log" >&2; exit 1
+}
 
-schemathesis_rc=0
-echo "== schemathesis $SCHEMATHESIS_VERSION: all checks, all phases, $MAX_EXAMPLES examples"
-"$work/venv/bin/schemathesis" --config-file .ci/schemathesis.toml run openapi/openapi.json \
-    --url "$base" --header "Authorization: Bearer $key" \
-    --checks all --phases examples,coverage,fuzzing,stateful \
-    --max-examples "$MAX_EXAMPLES" --seed "$SEED" --workers 2 \
-    --suppress-health-check all --no-color \
-    --exclude-operation-id session_events || schemathesis_rc=$?
+# fuzz NAME SPEC LOG EXAMPLES ARGS...: schemathesis of SPEC against $base with ARGS, then
+# the server's answers per route from LOG; fails on a finding or a 5xx.
 # One operation is excluded, a known gap, not a pass: session_events, the
 # event stream of an active session, never ends, so each generated request
 # would hold a worker until its timeout (tests/api/events.rs checks the
 # stream, its ids and its errors).
-
-python3 - "$work/server.log" <<'PY'
+fuzz() {
+    local name="$1" spec="$2" log="$3" examples="$4"; shift 4
+    local rc=0
+    echo "== schemathesis $SCHEMATHESIS_VERSION ($name): all checks, all phases, $examples examples"
+    "$work/venv/bin/schemathesis" --config-file .ci/schemathesis.toml run "$spec" \
+        --url "$base" "$@" --phases examples,coverage,fuzzing,stateful \
+        --max-examples "$examples" --seed "$SEED" --workers 2 \
+        --suppress-health-check all --no-color \
+        --exclude-operation-id session_events || rc=$?
+    python3 - "$log" "$name" <<'PY'
 import collections, json, sys
 statuses = collections.Counter()
 per_route = collections.defaultdict(collections.Counter)
@@ -113,15 +120,54 @@ for route, counts in sorted(per_route.items()):
 print(f"  undeclared methods: {probed} requests, all 405")
 total = sum(v for k, v in statuses.items() if k != "401")
 share = statuses[2] / total if total else 0.0
-print(f"schemathesis: {total} requests served: {statuses[2]} 2xx ({share:.1%}), "
-      f"{statuses[4]} 4xx ({statuses['401']} of them 401 without the key), {statuses[5]} 5xx")
+print(f"schemathesis ({sys.argv[2]}): {total} requests served: {statuses[2]} 2xx ({share:.1%}), "
+      f"{statuses[4]} 4xx ({statuses['401']} of them 401), {statuses[5]} 5xx")
 if statuses[5]:
     sys.exit("error: the server answered 5xx")
 PY
-if [ "$schemathesis_rc" -ne 0 ]; then
-    echo "error: schemathesis reported findings (exit $schemathesis_rc)" >&2
-    exit 1
-fi
+    if [ "$rc" -ne 0 ]; then
+        echo "error: schemathesis ($name) reported findings (exit $rc)" >&2
+        exit 1
+    fi
+}
+
+# 1. With keys, as a deployed server runs: an `admin` key (it may read
+# /metrics too) made by `keys create` in a SQLite store of its own (in
+# /dev/shm when there is one: the fuzzer writes often), which the fuzzer
+# and the generated client send as `Authorization: Bearer`. schemathesis'
+# `ignored_auth` check (in `--checks all`) also sends requests without the
+# key and requires 401 from every operation that declares the scheme. No
+# per-tenant rate limit (`--rate-limit-per-s 0`): two workers may pass the
+# default 100 requests/s, and a 429 of valid data would be a finding of the
+# limit, not of the API (tests/api/auth.rs checks the limit).
+db="sqlite://$store_dir/spec.db"
+key="$("$bin" keys create --tenant spec-checks --role admin --database-url "$db" 2>"$work/keys.log")" || {
+    cat "$work/keys.log" >&2; exit 1; }
+start_server "$work/server.log" --database-url "$db"
+keyed_base="$base"
+echo "server with keys at $keyed_base"
+fuzz "with keys" openapi/openapi.json "$work/server.log" "$MAX_EXAMPLES" \
+    --header "Authorization: Bearer $key" --checks all
+
+# 2. Without keys, as the README's one-command start runs (open, on
+# loopback only), against the document as it holds for such a server: the
+# same without its security requirements (an open server rightly answers
+# without the `Authorization` header the document otherwise requires).
+python3 - openapi/openapi.json "$work/openapi-open.json" <<'PY'
+import json, sys
+doc = json.load(open(sys.argv[1]))
+doc.pop("security", None)
+doc.get("components", {}).pop("securitySchemes", None)
+for path in doc["paths"].values():
+    for operation in path.values():
+        if isinstance(operation, dict):
+            operation.pop("security", None)
+json.dump(doc, open(sys.argv[2], "w"))
+PY
+start_server "$work/open.log" --database-url "sqlite://$store_dir/open.db"
+echo "server without keys at $base"
+fuzz "without keys" "$work/openapi-open.json" "$work/open.log" "$OPEN_MAX_EXAMPLES" --checks all
+base="$keyed_base"
 
 echo "== openapi-python-client $OPENAPI_PYTHON_CLIENT_VERSION: generate with no warning"
 # The generator knows no OpenMetrics media type (GET /metrics, a text
