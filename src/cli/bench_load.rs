@@ -3,8 +3,12 @@
 //! `/healthz` as the ceiling of the HTTP stack, then flies that many
 //! concurrent simulated UAVs (11-sample legs, sessions of up to 30 legs, a
 //! new session when one stops) for a fixed time, and reports legs/s, the
-//! latency of a leg post (p50, p99), errors, the mean solve time the server
-//! measured and the server's RSS growth per session (docs/PERFORMANCE.md).
+//! latency of a leg post (p50, p99), errors, the legs the server shed (503,
+//! posted again after a pause, as a ground station does), the mean solve time
+//! the server measured and the server's RSS growth per session
+//! (docs/PERFORMANCE.md). The server runs with its defaults except the
+//! connection and per-tenant limits, raised because every UAV is one client
+//! and one tenant here.
 //! `batch_ml` runs once per `--grid-searches` entry, so the exhaustive grid
 //! search and the coarse-to-fine one are measured through the same server
 //! build in the same run.
@@ -20,7 +24,7 @@ use clap::ValueEnum;
 
 use super::FlyEstimator;
 use super::fly::FlightSpec;
-use crate::client::ApiClient;
+use crate::client::{ApiClient, ClientError};
 use crate::wire::{GridSearchDto, LegCreate, SampleDto, SessionStatusDto};
 use rssi_core::geometry::Point3;
 
@@ -98,6 +102,15 @@ const SERVER_START_TIMEOUT: Duration = Duration::from_secs(30);
 /// Connections the server accepts at once, in all and from one address (every
 /// simulated UAV connects from loopback): above the largest UAV count.
 const SERVER_MAX_CONNECTIONS: &str = "8192";
+/// The server's per-tenant limits, off: every simulated UAV is the one tenant
+/// of an open server, and these limits share a server between teams, so
+/// they would measure the limit instead of the service (`--rate-limit-per-s`
+/// 0 is no limit; the solve share is above any solver count plus queue).
+const SERVER_RATE_LIMIT_PER_S: &str = "0";
+const SERVER_SOLVE_PER_TENANT: &str = "1000000";
+/// Pause of a UAV before it posts again a leg the server shed (503: its
+/// solve queue was full), as a ground station retries.
+const SHED_RETRY_PAUSE: Duration = Duration::from_millis(100);
 /// Shadowing σ of the simulated flights, dB.
 const SIGMA_DB: f64 = 2.0;
 
@@ -113,7 +126,11 @@ pub struct LoadRow {
     pub legs_per_s: f64,
     pub p50_ms: f64,
     pub p99_ms: f64,
+    /// Requests that failed for good (the UAV gave up the session).
     pub errors: u64,
+    /// Leg posts and session creations the server shed (503) and the UAV
+    /// sent again.
+    pub shed: u64,
     pub sessions: u64,
     pub healthz_per_s: f64,
     /// Mean solve time of the legs, from the server's own metrics, ms.
@@ -193,6 +210,10 @@ async fn start_server(
             SERVER_MAX_CONNECTIONS,
             "--max-connections-per-client",
             SERVER_MAX_CONNECTIONS,
+            "--rate-limit-per-s",
+            SERVER_RATE_LIMIT_PER_S,
+            "--solve-per-tenant",
+            SERVER_SOLVE_PER_TENANT,
             "--log",
             "error",
         ])
@@ -264,12 +285,23 @@ async fn healthz_rate(base: &str, concurrency: usize, duration: Duration) -> any
 struct UavTally {
     latencies: Vec<Duration>,
     errors: u64,
+    shed: u64,
     sessions: u64,
+    /// The first failure for good, for the report.
+    first_error: Option<String>,
+}
+
+impl UavTally {
+    fn failed(&mut self, e: &ClientError) {
+        self.errors += 1;
+        self.first_error.get_or_insert_with(|| e.to_string());
+    }
 }
 
 /// One UAV: sessions of simulated legs, one after the other, until `deadline`.
 async fn fly_uav(
     client: ApiClient,
+    run: String,
     uav: usize,
     estimator: FlyEstimator,
     grid_search: Option<BenchGridSearch>,
@@ -281,14 +313,24 @@ async fn fly_uav(
     while Instant::now() < deadline {
         trial += 1;
         let mut spec = FlightSpec::trial(seed, trial, estimator.into(), SIGMA_DB);
-        spec.uav_id = format!("load-{uav}-{trial}");
+        // Unique to this process and run: a PostgreSQL database keeps the
+        // sessions of earlier runs, some still active.
+        spec.uav_id = format!("load-{}-{run}-{uav}-{trial}", std::process::id());
         let mut request = spec.session_request();
         if let Some(g) = grid_search {
             request.solver.batch.grid_search = g.into();
         }
-        let Ok(session) = client.create_session(&request).await else {
-            tally.errors += 1;
-            continue;
+        let session = match client.create_session(&request).await {
+            Ok(session) => session,
+            Err(e) if e.is_transient() => {
+                tally.shed += 1;
+                tokio::time::sleep(SHED_RETRY_PAUSE).await;
+                continue;
+            }
+            Err(e) => {
+                tally.failed(&e);
+                continue;
+            }
         };
         tally.sessions += 1;
         let spacing = session.config.flight.sample_spacing_m;
@@ -306,8 +348,18 @@ async fn fly_uav(
                 sequence,
                 samples: samples.iter().map(SampleDto::from).collect(),
             };
+            // Timed from the first post: a shed leg's wait counts.
             let sent = Instant::now();
-            match client.post_leg(&session.id, &body).await {
+            let posted = loop {
+                match client.post_leg(&session.id, &body).await {
+                    Err(e) if e.is_transient() && Instant::now() < deadline => {
+                        tally.shed += 1;
+                        tokio::time::sleep(SHED_RETRY_PAUSE).await;
+                    }
+                    other => break other,
+                }
+            };
+            match posted {
                 Ok(answer) => {
                     tally.latencies.push(sent.elapsed());
                     next = match answer.body.status {
@@ -317,8 +369,10 @@ async fn fly_uav(
                     at = to;
                     sequence += 1;
                 }
-                Err(_) => {
-                    tally.errors += 1;
+                // Shed until the run ended: not a failure of the server.
+                Err(e) if e.is_transient() => break,
+                Err(e) => {
+                    tally.failed(&e);
                     break;
                 }
             }
@@ -367,6 +421,7 @@ async fn run_one(
         .map(|uav| {
             tokio::spawn(fly_uav(
                 client.clone(),
+                run.clone(),
                 uav,
                 estimator,
                 grid_search,
@@ -376,12 +431,18 @@ async fn run_one(
         })
         .collect();
     let mut latencies = Vec::new();
-    let (mut errors, mut sessions) = (0, 0);
+    let (mut errors, mut shed, mut sessions) = (0, 0, 0);
+    let mut first_error = None;
     for t in tasks {
         let tally = t.await?;
         latencies.extend(tally.latencies);
         errors += tally.errors;
+        shed += tally.shed;
         sessions += tally.sessions;
+        first_error = first_error.or(tally.first_error);
+    }
+    if let Some(e) = first_error {
+        eprintln!("{run}: {errors} requests failed; the first: {e}");
     }
     let wall = started.elapsed();
     let rss_after = rss_kib(server.child.id());
@@ -396,6 +457,7 @@ async fn run_one(
         p50_ms: quantile_ms(&latencies, 0.5),
         p99_ms: quantile_ms(&latencies, 0.99),
         errors,
+        shed,
         sessions,
         healthz_per_s,
         mean_solve_ms: mean_solve_ms(&server.base).await,
@@ -418,7 +480,7 @@ fn optional(v: Option<f64>, digits: usize) -> String {
 
 /// The cells of one row, in the CSV header's order: rounded for the
 /// Markdown table, or with more digits for the CSV (`precise`).
-fn row_cells(r: &LoadRow, precise: bool) -> [String; 13] {
+fn row_cells(r: &LoadRow, precise: bool) -> [String; 14] {
     let (rate_digits, latency_digits, solve_digits) = if precise { (1, 3, 4) } else { (0, 2, 3) };
     [
         name(&r.store),
@@ -430,6 +492,7 @@ fn row_cells(r: &LoadRow, precise: bool) -> [String; 13] {
         format!("{:.latency_digits$}", r.p50_ms),
         format!("{:.latency_digits$}", r.p99_ms),
         r.errors.to_string(),
+        r.shed.to_string(),
         r.sessions.to_string(),
         optional(r.mean_solve_ms, solve_digits),
         format!("{:.0}", r.healthz_per_s),
@@ -443,11 +506,13 @@ pub fn run(args: &BenchLoadArgs) -> anyhow::Result<()> {
         .enable_all()
         .build()?;
     println!(
-        "| store | estimator | grid search | UAVs | legs | legs/s | p50 ms | p99 ms | errors | sessions | mean solve ms | /healthz req/s | RSS KiB/session |"
+        "| store | estimator | grid search | UAVs | legs | legs/s | p50 ms | p99 ms | errors | shed | sessions | mean solve ms | /healthz req/s | RSS KiB/session |"
     );
-    println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
+    println!(
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
+    );
     let mut csv = String::from(
-        "store,estimator,grid_search,uavs,legs,legs_per_s,p50_ms,p99_ms,errors,sessions,mean_solve_ms,healthz_per_s,rss_kib_per_session\n",
+        "store,estimator,grid_search,uavs,legs,legs_per_s,p50_ms,p99_ms,errors,shed,sessions,mean_solve_ms,healthz_per_s,rss_kib_per_session\n",
     );
     let mut rows = Vec::new();
     for &store in &args.stores {

@@ -541,16 +541,27 @@ macro_rules! sql_engine {
 
             async fn insert(&self, record: SessionRecord) -> Result<SessionRecord, StoreError> {
                 let mut conn = WriteConn::acquire(&self.pool).await?;
-                let result = self.insert_on(&mut conn, record).await;
+                let result = self.insert_on(&mut conn, &record).await;
                 conn.finish(&result);
-                result
+                // The connection goes back before the conflict is looked
+                // into: that reads through the pool, and creates holding one
+                // connection while waiting for another would take every
+                // connection of the pool and wait for one another.
+                drop(conn);
+                match result? {
+                    None => Ok(record),
+                    Some(refused) => Err(self.create_conflict(&record, refused).await),
+                }
             }
 
+            /// The create's transaction: `Ok(None)` once committed,
+            /// `Ok(Some(e))` when the engine refused the session's row
+            /// (rolled back; [`Self::create_conflict`] says why).
             async fn insert_on(
                 &self,
                 conn: &mut WriteConn<$db>,
-                record: SessionRecord,
-            ) -> Result<SessionRecord, StoreError> {
+                record: &SessionRecord,
+            ) -> Result<Option<sqlx::Error>, StoreError> {
                 record.check_legs()?;
                 let state = encode_head(&record.session.head())?;
                 let bodies = (0..record.legs.len())
@@ -575,7 +586,7 @@ macro_rules! sql_engine {
                 .await;
                 if let Err(e) = inserted {
                     tx.rollback().await.map_err(db)?;
-                    return Err(self.create_conflict(&record, e).await);
+                    return Ok(Some(e));
                 }
                 // An imported session arrives with its legs: their rows go in
                 // the same transaction, so a failed import leaves nothing.
@@ -597,7 +608,7 @@ macro_rules! sql_engine {
                     }
                 }
                 tx.commit().await.map_err(db)?;
-                Ok(record)
+                Ok(None)
             }
 
             /// Why the INSERT of `record` failed: its id taken, its UAV busy, or the backend.

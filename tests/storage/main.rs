@@ -8,6 +8,7 @@
 
 mod backup;
 mod bench;
+mod conflicts;
 mod disk_full;
 mod expiry;
 mod legstore;

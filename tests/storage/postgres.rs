@@ -4,6 +4,7 @@
 
 use serde_json::Value;
 
+use crate::conflicts::concurrent_creates_for_a_busy_uav_are_each_told_409_on;
 use crate::expiry::idle_sessions_expire;
 use crate::restart::killed_mid_flight_under_load_resumes_bit_identically;
 use crate::support::{Flight, Server, assert_same_flight, get_json, http, post_leg, run_tag, spec};
@@ -138,6 +139,12 @@ async fn concurrent_posts_of_a_leg_to_both_replicas_commit_it_once() {
         "{legs} legs × {} concurrent posts: {created} created, {replayed} replayed, {conflicts} concurrent_update",
         2 * POSTS_PER_REPLICA
     );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+#[ignore = "needs PostgreSQL: set RSSI_LOCATOR_TEST_POSTGRES_URL (run by .ci/run)"]
+async fn postgres_concurrent_creates_for_a_busy_uav_are_each_told_409() {
+    concurrent_creates_for_a_busy_uav_are_each_told_409_on(&url()).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
