@@ -22,6 +22,7 @@
 //! the leg row in one transaction. [`open_with_keys`] picks the engine of a `--database-url`
 //! (it also keeps the API keys: [`KeyStore`]).
 
+pub mod decoded;
 pub mod memory;
 pub mod sql;
 

@@ -44,6 +44,7 @@ use sqlx::sqlite::{
     SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous,
 };
 
+use super::decoded::{DecodedSessions, RowStamp};
 use super::{
     ApiKeyRecord, KeyStore, LegAppend, LegRecord, ListQuery, Page, SessionId, SessionListing,
     SessionRecord, SessionStore, StatusCounts, StoreError, StoreFuture,
@@ -388,6 +389,26 @@ macro_rules! sql_engine {
                 .await
                 .map_err(db)?;
                 let Some(row) = row else { return Ok(None) };
+                let stamp = RowStamp {
+                    version: to_u64(row.try_get("version").map_err(db)?)?,
+                    updated_at_ms: to_u64(row.try_get("updated_at_ms").map_err(db)?)?,
+                };
+                let meta = |session: Session, legs: Vec<LegRecord>| -> Result<SessionRecord, StoreError> {
+                    Ok(SessionRecord {
+                        id: id.clone(),
+                        tenant: row.try_get("tenant").map_err(db)?,
+                        uav_id: row.try_get("uav_id").map_err(db)?,
+                        created_at_ms: to_u64(row.try_get("created_at_ms").map_err(db)?)?,
+                        updated_at_ms: stamp.updated_at_ms,
+                        version: stamp.version,
+                        session,
+                        legs,
+                        frame: row.try_get("frame").map_err(db)?,
+                    })
+                };
+                if let Some((session, legs)) = self.decoded.get(id, stamp) {
+                    return meta(session, legs).map(Some);
+                }
                 let layout: i64 = row.try_get("layout").map_err(db)?;
                 let state: &str = row.try_get("state").map_err(db)?;
                 let (head, whole) = match layout {
@@ -436,17 +457,8 @@ macro_rules! sql_engine {
                         backend(format!("stored session {id} does not rebuild: {e}"))
                     })?,
                 };
-                Ok(Some(SessionRecord {
-                    id: id.clone(),
-                    tenant: row.try_get("tenant").map_err(db)?,
-                    uav_id: row.try_get("uav_id").map_err(db)?,
-                    created_at_ms: to_u64(row.try_get("created_at_ms").map_err(db)?)?,
-                    updated_at_ms: to_u64(row.try_get("updated_at_ms").map_err(db)?)?,
-                    version: to_u64(row.try_get("version").map_err(db)?)?,
-                    session,
-                    legs,
-                    frame: row.try_get("frame").map_err(db)?,
-                }))
+                self.decoded.put(id, stamp, &session, &legs);
+                meta(session, legs).map(Some)
             }
 
             /// Convert every session of layout 1 (the whole session as JSON in
@@ -648,13 +660,70 @@ macro_rules! sql_engine {
                 now_ms: u64,
             ) -> Result<SessionRecord, StoreError> {
                 let mut conn = WriteConn::acquire(&self.pool).await?;
-                let result = self.append_on(&mut conn, id, append, now_ms).await;
+                let result = self.append_on(&mut conn, id, &append, now_ms).await;
                 conn.finish(&result);
                 drop(conn);
                 result?;
-                self.fetch(id)
-                    .await?
-                    .ok_or_else(|| StoreError::NotFound(id.clone()))
+                self.appended(id, append, now_ms).await
+            }
+
+            /// The record `append` committed, without decoding a leg: a
+            /// session's metadata never changes after its create, and its
+            /// legs are append-only, so the new record is the committed
+            /// session with the stored leg records up to its own.
+            async fn appended(
+                &self,
+                id: &SessionId,
+                append: LegAppend,
+                now_ms: u64,
+            ) -> Result<SessionRecord, StoreError> {
+                let not_found = || StoreError::NotFound(id.clone());
+                let row = sqlx::query(
+                    "SELECT tenant, uav_id, created_at_ms, frame FROM sessions WHERE id = $1",
+                )
+                .bind(id.as_str())
+                .fetch_optional(&self.pool)
+                .await
+                .map_err(db)?
+                .ok_or_else(not_found)?;
+                let legs = sqlx::query(
+                    "SELECT sequence, fingerprint, received_at_ms FROM legs \
+                     WHERE session_id = $1 AND sequence <= $2 ORDER BY sequence",
+                )
+                .bind(id.as_str())
+                .bind(to_i64(append.leg.sequence)?)
+                .fetch_all(&self.pool)
+                .await
+                .map_err(db)?
+                .iter()
+                .map(|r| {
+                    Ok(LegRecord {
+                        sequence: to_u64(r.try_get("sequence").map_err(db)?)?,
+                        fingerprint: r.try_get("fingerprint").map_err(db)?,
+                        received_at_ms: to_u64(r.try_get("received_at_ms").map_err(db)?)?,
+                    })
+                })
+                .collect::<Result<Vec<LegRecord>, StoreError>>()?;
+                if legs.len() != append.session.legs().len() {
+                    // Deleted since the commit.
+                    return Err(not_found());
+                }
+                let stamp = RowStamp {
+                    version: append.expected_version + 1,
+                    updated_at_ms: now_ms,
+                };
+                self.decoded.put(id, stamp, &append.session, &legs);
+                Ok(SessionRecord {
+                    id: id.clone(),
+                    tenant: row.try_get("tenant").map_err(db)?,
+                    uav_id: row.try_get("uav_id").map_err(db)?,
+                    created_at_ms: to_u64(row.try_get("created_at_ms").map_err(db)?)?,
+                    updated_at_ms: now_ms,
+                    version: stamp.version,
+                    session: append.session,
+                    legs,
+                    frame: row.try_get("frame").map_err(db)?,
+                })
             }
 
             /// The append's transaction; `Ok` once it is committed.
@@ -662,7 +731,7 @@ macro_rules! sql_engine {
                 &self,
                 conn: &mut WriteConn<$db>,
                 id: &SessionId,
-                append: LegAppend,
+                append: &LegAppend,
                 now_ms: u64,
             ) -> Result<(), StoreError> {
                 let sequence = append.leg.sequence;
@@ -816,6 +885,7 @@ macro_rules! sql_engine {
                 let mut conn = WriteConn::acquire(&self.pool).await?;
                 let result = self.remove_on(&mut conn, id).await;
                 conn.finish(&result);
+                self.decoded.forget(id);
                 result
             }
 
@@ -1078,6 +1148,8 @@ pub struct SqliteStore {
     pool: SqlitePool,
     /// The last operation failed for want of the engine (see `tracked`).
     failing: AtomicBool,
+    /// Sessions read or written last, decoded (see [`DecodedSessions`]).
+    decoded: DecodedSessions,
     /// The lock on `<file>.lock` that keeps a second server off this file
     /// (`None` for an in-memory database); released when the store drops.
     _lock: Option<std::fs::File>,
@@ -1192,6 +1264,7 @@ impl SqliteStore {
         let store = Self {
             pool,
             failing: AtomicBool::new(false),
+            decoded: DecodedSessions::default(),
             _lock: lock,
         };
         store.convert_at_connect().await?;
@@ -1277,6 +1350,8 @@ pub struct PostgresStore {
     pool: PgPool,
     /// The last operation failed for want of the engine (see `tracked`).
     failing: AtomicBool,
+    /// Sessions read or written last, decoded (see [`DecodedSessions`]).
+    decoded: DecodedSessions,
 }
 
 impl PostgresStore {
@@ -1296,6 +1371,7 @@ impl PostgresStore {
         let store = Self {
             pool,
             failing: AtomicBool::new(false),
+            decoded: DecodedSessions::default(),
         };
         store.convert_at_connect().await?;
         Ok(store)
@@ -1402,6 +1478,72 @@ mod tests {
         assert!(store.delete(&fresh.id).await.unwrap());
         assert!(!store.delete(&fresh.id).await.unwrap());
         assert_eq!(store.get(&fresh.id).await.unwrap(), None);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// A session kept decoded by one store is read again from the rows once
+    /// another writer (a replica) has committed a leg to it; a kept read
+    /// answers the same record as a read from the rows.
+    #[tokio::test]
+    async fn a_decoded_session_is_never_served_after_another_writer_moved_it_on() {
+        let dir =
+            std::env::temp_dir().join(format!("rssi-sql-unit-{}", super::super::random_u64()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let url = format!("sqlite://{}", dir.join("t.db").display());
+        let (a, b) = (
+            SqliteStore::connect(&url).await.unwrap(),
+            SqliteStore::connect_beside_server(&url).await.unwrap(),
+        );
+        let session =
+            Session::new(SessionConfig::default(), Point3::new(0.0, 0.0, 0.0), 9).unwrap();
+        let rec = SessionRecord::new(
+            SessionId::generate(),
+            "t".into(),
+            "u".into(),
+            session,
+            1_000,
+        );
+        a.create(rec.clone()).await.unwrap();
+        let append_to = |record: &SessionRecord, at_ms: u64| {
+            let mut s = record.session.clone();
+            let from = s
+                .legs()
+                .last()
+                .and_then(|l| l.last())
+                .map_or(s.start(), |x| x.position);
+            let to = s.next_waypoint().unwrap();
+            s.ingest_leg(&leg(from, to)).unwrap();
+            LegAppend {
+                expected_version: record.version,
+                session: s,
+                leg: LegRecord {
+                    sequence: record.legs.len() as u64 + 1,
+                    fingerprint: format!("f{at_ms}"),
+                    received_at_ms: at_ms,
+                },
+            }
+        };
+        let first = a
+            .append_leg(&rec.id, append_to(&rec, 2_000), 2_000)
+            .await
+            .unwrap();
+        assert_eq!(a.decoded.len(), 1);
+        // Kept by `a`: the same record as `b` reads from the rows.
+        let kept = a.get(&rec.id).await.unwrap().unwrap();
+        assert_eq!(kept, first);
+        assert_eq!(b.get(&rec.id).await.unwrap().unwrap(), first);
+        // `b` commits leg 2: `a` reads it, not its kept leg-1 session.
+        let second = b
+            .append_leg(&rec.id, append_to(&first, 3_000), 3_000)
+            .await
+            .unwrap();
+        assert_eq!(second.version, 3);
+        let seen = a.get(&rec.id).await.unwrap().unwrap();
+        assert_eq!(seen, second);
+        assert_eq!(seen.session.legs().len(), 2);
+        // Deleted through `b`: gone for `a` too.
+        assert!(b.delete(&rec.id).await.unwrap());
+        assert_eq!(a.get(&rec.id).await.unwrap(), None);
         let _ = std::fs::remove_dir_all(&dir);
     }
 
