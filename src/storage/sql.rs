@@ -16,22 +16,23 @@
 //!   INSERT of the leg row, whose primary key `(session_id, sequence)` makes
 //!   a duplicate leg impossible even past the version check. The leg is
 //!   acknowledged only after COMMIT (SQLite: WAL with `synchronous=FULL`).
-//! - A session is stored split (layout 2, `sessions.layout`): its head
+//! - A session is stored split (layout 3, `sessions.layout`): its head
 //!   ([`SessionHead`]: config, RNG and fusion state, status, leg count, last
-//!   estimate) as JSON in `sessions.state`, rewritten by every leg, and each
-//!   leg ([`SessionLeg`]: samples and answer) in `legs.body`, written once by
-//!   its own append; so a leg writes the same bytes whatever its number. A
-//!   body is CBOR (ciborium: binary floats, shortened only where no bit is
-//!   lost) with field names numbered ([`LEG_FIELDS`]), deflated (miniz_oxide):
-//!   about 450 bytes for an 11-sample leg. JSON (serde_json with
-//!   `float_roundtrip`) and CBOR both give back every f64 bit for bit, the
-//!   RNG state included; each write checks that what it
-//!   encoded reads back equal before committing it. A listing decodes heads
-//!   only; `get` decodes every leg and rebuilds the session
+//!   estimate) in `sessions.head`, rewritten by every leg, and each leg
+//!   ([`SessionLeg`]: samples and answer) in `legs.body`, written once by its
+//!   own append; so a leg writes the same bytes whatever its number. Both are
+//!   stored bodies ([`encode_body`]): CBOR (ciborium: binary floats,
+//!   shortened only where no bit is lost) with field names numbered
+//!   ([`BODY_FIELDS`]), deflated (miniz_oxide): about 580 bytes for an
+//!   11-sample leg, about 710 for a head. CBOR gives back every f64 bit for
+//!   bit, the RNG state included; each write checks that what it encoded
+//!   reads back equal before committing it. A listing decodes heads only;
+//!   `get` decodes every leg and rebuilds the session
 //!   ([`Session::from_parts`], which checks that head and legs agree).
-//! - Rows of layout 1 (before issue 14: the whole session as JSON in
-//!   `sessions.state`) are converted at connect, one session per
-//!   transaction, and read as they are should one remain.
+//! - Rows of the earlier layouts (1: the whole session as JSON in
+//!   `sessions.state`; 2: the head as JSON in `state`, the legs as now) are
+//!   converted at connect, one session per transaction, and read as they are
+//!   should one remain; the next leg appended to one converts it.
 
 use std::str::FromStr as _;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -148,35 +149,27 @@ fn to_u64(v: i64) -> Result<u64, StoreError> {
 /// (before issue 14); converted at connect.
 const LAYOUT_WHOLE: i64 = 1;
 /// `sessions.layout` of a row holding the head as JSON in `state`, each leg
-/// in its own `legs.body`.
+/// in its own `legs.body`; converted at connect.
 const LAYOUT_SPLIT: i64 = 2;
-/// Sessions of layout 1 converted per query of the conversion at connect.
+/// `sessions.layout` of a row holding the head as a stored body (see
+/// [`encode_body`]) in `head`, `state` NULL, each leg in its own
+/// `legs.body`: what this version writes.
+const LAYOUT_COMPACT: i64 = 3;
+/// Sessions of an earlier layout converted per query of the conversion at connect.
 const CONVERSION_BATCH: i64 = 100;
 
-/// The head as JSON, checked to read back equal (a non-finite number,
-/// which JSON cannot hold, would otherwise be lost at the next restart).
-fn encode_head(head: &SessionHead) -> Result<String, StoreError> {
-    let json = serde_json::to_string(head).map_err(backend)?;
-    let back: SessionHead = serde_json::from_str(&json)
-        .map_err(|e| StoreError::Backend(format!("session head does not read back: {e}")))?;
-    if &back != head {
-        return Err(StoreError::Backend(
-            "session head does not read back equal from JSON".to_owned(),
-        ));
-    }
-    Ok(json)
-}
-
-fn decode_head(json: &str) -> Result<SessionHead, StoreError> {
+/// A head of layout 2 (JSON).
+fn decode_json_head(json: &str) -> Result<SessionHead, StoreError> {
     serde_json::from_str(json)
         .map_err(|e| StoreError::Backend(format!("stored session head is unreadable: {e}")))
 }
 
-/// Field names of a [`SessionLeg`] written as their index in this list in a
-/// stored leg body, instead of the name: append only, never reorder (the
-/// bodies already stored name fields by these numbers). A name missing here
-/// is written as text and reads back as well.
-const LEG_FIELDS: &[&str] = &[
+/// Field names of a [`SessionLeg`] and of a [`SessionHead`] written as their
+/// index in this list in a stored body ([`encode_body`]), instead of the
+/// name: append only, never reorder (the bodies already stored name fields
+/// by these numbers). A name missing here is written as text and reads back
+/// as well.
+const BODY_FIELDS: &[&str] = &[
     "samples",
     "outcome",
     "position",
@@ -239,21 +232,134 @@ const LEG_FIELDS: &[&str] = &[
     "radius95_m",
     "target_m",
     "max_legs",
+    // those of a session head (layout 3)
+    "config",
+    "roi",
+    "x_min_m",
+    "x_max_m",
+    "y_min_m",
+    "y_max_m",
+    "z_min_m",
+    "z_max_m",
+    "channel",
+    "frequency_ghz",
+    "a",
+    "b",
+    "shadowing_sigma_db",
+    "pso",
+    "particles",
+    "inertia",
+    "cognitive",
+    "social",
+    "max_iterations",
+    "stall_iterations",
+    "stall_rel_tol",
+    "initial_velocity_fraction",
+    "max_velocity_fraction",
+    "lm",
+    "ftol",
+    "xtol",
+    "gtol",
+    "patience",
+    "mirror_rel_tol",
+    "mirror_min_separation_m",
+    "confidence",
+    "mode",
+    "min_confidence",
+    "fusion",
+    "p0_m2",
+    "weighting",
+    "process_noise_m2",
+    "min_leg_variance_m2",
+    "max_leg_variance_m2",
+    "global_start",
+    "grid_search",
+    "grid_points_per_axis",
+    "multistarts",
+    "coarse_grid_fraction",
+    "coarse_multistarts",
+    "loss",
+    "robust_starts",
+    "outlier_threshold_sigma",
+    "estimate_exponent",
+    "exponent_prior_std",
+    "exponent_max_std",
+    "exponent_scale_min",
+    "exponent_scale_max",
+    "estimate_decorrelation",
+    "decorrelation_max_lag_m",
+    "decorrelation_min_pairs",
+    "decorrelation_min_correlation",
+    "decorrelation_min_residual_db",
+    "decorrelation_range_m",
+    "estimate_nugget",
+    "correlogram_bins",
+    "correlogram_min_bin_pairs",
+    "correlogram_window_samples",
+    "colocated_within_m",
+    "min_nugget_fraction",
+    "sensor_floor_dbm",
+    "inflate_covariance",
+    "structured_covariance",
+    "max_elevation_deg",
+    "exponent_uncertainty",
+    "likelihood_region_points_per_axis",
+    "min_samples_after_elevation_gate",
+    "baseline",
+    "max_triples",
+    "ratio_unity_tol",
+    "planner",
+    "leg_length_m",
+    "sample_spacing_m",
+    "altitude_m",
+    "heading_candidates",
+    "min_leg_length_m",
+    "max_leg_length_m",
+    "information_headings",
+    "information_lengths",
+    "opening_legs",
+    "approach_distance_m",
+    "termination",
+    "min_legs",
+    "converge_move_m",
+    "converge_window_legs",
+    "target_radius95_m",
+    "converge_max_radius95_m",
+    "limits",
+    "max_abs_coordinate_m",
+    "max_altitude_m",
+    "min_rssi_dbm",
+    "max_rssi_dbm",
+    "min_leg_span_m",
+    "max_samples_per_leg",
+    "max_roi_diagonals_outside",
+    "seed",
+    "rng",
+    "state",
+    "start",
+    "first_waypoint",
+    "no_fly_zones",
+    "leg_count",
+    "last_estimate",
+    "legs_fused",
+    "vertices_m",
+    "threshold",
+    "scale",
 ];
-/// Deflate level of a leg body (miniz: 0 none … 10 smallest).
-const LEG_DEFLATE_LEVEL: u8 = 6;
-/// Largest inflated leg body read back (a leg holds at most a few thousand
-/// samples: far less).
-const MAX_LEG_BODY_BYTES: usize = 64 * 1024 * 1024;
+/// Deflate level of a stored body (miniz: 0 none … 10 smallest).
+const BODY_DEFLATE_LEVEL: u8 = 6;
+/// Largest inflated body read back (a leg holds at most a few thousand
+/// samples, a head a few kilobytes: far less).
+const MAX_BODY_BYTES: usize = 64 * 1024 * 1024;
 
-/// Every map key of `value` that names a field of [`LEG_FIELDS`], as its index.
+/// Every map key of `value` that names a field of [`BODY_FIELDS`], as its index.
 fn number_fields(value: &mut ciborium::Value) {
     match value {
         ciborium::Value::Map(entries) => {
             for (key, v) in entries.iter_mut() {
                 if let Some(i) = key
                     .as_text()
-                    .and_then(|k| LEG_FIELDS.iter().position(|f| *f == k))
+                    .and_then(|k| BODY_FIELDS.iter().position(|f| *f == k))
                 {
                     *key = ciborium::Value::Integer(i.into());
                 }
@@ -274,8 +380,8 @@ fn name_fields(value: &mut ciborium::Value) -> Result<(), StoreError> {
                 if let Some(i) = key.as_integer() {
                     let name = usize::try_from(i)
                         .ok()
-                        .and_then(|i| LEG_FIELDS.get(i))
-                        .ok_or_else(|| backend("stored leg names an unknown field number"))?;
+                        .and_then(|i| BODY_FIELDS.get(i))
+                        .ok_or_else(|| backend("stored body names an unknown field number"))?;
                     *key = ciborium::Value::Text((*name).to_owned());
                 }
                 name_fields(v)?;
@@ -292,31 +398,48 @@ fn name_fields(value: &mut ciborium::Value) -> Result<(), StoreError> {
     Ok(())
 }
 
-/// A leg as its stored body: CBOR (field names numbered, see [`LEG_FIELDS`]),
-/// deflated; checked to read back equal.
-fn encode_leg(leg: &SessionLeg) -> Result<Vec<u8>, StoreError> {
-    let mut value = ciborium::Value::serialized(leg).map_err(backend)?;
-    number_fields(&mut value);
+/// `value` (a leg or a session head) as a stored body: CBOR (ciborium:
+/// binary floats, shortened only where no bit is lost; field names numbered,
+/// see [`BODY_FIELDS`]), deflated (miniz_oxide); checked to read back equal.
+fn encode_body<T>(value: &T, what: &str) -> Result<Vec<u8>, StoreError>
+where
+    T: serde::Serialize + serde::de::DeserializeOwned + PartialEq,
+{
+    let mut tree = ciborium::Value::serialized(value).map_err(backend)?;
+    number_fields(&mut tree);
     let mut cbor = Vec::new();
-    ciborium::into_writer(&value, &mut cbor).map_err(backend)?;
-    let bytes = miniz_oxide::deflate::compress_to_vec(&cbor, LEG_DEFLATE_LEVEL);
-    let back = decode_leg(&bytes)?;
-    if &back != leg {
-        return Err(StoreError::Backend(
-            "leg does not read back equal from its body".to_owned(),
-        ));
+    ciborium::into_writer(&tree, &mut cbor).map_err(backend)?;
+    let bytes = miniz_oxide::deflate::compress_to_vec(&cbor, BODY_DEFLATE_LEVEL);
+    let back: T = decode_body(&bytes, what)?;
+    if &back != value {
+        return Err(StoreError::Backend(format!(
+            "{what} does not read back equal from its body"
+        )));
     }
     Ok(bytes)
 }
 
-fn decode_leg(bytes: &[u8]) -> Result<SessionLeg, StoreError> {
-    let unreadable = |e: String| StoreError::Backend(format!("stored leg is unreadable: {e}"));
-    let cbor = miniz_oxide::inflate::decompress_to_vec_with_limit(bytes, MAX_LEG_BODY_BYTES)
+/// [`encode_body`] undone.
+fn decode_body<T: serde::de::DeserializeOwned>(bytes: &[u8], what: &str) -> Result<T, StoreError> {
+    let unreadable = |e: String| StoreError::Backend(format!("stored {what} is unreadable: {e}"));
+    let cbor = miniz_oxide::inflate::decompress_to_vec_with_limit(bytes, MAX_BODY_BYTES)
         .map_err(|e| unreadable(e.to_string()))?;
-    let mut value: ciborium::Value =
+    let mut tree: ciborium::Value =
         ciborium::from_reader(cbor.as_slice()).map_err(|e| unreadable(e.to_string()))?;
-    name_fields(&mut value)?;
-    value.deserialized().map_err(|e| unreadable(e.to_string()))
+    name_fields(&mut tree)?;
+    tree.deserialized().map_err(|e| unreadable(e.to_string()))
+}
+
+fn encode_leg(leg: &SessionLeg) -> Result<Vec<u8>, StoreError> {
+    encode_body(leg, "leg")
+}
+
+fn decode_leg(bytes: &[u8]) -> Result<SessionLeg, StoreError> {
+    decode_body(bytes, "leg")
+}
+
+fn encode_head(head: &SessionHead) -> Result<Vec<u8>, StoreError> {
+    encode_body(head, "session head")
 }
 
 /// Leg `index` (0-based) of `session`, encoded.
@@ -333,11 +456,21 @@ fn decode_session(json: &str) -> Result<Session, StoreError> {
         .map_err(|e| StoreError::Backend(format!("stored session state is unreadable: {e}")))
 }
 
-/// The head of a `sessions.state` of `layout`.
-fn decode_state_head(layout: i64, state: &str) -> Result<SessionHead, StoreError> {
+/// The head of a `sessions` row of `layout` from its `state` and `head`.
+fn decode_row_head(
+    layout: i64,
+    state: Option<&str>,
+    head: Option<&[u8]>,
+) -> Result<SessionHead, StoreError> {
+    let state =
+        || state.ok_or_else(|| backend(format!("a session of layout {layout} has no state")));
     match layout {
-        LAYOUT_SPLIT => decode_head(state),
-        LAYOUT_WHOLE => Ok(decode_session(state)?.head()),
+        LAYOUT_COMPACT => decode_body(
+            head.ok_or_else(|| backend("a session of layout 3 has no head"))?,
+            "session head",
+        ),
+        LAYOUT_SPLIT => decode_json_head(state()?),
+        LAYOUT_WHOLE => Ok(decode_session(state()?)?.head()),
         other => Err(StoreError::Backend(format!(
             "stored session layout {other} is unknown"
         ))),
@@ -380,7 +513,7 @@ macro_rules! sql_engine {
         impl $name {
             async fn fetch(&self, id: &SessionId) -> Result<Option<SessionRecord>, StoreError> {
                 let row = sqlx::query(
-                    "SELECT tenant, uav_id, created_at_ms, updated_at_ms, version, state, frame, layout \
+                    "SELECT tenant, uav_id, created_at_ms, updated_at_ms, version, state, head, frame, layout \
                      FROM sessions WHERE id = $1",
                 )
                 .bind(id.as_str())
@@ -389,13 +522,16 @@ macro_rules! sql_engine {
                 .map_err(db)?;
                 let Some(row) = row else { return Ok(None) };
                 let layout: i64 = row.try_get("layout").map_err(db)?;
-                let state: &str = row.try_get("state").map_err(db)?;
-                let (head, whole) = match layout {
-                    LAYOUT_WHOLE => {
+                let state: Option<&str> = row.try_get("state").map_err(db)?;
+                let (head, whole) = match (layout, state) {
+                    (LAYOUT_WHOLE, Some(state)) => {
                         let session = decode_session(state)?;
                         (session.head(), Some(session))
                     }
-                    _ => (decode_state_head(layout, state)?, None),
+                    _ => (
+                        decode_row_head(layout, state, row.try_get("head").map_err(db)?)?,
+                        None,
+                    ),
                 };
                 let count = head.leg_count();
                 // Legs are append-only: read after the head, cut to the
@@ -449,19 +585,21 @@ macro_rules! sql_engine {
                 }))
             }
 
-            /// Convert every session of layout 1 (the whole session as JSON in
-            /// `sessions.state`) to layout 2 (head in `state`, each leg in its
+            /// Convert every session of an earlier layout (1: the whole session
+            /// as JSON in `sessions.state`; 2: the head as JSON in `state`) to
+            /// layout 3 (the head as a body in `head`, each leg in its
             /// `legs.body`), one session per transaction; the version stays (the
             /// session is the same). Returns how many were converted. Replicas
             /// converting together convert each session once (the UPDATE is
             /// guarded by the layout).
-            async fn convert_whole_sessions(&self) -> Result<u64, StoreError> {
+            async fn convert_earlier_sessions(&self) -> Result<u64, StoreError> {
                 let mut converted = 0;
                 loop {
                     let ids: Vec<String> = sqlx::query_scalar(
-                        "SELECT id FROM sessions WHERE layout = $1 ORDER BY pk LIMIT $2",
+                        "SELECT id FROM sessions WHERE layout IN ($1, $2) ORDER BY pk LIMIT $3",
                     )
                     .bind(LAYOUT_WHOLE)
+                    .bind(LAYOUT_SPLIT)
                     .bind(CONVERSION_BATCH)
                     .fetch_all(&self.pool)
                     .await
@@ -485,29 +623,40 @@ macro_rules! sql_engine {
                 }
             }
 
-            /// Convert session `id` if it is still of layout 1; `true` when it was.
+            /// Convert session `id` if it is still of layout 1 or 2; `true` when it was.
             async fn convert_on(conn: &mut WriteConn<$db>, id: &str) -> Result<bool, StoreError> {
                 let mut tx = conn.begin().await?;
-                let state: Option<String> =
-                    sqlx::query_scalar("SELECT state FROM sessions WHERE id = $1 AND layout = $2")
-                        .bind(id)
-                        .bind(LAYOUT_WHOLE)
-                        .fetch_optional(&mut *tx)
-                        .await
-                        .map_err(db)?;
-                let Some(state) = state else {
+                let row: Option<(i64, Option<String>)> = sqlx::query_as(
+                    "SELECT layout, state FROM sessions WHERE id = $1 AND layout IN ($2, $3)",
+                )
+                .bind(id)
+                .bind(LAYOUT_WHOLE)
+                .bind(LAYOUT_SPLIT)
+                .fetch_optional(&mut *tx)
+                .await
+                .map_err(db)?;
+                let Some((layout, state)) = row else {
                     tx.rollback().await.map_err(db)?;
                     return Ok(false);
                 };
-                let session = decode_session(&state)?;
-                let head = encode_head(&session.head())?;
+                let state = state
+                    .ok_or_else(|| backend(format!("session {id} of layout {layout} has no state")))?;
+                // Layout 1 holds the legs too: their bodies are written below.
+                let whole = match layout {
+                    LAYOUT_WHOLE => Some(decode_session(&state)?),
+                    _ => None,
+                };
+                let head = match &whole {
+                    Some(session) => session.head(),
+                    None => decode_json_head(&state)?,
+                };
                 let updated = sqlx::query(
-                    "UPDATE sessions SET state = $1, layout = $2 WHERE id = $3 AND layout = $4",
+                    "UPDATE sessions SET head = $1, state = NULL, layout = $2 WHERE id = $3 AND layout = $4",
                 )
-                .bind(&head)
-                .bind(LAYOUT_SPLIT)
+                .bind(encode_head(&head)?)
+                .bind(LAYOUT_COMPACT)
                 .bind(id)
-                .bind(LAYOUT_WHOLE)
+                .bind(layout)
                 .execute(&mut *tx)
                 .await
                 .map_err(db)?;
@@ -515,24 +664,26 @@ macro_rules! sql_engine {
                     tx.rollback().await.map_err(db)?;
                     return Ok(false);
                 }
-                for k in 0..session.legs().len() {
-                    let body = encoded_leg(&session, k)?;
-                    let leg = sqlx::query(
-                        "UPDATE legs SET body = $1 WHERE session_id = $2 AND sequence = $3",
-                    )
-                    .bind(body.as_slice())
-                    .bind(id)
-                    .bind(to_i64(k as u64 + 1)?)
-                    .execute(&mut *tx)
-                    .await
-                    .map_err(db)?;
-                    if leg.rows_affected() != 1 {
-                        tx.rollback().await.map_err(db)?;
-                        return Err(StoreError::Backend(format!(
-                            "session {id} holds {} legs in its state but has no row of leg {}",
-                            session.legs().len(),
-                            k + 1
-                        )));
+                if let Some(session) = &whole {
+                    for k in 0..session.legs().len() {
+                        let body = encoded_leg(session, k)?;
+                        let leg = sqlx::query(
+                            "UPDATE legs SET body = $1 WHERE session_id = $2 AND sequence = $3",
+                        )
+                        .bind(body.as_slice())
+                        .bind(id)
+                        .bind(to_i64(k as u64 + 1)?)
+                        .execute(&mut *tx)
+                        .await
+                        .map_err(db)?;
+                        if leg.rows_affected() != 1 {
+                            tx.rollback().await.map_err(db)?;
+                            return Err(StoreError::Backend(format!(
+                                "session {id} holds {} legs in its state but has no row of leg {}",
+                                session.legs().len(),
+                                k + 1
+                            )));
+                        }
                     }
                 }
                 tx.commit().await.map_err(db)?;
@@ -552,13 +703,13 @@ macro_rules! sql_engine {
                 record: SessionRecord,
             ) -> Result<SessionRecord, StoreError> {
                 record.check_legs()?;
-                let state = encode_head(&record.session.head())?;
+                let head = encode_head(&record.session.head())?;
                 let bodies = (0..record.legs.len())
                     .map(|k| encoded_leg(&record.session, k))
                     .collect::<Result<Vec<Vec<u8>>, StoreError>>()?;
                 let mut tx = conn.begin().await?;
                 let inserted = sqlx::query(
-                    "INSERT INTO sessions (id, uav_id, status, created_at_ms, updated_at_ms, version, state, frame, tenant, layout) \
+                    "INSERT INTO sessions (id, uav_id, status, created_at_ms, updated_at_ms, version, head, frame, tenant, layout) \
                      VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10)",
                 )
                 .bind(record.id.as_str())
@@ -567,10 +718,10 @@ macro_rules! sql_engine {
                 .bind(to_i64(record.created_at_ms)?)
                 .bind(to_i64(record.updated_at_ms)?)
                 .bind(to_i64(record.version)?)
-                .bind(&state)
+                .bind(head.as_slice())
                 .bind(record.frame.as_deref())
                 .bind(&record.tenant)
-                .bind(LAYOUT_SPLIT)
+                .bind(LAYOUT_COMPACT)
                 .execute(&mut *tx)
                 .await;
                 if let Err(e) = inserted {
@@ -663,24 +814,25 @@ macro_rules! sql_engine {
                 }
                 // This leg's row and the head: nothing of the earlier legs.
                 let body = encoded_leg(&append.session, append.session.legs().len() - 1)?;
-                let state = encode_head(&append.session.head())?;
+                let head = encode_head(&append.session.head())?;
                 let now = to_i64(now_ms)?;
                 let expected = to_i64(append.expected_version)?;
                 let mut tx = conn.begin().await?;
                 let update = |layout: Option<i64>| {
                     sqlx::query(
-                        "UPDATE sessions SET version = version + 1, status = $1, state = $2, updated_at_ms = $3, layout = $6 \
+                        "UPDATE sessions SET version = version + 1, status = $1, head = $2, state = NULL, \
+                         updated_at_ms = $3, layout = $6 \
                          WHERE id = $4 AND version = $5 AND (CAST($7 AS BIGINT) IS NULL OR layout = $7)",
                     )
                     .bind(status_text(append.session.status()))
-                    .bind(state.clone())
+                    .bind(head.clone())
                     .bind(now)
                     .bind(id.as_str())
                     .bind(expected)
-                    .bind(LAYOUT_SPLIT)
+                    .bind(LAYOUT_COMPACT)
                     .bind(layout)
                 };
-                let updated = update(Some(LAYOUT_SPLIT))
+                let updated = update(Some(LAYOUT_COMPACT))
                     .execute(&mut *tx)
                     .await
                     .map_err(db)?;
@@ -692,23 +844,27 @@ macro_rules! sql_engine {
                             .await
                             .map_err(db)?;
                     match current {
-                        Some((version, LAYOUT_WHOLE))
+                        Some((version, layout @ (LAYOUT_WHOLE | LAYOUT_SPLIT)))
                             if to_u64(version)? == append.expected_version =>
                         {
-                            // A session still of layout 1: this append converts
-                            // it, writing the bodies of its earlier legs too.
+                            // A session still of an earlier layout: this append
+                            // converts it (the head is rewritten anyway), writing
+                            // the bodies of its earlier legs too if they are
+                            // still in its state (layout 1).
                             update(None).execute(&mut *tx).await.map_err(db)?;
-                            for k in 0..append.session.legs().len() - 1 {
-                                let earlier = encoded_leg(&append.session, k)?;
-                                sqlx::query(
-                                    "UPDATE legs SET body = $1 WHERE session_id = $2 AND sequence = $3",
-                                )
-                                .bind(earlier.as_slice())
-                                .bind(id.as_str())
-                                .bind(to_i64(k as u64 + 1)?)
-                                .execute(&mut *tx)
-                                .await
-                                .map_err(db)?;
+                            if layout == LAYOUT_WHOLE {
+                                for k in 0..append.session.legs().len() - 1 {
+                                    let earlier = encoded_leg(&append.session, k)?;
+                                    sqlx::query(
+                                        "UPDATE legs SET body = $1 WHERE session_id = $2 AND sequence = $3",
+                                    )
+                                    .bind(earlier.as_slice())
+                                    .bind(id.as_str())
+                                    .bind(to_i64(k as u64 + 1)?)
+                                    .execute(&mut *tx)
+                                    .await
+                                    .map_err(db)?;
+                                }
                             }
                         }
                         current => {
@@ -764,7 +920,7 @@ macro_rules! sql_engine {
                 .map_err(db)?;
                 // The session rows only: a listing decodes heads, no leg.
                 let rows = sqlx::query(
-                    "SELECT id, tenant, uav_id, created_at_ms, updated_at_ms, version, state, frame, layout \
+                    "SELECT id, tenant, uav_id, created_at_ms, updated_at_ms, version, state, head, frame, layout \
                      FROM sessions WHERE tenant = $5 \
                      AND (CAST($1 AS TEXT) IS NULL OR uav_id = $1) AND (CAST($2 AS TEXT) IS NULL OR status = $2) \
                      ORDER BY created_at_ms, pk LIMIT $3 OFFSET $4",
@@ -791,7 +947,11 @@ macro_rules! sql_engine {
                         created_at_ms: to_u64(row.try_get("created_at_ms").map_err(db)?)?,
                         updated_at_ms: to_u64(row.try_get("updated_at_ms").map_err(db)?)?,
                         version: to_u64(row.try_get("version").map_err(db)?)?,
-                        head: decode_state_head(layout, row.try_get("state").map_err(db)?)?,
+                        head: decode_row_head(
+                            layout,
+                            row.try_get("state").map_err(db)?,
+                            row.try_get("head").map_err(db)?,
+                        )?,
                         frame: row.try_get("frame").map_err(db)?,
                     });
                 }
@@ -847,14 +1007,14 @@ macro_rules! sql_engine {
         }
 
         impl $name {
-            /// The conversion of layout-1 sessions, logged when it converted any.
+            /// The conversion of sessions of layouts 1 and 2, logged when it converted any.
             async fn convert_at_connect(&self) -> Result<(), StoreError> {
-                let converted = self.convert_whole_sessions().await?;
+                let converted = self.convert_earlier_sessions().await?;
                 if converted > 0 {
                     tracing::info!(
                         store = $engine,
                         sessions.converted = converted,
-                        "stored sessions converted to one row per leg"
+                        "stored sessions converted to the current layout"
                     );
                 }
                 Ok(())

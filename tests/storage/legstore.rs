@@ -1,9 +1,9 @@
 //! Storage that grows by the leg (issue 14): a leg appended to a SQLite
-//! store writes the same bytes whatever its number, a 30-leg session takes a
-//! third of the previous layout's bytes or less (the issue's 24 KiB is not
-//! met yet: 25.6–25.8 KiB measured, docs/PERFORMANCE.md), and a store written by the
-//! previous layout (the whole session as JSON in its row) opens converted
-//! and reads back equal.
+//! store writes the same bytes whatever its number, a 30-leg session takes
+//! 24 KiB or less (a third of the whole-state layout's bytes or less), and
+//! stores written by the earlier layouts (the whole session as JSON in its
+//! row; the head as JSON in its row, as the store of commit c5f8a9a wrote
+//! it) open converted and read back equal.
 //!
 //! These drive [`SqliteStore`] directly with core sessions flown over the
 //! simulator (the `weighted_centroid` estimator, whose solve takes
@@ -35,9 +35,14 @@ struct Flight {
     position: Point3,
 }
 
+/// The flight spec of trial `trial`.
+fn spec(trial: u64) -> FlightSpec {
+    FlightSpec::trial(2026, trial, EstimatorDto::WeightedCentroid, 2.0)
+}
+
 impl Flight {
     fn new(trial: u64, legs: usize) -> Self {
-        let spec = FlightSpec::trial(2026, trial, EstimatorDto::WeightedCentroid, 2.0);
+        let spec = spec(trial);
         let request = spec.session_request();
         let mut config: SessionConfig = request.to_config();
         assert_eq!(config.estimator, EstimatorKind::WeightedCentroid);
@@ -323,6 +328,18 @@ async fn bytes_per_30_leg_session(previous: bool) -> u64 {
     per_session
 }
 
+/// The issue's goal for a 30-leg session of 11-sample legs on SQLite, bytes.
+const SESSION_BUDGET_BYTES: u64 = 24 * 1024;
+
+#[tokio::test]
+async fn a_30_leg_session_takes_24_kib_or_less_on_sqlite() {
+    let now = bytes_per_30_leg_session(false).await;
+    assert!(
+        now <= SESSION_BUDGET_BYTES,
+        "{now} B per 30-leg session, more than {SESSION_BUDGET_BYTES} B"
+    );
+}
+
 #[tokio::test]
 async fn a_30_leg_session_takes_a_third_of_the_previous_layouts_bytes_or_less() {
     let now = bytes_per_30_leg_session(false).await;
@@ -333,21 +350,146 @@ async fn a_30_leg_session_takes_a_third_of_the_previous_layouts_bytes_or_less() 
     );
 }
 
+/// The SQLite migrations before the one named `first_left_out` (all of
+/// them: `None`), as a directory the migrator can run.
+fn migrations_before(dir: &std::path::Path, first_left_out: Option<&str>) -> std::path::PathBuf {
+    let from = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("migrations/sqlite");
+    let to = dir.join(format!(
+        "migrations-before-{}",
+        first_left_out.unwrap_or("none")
+    ));
+    std::fs::create_dir_all(&to).unwrap();
+    for entry in std::fs::read_dir(&from).unwrap() {
+        let name = entry.unwrap().file_name().into_string().unwrap();
+        if first_left_out.is_none_or(|first| name.as_str() < first) {
+            std::fs::copy(from.join(&name), to.join(&name)).unwrap();
+        }
+    }
+    to
+}
+
 /// The migrations of the previous layout (those before issue 14's), as a
 /// directory the migrator can run.
 fn old_migrations(dir: &std::path::Path) -> std::path::PathBuf {
-    let from = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("migrations/sqlite");
-    let to = dir.join("old-migrations");
-    std::fs::create_dir_all(&to).unwrap();
-    for name in [
-        "0001_sessions.sql",
-        "20261215000000_store_probe.sql",
-        "20261217000000_session_frame.sql",
-        "20261217000001_tenants_and_keys.sql",
-    ] {
-        std::fs::copy(from.join(name), to.join(name)).unwrap();
+    migrations_before(dir, Some("20261217000002_leg_rows.sql"))
+}
+
+/// The migrations of layout 2 (up to issue 14's first), as a directory the migrator can run.
+fn layout_2_migrations(dir: &std::path::Path) -> std::path::PathBuf {
+    migrations_before(dir, Some("20261217000003_compact_head.sql"))
+}
+
+/// Rows of layout 2 as the store of commit c5f8a9a wrote them (three
+/// sessions), and those sessions as JSON.
+const LAYOUT_2_ROWS: &str = include_str!("../fixtures/store-layout-2.sql");
+const LAYOUT_2_SESSIONS: &str = include_str!("../fixtures/store-layout-2-sessions.json");
+
+/// The UAV and frame of each session of [`LAYOUT_2_ROWS`], as its writer gave them.
+const LAYOUT_2_UAVS: [(&str, Option<&str>); 3] = [
+    ("uav-split-active", None),
+    ("uav-split-finished", Some(r#"{"kind":"enu"}"#)),
+    ("uav-split-fresh", None),
+];
+
+/// A session of [`LAYOUT_2_SESSIONS`].
+#[derive(serde::Deserialize)]
+struct Layout2Session {
+    id: String,
+    trial: u64,
+    max_legs: usize,
+    /// Where the UAV is after the session's last leg.
+    position: Point3,
+    session: Session,
+    #[serde(skip)]
+    uav_id: String,
+    #[serde(skip)]
+    frame: Option<String>,
+}
+
+impl Layout2Session {
+    fn all() -> Vec<Self> {
+        let mut all: Vec<Self> = serde_json::from_str(LAYOUT_2_SESSIONS).unwrap();
+        assert_eq!(all.len(), LAYOUT_2_UAVS.len());
+        for (session, (uav, frame)) in all.iter_mut().zip(LAYOUT_2_UAVS) {
+            session.uav_id = uav.to_owned();
+            session.frame = frame.map(str::to_owned);
+        }
+        all
     }
-    to
+
+    /// The record the rows of this session hold, as the fixture's writer
+    /// made it ([`record`], then [`Flight::next`] per leg, appended at 5 000 ms).
+    fn record(&self) -> SessionRecord {
+        let legs = self.session.legs();
+        SessionRecord {
+            id: SessionId::parse(&self.id).unwrap(),
+            tenant: "t".into(),
+            uav_id: self.uav_id.clone(),
+            created_at_ms: 1_000,
+            updated_at_ms: if legs.is_empty() { 1_000 } else { 5_000 },
+            version: legs.len() as u64 + 1,
+            session: self.session.clone(),
+            legs: (1..)
+                .zip(legs)
+                .map(|(sequence, samples)| LegRecord {
+                    sequence,
+                    fingerprint: rssi_locator::service::records::fingerprint(samples),
+                    received_at_ms: 1_000 + sequence,
+                })
+                .collect(),
+            frame: self.frame.clone(),
+        }
+    }
+
+    /// This session's record under another id, tenant and UAV.
+    fn record_as(&self, tenant: &str, uav: &str) -> SessionRecord {
+        SessionRecord {
+            id: SessionId::generate(),
+            tenant: tenant.into(),
+            uav_id: uav.into(),
+            ..self.record()
+        }
+    }
+
+    /// The fixture's rows of this session as those of `record` (of
+    /// [`Self::record_as`]), in SQLite's SQL (blobs as `X'…'`).
+    fn rows_as(&self, record: &SessionRecord) -> String {
+        let head = format!("VALUES ('{}', '{}', ", self.id, self.uav_id);
+        let tail = ", 't', 2);";
+        let rows: String = LAYOUT_2_ROWS
+            .lines()
+            .filter(|line| line.contains(&self.id))
+            .map(|line| {
+                let line = if line.starts_with("INSERT INTO sessions") {
+                    assert!(line.contains(&head) && line.ends_with(tail), "{line}");
+                    line.replace(
+                        &head,
+                        &format!("VALUES ('{}', '{}', ", record.id.as_str(), record.uav_id),
+                    )
+                    .replace(tail, &format!(", '{}', 2);", record.tenant))
+                } else {
+                    line.replace(&self.id, record.id.as_str())
+                };
+                line + "\n"
+            })
+            .collect();
+        assert_eq!(rows.lines().count(), self.session.legs().len() + 1);
+        rows
+    }
+
+    /// The flight on from this session's last leg (over a world of the same
+    /// spec, whose next samples need not be those of the original flight).
+    fn flight(&self) -> Flight {
+        assert_eq!(
+            self.session.head().config().termination.max_legs,
+            self.max_legs
+        );
+        Flight {
+            session: self.session.clone(),
+            world: spec(self.trial).world(),
+            position: self.position,
+        }
+    }
 }
 
 /// Write `record` as the previous version did: the whole session as JSON in
@@ -412,13 +554,13 @@ fn flown_record(uav: &str, flight: &mut Flight, legs: usize) -> SessionRecord {
 }
 
 #[tokio::test]
-async fn a_store_of_the_previous_layout_opens_converted_and_reads_back_equal() {
+async fn stores_of_the_earlier_layouts_open_converted_and_read_back_equal() {
     const STORED_0_1_0: &str = include_str!("../fixtures/stored-session-0.1.0.json");
     let dir = TempDir::new("legstore-migrate");
     let url = dir.sqlite_url();
     let file = dir.0.join(DB_FILE);
 
-    // The previous version's schema, and rows as it wrote them.
+    // The schema before issue 14, and rows of layout 1 as its version wrote them.
     let options = <sqlx::sqlite::SqliteConnectOptions as std::str::FromStr>::from_str(&url)
         .unwrap()
         .create_if_missing(true);
@@ -457,6 +599,27 @@ async fn a_store_of_the_previous_layout_opens_converted_and_reads_back_equal() {
     for r in &records {
         write_old_layout(&mut old, r).await;
     }
+    // Then layout 2's schema (the rows above stay of layout 1 on it, as if no
+    // server of layout 2 had opened the file), and rows of layout 2 as the
+    // store of commit c5f8a9a wrote them.
+    sqlx::migrate::Migrator::new(layout_2_migrations(&dir.0))
+        .await
+        .unwrap()
+        .run(&mut old)
+        .await
+        .unwrap();
+    sqlx::raw_sql(LAYOUT_2_ROWS)
+        .execute(&mut old)
+        .await
+        .unwrap();
+    let split = Layout2Session::all();
+    let first_split = records.len();
+    records.extend(split.iter().map(Layout2Session::record));
+    let layouts: Vec<i64> = sqlx::query_scalar("SELECT layout FROM sessions ORDER BY pk")
+        .fetch_all(&mut old)
+        .await
+        .unwrap();
+    assert_eq!(layouts, [1, 1, 1, 1, 2, 2, 2]);
     old.close().await.unwrap();
 
     // Opened by this version: converted, and every record reads back equal.
@@ -480,7 +643,7 @@ async fn a_store_of_the_previous_layout_opens_converted_and_reads_back_equal() {
     }
     let mut conn = sqlx::SqliteConnection::connect(&url).await.unwrap();
     let (old_rows, bodiless): (i64, i64) = sqlx::query_as(
-        "SELECT (SELECT COUNT(*) FROM sessions WHERE layout <> 2), \
+        "SELECT (SELECT COUNT(*) FROM sessions WHERE layout <> 3 OR state IS NOT NULL OR head IS NULL), \
          (SELECT COUNT(*) FROM legs WHERE body IS NULL)",
     )
     .fetch_one(&mut conn)
@@ -488,50 +651,59 @@ async fn a_store_of_the_previous_layout_opens_converted_and_reads_back_equal() {
     .unwrap();
     assert_eq!((old_rows, bodiless), (0, 0), "every row converted");
 
-    // The converted session flies on as the one that never was stored.
-    let append = active.next(records[0].version);
-    let expected_session = append.session.clone();
-    let updated = store
-        .append_leg(&records[0].id, append, 6_000)
-        .await
-        .unwrap();
-    assert_eq!(updated.session, expected_session);
-    assert_eq!(updated.legs.len(), 6);
-    assert_eq!(store.get(&records[0].id).await.unwrap(), Some(updated));
+    // The converted sessions fly on as the ones that never were stored.
+    for (index, mut flight) in [(0, active), (first_split, split[0].flight())] {
+        let legs = records[index].legs.len();
+        let append = flight.next(records[index].version);
+        let expected_session = append.session.clone();
+        let updated = store
+            .append_leg(&records[index].id, append, 6_000)
+            .await
+            .unwrap();
+        assert_eq!(updated.session, expected_session);
+        assert_eq!(updated.legs.len(), legs + 1);
+        assert_eq!(store.get(&records[index].id).await.unwrap(), Some(updated));
+    }
 
-    // A row of the old layout written while the store is open (no conversion
-    // ran on it) reads back equal too, and its next leg converts it.
+    // Rows of layouts 1 and 2 written while the store is open (no conversion
+    // ran on them) read back equal too, and their next leg converts them.
     let mut late = Flight::new(4, 30);
-    let late_record = flown_record("uav-late", &mut late, 2);
-    write_whole_session(&mut conn, &late_record, false).await;
-    assert_eq!(
-        store.get(&late_record.id).await.unwrap().as_ref(),
-        Some(&late_record)
-    );
-    let append = late.next(late_record.version);
-    let expected_session = append.session.clone();
-    let updated = store
-        .append_leg(&late_record.id, append, 6_000)
+    let late_whole = flown_record("uav-late", &mut late, 2);
+    write_whole_session(&mut conn, &late_whole, false).await;
+    let late_split = split[0].record_as("t", "uav-late-split");
+    sqlx::raw_sql(&split[0].rows_as(&late_split))
+        .execute(&mut conn)
         .await
         .unwrap();
-    assert_eq!(updated.session, expected_session);
-    let (layout, bodiless): (i64, i64) = sqlx::query_as(
-        "SELECT (SELECT layout FROM sessions WHERE id = $1), \
-         (SELECT COUNT(*) FROM legs WHERE session_id = $1 AND body IS NULL)",
-    )
-    .bind(late_record.id.as_str())
-    .fetch_one(&mut conn)
-    .await
-    .unwrap();
-    assert_eq!((layout, bodiless), (2, 0));
+    let mut updates = Vec::new();
+    for (record, mut flight) in [(late_whole, late), (late_split, split[0].flight())] {
+        assert_eq!(store.get(&record.id).await.unwrap().as_ref(), Some(&record));
+        let append = flight.next(record.version);
+        let expected_session = append.session.clone();
+        let updated = store.append_leg(&record.id, append, 6_000).await.unwrap();
+        assert_eq!(updated.session, expected_session);
+        let (layout, stateful, bodiless): (i64, i64, i64) = sqlx::query_as(
+            "SELECT (SELECT layout FROM sessions WHERE id = $1), \
+             (SELECT COUNT(*) FROM sessions WHERE id = $1 AND (state IS NOT NULL OR head IS NULL)), \
+             (SELECT COUNT(*) FROM legs WHERE session_id = $1 AND body IS NULL)",
+        )
+        .bind(record.id.as_str())
+        .fetch_one(&mut conn)
+        .await
+        .unwrap();
+        assert_eq!((layout, stateful, bodiless), (3, 0, 0));
+        updates.push(updated);
+    }
     conn.close().await.unwrap();
     drop(store);
     let store = SqliteStore::connect(&url).await.unwrap();
-    assert_eq!(
-        store.get(&late_record.id).await.unwrap(),
-        Some(updated),
-        "reopened"
-    );
+    for updated in updates {
+        assert_eq!(
+            store.get(&updated.id).await.unwrap(),
+            Some(updated),
+            "reopened"
+        );
+    }
     assert!(file_len(&file) > 0);
 }
 
@@ -570,7 +742,7 @@ async fn write_whole_session_pg(conn: &mut sqlx::PgConnection, record: &SessionR
 
 #[tokio::test]
 #[ignore = "needs PostgreSQL: set RSSI_LOCATOR_TEST_POSTGRES_URL (run by .ci/run)"]
-async fn postgres_converts_sessions_of_the_previous_layout_and_reads_them_back_equal() {
+async fn postgres_converts_sessions_of_the_earlier_layouts_and_reads_them_back_equal() {
     let url = std::env::var("RSSI_LOCATOR_TEST_POSTGRES_URL")
         .expect("RSSI_LOCATOR_TEST_POSTGRES_URL is not set: this test needs PostgreSQL");
     let tag = crate::support::run_tag();
@@ -582,24 +754,24 @@ async fn postgres_converts_sessions_of_the_previous_layout_and_reads_them_back_e
     let mut stored = flown_record(&format!("pg-convert-{tag}"), &mut active, 4);
     stored.tenant = format!("pg-convert-{tag}");
     write_whole_session_pg(&mut conn, &stored).await;
-    // Read as layout 1 by the store already open, converted by the next one.
-    assert_eq!(store.get(&stored.id).await.unwrap().as_ref(), Some(&stored));
+    let split = Layout2Session::all();
+    let stored_split = split[1].record_as(&stored.tenant, &format!("pg-split-{tag}"));
+    write_layout_2_pg(&mut conn, &split[1], &stored_split).await;
+    // Read as layouts 1 and 2 by the store already open, converted by the next one.
+    for r in [&stored, &stored_split] {
+        assert_eq!(store.get(&r.id).await.unwrap().as_ref(), Some(r));
+    }
     let reopened = rssi_locator::storage::PostgresStore::connect(&url)
         .await
         .unwrap();
-    assert_eq!(
-        reopened.get(&stored.id).await.unwrap().as_ref(),
-        Some(&stored)
-    );
-    let (layout, bodiless): (i64, i64) = sqlx::query_as(
-        "SELECT (SELECT layout FROM sessions WHERE id = $1), \
-         (SELECT COUNT(*) FROM legs WHERE session_id = $1 AND body IS NULL)",
-    )
-    .bind(stored.id.as_str())
-    .fetch_one(&mut conn)
-    .await
-    .unwrap();
-    assert_eq!((layout, bodiless), (2, 0), "converted at connect");
+    for r in [&stored, &stored_split] {
+        assert_eq!(reopened.get(&r.id).await.unwrap().as_ref(), Some(r));
+        assert_eq!(
+            layout_pg(&mut conn, &r.id).await,
+            (3, 0, 0),
+            "converted at connect"
+        );
+    }
     let page = reopened
         .list(ListQuery {
             tenant: stored.tenant.clone(),
@@ -608,24 +780,62 @@ async fn postgres_converts_sessions_of_the_previous_layout_and_reads_them_back_e
         })
         .await
         .unwrap();
-    assert_eq!(page.total, 1);
+    assert_eq!(page.total, 2);
     assert_eq!(page.items[0].head, stored.session.head());
+    assert_eq!(page.items[1].head, stored_split.session.head());
 
-    // A layout-1 row no conversion saw: its next leg converts it.
+    // Rows of layouts 1 and 2 no conversion saw: their next leg converts them.
     let mut late = Flight::new(22, 30);
     let mut late_record = flown_record(&format!("pg-late-{tag}"), &mut late, 3);
     late_record.tenant = stored.tenant.clone();
     write_whole_session_pg(&mut conn, &late_record).await;
-    let append = late.next(late_record.version);
-    let expected = append.session.clone();
-    let updated = reopened
-        .append_leg(&late_record.id, append, 6_000)
-        .await
-        .unwrap();
-    assert_eq!(updated.session, expected);
-    assert_eq!(store.get(&late_record.id).await.unwrap(), Some(updated));
-    for id in [&stored.id, &late_record.id] {
+    let late_split = split[0].record_as(&stored.tenant, &format!("pg-late-split-{tag}"));
+    write_layout_2_pg(&mut conn, &split[0], &late_split).await;
+    let mut ids = vec![stored.id.clone(), stored_split.id.clone()];
+    for (record, mut flight) in [(late_record, late), (late_split, split[0].flight())] {
+        assert_eq!(
+            reopened.get(&record.id).await.unwrap().as_ref(),
+            Some(&record)
+        );
+        let append = flight.next(record.version);
+        let expected = append.session.clone();
+        let updated = reopened
+            .append_leg(&record.id, append, 6_000)
+            .await
+            .unwrap();
+        assert_eq!(updated.session, expected);
+        assert_eq!(layout_pg(&mut conn, &record.id).await, (3, 0, 0));
+        assert_eq!(store.get(&record.id).await.unwrap(), Some(updated));
+        ids.push(record.id);
+    }
+    for id in &ids {
         assert!(reopened.delete(id).await.unwrap());
     }
     conn.close().await.unwrap();
+}
+
+/// The rows of `fixture` in PostgreSQL as those of `record` (of
+/// [`Layout2Session::record_as`]), as the store of commit c5f8a9a wrote them.
+async fn write_layout_2_pg(
+    conn: &mut sqlx::PgConnection,
+    fixture: &Layout2Session,
+    record: &SessionRecord,
+) {
+    // PostgreSQL reads a bytea literal as '\x…', not X'…'.
+    let rows = fixture.rows_as(record).replace(" X'", " '\\x");
+    sqlx::raw_sql(&rows).execute(&mut *conn).await.unwrap();
+}
+
+/// Session `id`'s layout, whether it still has a `state` or lacks a `head`
+/// (1 or 0), and how many of its legs have no body.
+async fn layout_pg(conn: &mut sqlx::PgConnection, id: &SessionId) -> (i64, i64, i64) {
+    sqlx::query_as(
+        "SELECT (SELECT layout FROM sessions WHERE id = $1), \
+         (SELECT COUNT(*) FROM sessions WHERE id = $1 AND (state IS NOT NULL OR head IS NULL)), \
+         (SELECT COUNT(*) FROM legs WHERE session_id = $1 AND body IS NULL)",
+    )
+    .bind(id.as_str())
+    .fetch_one(conn)
+    .await
+    .unwrap()
 }
