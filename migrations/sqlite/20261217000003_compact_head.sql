@@ -1,7 +1,7 @@
 -- The session's head as a stored body (issue 14, layout 3): CBOR with
 -- numbered field names, deflated, in `head`, like a leg's `legs.body`;
--- `state` is NULL in such a row. Rows of layouts 1 and 2 (the head, or the
--- whole session, as JSON in `state`) are converted by the server at connect.
+-- `state` is NULL in such a row. Rows of layouts 1 and 2 (the whole session,
+-- or the head, as JSON in `state`) are converted by the server at connect.
 ALTER TABLE sessions ADD COLUMN head BLOB;
 
 -- SQLite alters no CHECK or NOT NULL constraint in place: `layout` (now also
