@@ -321,6 +321,28 @@ impl ProfiledMlProblem {
         &self.unit
     }
 
+    /// `M·a − P*·u` for implied powers `a`, the rows out of the fit zeroed:
+    /// the residuals without the exponent prior's row.
+    fn residuals_of_implied(&self, a: DVector<f64>) -> DVector<f64> {
+        let u = self.unit_column();
+        let ma = self.transform(a);
+        let (p, active) = self.profile(&ma);
+        let mut r = ma - u * p;
+        zero_outside_fit(&mut r, &active);
+        r
+    }
+
+    /// `r` with the exponent prior's row appended, when there is one.
+    fn with_prior_row(&self, r: DVector<f64>, x: &[f64]) -> DVector<f64> {
+        match self.prior_row() {
+            Some(w) => {
+                let n = r.len();
+                r.insert_row(n, w * (self.exponent_scale(x) - 1.0))
+            }
+            None => r,
+        }
+    }
+
     /// The profiled power `P*(θ)`, dBm.
     pub fn power_dbm(&self, x: &[f64]) -> f64 {
         self.profile(&self.transform(self.implied_power(x))).0
@@ -338,6 +360,73 @@ impl ProfiledMlProblem {
         e
     }
 
+    /// The cost at `x` (the same bits as [`ResidualModel::cost`]), or `None`
+    /// as soon as a prefix of the samples shows it above `bound`: the
+    /// profiled cost of the first `m` rows of `M·a` is a lower bound of the
+    /// whole cost (the other rows' terms are not negative, and a power
+    /// profiled over fewer rows fits them at least as well), and row `k`
+    /// depends on the samples up to `k` only (both whitenings run forward
+    /// along the flight). The prefix is checked every [`PREFIX_CHECK_ROWS`]
+    /// rows with a relative margin far above rounding, so `None` is a cost
+    /// the full sum would put above `bound` too. With censored samples, or
+    /// fewer than [`PREFIX_MIN_SAMPLES`], the cost is computed whole. The likelihood-region scan skips most of its
+    /// points so, before most of their log-distances are taken.
+    fn cost_unless_above(&self, x: &[f64], bound: f64) -> Option<f64> {
+        let n = self.positions.len();
+        if n < PREFIX_MIN_SAMPLES || self.censored.contains(&true) || !bound.is_finite() {
+            return Some(self.cost(x));
+        }
+        let p = self.point(x);
+        let s = self.exponent_scale(x);
+        let mut implied = Vec::with_capacity(n);
+        let mut state = 0.0;
+        let (mut vv, mut uv, mut uu) = (0.0, 0.0, 0.0);
+        for k in 0..n {
+            // As `implied_power` computes it, bit for bit.
+            implied.push(
+                self.rssi_dbm[k]
+                    + s * self.kappa_db[k]
+                        * p.distance_m(&self.positions[k]).max(MIN_DISTANCE_M).log10(),
+            );
+            // The bound's sums shift by the first implied power: the
+            // profiled cost ignores a constant, and the sums stay small.
+            let shifted = |j: usize| implied[j] - implied[0];
+            let a = shifted(k);
+            let whitened = match (&self.innovations, &self.correlation) {
+                (Some(steps), _) => {
+                    let (rho, inverse_std, gain) = steps[k];
+                    let predicted = rho * state;
+                    let innovation = a - predicted;
+                    state = predicted + gain * innovation;
+                    innovation * inverse_std
+                }
+                (None, Some(links)) => {
+                    let (j, rho) = links[k];
+                    if rho != 0.0 && j < k {
+                        (a - rho * shifted(j)) / innovation_std(rho)
+                    } else {
+                        a
+                    }
+                }
+                (None, None) => a,
+            };
+            let v = whitened * self.weights[k].sqrt();
+            let u = self.unit[k];
+            vv += v * v;
+            uv += u * v;
+            uu += u * u;
+            if (k + 1) % PREFIX_CHECK_ROWS == 0 && k + 1 < n {
+                let lower = 0.5 * (vv - uv * uv / uu.max(f64::MIN_POSITIVE));
+                if lower.is_finite() && lower > bound + PREFIX_BOUND_MARGIN * (bound.abs() + vv) {
+                    return None;
+                }
+            }
+        }
+        let r = self.with_prior_row(self.residuals_of_implied(DVector::from_vec(implied)), x);
+        let c = 0.5 * r.norm_squared();
+        Some(if c.is_finite() { c } else { f64::INFINITY })
+    }
+
     pub fn len(&self) -> usize {
         self.positions.len()
     }
@@ -349,18 +438,7 @@ impl ProfiledMlProblem {
 
 impl ResidualModel for ProfiledMlProblem {
     fn residuals(&self, x: &[f64]) -> DVector<f64> {
-        let u = self.unit_column();
-        let ma = self.transform(self.implied_power(x));
-        let (p, active) = self.profile(&ma);
-        let mut r = ma - u * p;
-        zero_outside_fit(&mut r, &active);
-        match self.prior_row() {
-            Some(w) => {
-                let n = r.len();
-                r.insert_row(n, w * (self.exponent_scale(x) - 1.0))
-            }
-            None => r,
-        }
+        self.with_prior_row(self.residuals_of_implied(self.implied_power(x)), x)
     }
 
     fn jacobian(&self, x: &[f64]) -> DMatrix<f64> {
@@ -1433,6 +1511,19 @@ pub fn exponent_sensitivity(problem: &ProfiledMlProblem, x: &[f64]) -> Option<DV
     g.iter().all(|v| v.is_finite()).then_some(g)
 }
 
+/// Rows between the checks of [`ProfiledMlProblem::cost_unless_above`].
+const PREFIX_CHECK_ROWS: usize = 8;
+
+/// Samples below which that bound is not tried: a short flight's scan
+/// saves less than the bound's sums cost (measured: an 11- and a 33-sample
+/// fresh solve 8–9 % slower with it, a 330-sample one 16 % faster).
+const PREFIX_MIN_SAMPLES: usize = 64;
+
+/// Relative margin of that bound, in units of the cost and the sums it is
+/// made of: many orders above their rounding, far below any cost difference
+/// the likelihood region resolves.
+const PREFIX_BOUND_MARGIN: f64 = 1e-9;
+
 /// The factor (≥ 1) by which the covariance `c` of the fit of `problem` at
 /// `x` must grow for its 95 % ellipse to hold the likelihood-ratio region:
 /// every point `p` of a `points × points` grid over the ROI (horizontal; the
@@ -1470,8 +1561,10 @@ fn likelihood_region_widening(
             let v = iy as f64 / (points - 1) as f64;
             at[0] = roi.x_min_m + u * (roi.x_max_m - roi.x_min_m);
             at[1] = roi.y_min_m + v * (roi.y_max_m - roi.y_min_m);
-            if problem.cost(&at) - best > threshold {
-                continue;
+            match problem.cost_unless_above(&at, best + threshold) {
+                None => continue,
+                Some(cost) if cost - best > threshold => continue,
+                Some(_) => {}
             }
             let d = nalgebra::Vector2::new(at[0] - x[0], at[1] - x[1]);
             let m = (d.transpose() * inverse.fixed_view::<2, 2>(0, 0) * d)[(0, 0)];
@@ -1798,6 +1891,89 @@ pub fn cramer_rao_bound_m(
 mod tests {
     use super::*;
     use crate::config::SessionConfig;
+
+    /// The cost with a prefix bound is the cost, bit for bit, wherever it
+    /// answers one, and it never gives up on a point whose cost is not above
+    /// the bound (i.i.d., AR(1)-whitened, with a nugget, reweighted, with
+    /// the exponent estimated under a prior; bounds at and just below the
+    /// cost); it does give up on most points far from the samples' optimum,
+    /// which is the likelihood scan's saving.
+    #[test]
+    fn the_cost_with_a_prefix_bound_is_the_cost_or_above_the_bound() {
+        let config = SessionConfig::default();
+        let (channel, roi) = (config.channel, config.roi);
+        let mut rng = SeededRng::from_seed(11);
+        let source = Point3::new(120.0, -80.0, 0.0);
+        let samples: Vec<Sample> = (0..80)
+            .map(|k| {
+                let t = k as f64;
+                let position =
+                    Point3::new(-250.0 + 8.0 * t, 60.0 + 3.0 * (t * 0.3).sin() * 40.0, 100.0);
+                let d = position.distance_m(&source);
+                Sample::new(
+                    position,
+                    -30.0 - channel.kappa_db(100.0) * d.log10() + 4.0 * rng.standard_normal(),
+                )
+            })
+            .collect();
+        let base = ProfiledMlProblem::new(&samples, &channel, 2, roi.z_min_m);
+        let mut weighted = base.clone();
+        weighted.set_weights(
+            (0..samples.len())
+                .map(|k| 0.2 + (k % 5) as f64 * 0.3)
+                .collect(),
+        );
+        let problems = [
+            ("iid", base.clone()),
+            ("ar1", base.clone().with_decorrelation(Some(30.0))),
+            ("nugget", base.clone().with_correlation(Some(30.0), 0.4)),
+            ("weighted", weighted),
+            (
+                "exponent",
+                base.clone()
+                    .with_exponent_estimation(true)
+                    .with_exponent_prior(Some(0.2), 4.0),
+            ),
+        ];
+        let (mut checked, mut far, mut pruned_far) = (0, 0, 0);
+        for (name, problem) in &problems {
+            let best = problem.cost(&[source.x_m, source.y_m, 1.0]);
+            for iy in 0..15 {
+                for ix in 0..15 {
+                    let x = [
+                        roi.x_min_m + (roi.x_max_m - roi.x_min_m) * ix as f64 / 14.0,
+                        roi.y_min_m + (roi.y_max_m - roi.y_min_m) * iy as f64 / 14.0,
+                        0.9,
+                    ];
+                    let cost = problem.cost(&x);
+                    for bound in [cost, cost * (1.0 - 1e-6), cost - 1e-9, cost * 0.5] {
+                        match problem.cost_unless_above(&x, bound) {
+                            Some(c) => assert_eq!(c.to_bits(), cost.to_bits(), "{name} at {x:?}"),
+                            None => assert!(
+                                cost > bound,
+                                "{name}: {cost} at {x:?} given up on below {bound}"
+                            ),
+                        }
+                        checked += 1;
+                    }
+                    // A scan's bound is a little above the best cost.
+                    if cost > 1.6 * best {
+                        far += 1;
+                        if problem.cost_unless_above(&x, 1.2 * best).is_none() {
+                            pruned_far += 1;
+                        }
+                    }
+                }
+            }
+        }
+        assert_eq!(checked, 5 * 15 * 15 * 4);
+        eprintln!("{pruned_far} of {far} far points pruned");
+        assert!(far > 100, "only {far} far points");
+        assert!(
+            2 * pruned_far > far,
+            "pruned only {pruned_far} of {far} far points"
+        );
+    }
 
     /// The grid sums give the profiled cost of [`ProfiledMlProblem`] at every
     /// cell, i.i.d. and whitened, and the same bits whether summed at once or
