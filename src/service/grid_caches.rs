@@ -8,10 +8,10 @@
 //! the legs ([`GridCache`]), so an entry that another replica has overtaken
 //! is rebuilt, never wrong: the answers are the same bits with or without it.
 
-use std::collections::HashMap;
 use std::sync::{Mutex, MutexGuard, PoisonError};
 
 use crate::storage::SessionId;
+use crate::storage::recently_used::RecentlyUsed;
 use rssi_core::batch::GridCache;
 
 /// Default number of sessions whose grid sums are kept. Each holds 64 bytes
@@ -19,35 +19,28 @@ use rssi_core::batch::GridCache;
 /// sessions (a 3-D ROI has a grid per altitude layer).
 pub const DEFAULT_GRID_CACHE_SESSIONS: usize = 256;
 
-#[derive(Default)]
-struct Entries {
-    /// Incremented on every `put`: the last use of each entry.
-    clock: u64,
-    by_session: HashMap<SessionId, (u64, GridCache)>,
-}
-
 /// At most `capacity` sessions' grid sums (0: none kept).
 pub struct GridCaches {
     capacity: usize,
-    entries: Mutex<Entries>,
+    entries: Mutex<RecentlyUsed<GridCache>>,
 }
 
 impl GridCaches {
     pub fn new(capacity: usize) -> Self {
         Self {
             capacity,
-            entries: Mutex::new(Entries::default()),
+            entries: Mutex::new(RecentlyUsed::default()),
         }
     }
 
-    fn lock(&self) -> MutexGuard<'_, Entries> {
+    fn lock(&self) -> MutexGuard<'_, RecentlyUsed<GridCache>> {
         self.entries.lock().unwrap_or_else(PoisonError::into_inner)
     }
 
     /// The sums of `id`, taken out (a concurrent post of the same session then
     /// starts from none, and gets the same answer).
     pub fn take(&self, id: &SessionId) -> Option<GridCache> {
-        self.lock().by_session.remove(id).map(|(_, cache)| cache)
+        self.lock().remove(id)
     }
 
     /// Keep the sums of `id`, evicting the least recently kept beyond the capacity.
@@ -56,25 +49,13 @@ impl GridCaches {
             return;
         }
         let mut entries = self.lock();
-        entries.clock += 1;
-        let clock = entries.clock;
-        entries.by_session.insert(id, (clock, cache));
-        while entries.by_session.len() > self.capacity {
-            let oldest = entries
-                .by_session
-                .iter()
-                .min_by_key(|(_, (used, _))| *used)
-                .map(|(id, _)| id.clone());
-            match oldest {
-                Some(id) => entries.by_session.remove(&id),
-                None => break,
-            };
-        }
+        entries.insert(id, cache);
+        while entries.len() > self.capacity && entries.pop_oldest().is_some() {}
     }
 
     /// Sessions whose sums are kept.
     pub fn len(&self) -> usize {
-        self.lock().by_session.len()
+        self.lock().len()
     }
 
     pub fn is_empty(&self) -> bool {

@@ -8,9 +8,9 @@
 //! a session another replica has written since is read from the rows again,
 //! never served stale: the answers are the same with or without it.
 
-use std::collections::HashMap;
 use std::sync::{Mutex, MutexGuard, PoisonError};
 
+use super::recently_used::RecentlyUsed;
 use super::{LegRecord, SessionId};
 use rssi_core::session::Session;
 
@@ -31,14 +31,21 @@ struct Entry {
     session: Session,
     legs: Vec<LegRecord>,
     samples: usize,
-    used: u64,
 }
 
 #[derive(Default)]
 struct Entries {
-    clock: u64,
+    /// Samples of all entries.
     samples: usize,
-    by_session: HashMap<SessionId, Entry>,
+    by_session: RecentlyUsed<Entry>,
+}
+
+impl Entries {
+    fn remove(&mut self, id: &SessionId) {
+        if let Some(old) = self.by_session.remove(id) {
+            self.samples -= old.samples;
+        }
+    }
 }
 
 /// At most [`DECODED_SESSION_SAMPLES`] samples' worth of decoded sessions.
@@ -73,14 +80,8 @@ impl DecodedSessions {
     /// kept, or kept at another write).
     pub fn get(&self, id: &SessionId, stamp: RowStamp) -> Option<(Session, Vec<LegRecord>)> {
         let mut entries = self.lock();
-        entries.clock += 1;
-        let clock = entries.clock;
         let entry = entries.by_session.get_mut(id)?;
-        if entry.stamp != stamp {
-            return None;
-        }
-        entry.used = clock;
-        Some((entry.session.clone(), entry.legs.clone()))
+        (entry.stamp == stamp).then(|| (entry.session.clone(), entry.legs.clone()))
     }
 
     /// Keep `session` as the row holds it at `stamp`, dropping the least
@@ -89,14 +90,10 @@ impl DecodedSessions {
     pub fn put(&self, id: &SessionId, stamp: RowStamp, session: &Session, legs: &[LegRecord]) {
         let samples = samples_of(session);
         let mut entries = self.lock();
-        if let Some(old) = entries.by_session.remove(id) {
-            entries.samples -= old.samples;
-        }
+        entries.remove(id);
         if samples > self.capacity_samples {
             return;
         }
-        entries.clock += 1;
-        let used = entries.clock;
         entries.samples += samples;
         entries.by_session.insert(
             id.clone(),
@@ -105,27 +102,18 @@ impl DecodedSessions {
                 session: session.clone(),
                 legs: legs.to_vec(),
                 samples,
-                used,
             },
         );
         while entries.samples > self.capacity_samples {
-            let oldest = entries
-                .by_session
-                .iter()
-                .min_by_key(|(_, e)| e.used)
-                .map(|(id, _)| id.clone());
-            let Some(oldest) = oldest else { break };
-            if let Some(old) = entries.by_session.remove(&oldest) {
-                entries.samples -= old.samples;
-            }
+            let Some(old) = entries.by_session.pop_oldest() else {
+                break;
+            };
+            entries.samples -= old.samples;
         }
     }
 
     pub fn forget(&self, id: &SessionId) {
-        let mut entries = self.lock();
-        if let Some(old) = entries.by_session.remove(id) {
-            entries.samples -= old.samples;
-        }
+        self.lock().remove(id);
     }
 
     /// Sessions kept.

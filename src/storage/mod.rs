@@ -24,6 +24,7 @@
 
 pub mod decoded;
 pub mod memory;
+pub mod recently_used;
 pub mod sql;
 
 use std::future::Future;
