@@ -14,9 +14,11 @@ use super::recently_used::RecentlyUsed;
 use super::{LegRecord, SessionId};
 use rssi_core::session::Session;
 
-/// Samples of all kept sessions together (about 40 bytes each with their
-/// answers' share: some 10–20 MB; a 30-leg session of 11-sample legs holds
-/// 330). The least recently used sessions go first beyond it.
+/// Samples of all kept sessions together (a 30-leg session of 11-sample
+/// legs holds 330, so about 400 such sessions); the least recently used
+/// sessions go first beyond it. The bound is in samples because a session's
+/// size grows with them (its answers with its legs); its bytes were not
+/// measured.
 pub const DECODED_SESSION_SAMPLES: usize = 1 << 17;
 
 /// What a session row says of the write it holds.

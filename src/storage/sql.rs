@@ -1553,12 +1553,18 @@ mod tests {
     use rssi_core::config::SessionConfig;
     use rssi_core::geometry::Point3;
 
-    #[tokio::test]
-    async fn sqlite_file_keeps_sessions_and_compares_and_swaps_versions() {
+    /// A fresh directory for a test's SQLite file, and the file's URL.
+    fn temp_sqlite() -> (std::path::PathBuf, String) {
         let dir =
             std::env::temp_dir().join(format!("rssi-sql-unit-{}", super::super::random_u64()));
         std::fs::create_dir_all(&dir).unwrap();
         let url = format!("sqlite://{}", dir.join("t.db").display());
+        (dir, url)
+    }
+
+    #[tokio::test]
+    async fn sqlite_file_keeps_sessions_and_compares_and_swaps_versions() {
+        let (dir, url) = temp_sqlite();
         let store = SqliteStore::connect(&url).await.unwrap();
         let session =
             Session::new(SessionConfig::default(), Point3::new(0.0, 0.0, 0.0), 9).unwrap();
@@ -1646,10 +1652,7 @@ mod tests {
     /// answers the same record as a read from the rows.
     #[tokio::test]
     async fn a_decoded_session_is_never_served_after_another_writer_moved_it_on() {
-        let dir =
-            std::env::temp_dir().join(format!("rssi-sql-unit-{}", super::super::random_u64()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let url = format!("sqlite://{}", dir.join("t.db").display());
+        let (dir, url) = temp_sqlite();
         let (a, b) = (
             SqliteStore::connect(&url).await.unwrap(),
             SqliteStore::connect_beside_server(&url).await.unwrap(),
@@ -1709,10 +1712,7 @@ mod tests {
 
     #[tokio::test]
     async fn sqlite_creates_an_imported_session_with_its_legs_or_nothing() {
-        let dir =
-            std::env::temp_dir().join(format!("rssi-sql-unit-{}", super::super::random_u64()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let url = format!("sqlite://{}", dir.join("t.db").display());
+        let (dir, url) = temp_sqlite();
         let store = SqliteStore::connect(&url).await.unwrap();
         let mut session =
             Session::new(SessionConfig::default(), Point3::new(0.0, 0.0, 0.0), 9).unwrap();
