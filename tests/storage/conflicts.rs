@@ -10,8 +10,11 @@ use serde_json::Value;
 
 use crate::support::{Server, TempDir, create, http, run_tag, spec};
 
-/// More than the pool of either engine (SQLite 4, PostgreSQL 8 connections).
-const CONCURRENT_CREATES: usize = 64;
+/// More than the pool of either engine (SQLite 4, PostgreSQL 8 connections),
+/// and well under the server's connections per client address (64 by
+/// default: 64 creates beside the client's first connection got one of them
+/// reset on accept).
+const CONCURRENT_CREATES: usize = 32;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
 async fn concurrent_creates_for_a_busy_uav_are_each_told_409() {
