@@ -44,19 +44,23 @@ fn sign_test_p(wins: usize, n: usize) -> f64 {
 
 /// Complementary error function (Numerical Recipes' `erfcc`, |error| < 1.2e-7).
 fn erfc(x: f64) -> f64 {
+    /// The polynomial's coefficients in `t`, highest power first (Horner).
+    const COEFFICIENTS: [f64; 10] = [
+        0.170_872_77,
+        -0.822_152_23,
+        1.488_515_87,
+        -1.135_203_98,
+        0.278_868_07,
+        -0.186_288_06,
+        0.096_784_18,
+        0.374_091_96,
+        1.000_023_68,
+        -1.265_512_23,
+    ];
     let z = x.abs();
     let t = 1.0 / (1.0 + 0.5 * z);
-    let r = t
-        * (-z * z - 1.265_512_23
-            + t * (1.000_023_68
-                + t * (0.374_091_96
-                    + t * (0.096_784_18
-                        + t * (-0.186_288_06
-                            + t * (0.278_868_07
-                                + t * (-1.135_203_98
-                                    + t * (1.488_515_87
-                                        + t * (-0.822_152_23 + t * 0.170_872_77)))))))))
-            .exp();
+    let polynomial = COEFFICIENTS.iter().fold(0.0, |acc, c| acc * t + c);
+    let r = t * (-z * z + polynomial).exp();
     if x >= 0.0 { r } else { 2.0 - r }
 }
 
