@@ -11,7 +11,9 @@
 //! and one tenant here.
 //! `batch_ml` runs once per `--grid-searches` entry, so the exhaustive grid
 //! search and the coarse-to-fine one are measured through the same server
-//! build in the same run.
+//! build in the same run. `--idle-sessions N` measures memory instead: N
+//! sessions of exactly `--idle-legs` legs, then the RSS growth per session,
+//! over all of them and over the second half alone.
 
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
@@ -68,6 +70,15 @@ pub struct BenchLoadArgs {
     /// `<PLOT>.svg` and `<PLOT>.png`.
     #[arg(long)]
     pub plot: Option<PathBuf>,
+    /// Instead of the timed load: fly this many sessions of exactly
+    /// `--idle-legs` legs each (as many at once as the first `--uavs`
+    /// value), then report the growth of the server's RSS per session,
+    /// the sessions now idle (0: the timed load).
+    #[arg(long, default_value_t = 0)]
+    pub idle_sessions: usize,
+    /// Legs of each session of `--idle-sessions`.
+    #[arg(long, default_value_t = 30)]
+    pub idle_legs: u32,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -312,73 +323,101 @@ async fn fly_uav(
     let mut trial = uav as u64 * 1000;
     while Instant::now() < deadline {
         trial += 1;
-        let mut spec = FlightSpec::trial(seed, trial, estimator.into(), SIGMA_DB);
-        // Unique to this process and run: a PostgreSQL database keeps the
-        // sessions of earlier runs, some still active.
-        spec.uav_id = format!("load-{}-{run}-{uav}-{trial}", std::process::id());
+        let spec = bench_flight(seed, trial, estimator, &run, uav);
         let mut request = spec.session_request();
         if let Some(g) = grid_search {
             request.solver.batch.grid_search = g.into();
         }
-        let session = match client.create_session(&request).await {
-            Ok(session) => session,
+        fly_session(&client, &spec, &request, &mut tally, deadline).await;
+    }
+    tally
+}
+
+/// The simulated flight of `trial`, with a UAV id unique to this process
+/// and run: a PostgreSQL database keeps the sessions of earlier runs, some
+/// still active.
+fn bench_flight(
+    seed: u64,
+    trial: u64,
+    estimator: FlyEstimator,
+    run: &str,
+    uav: usize,
+) -> FlightSpec {
+    let mut spec = FlightSpec::trial(seed, trial, estimator.into(), SIGMA_DB);
+    spec.uav_id = format!("load-{}-{run}-{uav}-{trial}", std::process::id());
+    spec
+}
+
+/// Create one session of `request` and fly its legs until it stops or
+/// `deadline` passes; a create or leg the server sheds is sent again.
+async fn fly_session(
+    client: &ApiClient,
+    spec: &FlightSpec,
+    request: &crate::wire::SessionCreate,
+    tally: &mut UavTally,
+    deadline: Instant,
+) {
+    let session = loop {
+        match client.create_session(request).await {
+            Ok(session) => break session,
             Err(e) if e.is_transient() => {
                 tally.shed += 1;
+                if Instant::now() >= deadline {
+                    return;
+                }
                 tokio::time::sleep(SHED_RETRY_PAUSE).await;
-                continue;
             }
             Err(e) => {
                 tally.failed(&e);
-                continue;
+                return;
+            }
+        }
+    };
+    tally.sessions += 1;
+    let spacing = session.config.flight.sample_spacing_m;
+    let mut world = spec.world();
+    let mut at = Point3::new(session.start.x_m, session.start.y_m, session.start.z_m);
+    let mut next = session.next_waypoint;
+    let mut sequence = 1;
+    while let Some(to) = next {
+        if Instant::now() >= deadline {
+            break;
+        }
+        let to = Point3::new(to.x_m, to.y_m, to.z_m);
+        let samples = world.fly_leg(&at, &to, spacing);
+        let body = LegCreate {
+            sequence,
+            samples: samples.iter().map(SampleDto::from).collect(),
+        };
+        // Timed from the first post: a shed leg's wait counts.
+        let sent = Instant::now();
+        let posted = loop {
+            match client.post_leg(&session.id, &body).await {
+                Err(e) if e.is_transient() && Instant::now() < deadline => {
+                    tally.shed += 1;
+                    tokio::time::sleep(SHED_RETRY_PAUSE).await;
+                }
+                other => break other,
             }
         };
-        tally.sessions += 1;
-        let spacing = session.config.flight.sample_spacing_m;
-        let mut world = spec.world();
-        let mut at = Point3::new(session.start.x_m, session.start.y_m, session.start.z_m);
-        let mut next = session.next_waypoint;
-        let mut sequence = 1;
-        while let Some(to) = next {
-            if Instant::now() >= deadline {
-                break;
+        match posted {
+            Ok(answer) => {
+                tally.latencies.push(sent.elapsed());
+                next = match answer.body.status {
+                    SessionStatusDto::Active => answer.body.next_waypoint,
+                    _ => None,
+                };
+                at = to;
+                sequence += 1;
             }
-            let to = Point3::new(to.x_m, to.y_m, to.z_m);
-            let samples = world.fly_leg(&at, &to, spacing);
-            let body = LegCreate {
-                sequence,
-                samples: samples.iter().map(SampleDto::from).collect(),
-            };
-            // Timed from the first post: a shed leg's wait counts.
-            let sent = Instant::now();
-            let posted = loop {
-                match client.post_leg(&session.id, &body).await {
-                    Err(e) if e.is_transient() && Instant::now() < deadline => {
-                        tally.shed += 1;
-                        tokio::time::sleep(SHED_RETRY_PAUSE).await;
-                    }
-                    other => break other,
-                }
-            };
-            match posted {
-                Ok(answer) => {
-                    tally.latencies.push(sent.elapsed());
-                    next = match answer.body.status {
-                        SessionStatusDto::Active => answer.body.next_waypoint,
-                        _ => None,
-                    };
-                    at = to;
-                    sequence += 1;
-                }
-                // Shed until the run ended: not a failure of the server.
-                Err(e) if e.is_transient() => break,
-                Err(e) => {
-                    tally.failed(&e);
-                    break;
-                }
+            // Shed until the run ended: not a failure of the server.
+            Err(e) if e.is_transient() => break,
+            Err(e) => {
+                tally.failed(&e);
+                break;
             }
         }
     }
-    tally
 }
 
 /// Mean of the server's `rssi_locator_solve_duration_seconds` over leg solves, ms.
@@ -468,6 +507,145 @@ async fn run_one(
     })
 }
 
+/// One `--idle-sessions` measurement.
+#[derive(Debug, Clone)]
+pub struct IdleRow {
+    pub store: BenchStore,
+    pub estimator: FlyEstimator,
+    pub sessions: u64,
+    pub legs: usize,
+    pub errors: u64,
+    pub rss_before_kib: Option<f64>,
+    /// The RSS when half of the sessions had flown.
+    pub rss_halfway_kib: Option<f64>,
+    pub rss_after_kib: Option<f64>,
+}
+
+impl IdleRow {
+    /// RSS growth over the whole run, per session.
+    fn kib_per_session(&self) -> Option<f64> {
+        match (self.rss_before_kib, self.rss_after_kib) {
+            (Some(b), Some(a)) if self.sessions > 0 => Some((a - b) / self.sessions as f64),
+            _ => None,
+        }
+    }
+
+    /// RSS growth over the second half of the sessions, per session: what
+    /// one more idle session costs, without what the process allocates
+    /// once (pools, caches filling up to their bound, the allocator's high
+    /// water mark of the first solves).
+    fn marginal_kib_per_session(&self) -> Option<f64> {
+        let second_half = self.sessions - self.sessions / 2;
+        match (self.rss_halfway_kib, self.rss_after_kib) {
+            (Some(h), Some(a)) if second_half > 0 => Some((a - h) / second_half as f64),
+            _ => None,
+        }
+    }
+}
+
+/// How long the idle sessions may take to fly, in all.
+const IDLE_FLIGHT_TIMEOUT: Duration = Duration::from_secs(3600);
+
+/// Fly `args.idle_sessions` sessions of exactly `args.idle_legs` legs,
+/// `concurrency` at a time, on a fresh server, and read its RSS before the
+/// first and after the last.
+async fn idle_one(
+    args: &BenchLoadArgs,
+    store: BenchStore,
+    estimator: FlyEstimator,
+    concurrency: usize,
+) -> anyhow::Result<IdleRow> {
+    let run = format!("idle-{store:?}-{estimator:?}").to_lowercase();
+    let server = start_server(args, store, &run).await?;
+    let client = ApiClient::new(&server.base, CLIENT_TIMEOUT)?;
+    let rss_before_kib = rss_kib(server.child.id());
+    let deadline = Instant::now() + IDLE_FLIGHT_TIMEOUT;
+    let next = Arc::new(AtomicU64::new(0));
+    let done = Arc::new(AtomicU64::new(0));
+    let halfway = Arc::new(std::sync::OnceLock::new());
+    let pid = server.child.id();
+    let total = args.idle_sessions as u64;
+    let tasks: Vec<_> = (0..concurrency.max(1))
+        .map(|uav| {
+            let (client, next, run) = (client.clone(), Arc::clone(&next), run.clone());
+            let (done, halfway) = (Arc::clone(&done), Arc::clone(&halfway));
+            let (seed, legs) = (args.seed, args.idle_legs);
+            tokio::spawn(async move {
+                let mut tally = UavTally::default();
+                loop {
+                    let trial = next.fetch_add(1, Ordering::Relaxed);
+                    if trial >= total {
+                        break;
+                    }
+                    let spec = bench_flight(seed, trial + 1, estimator, &run, uav);
+                    let mut request = spec.session_request();
+                    request.termination.max_legs = legs;
+                    request.termination.min_legs = Some(legs);
+                    fly_session(&client, &spec, &request, &mut tally, deadline).await;
+                    if done.fetch_add(1, Ordering::Relaxed) + 1 == total / 2 {
+                        let _ = halfway.set(rss_kib(pid));
+                    }
+                }
+                tally
+            })
+        })
+        .collect();
+    let (mut sessions, mut legs, mut errors) = (0, 0, 0);
+    let mut first_error = None;
+    for t in tasks {
+        let tally = t.await?;
+        sessions += tally.sessions;
+        legs += tally.latencies.len();
+        errors += tally.errors;
+        first_error = first_error.or(tally.first_error);
+    }
+    if let Some(e) = first_error {
+        eprintln!("{run}: {errors} requests failed; the first: {e}");
+    }
+    Ok(IdleRow {
+        store,
+        estimator,
+        sessions,
+        legs,
+        errors,
+        rss_before_kib,
+        rss_halfway_kib: halfway.get().copied().flatten(),
+        rss_after_kib: rss_kib(pid),
+    })
+}
+
+/// Every `--idle-sessions` combination, as a Markdown table.
+fn run_idle(args: &BenchLoadArgs, runtime: &tokio::runtime::Runtime) -> anyhow::Result<()> {
+    let concurrency = args.uavs.first().copied().unwrap_or(1);
+    println!(
+        "| store | estimator | sessions | legs per session | errors | RSS before MiB | RSS after MiB | RSS KiB per idle session | second half: KiB per idle session |"
+    );
+    println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- |");
+    let mib = |kib: Option<f64>| optional(kib.map(|k| k / 1024.0), 1);
+    for &store in &args.stores {
+        for &estimator in &args.estimators {
+            let r = runtime.block_on(idle_one(args, store, estimator, concurrency))?;
+            let per_session = if r.sessions > 0 {
+                r.legs as f64 / r.sessions as f64
+            } else {
+                0.0
+            };
+            println!(
+                "| {} | {} | {} | {per_session:.1} | {} | {} | {} | {} | {} |",
+                name(&r.store),
+                name(&r.estimator),
+                r.sessions,
+                r.errors,
+                mib(r.rss_before_kib),
+                mib(r.rss_after_kib),
+                optional(r.kib_per_session(), 1),
+                optional(r.marginal_kib_per_session(), 1),
+            );
+        }
+    }
+    Ok(())
+}
+
 fn name<T: ValueEnum>(v: &T) -> String {
     v.to_possible_value()
         .map(|p| p.get_name().to_owned())
@@ -505,6 +683,9 @@ pub fn run(args: &BenchLoadArgs) -> anyhow::Result<()> {
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()?;
+    if args.idle_sessions > 0 {
+        return run_idle(args, &runtime);
+    }
     println!(
         "| store | estimator | grid search | UAVs | legs | legs/s | p50 ms | p99 ms | errors | shed | sessions | mean solve ms | /healthz req/s | RSS KiB/session |"
     );

@@ -169,13 +169,14 @@ async fn ingest_with_retries(
         // The session may have grown since the last attempt: checked each time.
         let held = record.session.legs().iter().map(Vec::len).sum();
         service.limits().check_session_samples(held, adding)?;
-        let session = solve_leg(service, tenant, sid, &record, leg).await?;
+        let version = record.version;
+        let session = solve_leg(service, tenant, sid, record.session, leg).await?;
         let leg_record = LegRecord {
             sequence,
             fingerprint: print.clone(),
             received_at_ms: now_ms(),
         };
-        if let Some(view) = commit(service, sid, &record, session, leg_record).await? {
+        if let Some(view) = commit(service, sid, version, session, leg_record).await? {
             return Ok(Ingested::Created(view));
         }
     }
@@ -186,7 +187,8 @@ async fn ingest_with_retries(
     .into())
 }
 
-/// The stored session with `leg` ingested, solved on the pool. A batch
+/// The stored session (read for this attempt alone, so it is moved in,
+/// not copied) with `leg` ingested, solved on the pool. A batch
 /// session borrows its grid sums from the process's cache for the solve and
 /// gives them back whatever happens next (they check themselves against the
 /// legs); the store keeps the session alone. Other sessions have no grid
@@ -195,12 +197,11 @@ async fn solve_leg(
     service: &Service,
     tenant: &str,
     sid: &SessionId,
-    record: &SessionRecord,
+    mut session: Session,
     leg: Arc<ValidLeg>,
 ) -> Result<Session, ServiceError> {
-    let estimator = record.session.config().estimator;
+    let estimator = session.config().estimator;
     let kind = solve_kind(estimator.into());
-    let mut session = record.session.clone();
     let batch = estimator == EstimatorKind::BatchMl;
     if batch {
         let cached = service.grid_caches().take(sid);
@@ -225,14 +226,14 @@ async fn solve_leg(
     Ok(session)
 }
 
-/// Append the leg by compare-and-swap on the version `record` was read at:
+/// Append the leg by compare-and-swap on the `version` the session was read at:
 /// its answer, or `None` when another writer committed first (the caller
 /// re-reads and decides again: it may have been this very leg, posted twice
 /// at once).
 async fn commit(
     service: &Service,
     sid: &SessionId,
-    record: &SessionRecord,
+    version: u64,
     session: Session,
     leg: LegRecord,
 ) -> Result<Option<LegOutcomeView>, ServiceError> {
@@ -240,7 +241,7 @@ async fn commit(
     let index = (leg.sequence - 1) as usize;
     let now = leg.received_at_ms;
     let append = LegAppend {
-        expected_version: record.version,
+        expected_version: version,
         session,
         leg,
     };

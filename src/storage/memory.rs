@@ -108,9 +108,16 @@ impl Inner {
             .filter(|r| query.uav_id.as_ref().is_none_or(|u| &r.uav_id == u))
             .filter(|r| query.status.is_none_or(|s| r.status() == s))
             .collect();
+        let total = matching.len();
+        if query.limit == 0 {
+            // A count (the tenant quota asks for one per create): no order needed.
+            return Page {
+                items: Vec::new(),
+                total,
+            };
+        }
         let order = |r: &SessionRecord| (r.created_at_ms, self.insertion.get(&r.id).copied());
         matching.sort_by_key(|r| order(r));
-        let total = matching.len();
         let items = matching
             .into_iter()
             .skip(query.offset)

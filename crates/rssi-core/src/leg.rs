@@ -1,7 +1,7 @@
 //! The paper's per-leg estimate: distance ratios solved by PSO then LM
 //! (docs/METHOD.md §2), with the mirror ambiguity resolved against a prior.
 
-use nalgebra::{DMatrix, DVector, DVectorView};
+use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
 use super::channel::MIN_DISTANCE_M;
@@ -16,6 +16,11 @@ use super::rng::SeededRng;
 #[derive(Debug, Clone)]
 pub struct DistanceRatioProblem {
     positions: Vec<Point3>,
+    /// The positions again, one array per axis, so the cost's distance loop
+    /// runs over contiguous values the compiler vectorises.
+    east_m: Vec<f64>,
+    north_m: Vec<f64>,
+    up_m: Vec<f64>,
     ratios: Vec<f64>,
     dims: usize,
     z_fixed_m: f64,
@@ -27,6 +32,9 @@ impl DistanceRatioProblem {
         let r1 = samples[0].rssi_dbm;
         Self {
             positions: samples.iter().map(|s| s.position).collect(),
+            east_m: samples.iter().map(|s| s.position.x_m).collect(),
+            north_m: samples.iter().map(|s| s.position.y_m).collect(),
+            up_m: samples.iter().map(|s| s.position.z_m).collect(),
             ratios: samples[1..]
                 .iter()
                 .map(|s| 10f64.powf((r1 - s.rssi_dbm) / kappa_db))
@@ -62,8 +70,9 @@ impl DistanceRatioProblem {
     }
 }
 
-/// Residuals a cost evaluation holds on the stack; longer legs allocate.
-const COST_STACK_RESIDUALS: usize = 64;
+/// Lanes of the unrolled sum of squares: nalgebra's `dot` keeps eight
+/// partial sums, and the cost adds its squares in the same order.
+const SUM_LANES: usize = 8;
 
 impl DistanceRatioProblem {
     /// The residuals at `x` into `out` (one per ratio).
@@ -74,6 +83,72 @@ impl DistanceRatioProblem {
             *r = point.distance_m(p).max(MIN_DISTANCE_M) / d1 - rho;
         }
     }
+
+    /// Residuals `first..first + out.len()` at `point` into `out`, each
+    /// with the operations of `residuals_into` in the same order (the
+    /// distance as `Point3::distance_m` computes it), so the same bits.
+    #[inline(always)]
+    fn residual_block(&self, point: &Point3, d1: f64, first: usize, out: &mut [f64]) {
+        let range = first + 1..first + 1 + out.len();
+        let east = &self.east_m[range.clone()];
+        let north = &self.north_m[range.clone()];
+        let up = &self.up_m[range];
+        let ratios = &self.ratios[first..first + out.len()];
+        for (i, r) in out.iter_mut().enumerate() {
+            let d = ((point.x_m - east[i]).powi(2)
+                + (point.y_m - north[i]).powi(2)
+                + (point.z_m - up[i]).powi(2))
+            .sqrt()
+            .max(MIN_DISTANCE_M);
+            *r = d / d1 - ratios[i];
+        }
+    }
+}
+
+/// `Σ v²` in the order of nalgebra's `norm_squared` on a dynamic vector:
+/// eight partial sums over whole blocks of eight, combined as
+/// `(a0 + a4) + (a1 + a5) + (a2 + a6) + (a3 + a7)`, then the tail in turn.
+#[derive(Default)]
+struct SumOfSquaresInNalgebraOrder {
+    partial: [f64; SUM_LANES],
+}
+
+impl SumOfSquaresInNalgebraOrder {
+    #[inline(always)]
+    fn add_block(&mut self, block: &[f64; SUM_LANES]) {
+        for (sum, v) in self.partial.iter_mut().zip(block) {
+            *sum += v * v;
+        }
+    }
+
+    /// The total, with `tail` (fewer than eight values) added last.
+    #[inline(always)]
+    fn finish(self, tail: &[f64]) -> f64 {
+        let p = self.partial;
+        let mut total = 0.0;
+        total += p[0] + p[4];
+        total += p[1] + p[5];
+        total += p[2] + p[6];
+        total += p[3] + p[7];
+        for v in tail {
+            total += v * v;
+        }
+        total
+    }
+
+    /// `Σ v²` of a whole slice.
+    #[cfg(test)]
+    fn of(values: &[f64]) -> f64 {
+        let mut sum = Self::default();
+        let blocks = values.chunks_exact(SUM_LANES);
+        let tail = blocks.remainder();
+        for block in blocks {
+            let mut b = [0.0; SUM_LANES];
+            b.copy_from_slice(block);
+            sum.add_block(&b);
+        }
+        sum.finish(tail)
+    }
 }
 
 impl ResidualModel for DistanceRatioProblem {
@@ -83,18 +158,24 @@ impl ResidualModel for DistanceRatioProblem {
         r
     }
 
-    /// The default `½‖r‖²` without allocating the residuals (the swarm
-    /// evaluates it thousands of times per leg): the same sum through the
-    /// same nalgebra reduction, so the same bits.
+    /// The default `½‖r‖²` without storing the residuals (the swarm
+    /// evaluates it thousands of times per leg): each residual computed as
+    /// `residuals` does and summed in nalgebra's order, so the same bits
+    /// (test `the_swarm_cost_has_the_bits_of_half_the_squared_residual_norm`).
     fn cost(&self, x: &[f64]) -> f64 {
+        let point = self.point(x);
+        let d1 = point.distance_m(&self.positions[0]).max(MIN_DISTANCE_M);
         let m = self.ratios.len();
-        let c = if m <= COST_STACK_RESIDUALS {
-            let mut buffer = [0.0; COST_STACK_RESIDUALS];
-            self.residuals_into(x, &mut buffer[..m]);
-            0.5 * DVectorView::from_slice(&buffer[..m], m).norm_squared()
-        } else {
-            0.5 * self.residuals(x).norm_squared()
-        };
+        let whole = m - m % SUM_LANES;
+        let mut sum = SumOfSquaresInNalgebraOrder::default();
+        let mut block = [0.0; SUM_LANES];
+        for first in (0..whole).step_by(SUM_LANES) {
+            self.residual_block(&point, d1, first, &mut block);
+            sum.add_block(&block);
+        }
+        let tail = &mut block[..m - whole];
+        self.residual_block(&point, d1, whole, tail);
+        let c = 0.5 * sum.finish(tail);
         if c.is_finite() { c } else { f64::INFINITY }
     }
 
@@ -296,4 +377,79 @@ pub fn mirror_across_track(samples: &[Sample], point: &Point3) -> Option<Point3>
         cy + 2.0 * along * ty - vy,
         point.z_m,
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn random_leg(rng: &mut SeededRng, samples: usize) -> Vec<Sample> {
+        (0..samples)
+            .map(|_| Sample {
+                position: Point3::new(
+                    rng.uniform_in(-500.0, 500.0),
+                    rng.uniform_in(-500.0, 500.0),
+                    rng.uniform_in(20.0, 120.0),
+                ),
+                rssi_dbm: rng.uniform_in(-110.0, -40.0),
+                timestamp_s: None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_sum_of_squares_has_the_bits_of_nalgebras_norm_squared() {
+        let mut rng = SeededRng::from_seed(41);
+        for len in 0..40 {
+            let values: Vec<f64> = (0..len).map(|_| rng.uniform_in(-3.0, 3.0)).collect();
+            let ours = SumOfSquaresInNalgebraOrder::of(&values);
+            let theirs = DVector::from_column_slice(&values).norm_squared();
+            assert_eq!(ours.to_bits(), theirs.to_bits(), "length {len}");
+        }
+    }
+
+    #[test]
+    fn the_swarm_cost_has_the_bits_of_half_the_squared_residual_norm() {
+        let mut rng = SeededRng::from_seed(42);
+        for samples in 2..=70 {
+            let leg = random_leg(&mut rng, samples);
+            for dims in [2, 3] {
+                let problem = DistanceRatioProblem::new(&leg, 20.0, dims, 0.0);
+                for _ in 0..20 {
+                    let x = [
+                        rng.uniform_in(-800.0, 800.0),
+                        rng.uniform_in(-800.0, 800.0),
+                        rng.uniform_in(0.0, 50.0),
+                    ];
+                    let expected = 0.5 * problem.residuals(&x[..dims]).norm_squared();
+                    let expected = if expected.is_finite() {
+                        expected
+                    } else {
+                        f64::INFINITY
+                    };
+                    assert_eq!(
+                        problem.cost(&x[..dims]).to_bits(),
+                        expected.to_bits(),
+                        "{samples} samples, {dims} dims, x = {x:?}"
+                    );
+                }
+                // On a sample: the distance floor, as the residuals have it.
+                let on_first = [
+                    leg[0].position.x_m,
+                    leg[0].position.y_m,
+                    leg[0].position.z_m,
+                ];
+                let expected = 0.5 * problem.residuals(&on_first[..dims]).norm_squared();
+                let expected = if expected.is_finite() {
+                    expected
+                } else {
+                    f64::INFINITY
+                };
+                assert_eq!(
+                    problem.cost(&on_first[..dims]).to_bits(),
+                    expected.to_bits()
+                );
+            }
+        }
+    }
 }

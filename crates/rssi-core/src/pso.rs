@@ -35,10 +35,17 @@ where
     F: Fn(&[f64]) -> f64,
 {
     let dims = lower.len();
-    let eval = |x: &[f64]| {
-        let c = cost(x);
-        if c.is_finite() { c } else { f64::INFINITY }
-    };
+    if dims == 0 {
+        // Nothing to search: the one point there is.
+        return PsoReport {
+            best: Vec::new(),
+            cost: eval_finite(&cost, &[]),
+            iterations: 0,
+            evaluations: 1,
+            stop: PsoStop::MaxIterations,
+        };
+    }
+    let eval = |x: &[f64]| eval_finite(&cost, x);
     let width: Vec<f64> = lower.iter().zip(upper).map(|(lo, hi)| hi - lo).collect();
     let v_max: Vec<f64> = width
         .iter()
@@ -46,28 +53,25 @@ where
         .collect();
     let n = config.particles.max(1);
 
-    let mut positions: Vec<Vec<f64>> = Vec::with_capacity(n);
-    let mut velocities: Vec<Vec<f64>> = Vec::with_capacity(n);
+    // One flat array per swarm quantity, particle `i` at `i·dims..(i+1)·dims`.
+    let mut positions: Vec<f64> = Vec::with_capacity(n * dims);
+    let mut velocities: Vec<f64> = Vec::with_capacity(n * dims);
     for _ in 0..n {
-        positions.push(
-            (0..dims)
-                .map(|d| rng.uniform_in(lower[d], upper[d]))
-                .collect(),
-        );
-        velocities.push(
-            (0..dims)
-                .map(|d| {
-                    let v0 = width[d] * config.initial_velocity_fraction;
-                    rng.uniform_in(-v0, v0)
-                })
-                .collect(),
-        );
+        for (lo, hi) in lower.iter().zip(upper) {
+            positions.push(rng.uniform_in(*lo, *hi));
+        }
+        for w in &width {
+            let v0 = w * config.initial_velocity_fraction;
+            velocities.push(rng.uniform_in(-v0, v0));
+        }
     }
     let mut personal_best = positions.clone();
-    let mut personal_cost: Vec<f64> = positions.iter().map(|p| eval(p)).collect();
+    let mut personal_cost: Vec<f64> = (0..n)
+        .map(|i| eval(particle(&positions, i, dims)))
+        .collect();
     let mut evaluations = n;
     let mut best_index = argmin(&personal_cost);
-    let mut global_best = personal_best[best_index].clone();
+    let mut global_best = particle(&personal_best, best_index, dims).to_vec();
     let mut global_cost = personal_cost[best_index];
 
     let mut stalled = 0;
@@ -79,34 +83,44 @@ where
         }
         iterations += 1;
         let previous = global_cost;
-        for i in 0..n {
-            for d in 0..dims {
+        let particles = positions
+            .chunks_exact_mut(dims)
+            .zip(velocities.chunks_exact_mut(dims))
+            .zip(personal_best.chunks_exact_mut(dims))
+            .zip(personal_cost.iter_mut());
+        for (((position, velocity), best), best_cost) in particles {
+            let axes = position
+                .iter_mut()
+                .zip(velocity.iter_mut())
+                .zip(best.iter())
+                .zip(global_best.iter().zip(&v_max))
+                .zip(lower.iter().zip(upper));
+            for ((((x, v), own), (global, v_max)), (lo, hi)) in axes {
                 let r1 = rng.uniform();
                 let r2 = rng.uniform();
-                let x = positions[i][d];
-                let mut v = config.inertia * velocities[i][d]
-                    + config.cognitive * r1 * (personal_best[i][d] - x)
-                    + config.social * r2 * (global_best[d] - x);
-                v = v.clamp(-v_max[d], v_max[d]);
-                let mut next = x + v;
-                if next < lower[d] || next > upper[d] {
-                    next = next.clamp(lower[d], upper[d]);
-                    v = 0.0;
+                let mut step = config.inertia * *v
+                    + config.cognitive * r1 * (own - *x)
+                    + config.social * r2 * (global - *x);
+                step = step.clamp(-v_max, *v_max);
+                let mut next = *x + step;
+                if next < *lo || next > *hi {
+                    next = next.clamp(*lo, *hi);
+                    step = 0.0;
                 }
-                positions[i][d] = next;
-                velocities[i][d] = v;
+                *x = next;
+                *v = step;
             }
-            let c = eval(&positions[i]);
+            let c = eval(position);
             evaluations += 1;
-            if c < personal_cost[i] {
-                personal_cost[i] = c;
-                personal_best[i].clone_from(&positions[i]);
+            if c < *best_cost {
+                *best_cost = c;
+                best.copy_from_slice(position);
             }
         }
         best_index = argmin(&personal_cost);
         if personal_cost[best_index] < global_cost {
             global_cost = personal_cost[best_index];
-            global_best.clone_from(&personal_best[best_index]);
+            global_best.copy_from_slice(particle(&personal_best, best_index, dims));
         }
         let improved =
             previous - global_cost > config.stall_rel_tol * previous.abs().max(f64::MIN_POSITIVE);
@@ -123,6 +137,17 @@ where
         evaluations,
         stop,
     }
+}
+
+/// `cost(x)`, with a non-finite cost counted as +∞.
+fn eval_finite<F: Fn(&[f64]) -> f64>(cost: &F, x: &[f64]) -> f64 {
+    let c = cost(x);
+    if c.is_finite() { c } else { f64::INFINITY }
+}
+
+/// Particle `i` of a flat swarm array.
+fn particle(values: &[f64], i: usize, dims: usize) -> &[f64] {
+    &values[i * dims..(i + 1) * dims]
 }
 
 fn argmin(values: &[f64]) -> usize {
