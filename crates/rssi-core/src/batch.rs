@@ -231,14 +231,24 @@ impl ProfiledMlProblem {
     fn implied_power(&self, x: &[f64]) -> DVector<f64> {
         let p = self.point(x);
         let s = self.exponent_scale(x);
-        DVector::from_iterator(
-            self.positions.len(),
-            self.positions
-                .iter()
-                .zip(&self.rssi_dbm)
-                .zip(&self.kappa_db)
-                .map(|((pos, r), k)| r + s * k * p.distance_m(pos).max(MIN_DISTANCE_M).log10()),
-        )
+        let mut implied = DVector::zeros(self.positions.len());
+        self.log_distances_into(&p, 0, implied.as_mut_slice());
+        for ((a, r), k) in implied.iter_mut().zip(&self.rssi_dbm).zip(&self.kappa_db) {
+            *a = r + s * k * *a;
+        }
+        implied
+    }
+
+    /// `log10 d_k(p)` of samples `first..first + out.len()` into `out`, each
+    /// distance floored at [`MIN_DISTANCE_M`]: all the distances first (the
+    /// compiler packs their square roots), then their logarithms.
+    fn log_distances_into(&self, p: &Point3, first: usize, out: &mut [f64]) {
+        for (l, position) in out.iter_mut().zip(&self.positions[first..]) {
+            *l = p.distance_m(position).max(MIN_DISTANCE_M);
+        }
+        for l in out.iter_mut() {
+            *l = l.log10();
+        }
     }
 
     /// `W·v`: the AR(1) whitening of the observed samples (identity for
@@ -381,12 +391,16 @@ impl ProfiledMlProblem {
         let mut implied = Vec::with_capacity(n);
         let mut state = 0.0;
         let (mut vv, mut uv, mut uu) = (0.0, 0.0, 0.0);
+        let mut log_distance = [0.0; PREFIX_CHECK_ROWS];
         for k in 0..n {
+            if k % PREFIX_CHECK_ROWS == 0 {
+                // The log-distances of the rows up to the next check.
+                let rows = PREFIX_CHECK_ROWS.min(n - k);
+                self.log_distances_into(&p, k, &mut log_distance[..rows]);
+            }
             // As `implied_power` computes it, bit for bit.
             implied.push(
-                self.rssi_dbm[k]
-                    + s * self.kappa_db[k]
-                        * p.distance_m(&self.positions[k]).max(MIN_DISTANCE_M).log10(),
+                self.rssi_dbm[k] + s * self.kappa_db[k] * log_distance[k % PREFIX_CHECK_ROWS],
             );
             // The bound's sums shift by the first implied power: the
             // profiled cost ignores a constant, and the sums stay small.
@@ -1699,6 +1713,10 @@ impl GridLayout {
     }
 }
 
+/// Grid cells a [`GridCache`] update takes at a time (distances, then
+/// logarithms, then sums).
+const GRID_UPDATE_BLOCK: usize = 16;
+
 impl GridCache {
     /// Bring the sums up to `samples` (rebuilding them when the layout or the
     /// history differs from what was summed).
@@ -1750,18 +1768,30 @@ impl GridCache {
             let first = self.last_observed.is_none();
             self.last_observed = Some(sample.position);
             let u = (1.0 - rho) / innovation;
-            for cell in &mut self.cells {
-                let distance_m = cell.point.distance_m(&sample.position).max(MIN_DISTANCE_M);
-                let a = sample.rssi_dbm + kappa_db * distance_m.log10();
-                if first {
-                    cell.shift_dbm = a;
+            // In blocks of cells: the distances first (packed square roots),
+            // then their logarithms, then the sums, each cell's operations
+            // the same as one cell at a time, so the same bits.
+            for block in self.cells.chunks_mut(GRID_UPDATE_BLOCK) {
+                let mut log_distance = [0.0; GRID_UPDATE_BLOCK];
+                let log_distance = &mut log_distance[..block.len()];
+                for (l, cell) in log_distance.iter_mut().zip(block.iter()) {
+                    *l = cell.point.distance_m(&sample.position).max(MIN_DISTANCE_M);
                 }
-                let b = a - cell.shift_dbm;
-                let v = (b - rho * cell.previous_db) / innovation;
-                cell.previous_db = b;
-                cell.vv += v * v;
-                cell.uv += u * v;
-                cell.uu += u * u;
+                for l in log_distance.iter_mut() {
+                    *l = l.log10();
+                }
+                for (cell, l) in block.iter_mut().zip(log_distance.iter()) {
+                    let a = sample.rssi_dbm + kappa_db * l;
+                    if first {
+                        cell.shift_dbm = a;
+                    }
+                    let b = a - cell.shift_dbm;
+                    let v = (b - rho * cell.previous_db) / innovation;
+                    cell.previous_db = b;
+                    cell.vv += v * v;
+                    cell.uv += u * v;
+                    cell.uu += u * u;
+                }
             }
         }
         self.seen = samples.len();
