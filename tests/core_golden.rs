@@ -1,5 +1,6 @@
 //! Answers pinned bit for bit: seeded closed-loop flights of the default
-//! estimators, on the paper's world and on the realistic one, each session's
+//! estimators and of `batch_ml` with the Cauchy loss (IRLS weights), on the
+//! paper's world and on the realistic one, each session's
 //! every leg outcome digested from its JSON (shortest round-trip floats, so
 //! every bit of every number counts) and compared with
 //! `tests/fixtures/golden-outcomes.json`. A speed-up that claims to keep the
@@ -15,7 +16,7 @@
 
 use std::collections::BTreeMap;
 
-use rssi_core::config::{EstimatorKind, SessionConfig};
+use rssi_core::config::{EstimatorKind, RobustLoss, SessionConfig};
 use rssi_core::geometry::Point3;
 use rssi_core::session::Session;
 use rssi_locator::simulation::{World, WorldConfig, fly_closed_loop};
@@ -43,12 +44,19 @@ fn flights() -> BTreeMap<String, (usize, String, String)> {
         ("realistic", WorldConfig::realistic(Point3::default())),
     ];
     for (world_name, world) in worlds {
-        for estimator in [EstimatorKind::Progressive, EstimatorKind::BatchMl] {
+        let of = |estimator| SessionConfig {
+            estimator,
+            ..SessionConfig::default()
+        };
+        let mut cauchy = of(EstimatorKind::BatchMl);
+        cauchy.batch.loss = RobustLoss::Cauchy { scale: 2.0 };
+        let configs = [
+            ("Progressive", of(EstimatorKind::Progressive)),
+            ("BatchMl", of(EstimatorKind::BatchMl)),
+            ("BatchMl+cauchy", cauchy),
+        ];
+        for (config_name, config) in configs {
             for seed in 1..=2u64 {
-                let config = SessionConfig {
-                    estimator,
-                    ..SessionConfig::default()
-                };
                 let start = Point3::new(-400.0, 350.0, 0.0);
                 let mut session = Session::new(config, start, seed).unwrap();
                 let mut w = World::new(
@@ -62,7 +70,7 @@ fn flights() -> BTreeMap<String, (usize, String, String)> {
                 let json = serde_json::to_string(&record.outcomes).unwrap();
                 let last = record.outcomes.last().unwrap();
                 out.insert(
-                    format!("{world_name}/{estimator:?}/seed{seed}"),
+                    format!("{world_name}/{config_name}/seed{seed}"),
                     (
                         record.outcomes.len(),
                         format!("{:016x}", fnv1a64(json.as_bytes())),

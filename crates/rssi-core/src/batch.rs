@@ -54,6 +54,9 @@ pub struct ProfiledMlProblem {
     censored: Vec<bool>,
     /// IRLS weights (all 1 for plain least squares).
     weights: Vec<f64>,
+    /// Their square roots (the `D` of `M = D·W`), kept with them: the cost
+    /// takes one per row at every evaluation.
+    sqrt_weights: Vec<f64>,
     estimate_exponent: bool,
     /// Weight `w` of the Gaussian prior on the exponent scale, dB: one extra
     /// residual `w·(s − 1)` (`w = σ/prior_std`), so the fit is the MAP
@@ -80,6 +83,7 @@ impl ProfiledMlProblem {
             innovations: None,
             censored: vec![false; samples.len()],
             weights: vec![1.0; samples.len()],
+            sqrt_weights: vec![1.0; samples.len()],
             estimate_exponent: false,
             exponent_prior_weight_db: None,
             unit: DVector::from_element(samples.len(), 1.0),
@@ -202,6 +206,7 @@ impl ProfiledMlProblem {
 
     pub fn set_weights(&mut self, weights: Vec<f64>) {
         debug_assert_eq!(weights.len(), self.positions.len());
+        self.sqrt_weights = weights.iter().map(|w| w.sqrt()).collect();
         self.weights = weights;
         self.unit = self.transform(DVector::from_element(self.positions.len(), 1.0));
     }
@@ -321,8 +326,8 @@ impl ProfiledMlProblem {
     /// `M·v = D·W·v`.
     fn transform(&self, mut v: DVector<f64>) -> DVector<f64> {
         self.whiten(&mut v);
-        for (x, w) in v.iter_mut().zip(&self.weights) {
-            *x *= w.sqrt();
+        for (x, root) in v.iter_mut().zip(&self.sqrt_weights) {
+            *x *= root;
         }
         v
     }
@@ -424,7 +429,7 @@ impl ProfiledMlProblem {
                 }
                 (None, None) => a,
             };
-            let v = whitened * self.weights[k].sqrt();
+            let v = whitened * self.sqrt_weights[k];
             let u = self.unit[k];
             vv += v * v;
             uv += u * v;
