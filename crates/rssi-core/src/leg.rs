@@ -415,40 +415,31 @@ mod tests {
             let leg = random_leg(&mut rng, samples);
             for dims in [2, 3] {
                 let problem = DistanceRatioProblem::new(&leg, 20.0, dims, 0.0);
-                for _ in 0..20 {
-                    let x = [
-                        rng.uniform_in(-800.0, 800.0),
-                        rng.uniform_in(-800.0, 800.0),
-                        rng.uniform_in(0.0, 50.0),
-                    ];
-                    let expected = 0.5 * problem.residuals(&x[..dims]).norm_squared();
+                // ½‖r‖² through nalgebra, a non-finite value as +∞.
+                let check = |x: &[f64]| {
+                    let expected = 0.5 * problem.residuals(x).norm_squared();
                     let expected = if expected.is_finite() {
                         expected
                     } else {
                         f64::INFINITY
                     };
                     assert_eq!(
-                        problem.cost(&x[..dims]).to_bits(),
+                        problem.cost(x).to_bits(),
                         expected.to_bits(),
                         "{samples} samples, {dims} dims, x = {x:?}"
                     );
-                }
-                // On a sample: the distance floor, as the residuals have it.
-                let on_first = [
-                    leg[0].position.x_m,
-                    leg[0].position.y_m,
-                    leg[0].position.z_m,
-                ];
-                let expected = 0.5 * problem.residuals(&on_first[..dims]).norm_squared();
-                let expected = if expected.is_finite() {
-                    expected
-                } else {
-                    f64::INFINITY
                 };
-                assert_eq!(
-                    problem.cost(&on_first[..dims]).to_bits(),
-                    expected.to_bits()
-                );
+                for _ in 0..20 {
+                    let x = [
+                        rng.uniform_in(-800.0, 800.0),
+                        rng.uniform_in(-800.0, 800.0),
+                        rng.uniform_in(0.0, 50.0),
+                    ];
+                    check(&x[..dims]);
+                }
+                // On the first sample (in 3-D): the distance floor, as the residuals have it.
+                let p = leg[0].position;
+                check(&[p.x_m, p.y_m, p.z_m][..dims]);
             }
         }
     }
