@@ -516,8 +516,8 @@ pub struct IdleRow {
     pub legs: usize,
     pub errors: u64,
     pub rss_before_kib: Option<f64>,
-    /// The RSS when half of the sessions had flown.
-    pub rss_halfway_kib: Option<f64>,
+    /// Sessions flown when the RSS was read halfway, and that reading.
+    pub halfway: Option<(u64, Option<f64>)>,
     pub rss_after_kib: Option<f64>,
 }
 
@@ -535,9 +535,10 @@ impl IdleRow {
     /// once (pools, caches filling up to their bound, the allocator's high
     /// water mark of the first solves).
     fn marginal_kib_per_session(&self) -> Option<f64> {
-        let second_half = self.sessions - self.sessions / 2;
-        match (self.rss_halfway_kib, self.rss_after_kib) {
-            (Some(h), Some(a)) if second_half > 0 => Some((a - h) / second_half as f64),
+        match (self.halfway, self.rss_after_kib) {
+            (Some((flown, Some(h))), Some(a)) if self.sessions > flown => {
+                Some((a - h) / (self.sessions - flown) as f64)
+            }
             _ => None,
         }
     }
@@ -581,9 +582,12 @@ async fn idle_one(
                     let mut request = spec.session_request();
                     request.termination.max_legs = legs;
                     request.termination.min_legs = Some(legs);
+                    let before = tally.sessions;
                     fly_session(&client, &spec, &request, &mut tally, deadline).await;
-                    if done.fetch_add(1, Ordering::Relaxed) + 1 == total / 2 {
-                        let _ = halfway.set(rss_kib(pid));
+                    // Counted when flown: a refused create adds nothing to the RSS.
+                    let flown = tally.sessions > before;
+                    if flown && done.fetch_add(1, Ordering::Relaxed) + 1 == total / 2 {
+                        let _ = halfway.set((total / 2, rss_kib(pid)));
                     }
                 }
                 tally
@@ -609,7 +613,7 @@ async fn idle_one(
         legs,
         errors,
         rss_before_kib,
-        rss_halfway_kib: halfway.get().copied().flatten(),
+        halfway: halfway.get().copied(),
         rss_after_kib: rss_kib(pid),
     })
 }

@@ -79,14 +79,11 @@ impl DistanceRatioProblem {
     fn residuals_into(&self, x: &[f64], out: &mut [f64]) {
         let point = self.point(x);
         let d1 = point.distance_m(&self.positions[0]).max(MIN_DISTANCE_M);
-        for ((r, rho), p) in out.iter_mut().zip(&self.ratios).zip(&self.positions[1..]) {
-            *r = point.distance_m(p).max(MIN_DISTANCE_M) / d1 - rho;
-        }
+        self.residual_block(&point, d1, 0, out);
     }
 
-    /// Residuals `first..first + out.len()` at `point` into `out`, each
-    /// with the operations of `residuals_into` in the same order (the
-    /// distance as `Point3::distance_m` computes it), so the same bits.
+    /// Residuals `first..first + out.len()` at `point` into `out`:
+    /// `d_j/d_1 − ρ_j`, the distance computed as `Point3::distance_m` does.
     #[inline(always)]
     fn residual_block(&self, point: &Point3, d1: f64, first: usize, out: &mut [f64]) {
         let range = first + 1..first + 1 + out.len();
@@ -415,9 +412,21 @@ mod tests {
             let leg = random_leg(&mut rng, samples);
             for dims in [2, 3] {
                 let problem = DistanceRatioProblem::new(&leg, 20.0, dims, 0.0);
-                // ½‖r‖² through nalgebra, a non-finite value as +∞.
+                // ½‖r‖² of residuals written out here, summed by nalgebra,
+                // a non-finite value as +∞.
                 let check = |x: &[f64]| {
-                    let expected = 0.5 * problem.residuals(x).norm_squared();
+                    let point = Point3::new(x[0], x[1], if dims > 2 { x[2] } else { 0.0 });
+                    let distance = |s: &Sample| point.distance_m(&s.position).max(MIN_DISTANCE_M);
+                    let d1 = distance(&leg[0]);
+                    let reference = DVector::from_iterator(
+                        leg.len() - 1,
+                        leg[1..]
+                            .iter()
+                            .zip(problem.ratios())
+                            .map(|(s, rho)| distance(s) / d1 - rho),
+                    );
+                    assert_eq!(problem.residuals(x), reference);
+                    let expected = 0.5 * reference.norm_squared();
                     let expected = if expected.is_finite() {
                         expected
                     } else {
