@@ -2,11 +2,13 @@
 //! the same drawn world (source, field, exponent, power) of each trial, so
 //! their final errors pair up. Prints, per scenario and over all, the median
 //! of each row, how often the second row's error is below the first's, and
-//! the sign test's two-sided p-value of that share (ties dropped): the
-//! evidence a default is chosen on (docs/RESULTS.md).
+//! the sign test's two-sided p-value of that share (ties dropped), and each
+//! row's 95 % ellipse coverage: the evidence a default is chosen on
+//! (docs/RESULTS.md).
 //!
-//! `cargo run --example paired_rows -- <trials> <seed> <row A> <row B>`
-//! (row names as in the realistic table, `defaults` for the defaults).
+//! `cargo run --example paired_rows -- <trials> <seed> <row A> <row B> [scenarios]`
+//! (row names as in the realistic table, `defaults` for the defaults;
+//! scenarios comma-separated, every one when omitted).
 
 #![allow(
     clippy::unwrap_used,
@@ -82,20 +84,30 @@ fn main() {
         "A = {}, B = {}, seed {seed}, {trials} trials per scenario",
         a.name, b.name
     );
-    println!("| scenario | A median m | B median m | B better | B worse | sign test p |");
-    println!("|---|---|---|---|---|---|");
+    println!(
+        "| scenario | A median m | B median m | B better | B worse | sign test p | A coverage | B coverage |"
+    );
+    println!("|---|---|---|---|---|---|---|---|");
     let mut all = Vec::new();
-    for (name, conditions) in realistic_scenarios() {
-        let pairs: Vec<(f64, f64)> = (0..trials)
+    // An optional fifth argument names the scenarios to fly (comma-separated).
+    let wanted: Option<Vec<String>> = args
+        .get(4)
+        .map(|s| s.split(',').map(str::to_owned).collect());
+    for (name, conditions) in realistic_scenarios()
+        .into_iter()
+        .filter(|(n, _)| wanted.as_ref().is_none_or(|w| w.iter().any(|x| x == n)))
+    {
+        let pairs: Vec<Pair> = (0..trials)
             .into_par_iter()
             .map(|t| {
-                let ea = run_realistic_trial(a, &conditions, &options, t)
-                    .unwrap()
-                    .error_m;
-                let eb = run_realistic_trial(b, &conditions, &options, t)
-                    .unwrap()
-                    .error_m;
-                (ea, eb)
+                let oa = run_realistic_trial(a, &conditions, &options, t).unwrap();
+                let ob = run_realistic_trial(b, &conditions, &options, t).unwrap();
+                Pair {
+                    a_m: oa.error_m,
+                    b_m: ob.error_m,
+                    a_covered: oa.covered,
+                    b_covered: ob.covered,
+                }
             })
             .collect();
         report(name, &pairs);
@@ -104,13 +116,35 @@ fn main() {
     report("all", &all);
 }
 
-fn report(name: &str, pairs: &[(f64, f64)]) {
-    let better = pairs.iter().filter(|(a, b)| b < a).count();
-    let worse = pairs.iter().filter(|(a, b)| b > a).count();
+/// One trial of both rows: their final errors, m, and whether each 95 %
+/// ellipse held the source (`None`: no ellipse).
+struct Pair {
+    a_m: f64,
+    b_m: f64,
+    a_covered: Option<bool>,
+    b_covered: Option<bool>,
+}
+
+/// Share of the trials with an ellipse whose ellipse held the source, as a
+/// table cell (– when none has one).
+fn coverage(covered: impl Iterator<Item = Option<bool>>) -> String {
+    let judged: Vec<bool> = covered.flatten().collect();
+    if judged.is_empty() {
+        return "–".to_owned();
+    }
+    let held = judged.iter().filter(|c| **c).count();
+    format!("{:.0} %", 100.0 * held as f64 / judged.len() as f64)
+}
+
+fn report(name: &str, pairs: &[Pair]) {
+    let better = pairs.iter().filter(|p| p.b_m < p.a_m).count();
+    let worse = pairs.iter().filter(|p| p.b_m > p.a_m).count();
     println!(
-        "| {name} | {:.1} | {:.1} | {better} | {worse} | {:.3} |",
-        median(pairs.iter().map(|p| p.0).collect()),
-        median(pairs.iter().map(|p| p.1).collect()),
-        sign_test_p(better, better + worse)
+        "| {name} | {:.1} | {:.1} | {better} | {worse} | {:.3} | {} | {} |",
+        median(pairs.iter().map(|p| p.a_m).collect()),
+        median(pairs.iter().map(|p| p.b_m).collect()),
+        sign_test_p(better, better + worse),
+        coverage(pairs.iter().map(|p| p.a_covered)),
+        coverage(pairs.iter().map(|p| p.b_covered)),
     );
 }

@@ -76,9 +76,9 @@ fn configs(sigma_db: f64) -> [(&'static str, SessionConfig); 3] {
     iid.batch.estimate_decorrelation = false;
     let mut default = SessionConfig::default();
     default.channel.shadowing_sigma_db = sigma_db;
-    let mut nugget = default;
-    nugget.batch.estimate_nugget = true;
-    [("i.i.d.", iid), ("default", default), ("nugget", nugget)]
+    let mut lag_one = default;
+    lag_one.batch.estimate_nugget = false;
+    [("i.i.d.", iid), ("default", default), ("lag-one", lag_one)]
 }
 
 #[test]
@@ -120,7 +120,7 @@ fn whitening_is_never_worse_than_the_iid_fit_on_hovered_flights() {
         println!("{world_name} shadowing, {TRIALS} hovered flights: median error {medians:?}");
         let iid = medians[0].1.0;
         if world_name != "i.i.d." {
-            // Measured: 40.6 m (default) and 40.1 m (nugget) against 43.4 m.
+            // Measured: 40.1 m (default: nugget estimated) and 41.3 m (lag-one rule) against 43.4 m.
             for (name, (median, whitened)) in &medians[1..] {
                 assert!(
                     *whitened > TRIALS as usize / 2,

@@ -135,7 +135,7 @@ fn realistic_world_ellipse_coverage_over_200_trials() {
     assert!(batch >= BATCH_COVERAGE_MIN, "batch_ml coverage {batch}");
 }
 
-/// Trials per scenario of the one-shot-versus-session test (8 scenarios).
+/// Trials per scenario of the one-shot-versus-session test (9 scenarios).
 const SAME_OPTIMUM_TRIALS_PER_SCENARIO: u64 = 25;
 
 /// Seed of the one-shot-versus-session test: used for nothing else.
@@ -150,7 +150,7 @@ const SAME_OPTIMUM_COST_SLACK: f64 = 1e-6;
 /// minimum as low as the session's own last batch solve (which had the
 /// previous leg's estimate as an extra start and its cached grid sums), on
 /// every trial of every realistic scenario with the defaults. Measured on
-/// seed 4243: 200 of 200.
+/// seed 4243: 225 of 225.
 #[test]
 fn a_one_shot_solve_reaches_the_sessions_optimum_on_the_realistic_world() {
     use rayon::prelude::*;

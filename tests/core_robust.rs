@@ -260,9 +260,10 @@ fn the_95_percent_ellipse_covers_the_source_in_about_95_percent_of_trials() {
         "correlated 50 m: coverage with the estimated decorrelation distance {:.1} %",
         100.0 * estimated
     );
-    // Measured 97.3 % with the default covariance allowances (90.7 % before
-    // them): the estimated distance is biased a little short (median 43 m
-    // for 50 m), so the lower bound sits one binomial standard error below 90 %.
+    // Measured 96.0 % with the default covariance allowances and the joint
+    // nugget estimate (97.3 % with the lag-one rule, 90.7 % before the
+    // allowances): the estimated distance is biased short (median 33 m for
+    // 50 m), so the lower bound sits one binomial standard error below 90 %.
     assert!(
         (0.88..=0.985).contains(&estimated),
         "coverage with the estimated distance {estimated}"
@@ -399,4 +400,21 @@ fn the_decorrelation_distance_is_estimated_from_the_residuals() {
         iid_flagged <= 10,
         "i.i.d. data whitened in {iid_flagged}/{trials}"
     );
+}
+
+#[test]
+fn a_stored_configuration_without_the_newer_correlogram_settings_keeps_the_old_rule() {
+    use rssi_core::config::BatchConfig;
+    // Sessions stored before these settings existed were solved with the
+    // lag-one rule and without the correlogram's share test.
+    let mut stored = serde_json::to_value(BatchConfig::default()).unwrap();
+    let fields = stored.as_object_mut().unwrap();
+    fields.remove("estimate_nugget");
+    fields.remove("correlogram_min_share_z");
+    let read: BatchConfig = serde_json::from_value(stored).unwrap();
+    assert!(!read.estimate_nugget);
+    assert_eq!(read.correlogram_min_share_z, 0.0);
+    let default = BatchConfig::default();
+    assert!(default.estimate_nugget);
+    assert!(default.correlogram_min_share_z > 0.0);
 }

@@ -58,7 +58,7 @@ pub const REALISTIC_ROWS: &[RealisticRow] = &[
     RealisticRow { name: "defaults", configure: |_| {} },
     RealisticRow { name: "batch.grid_search=coarse_to_fine", configure: |c| c.batch.grid_search = GridSearch::CoarseToFine },
     RealisticRow { name: "batch.estimate_decorrelation=false", configure: |c| c.batch.estimate_decorrelation = false },
-    RealisticRow { name: "batch.estimate_nugget=true", configure: |c| c.batch.estimate_nugget = true },
+    RealisticRow { name: "batch.estimate_nugget=false", configure: |c| c.batch.estimate_nugget = false },
     RealisticRow { name: "batch.estimate_exponent=true", configure: |c| c.batch.estimate_exponent = true },
     RealisticRow { name: "batch.estimate_exponent=true;exponent_prior_std=0.2", configure: |c| { c.batch.estimate_exponent = true; c.batch.exponent_prior_std = Some(EXPONENT_PRIOR_STD); } },
     RealisticRow { name: "batch.loss=huber", configure: |c| c.batch.loss = RobustLoss::Huber { threshold: HUBER_THRESHOLD } },
@@ -136,8 +136,33 @@ pub fn realistic_scenarios() -> Vec<(&'static str, RealisticConditions)> {
                 ..base
             },
         ),
+        ("ground_route", ground_route_conditions()),
     ]
 }
+
+/// A receiver driven and walked around a fixed transmitter on hilly ground
+/// (issue 15's second recording): 10 legs of 46–50 single readings 3–6 m
+/// apart (460–500 samples) on a loop around the source beyond the keep-out
+/// zone, at hand height, with fast fading as the nugget and terrain as a
+/// strong correlated field. No hovers, so nothing is repeated.
+pub fn ground_route_conditions() -> RealisticConditions {
+    RealisticConditions {
+        route: Route::Encircle,
+        altitude_m: (GROUND_ROUTE_HEIGHT_M, GROUND_ROUTE_HEIGHT_M),
+        hover_spacing_m: (3.0, 6.0),
+        legs: (10, 10),
+        hovers_per_leg: (46, 50),
+        readings_per_hover: 1,
+        nugget_sigma_db: (4.0, 8.0),
+        field_sigma_db: Some((4.0, 8.0)),
+        decorrelation_m: (50.0, 200.0),
+        repeats: None,
+        ..RealisticConditions::default()
+    }
+}
+
+/// Receiver height of the ground route, m: a hand-held or car-roof antenna.
+pub const GROUND_ROUTE_HEIGHT_M: f64 = 1.5;
 
 /// What one trial of one row gave.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -346,6 +346,7 @@ const BODY_FIELDS: &[&str] = &[
     "vertices_m",
     "threshold",
     "scale",
+    "correlogram_min_share_z",
 ];
 /// Deflate level of a stored body (miniz: 0 none … 10 smallest).
 const BODY_DEFLATE_LEVEL: u8 = 6;

@@ -10,10 +10,11 @@ pub const SESSION_EXPORT_FORMAT: &str = "rssi-locator.session-export/1";
 /// An export's `request` has every default filled in, so a field missing
 /// from its `solver.batch` predates that field: [`fill_legacy_batch_settings`]
 /// puts the old behaviour there, and the import replays as recorded.
-pub fn legacy_batch_settings() -> [(&'static str, serde_json::Value); 4] {
+pub fn legacy_batch_settings() -> [(&'static str, serde_json::Value); 5] {
     use serde_json::Value;
     [
         ("grid_search", Value::String("exhaustive".into())),
+        ("estimate_nugget", Value::Bool(false)),
         ("structured_covariance", Value::Bool(false)),
         ("exponent_uncertainty", Value::Null),
         ("likelihood_region_points_per_axis", Value::Null),

@@ -441,10 +441,12 @@ pub struct BatchSettings {
     /// With `estimate_decorrelation`, estimate the white ("nugget") share of
     /// the shadowing and the decorrelation distance together from a binned
     /// correlogram of the residuals (pairs up to 50 m apart, co-located ones
-    /// included) and whiten with both (default false: the lag-one rule for
-    /// the distance, the white share from consecutive readings at one spot,
-    /// at least 1 %, so a difference of two such readings is amplified at
-    /// most 10 times and far less when the data show a white share).
+    /// included) and whiten with both, unless the correlated share is
+    /// within two of its standard errors of 0 (then i.i.d.) (default true).
+    /// False: the lag-one rule for the distance, the white share from
+    /// consecutive readings at one spot, at least 1 %, so a difference of
+    /// two such readings is amplified at most 10 times and far less when the
+    /// data show a white share.
     pub estimate_nugget: bool,
     /// Estimate a scale `s` of the path-loss exponent (`κ = s·κ(h)`) jointly
     /// with the source (default false).

@@ -1309,7 +1309,7 @@ const CORRELOGRAM_DISTANCE_CANDIDATES: usize = 64;
 
 /// The geostatistical model `ρ(d) = (1 − τ)·exp(−d/d_c)` fitted to the
 /// residuals of `problem` at `x` (i.i.d. residuals, exponent scale included
-/// when estimated): the empirical correlation of residual pairs at most
+/// when estimated, times the IRLS weights of a robust fit): the empirical correlation of residual pairs at most
 /// `decorrelation_max_lag_m` apart (within `correlogram_window_samples` of
 /// each other in flight order), in `correlogram_bins` distance bins from 0
 /// (co-located and repeated positions fall in the first), fitted by weighted
@@ -1318,13 +1318,22 @@ const CORRELOGRAM_DISTANCE_CANDIDATES: usize = 64;
 /// than `decorrelation_min_pairs` pairs, fewer than two bins of at least
 /// `correlogram_min_bin_pairs` pairs (distance and nugget are then not
 /// separable), negligible residuals, or a correlated share below
-/// `decorrelation_min_correlation`.
+/// `decorrelation_min_correlation` or within `correlogram_min_share_z` of
+/// its standard error under independence.
 pub fn estimate_shadowing_structure(
     problem: &ProfiledMlProblem,
     x: &[f64],
     config: &BatchConfig,
 ) -> Option<ShadowingStructure> {
-    let (e, observed, variance) = iid_residuals(problem, x, config)?;
+    let (e, observed, _) = iid_residuals(problem, x, config)?;
+    // A robust fit's influence-limited residuals `w_k·e_k` (`s·ψ(e/s)`): an
+    // outlier it down-weights does not make its neighbours look correlated.
+    // Least squares (every weight 1): the residuals themselves.
+    let e = e.component_mul(&DVector::from_column_slice(&problem.weights));
+    let variance = observed.iter().map(|k| e[*k] * e[*k]).sum::<f64>() / observed.len() as f64;
+    if variance.is_nan() || variance <= config.decorrelation_min_residual_db.powi(2) {
+        return None;
+    }
     let bins = config.correlogram_bins.max(1);
     let max_lag_m = config.decorrelation_max_lag_m;
     let width_m = max_lag_m / bins as f64;
@@ -1357,7 +1366,8 @@ pub fn estimate_shadowing_structure(
     }
 
     let (lo, hi) = config.decorrelation_range_m;
-    let mut best: Option<(f64, f64, f64)> = None;
+    // (distance, share, weighted squared error, Σ n_b f_b²)
+    let mut best: Option<(f64, f64, f64, f64)> = None;
     for step in 0..CORRELOGRAM_DISTANCE_CANDIDATES {
         let t = step as f64 / (CORRELOGRAM_DISTANCE_CANDIDATES - 1) as f64;
         let d_c = lo * (hi / lo).powf(t);
@@ -1375,11 +1385,19 @@ pub fn estimate_shadowing_structure(
             .map(|&(d, rho, n)| n * (rho - share * (-d / d_c).exp()).powi(2))
             .sum();
         if best.is_none_or(|b| sse < b.2) {
-            best = Some((d_c, share, sse));
+            best = Some((d_c, share, sse, den));
         }
     }
-    let (decorrelation_m, share, _) = best?;
-    if share.is_nan() || share < config.decorrelation_min_correlation {
+    let (decorrelation_m, share, _, den) = best?;
+    // Under independence each pair's product is uncorrelated with every
+    // other pair's, of variance ≈ 1 in units of the variance, so the share's
+    // standard error is 1/√(Σ n_b f_b²): a share within
+    // `correlogram_min_share_z` of them is one the data cannot tell from 0.
+    let share_z = share * den.sqrt();
+    if share.is_nan()
+        || share < config.decorrelation_min_correlation
+        || share_z < config.correlogram_min_share_z
+    {
         return None;
     }
     Some(ShadowingStructure {

@@ -428,12 +428,15 @@ pub struct BatchConfig {
     pub decorrelation_range_m: (f64, f64),
     /// Estimate the white ("nugget") share of the shadowing beside its
     /// decorrelation distance, from a binned correlogram of the residuals,
-    /// and whiten with both. Off (the default): the decorrelation distance
-    /// from the lag-one rule, the white share from consecutive co-located
-    /// readings (`colocated_within_m`), at least `min_nugget_fraction`
-    /// (measured in docs/METHOD.md §7: the correlogram's distance is biased
-    /// short on the simulator's pure AR(1) field, 33 m for 50 m, and its
-    /// coverage falls to 86 %).
+    /// and whiten with both (the default: on the realistic world it is as
+    /// accurate as the lag-one rule and its ellipse covers more often,
+    /// docs/RESULTS.md). Off: the decorrelation distance from the lag-one
+    /// rule, the white share from consecutive co-located readings
+    /// (`colocated_within_m`), at least `min_nugget_fraction`, which on a
+    /// dense route without repeated spots whitens as if there were no
+    /// nugget. A stored configuration without the field reads as off, the
+    /// rule of the sessions stored before it existed.
+    #[serde(default)]
     pub estimate_nugget: bool,
     /// Distance bins of that correlogram over `decorrelation_max_lag_m`.
     pub correlogram_bins: usize,
@@ -441,6 +444,14 @@ pub struct BatchConfig {
     pub correlogram_min_bin_pairs: usize,
     /// Pairs are taken within this many samples of each other in flight order.
     pub correlogram_window_samples: usize,
+    /// The correlogram's correlated share must be at least this many of its
+    /// standard errors under independence, or the fit stays i.i.d.: the
+    /// structure is estimated with its uncertainty, and a share the data
+    /// cannot tell from 0 is not used. A stored configuration without the
+    /// field reads as 0 (no such test), as every session stored before it
+    /// was solved, so those replay unchanged.
+    #[serde(default)]
+    pub correlogram_min_share_z: f64,
     /// Readings at most this far apart count as taken at one spot, m: their
     /// residuals' correlation tells the white share of the shadowing.
     pub colocated_within_m: f64,
@@ -511,10 +522,11 @@ impl Default for BatchConfig {
             decorrelation_min_correlation: 0.1,
             decorrelation_min_residual_db: 1e-3,
             decorrelation_range_m: (1.0, 10_000.0),
-            estimate_nugget: false,
+            estimate_nugget: true,
             correlogram_bins: 5,
             correlogram_min_bin_pairs: 5,
             correlogram_window_samples: 64,
+            correlogram_min_share_z: 2.0,
             colocated_within_m: 1.0,
             min_nugget_fraction: 0.01,
             sensor_floor_dbm: None,

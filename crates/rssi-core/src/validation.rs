@@ -430,6 +430,12 @@ fn validate_batch(batch: &BatchConfig) -> Result<(), ConfigError> {
             format!("must be between 1 and {MAX_CORRELOGRAM_WINDOW}"),
         ));
     }
+    if !(batch.correlogram_min_share_z.is_finite() && batch.correlogram_min_share_z >= 0.0) {
+        return Err(config_error(
+            "batch.correlogram_min_share_z",
+            "must be a finite number of standard errors of at least 0",
+        ));
+    }
     if !(batch.colocated_within_m.is_finite() && batch.colocated_within_m >= 0.0) {
         return Err(config_error(
             "batch.colocated_within_m",
@@ -706,7 +712,7 @@ mod tests {
 
     #[test]
     fn every_solver_rule_lives_in_the_core() {
-        let cases: [(Change, &str); 20] = [
+        let cases: [(Change, &str); 21] = [
             (
                 |c| c.batch.loss = RobustLoss::Huber { threshold: -1.0 },
                 "batch.loss.threshold",
@@ -778,6 +784,10 @@ mod tests {
             (
                 |c| c.batch.min_nugget_fraction = 1.0,
                 "batch.min_nugget_fraction",
+            ),
+            (
+                |c| c.batch.correlogram_min_share_z = f64::NAN,
+                "batch.correlogram_min_share_z",
             ),
         ];
         for (change, field) in cases {
