@@ -1309,17 +1309,18 @@ const CORRELOGRAM_DISTANCE_CANDIDATES: usize = 64;
 
 /// The geostatistical model `ρ(d) = (1 − τ)·exp(−d/d_c)` fitted to the
 /// residuals of `problem` at `x` (i.i.d. residuals, exponent scale included
-/// when estimated, times the IRLS weights of a robust fit): the empirical correlation of residual pairs at most
-/// `decorrelation_max_lag_m` apart (within `correlogram_window_samples` of
-/// each other in flight order), in `correlogram_bins` distance bins from 0
+/// when estimated, times the IRLS weights of a robust fit): the empirical
+/// correlation of residual pairs at most `decorrelation_max_lag_m` apart
+/// (within `correlogram_window_samples` of each other in flight order), in
+/// `correlogram_bins` distance bins from 0
 /// (co-located and repeated positions fall in the first), fitted by weighted
 /// least squares (pair counts as weights; `1 − τ` in closed form for each
 /// distance on a log grid). `None` (i.i.d.) when the data cannot tell: fewer
 /// than `decorrelation_min_pairs` pairs, fewer than two bins of at least
 /// `correlogram_min_bin_pairs` pairs (distance and nugget are then not
 /// separable), negligible residuals, or a correlated share below
-/// `decorrelation_min_correlation` or within `correlogram_min_share_z` of
-/// its standard error under independence.
+/// `decorrelation_min_correlation` or below `correlogram_min_share_z` of
+/// its standard errors under independence.
 pub fn estimate_shadowing_structure(
     problem: &ProfiledMlProblem,
     x: &[f64],
