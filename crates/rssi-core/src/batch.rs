@@ -1273,8 +1273,16 @@ fn iid_residuals(
     if observed.len() < 3 {
         return None;
     }
+    let variance = residual_variance(&e, &observed, config)?;
+    Some((e, observed, variance))
+}
+
+/// The mean square of `e` over the `observed` samples, dB², or `None` at
+/// rounding level (RMS below `decorrelation_min_residual_db`: no shadowing
+/// to read a structure from).
+fn residual_variance(e: &DVector<f64>, observed: &[usize], config: &BatchConfig) -> Option<f64> {
     let variance = observed.iter().map(|k| e[*k] * e[*k]).sum::<f64>() / observed.len() as f64;
-    (variance > config.decorrelation_min_residual_db.powi(2)).then_some((e, observed, variance))
+    (variance > config.decorrelation_min_residual_db.powi(2)).then_some(variance)
 }
 
 /// The white share of the shadowing told by readings repeated at one spot:
@@ -1331,10 +1339,7 @@ pub fn estimate_shadowing_structure(
     // outlier it down-weights does not make its neighbours look correlated.
     // Least squares (every weight 1): the residuals themselves.
     let e = e.component_mul(&DVector::from_column_slice(&problem.weights));
-    let variance = observed.iter().map(|k| e[*k] * e[*k]).sum::<f64>() / observed.len() as f64;
-    if variance.is_nan() || variance <= config.decorrelation_min_residual_db.powi(2) {
-        return None;
-    }
+    let variance = residual_variance(&e, &observed, config)?;
     let bins = config.correlogram_bins.max(1);
     let max_lag_m = config.decorrelation_max_lag_m;
     let width_m = max_lag_m / bins as f64;
