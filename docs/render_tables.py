@@ -27,6 +27,19 @@ def col(name, fmt=str):
     return lambda r: fmt(r[name])
 
 
+def one_decimal(v):
+    return f'{float(v):.1f}'
+
+
+def whole(v):
+    return str(int(round(float(v))))
+
+
+def pair(median, p90):
+    """A median and a p90 in one cell, as the realistic table shows them."""
+    return lambda r: f'{one_decimal(r[median])} / {whole(r[p90])}'
+
+
 ERRORS = [('median (m)', col('median_m', num)), ('p90 (m)', col('p90_m', num)),
           ('success', col('success_rate', pct))]
 SOLVE_CRB = [('solve/leg (ms)', col('mean_solve_ms', num)), ('CRB RMS (m)', col('crb_rms_m', num))]
@@ -59,6 +72,16 @@ TABLES = [
      [('noise', col('noise')), ('σ (dB)', col('sigma_db')), ('ideal flight (m)', col('flight_m')),
       ('CRB RMS (m)', col('crb_rms_m', num)),
       ('median error of a circular Gaussian with that RMS (m)', col('gaussian_median_m', num))],
+     None),
+    ('realistic.csv',
+     [('scenario', col('scenario')), ('row', col('row')),
+      ('< 20 m', col('success_20m', pct)), ('< 50 m', col('success_50m', pct)),
+      ('median m', col('median_m', one_decimal)), ('p90 m', col('p90_m', whole)),
+      ('coverage', col('coverage', lambda v: pct(v) if v else '–')),
+      ('legs', col('mean_legs_flown', lambda v: f'{float(v):.2f}')),
+      ('grid_fit median / p90 m', pair('grid_fit_median_m', 'grid_fit_p90_m')),
+      ('centroid median / p90 m', pair('centroid_median_m', 'centroid_p90_m')),
+      ('beats grid_fit', col('beats_grid_fit', pct))],
      None),
 ]
 
