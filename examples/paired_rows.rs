@@ -73,7 +73,7 @@ fn main() {
     let a = row(args.get(2).map_or("defaults", String::as_str));
     let b = row(args
         .get(3)
-        .map_or("batch.estimate_decorrelation=false", String::as_str));
+        .map_or("batch.estimate_decorrelation=true", String::as_str));
     let options = ExperimentOptions {
         trials,
         seed,

@@ -96,8 +96,11 @@ fn coarse_to_fine_finds_the_minimum_of_a_dense_grid_and_lm() {
 
 #[test]
 fn the_coarse_solve_agrees_with_the_exhaustive_default() {
-    // Whitened refit included (decorrelation estimated from the residuals).
+    // With the whitened refit (decorrelation estimated from the residuals,
+    // `estimate_decorrelation`), which starts again from every start; the
+    // default i.i.d. fit is the test above.
     let mut fast = SessionConfig::default();
+    fast.batch.estimate_decorrelation = true;
     fast.batch.grid_search = GridSearch::CoarseToFine;
     let mut exhaustive = fast;
     exhaustive.batch.grid_search = GridSearch::Exhaustive;

@@ -70,15 +70,21 @@ fn median_error_m(world: impl Fn(u64) -> World, config: &SessionConfig) -> (f64,
     (errors[errors.len() / 2], whitened)
 }
 
+/// The i.i.d. fit (the default), whitened with the jointly estimated
+/// nugget, and whitened with the lag-one rule.
 fn configs(sigma_db: f64) -> [(&'static str, SessionConfig); 3] {
     let mut iid = SessionConfig::default();
     iid.channel.shadowing_sigma_db = sigma_db;
-    iid.batch.estimate_decorrelation = false;
-    let mut default = SessionConfig::default();
-    default.channel.shadowing_sigma_db = sigma_db;
-    let mut lag_one = default;
+    assert!(!iid.batch.estimate_decorrelation);
+    let mut whitened = iid;
+    whitened.batch.estimate_decorrelation = true;
+    let mut lag_one = whitened;
     lag_one.batch.estimate_nugget = false;
-    [("i.i.d.", iid), ("default", default), ("lag-one", lag_one)]
+    [
+        ("i.i.d. (default)", iid),
+        ("whitened", whitened),
+        ("lag-one", lag_one),
+    ]
 }
 
 #[test]
@@ -120,7 +126,7 @@ fn whitening_is_never_worse_than_the_iid_fit_on_hovered_flights() {
         println!("{world_name} shadowing, {TRIALS} hovered flights: median error {medians:?}");
         let iid = medians[0].1.0;
         if world_name != "i.i.d." {
-            // Measured: 40.1 m (default: nugget estimated) and 41.3 m (lag-one rule) against 43.4 m.
+            // Measured: 40.1 m (nugget estimated) and 41.3 m (lag-one rule) against 43.4 m.
             for (name, (median, whitened)) in &medians[1..] {
                 assert!(
                     *whitened > TRIALS as usize / 2,

@@ -225,15 +225,17 @@ fn the_95_percent_ellipse_covers_the_source_in_about_95_percent_of_trials() {
     iid_config.batch.exponent_uncertainty = None;
     iid_config.batch.likelihood_region_points_per_axis = None;
     let naive = coverage(trials, correlated, &iid_config, &source);
-    // The same i.i.d. fit with the default covariance, which reads the
-    // correlation off the residuals: honest without whitening.
-    let mut structured_config = SessionConfig::default();
-    structured_config.batch.estimate_decorrelation = false;
+    // The default: the same i.i.d. fit with the covariance and likelihood
+    // region read off the residuals' structure, honest without whitening.
+    let structured_config = SessionConfig::default();
+    assert!(!structured_config.batch.estimate_decorrelation);
     let structured = coverage(trials, correlated, &structured_config, &source);
     println!(
         "correlated 50 m: coverage of the i.i.d. fit with the structured covariance {:.1} %",
         100.0 * structured
     );
+    // Measured 95.0 % (97.3 % with the structure from the lag-one rule and
+    // the likelihood region of the i.i.d. cost).
     assert!(
         (0.90..=0.985).contains(&structured),
         "structured coverage {structured}"
@@ -254,8 +256,10 @@ fn the_95_percent_ellipse_covers_the_source_in_about_95_percent_of_trials() {
         (0.90..=0.985).contains(&whitened),
         "whitened coverage {whitened}"
     );
-    // The default estimates the distance itself.
-    let estimated = coverage(trials, correlated, &SessionConfig::default(), &source);
+    // The whitened refit with the distance estimated from the residuals.
+    let mut estimated_config = SessionConfig::default();
+    estimated_config.batch.estimate_decorrelation = true;
+    let estimated = coverage(trials, correlated, &estimated_config, &source);
     println!(
         "correlated 50 m: coverage with the estimated decorrelation distance {:.1} %",
         100.0 * estimated

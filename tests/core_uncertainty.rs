@@ -59,6 +59,21 @@ fn field_covariance(positions: &[Point3], s: ShadowingStructure, sigma_db: f64) 
     })
 }
 
+/// `clean` plus one draw of the field whose covariance `cholesky` factors.
+fn with_field(
+    clean: &[Sample],
+    cholesky: &nalgebra::Cholesky<f64, nalgebra::Dyn>,
+    rng: &mut SeededRng,
+) -> Vec<Sample> {
+    let z = DVector::from_fn(clean.len(), |_, _| rng.standard_normal());
+    let noise = cholesky.l() * z;
+    clean
+        .iter()
+        .zip(noise.iter())
+        .map(|(s, e)| Sample::new(s.position, s.rssi_dbm + e))
+        .collect()
+}
+
 fn config() -> SessionConfig {
     let mut c = SessionConfig::default();
     c.batch.estimate_decorrelation = false;
@@ -122,13 +137,7 @@ fn the_structured_covariance_matches_the_spread_of_fits_on_correlated_fields() {
     let mut errors = Vec::new();
     for t in 0..TRIALS {
         let mut rng = SeededRng::for_stream(20_261_217, t);
-        let z = DVector::from_fn(positions.len(), |_, _| rng.standard_normal());
-        let noise = cholesky.l() * z;
-        let samples: Vec<Sample> = clean
-            .iter()
-            .zip(noise.iter())
-            .map(|(s, e)| Sample::new(s.position, s.rssi_dbm + e))
-            .collect();
+        let samples = with_field(&clean, &cholesky, &mut rng);
         let b = estimate_batch(&samples, solver(&config), &[], &mut rng);
         errors.push([b.estimate.x_m - SOURCE.x_m, b.estimate.y_m - SOURCE.y_m]);
     }
@@ -165,5 +174,58 @@ fn the_structured_covariance_matches_the_spread_of_fits_on_correlated_fields() {
     assert!(
         empirical_trace > 2.0 * iid_trace,
         "empirical {empirical_trace:.1} m² vs i.i.d. {iid_trace:.1} m²"
+    );
+}
+
+#[test]
+fn an_unwhitened_fit_reports_the_structure_its_information_is_reckoned_with() {
+    // One correlated field of the oracle above, fitted with the session
+    // defaults: the estimate is the i.i.d. fit's, the planner's information
+    // follows the estimated structure (`structured_information`).
+    let defaults = SessionConfig::default();
+    let positions = loop_positions();
+    let clean = noise_free(&defaults, &positions);
+    let structure = ShadowingStructure {
+        decorrelation_m: 60.0,
+        nugget_fraction: 0.3,
+    };
+    let cholesky = field_covariance(&positions, structure, 3.0)
+        .cholesky()
+        .unwrap();
+    let samples = with_field(&clean, &cholesky, &mut SeededRng::for_stream(20_261_218, 0));
+    let fit =
+        |c: &SessionConfig| estimate_batch(&samples, solver(c), &[], &mut SeededRng::from_seed(1));
+
+    let default = fit(&defaults);
+    assert_eq!(
+        default.decorrelation_m, None,
+        "the default fit is not whitened"
+    );
+    let reckoned = default
+        .information_decorrelation_m
+        .expect("the residuals show the structure");
+    assert!((10.0..=300.0).contains(&reckoned), "{reckoned} m");
+    assert!(default.effective_samples.is_some());
+
+    let mut plain = defaults;
+    plain.batch.structured_information = false;
+    let plain = fit(&plain);
+    assert_eq!(
+        plain.estimate, default.estimate,
+        "the option moves no estimate"
+    );
+    assert_eq!(plain.information_decorrelation_m, None);
+
+    let mut whitened = defaults;
+    whitened.batch.estimate_decorrelation = true;
+    let whitened = fit(&whitened);
+    assert_eq!(
+        whitened.information_decorrelation_m,
+        whitened.decorrelation_m
+    );
+    assert_eq!(
+        whitened.decorrelation_m,
+        Some(reckoned),
+        "the same structure estimate"
     );
 }

@@ -57,7 +57,7 @@ pub struct RealisticRow {
 pub const REALISTIC_ROWS: &[RealisticRow] = &[
     RealisticRow { name: "defaults", configure: |_| {} },
     RealisticRow { name: "batch.grid_search=coarse_to_fine", configure: |c| c.batch.grid_search = GridSearch::CoarseToFine },
-    RealisticRow { name: "batch.estimate_decorrelation=false", configure: |c| c.batch.estimate_decorrelation = false },
+    RealisticRow { name: "batch.estimate_decorrelation=true", configure: |c| c.batch.estimate_decorrelation = true },
     RealisticRow { name: "batch.estimate_nugget=false", configure: |c| c.batch.estimate_nugget = false },
     RealisticRow { name: "batch.estimate_exponent=true", configure: |c| c.batch.estimate_exponent = true },
     RealisticRow { name: "batch.estimate_exponent=true;exponent_prior_std=0.2", configure: |c| { c.batch.estimate_exponent = true; c.batch.exponent_prior_std = Some(EXPONENT_PRIOR_STD); } },
@@ -67,6 +67,7 @@ pub const REALISTIC_ROWS: &[RealisticRow] = &[
     RealisticRow { name: "batch.structured_covariance=false", configure: |c| c.batch.structured_covariance = false },
     RealisticRow { name: "batch.exponent_uncertainty=null", configure: |c| c.batch.exponent_uncertainty = None },
     RealisticRow { name: "batch.likelihood_region_points_per_axis=null", configure: |c| c.batch.likelihood_region_points_per_axis = None },
+    RealisticRow { name: "batch.structured_information=false", configure: |c| c.batch.structured_information = false },
     RealisticRow { name: "batch.max_elevation_deg=45", configure: |c| c.batch.max_elevation_deg = Some(45.0) },
     RealisticRow { name: "batch.max_elevation_deg=60", configure: |c| c.batch.max_elevation_deg = Some(60.0) },
     RealisticRow { name: "batch.sensor_floor_dbm=-95", configure: |c| c.batch.sensor_floor_dbm = Some(TOLD_FLOOR_DBM) },

@@ -347,6 +347,7 @@ const BODY_FIELDS: &[&str] = &[
     "threshold",
     "scale",
     "correlogram_min_share_z",
+    "structured_information",
 ];
 /// Deflate level of a stored body (miniz: 0 none … 10 smallest).
 const BODY_DEFLATE_LEVEL: u8 = 6;

@@ -432,13 +432,18 @@ pub struct BatchSettings {
     /// measurements. Absent or `null` (the default): every reading is a measurement.
     #[schema(nullable = true)]
     pub sensor_floor_dbm: Option<f64>,
-    /// When `decorrelation_m` is absent, estimate the decorrelation distance
-    /// from the residuals of an i.i.d. fit (lag-one correlation of
-    /// consecutive samples at most 50 m apart, exponential model) and refit
-    /// whitened with it when they show one (default true). The distance used
-    /// is reported in the leg's `batch.decorrelation_m`.
+    /// When `decorrelation_m` is absent, estimate the shadowing's
+    /// decorrelation distance from the residuals of an i.i.d. fit and refit
+    /// whitened with it when they show one; the distance used is reported in
+    /// the leg's `batch.decorrelation_m` (default false: the i.i.d. fit is
+    /// the estimate, which on the realistic world ends closer to the source
+    /// more often, while `structured_covariance` and
+    /// `structured_information` still take its uncertainty under the
+    /// structure the residuals show).
     pub estimate_decorrelation: bool,
-    /// With `estimate_decorrelation`, estimate the white ("nugget") share of
+    /// How the shadowing's structure is estimated from the residuals, for
+    /// the whitening (`estimate_decorrelation`) and for the uncertainty:
+    /// estimate the white ("nugget") share of
     /// the shadowing and the decorrelation distance together from a binned
     /// correlogram of the residuals (pairs up to 50 m apart, co-located ones
     /// included) and whiten with both, unless the correlated share is
@@ -493,6 +498,13 @@ pub struct BatchSettings {
     /// covariance from the curvature at the estimate alone.
     #[schema(nullable = true)]
     pub likelihood_region_points_per_axis: Option<u32>,
+    /// With `structured_covariance`, when the fit is not whitened, let the
+    /// estimated structure still set how much the samples carry: the
+    /// likelihood-ratio region is taken from the cost whitened with it (the
+    /// i.i.d. cost of correlated residuals is too sharp, its region too
+    /// small), and the information planner whitens its Fisher information
+    /// with its decorrelation distance (default true).
+    pub structured_information: bool,
 }
 
 impl Default for BatchSettings {
@@ -529,6 +541,7 @@ impl From<&BatchConfig> for BatchSettings {
             max_elevation_deg: b.max_elevation_deg,
             exponent_uncertainty: b.exponent_uncertainty,
             likelihood_region_points_per_axis: b.likelihood_region_points_per_axis.map(to_u32),
+            structured_information: b.structured_information,
         }
     }
 }
@@ -561,6 +574,7 @@ impl BatchSettings {
         b.exponent_uncertainty = self.exponent_uncertainty;
         b.likelihood_region_points_per_axis =
             self.likelihood_region_points_per_axis.map(|p| p as usize);
+        b.structured_information = self.structured_information;
     }
 }
 

@@ -556,6 +556,12 @@ pub struct BatchEstimate {
     /// `decorrelation_m` was estimated from the residuals of an i.i.d. fit.
     #[serde(default)]
     pub decorrelation_estimated: bool,
+    /// Decorrelation distance the information of these samples is reckoned
+    /// with, m: the whitening's, or, for a fit not whitened, the estimated
+    /// structure's under `batch.structured_information` (`None`: i.i.d.).
+    /// The information planner aims by it.
+    #[serde(default)]
+    pub information_decorrelation_m: Option<f64>,
     /// Effective number of independent samples under the shadowing structure
     /// the covariance was widened with (`None`: none was estimated; the
     /// covariance is then the i.i.d. one).
@@ -1057,12 +1063,26 @@ pub fn estimate_batch_with_cache(
     }
     // Nonlinearity and other minima: widen until the ellipse holds every
     // point the likelihood cannot tell from the estimate.
+    // An i.i.d. fit of correlated residuals has a cost too sharp for its
+    // likelihood region: the region is read off the cost whitened with the
+    // estimated structure instead (the whitened fit's own cost already is).
+    let structured_region = (config.batch.structured_covariance
+        && config.batch.structured_information
+        && !decorrelation_estimated)
+        .then_some(structure)
+        .flatten()
+        .map(|st| {
+            fit.problem
+                .clone()
+                .with_correlation(Some(st.decorrelation_m), st.nugget_fraction)
+        });
+    let region_problem = structured_region.as_ref().unwrap_or(&fit.problem);
     if let Some(points) = config.batch.likelihood_region_points_per_axis
         && let Some(c) = covariance.as_mut()
-        && let Some(naive) = parameter_covariance(&fit.problem, x, covariance_sigma_db)
+        && let Some(naive) = parameter_covariance(region_problem, x, covariance_sigma_db)
     {
         let factor = likelihood_region_widening(
-            &fit.problem,
+            region_problem,
             x,
             c,
             &naive,
@@ -1103,6 +1123,10 @@ pub fn estimate_batch_with_cache(
             .decorrelation_m
             .map(|_| fit.problem.nugget_fraction),
         decorrelation_estimated,
+        information_decorrelation_m: fit
+            .problem
+            .decorrelation_m
+            .or(structured_region.as_ref().and_then(|p| p.decorrelation_m)),
         effective_samples,
         curvature_covariance,
         overhead_excluded: 0,
@@ -1577,6 +1601,9 @@ const PREFIX_BOUND_MARGIN: f64 = 1e-9;
 /// is quadratic over the region this is 1 (up to the grid's step); a second
 /// minimum nearly as good, or a long curved valley, widens the ellipse to
 /// cover it, as a covariance from the curvature at one point cannot.
+/// `problem` may be whitened where the fit was not: `cost(x)` is then above
+/// that cost's minimum, so the region only grows (it holds the whitened
+/// optimum as well as the estimate).
 fn likelihood_region_widening(
     problem: &ProfiledMlProblem,
     x: &[f64],

@@ -413,10 +413,13 @@ pub struct BatchConfig {
     pub exponent_scale_max: f64,
     /// When `decorrelation_m` is not configured, estimate the decorrelation
     /// distance from the residuals of an i.i.d. fit and refit whitened with
-    /// it (the default: an i.i.d. covariance is overconfident under
-    /// correlated shadowing, docs/RESULTS.md); the residuals must show a correlation of at least
+    /// it; the residuals must show a correlation of at least
     /// `decorrelation_min_correlation` over `decorrelation_min_pairs`
-    /// consecutive pairs at most `decorrelation_max_lag_m` apart.
+    /// consecutive pairs at most `decorrelation_max_lag_m` apart. Off (the
+    /// default): the estimate is the i.i.d. fit's, which on the realistic
+    /// world ends closer to the source more often than the whitened refit
+    /// (docs/RESULTS.md), while its uncertainty still follows the estimated
+    /// structure (`structured_covariance`, `structured_information`).
     pub estimate_decorrelation: bool,
     pub decorrelation_max_lag_m: f64,
     pub decorrelation_min_pairs: usize,
@@ -497,6 +500,15 @@ pub struct BatchConfig {
     /// (Absent from a stored configuration: off, as before the option existed.)
     #[serde(default)]
     pub likelihood_region_points_per_axis: Option<usize>,
+    /// With `structured_covariance` and a fit that was not whitened, the
+    /// estimated structure still sets how much the samples carry: the
+    /// likelihood-ratio region is read off the cost whitened with it (the
+    /// i.i.d. cost of correlated residuals is too sharp, its region too
+    /// small), and the information planner whitens its Fisher information
+    /// with its decorrelation distance ([`crate::batch::BatchEstimate::information_decorrelation_m`]).
+    /// (Absent from a stored configuration: off, as before the option existed.)
+    #[serde(default)]
+    pub structured_information: bool,
     /// The refit without overhead readings is made only when at least this
     /// many readings (and half of them) remain.
     pub min_samples_after_elevation_gate: usize,
@@ -516,7 +528,7 @@ impl Default for BatchConfig {
             robust_starts: 2,
             outlier_threshold_sigma: 3.0,
             decorrelation_m: None,
-            estimate_decorrelation: true,
+            estimate_decorrelation: false,
             decorrelation_max_lag_m: 50.0,
             decorrelation_min_pairs: 20,
             decorrelation_min_correlation: 0.1,
@@ -540,6 +552,7 @@ impl Default for BatchConfig {
             max_elevation_deg: None,
             exponent_uncertainty: Some(0.2),
             likelihood_region_points_per_axis: Some(32),
+            structured_information: true,
             min_samples_after_elevation_gate: 8,
         }
     }

@@ -487,9 +487,9 @@ impl Session {
                             .or(covariance.as_ref()),
                         legs_flown: leg_number,
                         // The batch fit's (configured or estimated) correlation, else the configured one.
-                        decorrelation_m: batch
-                            .as_ref()
-                            .map_or(config.batch.decorrelation_m, |b| b.decorrelation_m),
+                        decorrelation_m: batch.as_ref().map_or(config.batch.decorrelation_m, |b| {
+                            b.information_decorrelation_m.or(b.decorrelation_m)
+                        }),
                     };
                     planner::information_waypoint(
                         &last,
