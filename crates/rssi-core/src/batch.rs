@@ -1061,8 +1061,6 @@ pub fn estimate_batch_with_cache(
         let mut block = c.view_mut((0, 0), (dims, dims));
         block += &g * g.transpose() * (std * std);
     }
-    // Nonlinearity and other minima: widen until the ellipse holds every
-    // point the likelihood cannot tell from the estimate.
     // An i.i.d. fit of correlated residuals has a cost too sharp for its
     // likelihood region: the region is read off the cost whitened with the
     // estimated structure instead (the whitened fit's own cost already is).
@@ -1077,6 +1075,8 @@ pub fn estimate_batch_with_cache(
                 .with_correlation(Some(st.decorrelation_m), st.nugget_fraction)
         });
     let region_problem = structured_region.as_ref().unwrap_or(&fit.problem);
+    // Nonlinearity and other minima: widen until the ellipse holds every
+    // point the likelihood cannot tell from the estimate.
     if let Some(points) = config.batch.likelihood_region_points_per_axis
         && let Some(c) = covariance.as_mut()
         && let Some(naive) = parameter_covariance(region_problem, x, covariance_sigma_db)

@@ -486,9 +486,10 @@ impl Session {
                             .and_then(|b| b.curvature_covariance.as_ref())
                             .or(covariance.as_ref()),
                         legs_flown: leg_number,
-                        // The batch fit's (configured or estimated) correlation, else the configured one.
+                        // The correlation this leg's batch fit reckons its
+                        // information with, else the configured one.
                         decorrelation_m: batch.as_ref().map_or(config.batch.decorrelation_m, |b| {
-                            b.information_decorrelation_m.or(b.decorrelation_m)
+                            b.information_decorrelation_m
                         }),
                     };
                     planner::information_waypoint(
