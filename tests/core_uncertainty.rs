@@ -205,6 +205,10 @@ fn an_unwhitened_fit_reports_the_structure_its_information_is_reckoned_with() {
         .information_decorrelation_m
         .expect("the residuals show the structure");
     assert!((10.0..=300.0).contains(&reckoned), "{reckoned} m");
+    let white = default
+        .information_nugget_fraction
+        .expect("with its white share");
+    assert!((0.0..1.0).contains(&white), "{white}");
     assert!(default.effective_samples.is_some());
 
     let mut plain = defaults;
@@ -215,6 +219,7 @@ fn an_unwhitened_fit_reports_the_structure_its_information_is_reckoned_with() {
         "the option moves no estimate"
     );
     assert_eq!(plain.information_decorrelation_m, None);
+    assert_eq!(plain.information_nugget_fraction, None);
 
     let mut whitened = defaults;
     whitened.batch.estimate_decorrelation = true;
@@ -228,4 +233,9 @@ fn an_unwhitened_fit_reports_the_structure_its_information_is_reckoned_with() {
         Some(reckoned),
         "the same structure estimate"
     );
+    assert_eq!(
+        whitened.information_nugget_fraction,
+        whitened.nugget_fraction
+    );
+    assert_eq!(whitened.nugget_fraction, Some(white));
 }

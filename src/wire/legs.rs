@@ -122,6 +122,16 @@ pub struct BatchView {
     /// (`structured_covariance`; absent: the i.i.d. covariance).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub effective_samples: Option<f64>,
+    /// Decorrelation distance of the shadowing structure that the
+    /// covariance's likelihood region and the planner reckon the samples'
+    /// information with, m: the whitening's when the fit was whitened, else
+    /// the one estimated from the residuals (`structured_information`);
+    /// absent: i.i.d. (no structure found).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub information_decorrelation_m: Option<f64>,
+    /// White ("nugget") share of that structure's variance, 0–1 (absent: i.i.d.).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub information_nugget_fraction: Option<f64>,
     /// Readings left out of the fit as taken too far overhead
     /// (`max_elevation_deg`; absent when none was).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -170,6 +180,8 @@ impl From<&BatchEstimate> for BatchView {
             nugget_fraction: b.nugget_fraction,
             decorrelation_estimated: b.decorrelation_estimated,
             effective_samples: b.effective_samples,
+            information_decorrelation_m: b.information_decorrelation_m,
+            information_nugget_fraction: b.information_nugget_fraction,
             overhead_excluded: (b.overhead_excluded > 0).then_some(b.overhead_excluded as u64),
             residual_spread_db: b.residual_spread_db,
             robust_scale_db: b.robust_scale_db,

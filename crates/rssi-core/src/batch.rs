@@ -562,6 +562,9 @@ pub struct BatchEstimate {
     /// The information planner aims by it.
     #[serde(default)]
     pub information_decorrelation_m: Option<f64>,
+    /// White share of the shadowing variance of that structure (`None`: i.i.d.).
+    #[serde(default)]
+    pub information_nugget_fraction: Option<f64>,
     /// Effective number of independent samples under the shadowing structure
     /// the covariance was widened with (`None`: none was estimated; the
     /// covariance is then the i.i.d. one).
@@ -1093,6 +1096,14 @@ pub fn estimate_batch_with_cache(
         *c *= factor;
     }
     let covariance = covariance.and_then(|c| horizontal_block(&c, dims));
+    // The structure the samples' information is reckoned with: the
+    // whitening's, else the one the region was read under.
+    let information = if fit.problem.decorrelation_m.is_some() {
+        Some(&fit.problem)
+    } else {
+        structured_region.as_ref()
+    }
+    .filter(|p| p.decorrelation_m.is_some());
     // Judged on the data's own (robust) scale wherever it is wider than the
     // configured σ: 8–17 dB shadowing is not 60 % outliers at a 2 dB prior.
     let outlier_scale_db = robust_scale.max(sigma);
@@ -1123,10 +1134,8 @@ pub fn estimate_batch_with_cache(
             .decorrelation_m
             .map(|_| fit.problem.nugget_fraction),
         decorrelation_estimated,
-        information_decorrelation_m: fit
-            .problem
-            .decorrelation_m
-            .or(structured_region.as_ref().and_then(|p| p.decorrelation_m)),
+        information_decorrelation_m: information.and_then(|p| p.decorrelation_m),
+        information_nugget_fraction: information.map(ProfiledMlProblem::nugget_fraction),
         effective_samples,
         curvature_covariance,
         overhead_excluded: 0,
