@@ -1611,8 +1611,8 @@ const PREFIX_BOUND_MARGIN: f64 = 1e-9;
 /// minimum nearly as good, or a long curved valley, widens the ellipse to
 /// cover it, as a covariance from the curvature at one point cannot.
 /// `problem` may be whitened where the fit was not: `cost(x)` is then above
-/// that cost's minimum, so the region only grows (it holds the whitened
-/// optimum as well as the estimate).
+/// that cost's minimum, so the region holds every point the same threshold
+/// above that minimum would, the whitened optimum among them, and more.
 fn likelihood_region_widening(
     problem: &ProfiledMlProblem,
     x: &[f64],
