@@ -11,6 +11,7 @@ use nalgebra::DMatrix;
 use rssi_core::batch::{ProfiledMlProblem, cramer_rao_bound_m, estimate_batch, ml_covariance};
 use rssi_core::config::{ChannelConfig, EstimatorKind, GlobalStart, SessionConfig};
 use rssi_core::geometry::{Point3, RegionOfInterest, Sample, leg_positions};
+use rssi_core::information::FisherInformation;
 use rssi_core::leg::{DistanceRatioProblem, LegSolverConfig, estimate_leg, mirror_across_track};
 use rssi_core::lm::{ResidualModel, numerical_jacobian};
 use rssi_core::rng::SeededRng;
@@ -292,6 +293,29 @@ fn ml_covariance_at_the_truth_equals_the_cramer_rao_bound() {
     }
 }
 
+/// `∂μ_k/∂(x, y, P)` of each sample at 100 m altitude: the rows of `G`.
+fn mean_gradients(ch: &ChannelConfig, source: &Point3, positions: &[Point3]) -> DMatrix<f64> {
+    let kappa = ch.kappa_db(100.0);
+    DMatrix::from_fn(positions.len(), 3, |k, c| {
+        let p = positions[k];
+        let d2 = source.distance_m(&p).powi(2);
+        match c {
+            0 => -kappa / std::f64::consts::LN_10 * (source.x_m - p.x_m) / d2,
+            1 => -kappa / std::f64::consts::LN_10 * (source.y_m - p.y_m) / d2,
+            _ => 1.0,
+        }
+    })
+}
+
+/// The path length flown up to each position, m.
+fn path_lengths_m(positions: &[Point3]) -> Vec<f64> {
+    let mut path_m = vec![0.0; positions.len()];
+    for k in 1..positions.len() {
+        path_m[k] = path_m[k - 1] + positions[k].distance_m(&positions[k - 1]);
+    }
+    path_m
+}
+
 /// The whitened bound against its closed form `GᵀΣ⁻¹G` with the dense
 /// Gudmundson covariance `Σ_ij = σ²·exp(−(path length from i to j)/d_c)`,
 /// which is what AR(1) along the flight means; and correlation costs
@@ -305,24 +329,12 @@ fn correlated_cramer_rao_bound_equals_the_dense_covariance_form() {
     let samples = noise_free(&source, &positions);
     let decorrelation_m = 60.0;
     let n = samples.len();
-    let mut path_m = vec![0.0; n];
-    for k in 1..n {
-        path_m[k] = path_m[k - 1] + positions[k].distance_m(&positions[k - 1]);
-    }
+    let path_m = path_lengths_m(&positions);
     let sigma2 = ch.shadowing_sigma_db.powi(2);
     let cov = DMatrix::from_fn(n, n, |i, j| {
         sigma2 * (-(path_m[i] - path_m[j]).abs() / decorrelation_m).exp()
     });
-    let kappa = ch.kappa_db(100.0);
-    let g = DMatrix::from_fn(n, 3, |k, c| {
-        let p = positions[k];
-        let d2 = source.distance_m(&p).powi(2);
-        match c {
-            0 => -kappa / std::f64::consts::LN_10 * (source.x_m - p.x_m) / d2,
-            1 => -kappa / std::f64::consts::LN_10 * (source.y_m - p.y_m) / d2,
-            _ => 1.0,
-        }
-    });
+    let g = mean_gradients(&ch, &source, &positions);
     let fim = g.transpose() * cov.try_inverse().unwrap() * &g;
     let inv = fim.try_inverse().unwrap();
     let dense = (inv[(0, 0)] + inv[(1, 1)]).sqrt();
@@ -543,5 +555,45 @@ fn invalid_configurations_name_their_field() {
     assert_eq!(
         Session::new(c, Point3::default(), 1).unwrap_err().field,
         "channel.shadowing_sigma_db"
+    );
+}
+
+/// With a white share `τ`, the planner's information (the Kalman filter's
+/// innovations along the flight) against its closed form `GᵀΣ⁻¹G`,
+/// `Σ_ij = σ²[τ δ_ij + (1 − τ)·exp(−(path length from i to j)/d_c)]`, and
+/// not the AR(1) model's (which puts all the variance in the correlated part).
+#[test]
+fn the_information_with_a_nugget_equals_the_dense_covariance_form() {
+    let ch = ChannelConfig::default();
+    let source = Point3::new(30.0, 20.0, 0.0);
+    let mut positions = straight_leg((-200.0, -200.0), (200.0, -200.0), 100.0);
+    positions.extend(straight_leg((200.0, -190.0), (200.0, 200.0), 100.0));
+    let (decorrelation_m, tau) = (60.0, 0.35);
+    let n = positions.len();
+    let path_m = path_lengths_m(&positions);
+    let sigma2 = ch.shadowing_sigma_db.powi(2);
+    let cov = DMatrix::from_fn(n, n, |i, j| {
+        let white = if i == j { tau } else { 0.0 };
+        sigma2 * (white + (1.0 - tau) * (-(path_m[i] - path_m[j]).abs() / decorrelation_m).exp())
+    });
+    let g = mean_gradients(&ch, &source, &positions);
+    let fim = g.transpose() * cov.try_inverse().unwrap() * &g;
+    let inv = fim.try_inverse().unwrap();
+    let dense = inv[(0, 0)] + inv[(1, 1)];
+    let variance = |tau: f64| {
+        let mut information =
+            FisherInformation::new(source, &ch, 2, Some(decorrelation_m)).with_nugget(tau);
+        information.add(positions.iter().copied());
+        information.horizontal_variance_m2().unwrap()
+    };
+    let filtered = variance(tau);
+    assert!(
+        (filtered - dense).abs() < 1e-6 * dense,
+        "{filtered} vs {dense}"
+    );
+    let ar1 = variance(0.0);
+    assert!(
+        (filtered - ar1).abs() > 0.1 * ar1,
+        "{filtered} vs AR(1) {ar1}"
     );
 }

@@ -11,11 +11,11 @@ mod batch_solver;
 
 use nalgebra::{DMatrix, DVector};
 use rssi_core::batch::{
-    ProfiledMlProblem, ShadowingStructure, estimate_batch, estimated_scale_widening,
-    structured_covariance,
+    ProfiledMlProblem, ShadowingStructure, StructureUncertainty, estimate_batch,
+    estimated_scale_widening, structured_covariance,
 };
 use rssi_core::channel::shadowing_correlation;
-use rssi_core::config::SessionConfig;
+use rssi_core::config::{SessionConfig, StructureEstimate};
 use rssi_core::geometry::{Point3, Sample};
 use rssi_core::lm::ResidualModel;
 use rssi_core::rng::SeededRng;
@@ -238,4 +238,156 @@ fn an_unwhitened_fit_reports_the_structure_its_information_is_reckoned_with() {
         whitened.nugget_fraction
     );
     assert_eq!(whitened.nugget_fraction, Some(white));
+}
+
+#[test]
+fn the_correlogram_reports_the_structure_with_an_uncertainty_that_holds_the_truth() {
+    // Over many fields of one known structure, fitted with the session
+    // defaults: the white share's standard error and the decorrelation
+    // distance's 68 % profile interval, both taken under independence of
+    // the residual pairs, hold the true values a little less often than
+    // they say (the pairs share samples: the uncertainty is a lower bound).
+    let mut defaults = SessionConfig::default();
+    defaults.batch.structure_estimate = StructureEstimate::Correlogram;
+    let positions = loop_positions();
+    let clean = noise_free(&defaults, &positions);
+    let truth = ShadowingStructure {
+        decorrelation_m: 60.0,
+        nugget_fraction: 0.3,
+    };
+    let cholesky = field_covariance(&positions, truth, 3.0).cholesky().unwrap();
+    let (mut found, mut share_held, mut distance_held) = (0, 0, 0);
+    for trial in 0..TRIALS {
+        let samples = with_field(
+            &clean,
+            &cholesky,
+            &mut SeededRng::for_stream(20_261_219, trial),
+        );
+        let fit = estimate_batch(
+            &samples,
+            solver(&defaults),
+            &[],
+            &mut SeededRng::from_seed(1),
+        );
+        let (Some(white), Some(u)) = (
+            fit.information_nugget_fraction,
+            fit.information_structure_uncertainty,
+        ) else {
+            continue;
+        };
+        found += 1;
+        let reckoned = fit.information_decorrelation_m.unwrap();
+        let (low, high) = u.decorrelation_interval_m;
+        assert!(
+            low <= reckoned && reckoned <= high,
+            "{low}–{high} m holds {reckoned} m"
+        );
+        assert!(u.nugget_fraction_std > 0.0 && u.nugget_fraction_std.is_finite());
+        if (white - truth.nugget_fraction).abs() <= 1.96 * u.nugget_fraction_std {
+            share_held += 1;
+        }
+        if (low..=high).contains(&truth.decorrelation_m) {
+            distance_held += 1;
+        }
+    }
+    let share = |k: u64| k as f64 / found as f64;
+    eprintln!(
+        "structure found in {found} of {TRIALS}; white share within 1.96 std: {:.0} %; \
+         distance inside its 68 % interval: {:.0} %",
+        100.0 * share(share_held),
+        100.0 * share(distance_held)
+    );
+    // Measured: found in 254 of 300, the white share within 1.96 std in
+    // 86 % (95 % nominal), the distance inside its interval in 52 % (68 %
+    // nominal); the bounds leave about two binomial standard deviations
+    // below and fail an uncertainty that is far too wide above.
+    assert!(found >= TRIALS * 8 / 10, "{found}");
+    assert!((0.80..=0.99).contains(&share(share_held)), "{share_held}");
+    assert!(
+        (0.45..=0.90).contains(&share(distance_held)),
+        "{distance_held}"
+    );
+}
+
+/// Per trial of `TRIALS` fields of `truth` on the loop (σ 3 dB), the
+/// structure `config` reports with its uncertainty, or `None`.
+fn reported_structures(
+    config: &SessionConfig,
+    truth: ShadowingStructure,
+    stream: u64,
+) -> Vec<Option<(f64, f64, StructureUncertainty)>> {
+    let positions = loop_positions();
+    let clean = noise_free(config, &positions);
+    let cholesky = field_covariance(&positions, truth, 3.0).cholesky().unwrap();
+    (0..TRIALS)
+        .map(|trial| {
+            let samples = with_field(&clean, &cholesky, &mut SeededRng::for_stream(stream, trial));
+            let fit = estimate_batch(&samples, solver(config), &[], &mut SeededRng::from_seed(1));
+            Some((
+                fit.information_decorrelation_m?,
+                fit.information_nugget_fraction?,
+                fit.information_structure_uncertainty?,
+            ))
+        })
+        .collect()
+}
+
+#[test]
+fn the_likelihood_estimate_recovers_the_structure_and_leaves_white_shadowing_white() {
+    // The restricted likelihood over every pair (the default estimate) on
+    // fields of a known structure, and on white shadowing.
+    let mut config = SessionConfig::default();
+    config.batch.structure_estimate = StructureEstimate::Likelihood;
+    let truth = ShadowingStructure {
+        decorrelation_m: 60.0,
+        nugget_fraction: 0.3,
+    };
+    let reported = reported_structures(&config, truth, 20_261_220);
+    let found: Vec<_> = reported.iter().flatten().collect();
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let distance = median(found.iter().map(|f| f.0).collect());
+    let white = median(found.iter().map(|f| f.1).collect());
+    let share_held = found
+        .iter()
+        .filter(|f| (f.1 - truth.nugget_fraction).abs() <= 1.96 * f.2.nugget_fraction_std)
+        .count() as f64
+        / found.len() as f64;
+    let distance_held = found
+        .iter()
+        .filter(|f| {
+            (f.2.decorrelation_interval_m.0..=f.2.decorrelation_interval_m.1)
+                .contains(&truth.decorrelation_m)
+        })
+        .count() as f64
+        / found.len() as f64;
+    let white_field = ShadowingStructure {
+        decorrelation_m: 60.0,
+        nugget_fraction: 1.0,
+    };
+    let false_alarms = reported_structures(&config, white_field, 20_261_221)
+        .iter()
+        .flatten()
+        .count();
+    eprintln!(
+        "found {} of {TRIALS}: median distance {distance:.1} m, white share {white:.2}; \
+         share within 1.96 std {:.0} %, distance inside its interval {:.0} %; \
+         white fields read as structured: {false_alarms}",
+        found.len(),
+        100.0 * share_held,
+        100.0 * distance_held
+    );
+    // Measured: found in 263 of 300, median distance 70.3 m, white share
+    // 0.20 (read low: the field's short-range part looks white at the
+    // loop's 16 m spacing), the share within 1.96 std in 75 %, the
+    // distance inside its 68 % interval in 62 %, 2 of 300 white fields
+    // read as structured (the likelihood-ratio test is at 95 %).
+    assert!(found.len() >= 240, "{}", found.len());
+    assert!((40.0..=100.0).contains(&distance), "{distance} m");
+    assert!((0.1..=0.4).contains(&white), "{white}");
+    assert!((0.6..=0.99).contains(&share_held), "{share_held}");
+    assert!((0.5..=0.9).contains(&distance_held), "{distance_held}");
+    assert!(false_alarms <= 15, "{false_alarms}");
 }

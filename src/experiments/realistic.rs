@@ -22,7 +22,8 @@ use super::{CAUCHY_SCALE, ExperimentOptions, progress_counter, write_file};
 use crate::simulation::{REALISTIC_ROI, RealisticConditions, RealisticTrial, Route, fly_realistic};
 use rssi_core::baselines::{GRID_FIT_STEP_M, grid_fit, weighted_centroid};
 use rssi_core::config::{
-    EstimatorKind, GlobalStart, GridSearch, PlanningMode, RobustLoss, SessionConfig,
+    CorrelationPairs, EstimatorKind, GlobalStart, GridSearch, PlanningMode, RobustLoss,
+    SessionConfig, StructureEstimate,
 };
 use rssi_core::geometry::Point3;
 
@@ -68,6 +69,11 @@ pub const REALISTIC_ROWS: &[RealisticRow] = &[
     RealisticRow { name: "batch.exponent_uncertainty=null", configure: |c| c.batch.exponent_uncertainty = None },
     RealisticRow { name: "batch.likelihood_region_points_per_axis=null", configure: |c| c.batch.likelihood_region_points_per_axis = None },
     RealisticRow { name: "batch.structured_information=false", configure: |c| c.batch.structured_information = false },
+    RealisticRow { name: "batch.correlation_pairs=all_pairs", configure: |c| c.batch.correlation_pairs = CorrelationPairs::AllPairs },
+    RealisticRow { name: "batch.structure_estimate=correlogram", configure: |c| c.batch.structure_estimate = StructureEstimate::Correlogram },
+    RealisticRow { name: "batch.information_nugget=false", configure: |c| c.batch.information_nugget = false },
+    RealisticRow { name: "batch.structure_estimate=correlogram;information_nugget=false", configure: |c| { c.batch.structure_estimate = StructureEstimate::Correlogram; c.batch.information_nugget = false } },
+    RealisticRow { name: "batch.estimate_decorrelation=true;correlation_pairs=all_pairs", configure: |c| { c.batch.estimate_decorrelation = true; c.batch.correlation_pairs = CorrelationPairs::AllPairs } },
     RealisticRow { name: "batch.max_elevation_deg=45", configure: |c| c.batch.max_elevation_deg = Some(45.0) },
     RealisticRow { name: "batch.max_elevation_deg=60", configure: |c| c.batch.max_elevation_deg = Some(60.0) },
     RealisticRow { name: "batch.sensor_floor_dbm=-95", configure: |c| c.batch.sensor_floor_dbm = Some(TOLD_FLOOR_DBM) },

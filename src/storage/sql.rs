@@ -348,6 +348,11 @@ const BODY_FIELDS: &[&str] = &[
     "scale",
     "correlogram_min_share_z",
     "structured_information",
+    "correlation_pairs",
+    "structure_estimate",
+    "structure_likelihood_max_samples",
+    "structure_min_likelihood_ratio",
+    "information_nugget",
 ];
 /// Deflate level of a stored body (miniz: 0 none … 10 smallest).
 const BODY_DEFLATE_LEVEL: u8 = 6;

@@ -159,6 +159,73 @@ impl From<GridSearchDto> for GridSearch {
     }
 }
 
+/// Which sample pairs a whitening by the estimated shadowing structure links.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum CorrelationPairsDto {
+    /// Each sample with the one before it along the flight (O(n) per
+    /// evaluation): samples close in space but far apart in the flight
+    /// count as independent. What an export written before the setting
+    /// existed gets on import, so it replays bit for bit.
+    #[default]
+    FlightOrder,
+    /// Every pair of samples: the generalised least-squares cost of the
+    /// geostatistical model (an n × n Cholesky factor per solve, O(n²) per
+    /// evaluation).
+    AllPairs,
+}
+
+impl From<CorrelationPairs> for CorrelationPairsDto {
+    fn from(p: CorrelationPairs) -> Self {
+        match p {
+            CorrelationPairs::FlightOrder => Self::FlightOrder,
+            CorrelationPairs::AllPairs => Self::AllPairs,
+        }
+    }
+}
+
+impl From<CorrelationPairsDto> for CorrelationPairs {
+    fn from(p: CorrelationPairsDto) -> Self {
+        match p {
+            CorrelationPairsDto::FlightOrder => Self::FlightOrder,
+            CorrelationPairsDto::AllPairs => Self::AllPairs,
+        }
+    }
+}
+
+/// How the shadowing's structure is estimated from the residuals.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum StructureEstimateDto {
+    /// A binned correlogram of residual pairs up to 50 m apart, fitted by
+    /// weighted least squares. What an export written before the setting
+    /// existed gets on import, so it replays bit for bit.
+    #[default]
+    Correlogram,
+    /// The restricted (REML) likelihood of the samples over every pair of
+    /// them, on a grid of decorrelation distances and white shares, for
+    /// flights of up to 72 observed samples; longer ones use the correlogram.
+    Likelihood,
+}
+
+impl From<StructureEstimate> for StructureEstimateDto {
+    fn from(e: StructureEstimate) -> Self {
+        match e {
+            StructureEstimate::Correlogram => Self::Correlogram,
+            StructureEstimate::Likelihood => Self::Likelihood,
+        }
+    }
+}
+
+impl From<StructureEstimateDto> for StructureEstimate {
+    fn from(e: StructureEstimateDto) -> Self {
+        match e {
+            StructureEstimateDto::Correlogram => Self::Correlogram,
+            StructureEstimateDto::Likelihood => Self::Likelihood,
+        }
+    }
+}
+
 /// Loss of the batch fit, on residuals in units of σ; robust losses are
 /// solved by iteratively reweighted least squares (IRLS).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ToSchema)]

@@ -132,6 +132,18 @@ pub struct BatchView {
     /// White ("nugget") share of that structure's variance, 0–1 (absent: i.i.d.).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub information_nugget_fraction: Option<f64>,
+    /// Standard error of that white share, as the residuals' correlogram
+    /// tells it under independence of the residual pairs (a lower bound:
+    /// pairs sharing a sample are not independent); absent unless the
+    /// structure was estimated by the correlogram (`estimate_nugget`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub information_nugget_fraction_std: Option<f64>,
+    /// The decorrelation distances, m, that the correlogram cannot tell
+    /// from `information_decorrelation_m` (its 68 % profile-likelihood
+    /// interval under the same independence, `[low, high]`; an end at 1 or
+    /// 10 000 m: the data do not bound it); absent as the standard error is.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub information_decorrelation_interval_m: Option<[f64; 2]>,
     /// Readings left out of the fit as taken too far overhead
     /// (`max_elevation_deg`; absent when none was).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -182,6 +194,12 @@ impl From<&BatchEstimate> for BatchView {
             effective_samples: b.effective_samples,
             information_decorrelation_m: b.information_decorrelation_m,
             information_nugget_fraction: b.information_nugget_fraction,
+            information_nugget_fraction_std: b
+                .information_structure_uncertainty
+                .map(|u| u.nugget_fraction_std),
+            information_decorrelation_interval_m: b
+                .information_structure_uncertainty
+                .map(|u| [u.decorrelation_interval_m.0, u.decorrelation_interval_m.1]),
             overhead_excluded: (b.overhead_excluded > 0).then_some(b.overhead_excluded as u64),
             residual_spread_db: b.residual_spread_db,
             robust_scale_db: b.robust_scale_db,

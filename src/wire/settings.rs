@@ -405,8 +405,9 @@ impl LmSettings {
 pub struct BatchSettings {
     /// Global start of the solve (default `grid_multistart`).
     pub global_start: GlobalStartDto,
-    /// Search of the `grid_multistart` grid (default `coarse_to_fine`;
-    /// `exhaustive` is the search of exports written before the field existed).
+    /// Search of the `grid_multistart` grid (default `exhaustive`, also the
+    /// search of exports written before the field existed; `coarse_to_fine`
+    /// is about 2× faster on a fresh solve).
     pub grid_search: GridSearchDto,
     /// Grid points per horizontal axis, 2–1000 (default 48).
     pub grid_points_per_axis: u32,
@@ -505,6 +506,18 @@ pub struct BatchSettings {
     /// small), and the information planner whitens its Fisher information
     /// with its decorrelation distance (default true).
     pub structured_information: bool,
+    /// Which sample pairs the whitening by the estimated structure links,
+    /// for the whitened refit and for the likelihood-ratio region (default
+    /// `flight_order`).
+    pub correlation_pairs: CorrelationPairsDto,
+    /// How the shadowing's structure (decorrelation distance and white
+    /// share) is estimated from the residuals with `estimate_nugget`
+    /// (default `likelihood`).
+    pub structure_estimate: StructureEstimateDto,
+    /// With `structured_information`, the information planner takes the
+    /// estimated white share of the shadowing too, not only its
+    /// decorrelation distance (default true).
+    pub information_nugget: bool,
 }
 
 impl Default for BatchSettings {
@@ -542,6 +555,9 @@ impl From<&BatchConfig> for BatchSettings {
             exponent_uncertainty: b.exponent_uncertainty,
             likelihood_region_points_per_axis: b.likelihood_region_points_per_axis.map(to_u32),
             structured_information: b.structured_information,
+            correlation_pairs: b.correlation_pairs.into(),
+            structure_estimate: b.structure_estimate.into(),
+            information_nugget: b.information_nugget,
         }
     }
 }
@@ -575,6 +591,9 @@ impl BatchSettings {
         b.likelihood_region_points_per_axis =
             self.likelihood_region_points_per_axis.map(|p| p as usize);
         b.structured_information = self.structured_information;
+        b.correlation_pairs = self.correlation_pairs.into();
+        b.structure_estimate = self.structure_estimate.into();
+        b.information_nugget = self.information_nugget;
     }
 }
 

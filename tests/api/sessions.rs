@@ -549,3 +549,63 @@ async fn readiness_and_metrics() {
         .assert(503, "not_ready");
     assert_eq!(app.get("/healthz").await.status(), 200);
 }
+
+#[tokio::test]
+async fn a_batch_answer_reports_the_shadowing_structure_it_estimated_with_its_uncertainty() {
+    let app = spawn_app().await;
+    let s = app
+        .create_session(&SessionCreate::new("uav-structure", 0.0, 0.0))
+        .await;
+    let mut leg = first_leg(&s);
+    // A smooth field along the leg (terrain, buildings): neighbouring
+    // readings share their shadowing, which the residuals show.
+    for sample in &mut leg.samples {
+        let p = sample.position.as_ref().unwrap();
+        sample.rssi_dbm += 6.0 * ((p.x_m + p.y_m) / 12.0).sin();
+    }
+    let r = post_leg(&app, &s.id, &leg).await;
+    assert_eq!(r.status(), 201);
+    let body: Value = r.json().await.unwrap();
+    let batch = &body["batch"];
+    // The default fit is not whitened; the structure is what its
+    // uncertainty is reckoned with.
+    assert!(
+        batch.get("decorrelation_m").is_none_or(Value::is_null),
+        "{batch}"
+    );
+    let distance = batch["information_decorrelation_m"]
+        .as_f64()
+        .expect("a structure");
+    let white = batch["information_nugget_fraction"].as_f64().unwrap();
+    assert!((0.0..1.0).contains(&white), "{batch}");
+    let std = batch["information_nugget_fraction_std"].as_f64().unwrap();
+    assert!(std > 0.0 && std < 1.0, "{batch}");
+    let interval: Vec<f64> =
+        serde_json::from_value(batch["information_decorrelation_interval_m"].clone()).unwrap();
+    assert_eq!(interval.len(), 2);
+    assert!(
+        interval[0] <= distance && distance <= interval[1],
+        "{batch}"
+    );
+
+    // A one-shot locate on the same samples reports the same structure.
+    let samples = serde_json::to_value(&leg.samples).unwrap();
+    let located: Value = app
+        .post_json(
+            "/v1/locate",
+            &json!({"method": "batch_ml", "samples": samples, "seed": 1}),
+        )
+        .await
+        .json()
+        .await
+        .unwrap();
+    let one_shot = &located["batch_ml"];
+    for key in [
+        "information_decorrelation_m",
+        "information_nugget_fraction",
+        "information_nugget_fraction_std",
+        "information_decorrelation_interval_m",
+    ] {
+        assert_eq!(one_shot[key], batch[key], "{key}: {one_shot}");
+    }
+}

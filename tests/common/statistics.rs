@@ -205,15 +205,15 @@ const fn row(
 /// p90 bounds reject the centre, and at 4 and 6 dB its median bounds too.
 #[rustfmt::skip]
 pub const ROWS: [Row; 7] = [
-    // measured: median 3.1 m, p90 6.6 m, success 100 %, coverage 99 % (the
+    // measured: median 3.0 m, p90 6.4 m, success 100 %, coverage 100 % (the
     // default allows a ±20 % exponent error this world does not have)
     row((BatchMl, 2.0, Iid), (2.9, 3.8), (5.9, 7.7), (0.95, 1.0), (0.90, 1.0)),
-    // measured: median 6.9 m, p90 11.6 m, success 98 %, coverage 99 %
+    // measured: median 6.9 m, p90 11.8 m, success 98 %, coverage 99 %
     row((BatchMl, 4.0, Iid), (5.8, 7.6), (10.2, 13.3), (0.95, 1.0), (0.90, 1.0)),
-    // measured: median 11.6 m, p90 19.5 m, success 90 %, coverage 99 %
+    // measured: median 9.9 m, p90 17.8 m, success 92 %, coverage 100 %
     row((BatchMl, 6.0, Iid), (9.5, 12.4), (17.3, 22.7), (0.84, 0.96), (0.89, 1.0)),
-    // measured: median 22.7 m, p90 53.3 m, success 39 %, coverage 100 %
-    row((BatchMl, 4.0, CORRELATED_50M), (19.3, 26.1), (45.3, 61.3), (0.30, 0.50), (0.90, 1.0)),
+    // measured: median 24.6 m, p90 84.1 m, success 42 %, coverage 99 %
+    row((BatchMl, 4.0, CORRELATED_50M), (20.9, 28.3), (71.5, 96.7), (0.32, 0.52), (0.90, 1.0)),
     // measured: median 510.3 m, p90 818.4 m, success 0 %, coverage 100 %
     row((Progressive, 2.0, Iid), (460.0, 560.0), (750.0, 900.0), (0.0, 0.03), (0.90, 1.0)),
     // measured: median 577.6 m, p90 882.2 m, success 0 %, coverage 100 %

@@ -6,12 +6,15 @@
 //! `R + g(θ)`, `g_k = κ_k·log10 d_k`, and its exact Jacobian is the centred
 //! `∂g/∂θ` (variable projection). At the optimum this equals LM on `(θ, P)`.
 
+use std::sync::Arc;
+
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
 use super::channel::{MIN_DISTANCE_M, innovation_std, shadowing_correlation};
 use super::config::{
-    BatchConfig, ChannelConfig, GlobalStart, GridSearch, LmConfig, PsoConfig, RobustLoss,
+    BatchConfig, ChannelConfig, CorrelationPairs, GlobalStart, GridSearch, LmConfig, PsoConfig,
+    RobustLoss, StructureEstimate,
 };
 use super::geometry::{Covariance, Point3, RegionOfInterest, Sample, chi_square_2d};
 use super::information::FisherInformation;
@@ -48,6 +51,15 @@ pub struct ProfiledMlProblem {
     nugget_fraction: f64,
     /// Per observed sample `(ρ, 1/√S, K)` of that filter (`None`: AR(1) or i.i.d.).
     innovations: Option<Vec<(f64, f64, f64)>>,
+    /// Which pairs of samples the whitening links: each with the one before
+    /// it along the flight, or every pair.
+    pairs: CorrelationPairs,
+    /// With [`CorrelationPairs::AllPairs`] and a structure: the lower
+    /// Cholesky factor `L` of the samples' correlation matrix
+    /// `τI + (1 − τ)exp(−d_ij/d_c)` (a censored sample correlated with
+    /// none), and the whitening is `L⁻¹`. Shared between clones: it is
+    /// n × n and never changes once built.
+    pair_factor: Option<Arc<DMatrix<f64>>>,
     /// Samples at or below the sensor floor: they only say `R_k ≤ floor`,
     /// held as the hinge `(P − c_k)₊` with `c_k` the implied power of a
     /// reading at the floor (their `rssi_dbm` is the floor).
@@ -81,6 +93,8 @@ impl ProfiledMlProblem {
             decorrelation_m: None,
             nugget_fraction: 0.0,
             innovations: None,
+            pairs: CorrelationPairs::FlightOrder,
+            pair_factor: None,
             censored: vec![false; samples.len()],
             weights: vec![1.0; samples.len()],
             sqrt_weights: vec![1.0; samples.len()],
@@ -96,6 +110,7 @@ impl ProfiledMlProblem {
     pub fn with_decorrelation(mut self, decorrelation_m: Option<f64>) -> Self {
         self.decorrelation_m = decorrelation_m.filter(|d| *d > 0.0);
         self.nugget_fraction = 0.0;
+        self.pairs = CorrelationPairs::FlightOrder;
         self.refresh_whitening();
         self
     }
@@ -108,6 +123,21 @@ impl ProfiledMlProblem {
         self.nugget_fraction = nugget_fraction.clamp(0.0, 1.0);
         self.refresh_whitening();
         self
+    }
+
+    /// Whiten for an estimated shadowing `structure` over the sample pairs
+    /// `pairs` names: along the flight ([`Self::with_correlation`]), or over
+    /// every pair of observed samples by the Cholesky factor of their
+    /// correlation (O(n³) once, O(n²) per evaluation), so that samples close
+    /// in space but far apart in the flight (crossing legs, a spot hovered
+    /// again) do not count as independent.
+    pub fn with_structure(
+        mut self,
+        structure: ShadowingStructure,
+        pairs: CorrelationPairs,
+    ) -> Self {
+        self.pairs = pairs;
+        self.with_correlation(Some(structure.decorrelation_m), structure.nugget_fraction)
     }
 
     /// The white share of the shadowing variance the whitening assumes.
@@ -180,7 +210,29 @@ impl ProfiledMlProblem {
             }
             _ => None,
         };
+        self.pair_factor = match (self.pairs, self.decorrelation_m) {
+            (CorrelationPairs::AllPairs, Some(d)) if tau > 0.0 => self.correlation_factor(d, tau),
+            _ => None,
+        };
         self.unit = self.transform(DVector::from_element(self.positions.len(), 1.0));
+    }
+
+    /// The lower Cholesky factor of the samples' correlation matrix under
+    /// decorrelation distance `d` and white share `tau` > 0 (positive
+    /// definite: its least eigenvalue is at least `tau`, co-located samples
+    /// included); `None` if the factorisation fails all the same.
+    fn correlation_factor(&self, d: f64, tau: f64) -> Option<Arc<DMatrix<f64>>> {
+        let n = self.positions.len();
+        let correlation = DMatrix::from_fn(n, n, |i, j| {
+            if i == j {
+                1.0
+            } else if self.censored[i] || self.censored[j] {
+                0.0
+            } else {
+                (1.0 - tau) * shadowing_correlation(&self.positions[i], &self.positions[j], d)
+            }
+        });
+        correlation.cholesky().map(|c| Arc::new(c.unpack()))
     }
 
     /// Also estimate the path-loss exponent's scale `s` (the last parameter).
@@ -256,9 +308,16 @@ impl ProfiledMlProblem {
         }
     }
 
-    /// `W·v`: the AR(1) whitening of the observed samples (identity for
-    /// i.i.d. shadowing and for censored samples).
+    /// `W·v`: the whitening of the observed samples (along the flight: the
+    /// AR(1) or the nugget filter; over every pair: `L⁻¹`), identity for
+    /// i.i.d. shadowing and for censored samples.
     fn whiten(&self, v: &mut DVector<f64>) {
+        if let Some(factor) = &self.pair_factor {
+            // `L` is the factor of a positive definite matrix: its diagonal
+            // is positive, so the solve cannot fail.
+            factor.solve_lower_triangular_mut(v);
+            return;
+        }
         if let Some(steps) = &self.innovations {
             let mut state = 0.0;
             for (k, &(rho, inverse_std, gain)) in steps.iter().enumerate() {
@@ -388,7 +447,11 @@ impl ProfiledMlProblem {
     /// points so, before most of their log-distances are taken.
     fn cost_unless_above(&self, x: &[f64], bound: f64) -> Option<f64> {
         let n = self.positions.len();
-        if n < PREFIX_MIN_SAMPLES || self.censored.contains(&true) || !bound.is_finite() {
+        if n < PREFIX_MIN_SAMPLES
+            || self.censored.contains(&true)
+            || self.pair_factor.is_some()
+            || !bound.is_finite()
+        {
             return Some(self.cost(x));
         }
         let p = self.point(x);
@@ -565,6 +628,11 @@ pub struct BatchEstimate {
     /// White share of the shadowing variance of that structure (`None`: i.i.d.).
     #[serde(default)]
     pub information_nugget_fraction: Option<f64>,
+    /// How well the residuals told that structure, when it was estimated
+    /// from them by the correlogram (`batch.estimate_nugget`; `None`
+    /// otherwise).
+    #[serde(default)]
+    pub information_structure_uncertainty: Option<StructureUncertainty>,
     /// Effective number of independent samples under the shadowing structure
     /// the covariance was widened with (`None`: none was estimated; the
     /// covariance is then the i.i.d. one).
@@ -959,14 +1027,24 @@ pub fn estimate_batch_with_cache(
     let mut decorrelation_estimated = false;
     // The shadowing's structure, read off the i.i.d. fit's residuals: for
     // the whitened refit and for the covariance.
-    let structure = if config.batch.decorrelation_m.is_none()
+    let (structure, structure_uncertainty) = if config.batch.decorrelation_m.is_none()
         && (config.batch.estimate_decorrelation || config.batch.structured_covariance)
     {
         if config.batch.estimate_nugget {
-            estimate_shadowing_structure(&model.fit.problem, &model.fit.x, config.batch)
+            let (problem, x) = (&model.fit.problem, &model.fit.x);
+            match config.batch.structure_estimate {
+                StructureEstimate::Correlogram => {
+                    estimate_shadowing_structure(problem, x, config.batch)
+                }
+                StructureEstimate::Likelihood => {
+                    likelihood_shadowing_structure(problem, x, config.batch)
+                        .unwrap_or_else(|| estimate_shadowing_structure(problem, x, config.batch))
+                }
+            }
+            .map_or((None, None), |(st, u)| (Some(st), Some(u)))
         } else {
-            estimate_decorrelation_m(&model.fit.problem, &model.fit.x, config.batch).map(|d| {
-                ShadowingStructure {
+            let lag_one = estimate_decorrelation_m(&model.fit.problem, &model.fit.x, config.batch)
+                .map(|d| ShadowingStructure {
                     decorrelation_m: d,
                     nugget_fraction: colocated_nugget_fraction(
                         &model.fit.problem,
@@ -974,18 +1052,18 @@ pub fn estimate_batch_with_cache(
                         config.batch,
                     )
                     .unwrap_or(config.batch.min_nugget_fraction),
-                }
-            })
+                });
+            (lag_one, None)
         }
     } else {
-        None
+        (None, None)
     };
     if config.batch.estimate_decorrelation
         && let Some(structure) = structure
     {
         let whitened = problem
             .clone()
-            .with_correlation(Some(structure.decorrelation_m), structure.nugget_fraction);
+            .with_structure(structure, config.batch.correlation_pairs);
         // The whitening can move the optimum to another basin: every
         // start again (warm-starting from the i.i.d. optimum and its
         // mirror image alone missed it in 3 % of the agreement test's solves).
@@ -1075,7 +1153,7 @@ pub fn estimate_batch_with_cache(
         .map(|st| {
             fit.problem
                 .clone()
-                .with_correlation(Some(st.decorrelation_m), st.nugget_fraction)
+                .with_structure(st, config.batch.correlation_pairs)
         });
     let region_problem = structured_region.as_ref().unwrap_or(&fit.problem);
     // Nonlinearity and other minima: widen until the ellipse holds every
@@ -1136,6 +1214,7 @@ pub fn estimate_batch_with_cache(
         decorrelation_estimated,
         information_decorrelation_m: information.and_then(|p| p.decorrelation_m),
         information_nugget_fraction: information.map(ProfiledMlProblem::nugget_fraction),
+        information_structure_uncertainty: information.and(structure_uncertainty),
         effective_samples,
         curvature_covariance,
         overhead_excluded: 0,
@@ -1289,6 +1368,21 @@ pub struct ShadowingStructure {
     pub nugget_fraction: f64,
 }
 
+/// How well the residuals tell their shadowing structure, from the
+/// correlogram fit of [`estimate_shadowing_structure`], both under
+/// independence of the residual pairs (pairs sharing a sample are not
+/// independent, so the true uncertainty is wider: a lower bound).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct StructureUncertainty {
+    /// Standard error of the white share (the correlated share's, `1/√Σ n_b f_b²`).
+    pub nugget_fraction_std: f64,
+    /// The decorrelation distances, m, whose best correlogram fit is within
+    /// one unit of weighted squared error of the estimate's: the 68 %
+    /// profile-likelihood interval (its ends at `decorrelation_range_m`
+    /// when the data do not bound it).
+    pub decorrelation_interval_m: (f64, f64),
+}
+
 /// The i.i.d. residuals of `problem` at `x` (exponent scale included when
 /// estimated), the observed (not censored) samples and their residual
 /// variance, dB²: what the correlation estimates read. `None` with fewer
@@ -1361,12 +1455,13 @@ const CORRELOGRAM_DISTANCE_CANDIDATES: usize = 64;
 /// `correlogram_min_bin_pairs` pairs (distance and nugget are then not
 /// separable), negligible residuals, or a correlated share below
 /// `decorrelation_min_correlation` or below `correlogram_min_share_z` of
-/// its standard errors under independence.
+/// its standard errors under independence. With the structure, how well the
+/// correlogram tells it.
 pub fn estimate_shadowing_structure(
     problem: &ProfiledMlProblem,
     x: &[f64],
     config: &BatchConfig,
-) -> Option<ShadowingStructure> {
+) -> Option<(ShadowingStructure, StructureUncertainty)> {
     let (e, observed, _) = iid_residuals(problem, x, config)?;
     // A robust fit's influence-limited residuals `w_k·e_k` (`s·ψ(e/s)`): an
     // outlier it down-weights does not make its neighbours look correlated.
@@ -1407,6 +1502,8 @@ pub fn estimate_shadowing_structure(
     let (lo, hi) = config.decorrelation_range_m;
     // (distance, share, weighted squared error, Σ n_b f_b²)
     let mut best: Option<(f64, f64, f64, f64)> = None;
+    // Each candidate distance with its best fit's weighted squared error.
+    let mut profile = Vec::with_capacity(CORRELOGRAM_DISTANCE_CANDIDATES);
     for step in 0..CORRELOGRAM_DISTANCE_CANDIDATES {
         let t = step as f64 / (CORRELOGRAM_DISTANCE_CANDIDATES - 1) as f64;
         let d_c = lo * (hi / lo).powf(t);
@@ -1423,11 +1520,12 @@ pub fn estimate_shadowing_structure(
             .iter()
             .map(|&(d, rho, n)| n * (rho - share * (-d / d_c).exp()).powi(2))
             .sum();
+        profile.push((d_c, sse));
         if best.is_none_or(|b| sse < b.2) {
             best = Some((d_c, share, sse, den));
         }
     }
-    let (decorrelation_m, share, _, den) = best?;
+    let (decorrelation_m, share, best_sse, den) = best?;
     // Under independence each pair's product is uncorrelated with every
     // other pair's, of variance ≈ 1 in units of the variance, so the share's
     // standard error is 1/√(Σ n_b f_b²): a share within
@@ -1439,10 +1537,204 @@ pub fn estimate_shadowing_structure(
     {
         return None;
     }
-    Some(ShadowingStructure {
-        decorrelation_m,
-        nugget_fraction: (1.0 - share).max(config.min_nugget_fraction),
-    })
+    // Each bin's mean correlation has variance ≈ 1/n_b under independence,
+    // so the weighted squared error is a χ²: the distances within 1 of its
+    // minimum, outward from the estimate, are its 68 % profile interval.
+    let within = |(_, sse): &(f64, f64)| *sse <= best_sse + 1.0;
+    let at = profile
+        .iter()
+        .position(|(d, _)| *d == decorrelation_m)
+        .unwrap_or(0);
+    let low = profile[..=at]
+        .iter()
+        .rev()
+        .take_while(|p| within(p))
+        .last()
+        .map_or(decorrelation_m, |p| p.0);
+    let high = profile[at..]
+        .iter()
+        .take_while(|p| within(p))
+        .last()
+        .map_or(decorrelation_m, |p| p.0);
+    Some((
+        ShadowingStructure {
+            decorrelation_m,
+            nugget_fraction: (1.0 - share).max(config.min_nugget_fraction),
+        },
+        StructureUncertainty {
+            nugget_fraction_std: 1.0 / den.sqrt(),
+            decorrelation_interval_m: (low, high),
+        },
+    ))
+}
+
+/// Candidate decorrelation distances of [`likelihood_shadowing_structure`],
+/// log-spaced over the distances the samples can tell.
+const LIKELIHOOD_DISTANCE_CANDIDATES: usize = 16;
+
+/// χ²₁ quantiles of a profile interval: 68.3 % (one standard error) and 95 %.
+const PROFILE_CHI_SQUARE_68: f64 = 1.0;
+const PROFILE_CHI_SQUARE_95: f64 = 3.841;
+/// The standard normal's 97.5 % quantile: a 95 % interval spans ±this many
+/// standard errors.
+const NORMAL_QUANTILE_975: f64 = 1.96;
+
+/// Candidate white shares of [`likelihood_shadowing_structure`] besides 1
+/// (i.i.d.): `min_nugget_fraction`, then tenths up to 0.9.
+const LIKELIHOOD_NUGGET_TENTHS: usize = 9;
+
+/// The shadowing structure `σ²(τ δ_ij + (1 − τ) exp(−d_ij/d_c))` that
+/// maximises the restricted (REML) likelihood of the implied powers of
+/// `problem` at `x` over every pair of observed samples, the power profiled
+/// and the position linearised at `x` (`X = [1, ∂a/∂θ]`, `p` columns) by
+/// generalised least squares, σ² in closed form:
+/// `ℓ = −½[(m − p)·ln(q/(m − p)) + ln|R| + ln|XᵀR⁻¹X|]`, `q` the GLS
+/// residuals' `R⁻¹` norm, on a grid of distances and white shares. Unlike
+/// the correlogram it sees pairs at every distance, and the restricted
+/// likelihood allows for what the fitted power and position absorb of the
+/// field, which a correlogram of residuals reads as a shorter distance. `Some(None)` when the i.i.d. model
+/// (`τ = 1`) is not rejected by the likelihood ratio at
+/// `structure_min_likelihood_ratio`; `None` (not tried) with more observed
+/// samples than `structure_likelihood_max_samples` (a Cholesky factor per
+/// candidate, O(m³); a long flight has pairs enough for the correlogram),
+/// fewer than `decorrelation_min_pairs`, or negligible residuals.
+/// The uncertainty: the distance's profile interval `2Δℓ ≤ 1` (68 %), and
+/// as the white share's standard error its 95 % profile interval
+/// (`2Δℓ ≤ 3.84`) over 2 × 1.96, at least half a grid step.
+#[allow(clippy::option_option, reason = "not tried is not the same as i.i.d.")]
+pub fn likelihood_shadowing_structure(
+    problem: &ProfiledMlProblem,
+    x: &[f64],
+    config: &BatchConfig,
+) -> Option<Option<(ShadowingStructure, StructureUncertainty)>> {
+    let observed: Vec<usize> = (0..problem.len())
+        .filter(|k| !problem.censored[*k])
+        .collect();
+    let m = observed.len();
+    if m < config.decorrelation_min_pairs.max(4) || m > config.structure_likelihood_max_samples {
+        return None;
+    }
+    let implied = problem.implied_power(x);
+    let a = DVector::from_iterator(m, observed.iter().map(|&k| implied[k]));
+    let centred = a.add_scalar(-a.mean());
+    if centred.norm_squared() <= config.decorrelation_min_residual_db.powi(2) * m as f64 {
+        return None;
+    }
+    // The mean model, linearised at the estimate: the power and the
+    // implied power's derivatives in the source coordinates (what the fit
+    // of the position absorbs of the field, a correlogram reads as a
+    // shorter distance).
+    let source = problem.point(x);
+    let s = problem.exponent_scale(x);
+    let dims = problem.dims;
+    let mean_model = DMatrix::from_fn(m, 1 + dims, |i, c| {
+        if c == 0 {
+            return 1.0;
+        }
+        let position = &problem.positions[observed[i]];
+        let d = source.distance_m(position).max(MIN_DISTANCE_M);
+        let delta = [
+            source.x_m - position.x_m,
+            source.y_m - position.y_m,
+            source.z_m - position.z_m,
+        ];
+        s * problem.kappa_db[observed[i]] / std::f64::consts::LN_10 / (d * d) * delta[c - 1]
+    });
+    let fixed = mean_model.ncols();
+    if m <= fixed + 2 {
+        return None;
+    }
+    let dof = (m - fixed) as f64;
+    // `ℓ` for the whitened mean model `w` and observations `z`.
+    let likelihood = |w: &DMatrix<f64>, z: &DVector<f64>, log_det: f64| -> Option<f64> {
+        let normal = w.transpose() * w;
+        let beta = normal.clone().cholesky()?.solve(&(w.transpose() * z));
+        let q = (z - w * beta).norm_squared();
+        let l = -0.5 * (dof * (q / dof).ln() + log_det + normal.determinant().ln());
+        l.is_finite().then_some(l)
+    };
+    let iid = likelihood(&mean_model, &a, 0.0)?;
+    let distance = DMatrix::from_fn(m, m, |i, j| {
+        problem.positions[observed[i]].distance_m(&problem.positions[observed[j]])
+    });
+    let restricted = |correlated: &DMatrix<f64>, tau: f64| -> Option<f64> {
+        let mut r = correlated * (1.0 - tau);
+        r.fill_diagonal(1.0);
+        let factor = r.cholesky()?.unpack();
+        let log_det = 2.0 * factor.diagonal().iter().map(|v| v.ln()).sum::<f64>();
+        let w = factor.solve_lower_triangular(&mean_model)?;
+        let z = factor.solve_lower_triangular(&a)?;
+        likelihood(&w, &z, log_det)
+    };
+    // Candidate distances between half the closest spacing and twice the
+    // widest (shorter ones look white, longer ones like a constant the
+    // power absorbs), within `decorrelation_range_m`.
+    let (closest, widest) = distance
+        .iter()
+        .filter(|d| **d > 0.0)
+        .fold((f64::INFINITY, 0.0f64), |(c, w), d| (c.min(*d), w.max(*d)));
+    let (range_lo, range_hi) = config.decorrelation_range_m;
+    let (lo, hi) = match (range_lo.max(0.5 * closest), range_hi.min(2.0 * widest)) {
+        (lo, hi) if lo < hi => (lo, hi),
+        _ => (range_lo, range_hi),
+    };
+    let distances: Vec<f64> = (0..LIKELIHOOD_DISTANCE_CANDIDATES)
+        .map(|k| lo * (hi / lo).powf(k as f64 / (LIKELIHOOD_DISTANCE_CANDIDATES - 1) as f64))
+        .collect();
+    let nuggets: Vec<f64> = std::iter::once(config.min_nugget_fraction)
+        .chain((1..=LIKELIHOOD_NUGGET_TENTHS).map(|k| k as f64 / 10.0))
+        .filter(|t| *t < 1.0)
+        .collect();
+    // ℓ over the grid, rows the distances, columns the white shares.
+    let mut surface = DMatrix::from_element(distances.len(), nuggets.len(), f64::NEG_INFINITY);
+    for (i, d_c) in distances.iter().enumerate() {
+        let correlated = distance.map(|d| (-d / d_c).exp());
+        for (j, tau) in nuggets.iter().enumerate() {
+            if let Some(l) = restricted(&correlated, *tau) {
+                surface[(i, j)] = l;
+            }
+        }
+    }
+    let (best_i, best_j) = (0..surface.len())
+        .map(|k| (k % distances.len(), k / distances.len()))
+        .max_by(|p, q| surface[*p].total_cmp(&surface[*q]))?;
+    let best = surface[(best_i, best_j)];
+    if !best.is_finite() || 2.0 * (best - iid) < config.structure_min_likelihood_ratio {
+        return Some(None);
+    }
+    // The contiguous run of candidates around the best whose profile is
+    // within `chi_square / 2` of the maximum.
+    let interval = |profile: &[f64], at: usize, chi_square: f64| -> (usize, usize) {
+        let within = |k: usize| 2.0 * (best - profile[k]) <= chi_square;
+        let low = (0..at)
+            .rev()
+            .take_while(|k| within(*k))
+            .last()
+            .unwrap_or(at);
+        let high = (at + 1..profile.len())
+            .take_while(|k| within(*k))
+            .last()
+            .unwrap_or(at);
+        (low, high)
+    };
+    let by_distance: Vec<f64> = (0..distances.len()).map(|i| surface.row(i).max()).collect();
+    let by_nugget: Vec<f64> = (0..nuggets.len())
+        .map(|j| surface.column(j).max())
+        .collect();
+    let (d_low, d_high) = interval(&by_distance, best_i, PROFILE_CHI_SQUARE_68);
+    let (t_low, t_high) = interval(&by_nugget, best_j, PROFILE_CHI_SQUARE_95);
+    let half_step = 0.5 / LIKELIHOOD_NUGGET_TENTHS as f64;
+    Some(Some((
+        ShadowingStructure {
+            decorrelation_m: distances[best_i],
+            nugget_fraction: nuggets[best_j],
+        },
+        StructureUncertainty {
+            nugget_fraction_std: ((nuggets[t_high] - nuggets[t_low]) / (2.0 * NORMAL_QUANTILE_975))
+                .max(half_step),
+            decorrelation_interval_m: (distances[d_low], distances[d_high]),
+        },
+    )))
 }
 
 /// Covariance of a robust (M-estimator) fit: Huber's sandwich
@@ -1986,6 +2278,132 @@ pub fn cramer_rao_bound_m(
 mod tests {
     use super::*;
     use crate::config::SessionConfig;
+
+    /// Samples along a bent line flown out and back over itself, with noise.
+    fn revisiting_samples(channel: &ChannelConfig, source: &Point3) -> Vec<Sample> {
+        let mut rng = SeededRng::from_seed(29);
+        (0..60)
+            .map(|k| {
+                // Out along the line for 30 samples, then back over it.
+                let t = if k < 30 {
+                    k as f64
+                } else {
+                    (59 - k) as f64 + 0.5
+                };
+                let position = Point3::new(-200.0 + 12.0 * t, 40.0 + 0.2 * t * t, 50.0);
+                let d = position.distance_m(source);
+                Sample::new(
+                    position,
+                    -30.0 - channel.kappa_db(50.0) * d.log10() + 3.0 * rng.standard_normal(),
+                )
+            })
+            .collect()
+    }
+
+    /// The all-pairs whitening's cost is the generalised least-squares cost
+    /// of the geostatistical model in closed form,
+    /// `½·min_P (a − P·1)ᵀ R⁻¹ (a − P·1)` with `R = τI + (1 − τ)exp(−d/L)`
+    /// inverted directly, on a flight that crosses its own track; and on a
+    /// flight that never comes back (a straight line, where the exponential
+    /// part is Markov along the flight) it is the flight-order filter's cost.
+    #[test]
+    fn the_all_pairs_whitening_is_the_gls_cost() {
+        let channel = SessionConfig::default().channel;
+        let source = Point3::new(60.0, -90.0, 0.0);
+        let structure = ShadowingStructure {
+            decorrelation_m: 45.0,
+            nugget_fraction: 0.3,
+        };
+        let samples = revisiting_samples(&channel, &source);
+        let problem = ProfiledMlProblem::new(&samples, &channel, 2, 0.0)
+            .with_structure(structure, CorrelationPairs::AllPairs);
+        let n = samples.len();
+        let r = DMatrix::from_fn(n, n, |i, j| {
+            let d = samples[i].position.distance_m(&samples[j].position);
+            if i == j {
+                1.0
+            } else {
+                (1.0 - structure.nugget_fraction) * (-d / structure.decorrelation_m).exp()
+            }
+        });
+        let r_inverse = r.try_inverse().unwrap();
+        let ones = DVector::from_element(n, 1.0);
+        for x in [[60.0, -90.0], [-150.0, 200.0], [300.0, 10.0]] {
+            let a = problem.implied_power(&x);
+            let p = (ones.transpose() * &r_inverse * &a)[(0, 0)]
+                / (ones.transpose() * &r_inverse * &ones)[(0, 0)];
+            let e = &a - &ones * p;
+            let closed_form = 0.5 * (e.transpose() * &r_inverse * &e)[(0, 0)];
+            let cost = problem.cost(&x);
+            assert!(
+                (cost - closed_form).abs() <= 1e-9 * closed_form,
+                "at {x:?}: {cost} vs {closed_form}"
+            );
+            assert!((problem.power_dbm(&x) - p).abs() < 1e-9);
+        }
+        let flight_order = ProfiledMlProblem::new(&samples, &channel, 2, 0.0)
+            .with_structure(structure, CorrelationPairs::FlightOrder);
+        let x = [60.0, -90.0];
+        assert!(
+            (flight_order.cost(&x) - problem.cost(&x)).abs() > 1e-3 * problem.cost(&x),
+            "a crossing flight's pairs matter"
+        );
+
+        // The same readings flown along a straight line, out only.
+        let line: Vec<Sample> = samples[..30]
+            .iter()
+            .enumerate()
+            .map(|(k, s)| {
+                Sample::new(
+                    Point3::new(-200.0 + 12.0 * k as f64, 40.0, 50.0),
+                    s.rssi_dbm,
+                )
+            })
+            .collect();
+        let all_pairs = ProfiledMlProblem::new(&line, &channel, 2, 0.0)
+            .with_structure(structure, CorrelationPairs::AllPairs);
+        let along = ProfiledMlProblem::new(&line, &channel, 2, 0.0)
+            .with_structure(structure, CorrelationPairs::FlightOrder);
+        for x in [[60.0, -90.0], [-150.0, 200.0]] {
+            let (a, b) = (all_pairs.cost(&x), along.cost(&x));
+            assert!((a - b).abs() <= 1e-9 * a, "at {x:?}: {a} vs {b}");
+        }
+    }
+
+    /// The all-pairs whitening's Jacobian is the finite difference of its
+    /// residuals (a censored sample among them).
+    #[test]
+    fn the_all_pairs_jacobian_matches_finite_differences() {
+        let channel = SessionConfig::default().channel;
+        let source = Point3::new(60.0, -90.0, 0.0);
+        let mut samples = revisiting_samples(&channel, &source);
+        samples[7].rssi_dbm = -200.0;
+        let problem = ProfiledMlProblem::new(&samples, &channel, 2, 0.0)
+            .with_sensor_floor(Some(-150.0))
+            .with_structure(
+                ShadowingStructure {
+                    decorrelation_m: 30.0,
+                    nugget_fraction: 0.2,
+                },
+                CorrelationPairs::AllPairs,
+            )
+            .with_exponent_estimation(true);
+        assert_eq!(problem.censored_count(), 1);
+        let x = [-20.0, 35.0, 1.1];
+        let j = problem.jacobian(&x);
+        let h = 1e-6;
+        for c in 0..3 {
+            let (mut up, mut down) = (x, x);
+            up[c] += h;
+            down[c] -= h;
+            let numeric = (problem.residuals(&up) - problem.residuals(&down)) / (2.0 * h);
+            let error = (&numeric - j.column(c)).amax();
+            assert!(
+                error < 1e-5 * numeric.amax().max(1.0),
+                "column {c}: {error}"
+            );
+        }
+    }
 
     /// The cost with a prefix bound is the cost, bit for bit, wherever it
     /// answers one, and it never gives up on a point whose cost is not above

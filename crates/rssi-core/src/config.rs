@@ -329,6 +329,44 @@ pub enum GlobalStart {
     Pso,
 }
 
+/// Which pairs of samples a whitening by an estimated shadowing structure
+/// links (the whitened refit, `estimate_decorrelation`, and the
+/// likelihood-ratio region, `structured_information`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum CorrelationPairs {
+    /// Each sample with the one observed before it along the flight (a
+    /// Kalman filter of the correlated part, O(n) per evaluation): two
+    /// samples close in space but far apart in the flight (crossing legs, a
+    /// spot hovered again later) count as independent. What every session
+    /// stored before the setting existed used (a stored configuration
+    /// without the field reads as this one).
+    #[default]
+    FlightOrder,
+    /// Every pair of observed samples: the whitening is the inverse
+    /// Cholesky factor of their n × n correlation matrix (O(n³) once per
+    /// solve, O(n²) per cost evaluation), the generalised least-squares
+    /// cost of the geostatistical model.
+    AllPairs,
+}
+
+/// How the shadowing's structure is estimated from the residuals of the
+/// i.i.d. fit (with `estimate_nugget`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum StructureEstimate {
+    /// A binned correlogram of residual pairs up to `decorrelation_max_lag_m`
+    /// apart, fitted by weighted least squares. What every session stored
+    /// before the setting existed used.
+    #[default]
+    Correlogram,
+    /// The restricted (REML) likelihood of the samples over every pair, on
+    /// a grid of distances and white shares (a Cholesky factor per
+    /// candidate) up to `structure_likelihood_max_samples` observed
+    /// samples, the correlogram above.
+    Likelihood,
+}
+
 /// How the grid of the [`GlobalStart::GridMultistart`] start is searched.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
@@ -509,6 +547,26 @@ pub struct BatchConfig {
     /// (Absent from a stored configuration: off, as before the option existed.)
     #[serde(default)]
     pub structured_information: bool,
+    /// Which sample pairs the whitening by an estimated structure links.
+    #[serde(default)]
+    pub correlation_pairs: CorrelationPairs,
+    /// How the structure is estimated.
+    #[serde(default)]
+    pub structure_estimate: StructureEstimate,
+    /// With `structured_information`, the information planner whitens its
+    /// Fisher information with the estimated white share too (the Kalman
+    /// filter the fit whitens with), not as if the shadowing had none.
+    /// (Absent from a stored configuration: off, as before the option existed.)
+    #[serde(default)]
+    pub information_nugget: bool,
+    /// The likelihood estimate is made up to this many observed samples
+    /// (its cost grows as their cube); a longer flight has pairs enough for
+    /// the correlogram, which it then uses.
+    pub structure_likelihood_max_samples: usize,
+    /// The likelihood estimate takes a structure only when twice its log
+    /// likelihood ratio against i.i.d. shadowing is at least this (5.99:
+    /// χ² with 2 degrees of freedom at 95 %).
+    pub structure_min_likelihood_ratio: f64,
     /// The refit without overhead readings is made only when at least this
     /// many readings (and half of them) remain.
     pub min_samples_after_elevation_gate: usize,
@@ -553,6 +611,11 @@ impl Default for BatchConfig {
             exponent_uncertainty: Some(0.2),
             likelihood_region_points_per_axis: Some(32),
             structured_information: true,
+            correlation_pairs: CorrelationPairs::FlightOrder,
+            structure_estimate: StructureEstimate::Likelihood,
+            information_nugget: true,
+            structure_likelihood_max_samples: 72,
+            structure_min_likelihood_ratio: 5.99,
             min_samples_after_elevation_gate: 8,
         }
     }

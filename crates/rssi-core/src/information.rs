@@ -3,10 +3,11 @@
 //! information-driven planner minimises.
 //!
 //! The parameters are `θ = (x, y[, z], P)`; a sample at `p` has
-//! `∂μ/∂θ = (−κ(h)/ln10 · (θ − p)/d², 1)`. Under correlated (AR(1) along the
-//! flight) shadowing the rows are whitened as the estimator whitens its
-//! residuals, so `FIM = GᵀΣ⁻¹G` (tests/core_oracles.rs checks it against the
-//! dense covariance). Every sample counts as a measurement: sensor-floor
+//! `∂μ/∂θ = (−κ(h)/ln10 · (θ − p)/d², 1)`. Under correlated shadowing along
+//! the flight (AR(1), or with a white share the Kalman filter of its
+//! correlated part) the rows are whitened as the estimator whitens its
+//! residuals, so `FIM = GᵀΣ⁻¹G` (tests/core_oracles.rs checks both against
+//! the dense covariance). Every sample counts as a measurement: sensor-floor
 //! censoring, which the estimator handles, is not modelled here.
 
 use nalgebra::DMatrix;
@@ -26,9 +27,15 @@ pub struct FisherInformation {
     /// Coordinates estimated (2 or 3); the lumped power is the last parameter.
     dims: usize,
     decorrelation_m: Option<f64>,
+    /// White share of the shadowing variance (0: the AR(1) model).
+    nugget_fraction: f64,
     matrix: [[f64; MAX_PARAMETERS]; MAX_PARAMETERS],
     /// The previous sample and its unwhitened gradient (for the AR(1) whitening).
     previous: Option<(Point3, [f64; MAX_PARAMETERS])>,
+    /// With a white share: the previous sample, the filtered correlated
+    /// part of each gradient component and its posterior variance (the
+    /// Kalman filter the batch fit whitens its residuals with).
+    filter: Option<(Point3, [f64; MAX_PARAMETERS], f64)>,
 }
 
 impl FisherInformation {
@@ -44,9 +51,20 @@ impl FisherInformation {
             channel: *channel,
             dims: dims.clamp(2, 3),
             decorrelation_m: decorrelation_m.filter(|d| *d > 0.0),
+            nugget_fraction: 0.0,
             matrix: [[0.0; MAX_PARAMETERS]; MAX_PARAMETERS],
             previous: None,
+            filter: None,
         }
+    }
+
+    /// Shadowing of covariance `σ²(τ δ_ij + (1 − τ) exp(−d_ij/d_c))` along
+    /// the flight, `τ = nugget_fraction` (0–1): the rows are whitened by the
+    /// innovations of the Kalman filter of the correlated part, as the batch
+    /// fit whitens its residuals. 0 is the AR(1) model of [`Self::new`].
+    pub fn with_nugget(mut self, nugget_fraction: f64) -> Self {
+        self.nugget_fraction = nugget_fraction.clamp(0.0, 1.0);
+        self
     }
 
     fn parameters(&self) -> usize {
@@ -80,7 +98,27 @@ impl FisherInformation {
         for p in positions {
             let g = self.gradient(&p);
             let mut row = g;
-            if let (Some((previous, g_previous)), Some(d)) = (self.previous, self.decorrelation_m) {
+            let tau = self.nugget_fraction;
+            if let (Some(d), true) = (self.decorrelation_m, tau > 0.0) {
+                let (rho, mut state, posterior) = match self.filter {
+                    Some((previous, state, posterior)) => {
+                        (shadowing_correlation(&previous, &p, d), state, posterior)
+                    }
+                    None => (0.0, [0.0; MAX_PARAMETERS], 0.0),
+                };
+                let prior = rho * rho * posterior + (1.0 - rho * rho) * (1.0 - tau);
+                let innovation = prior + tau;
+                let gain = prior / innovation;
+                for c in 0..n {
+                    let predicted = rho * state[c];
+                    let surprise = g[c] - predicted;
+                    state[c] = predicted + gain * surprise;
+                    row[c] = surprise / innovation.sqrt();
+                }
+                self.filter = Some((p, state, (1.0 - gain) * prior));
+            } else if let (Some((previous, g_previous)), Some(d)) =
+                (self.previous, self.decorrelation_m)
+            {
                 let rho = shadowing_correlation(&previous, &p, d);
                 let innovation = innovation_std(rho);
                 for c in 0..n {

@@ -235,6 +235,8 @@ pub struct Posterior<'a> {
     /// i.i.d.): correlated samples carry less information, most of it where
     /// the mean RSSI changes fast along the path.
     pub decorrelation_m: Option<f64>,
+    /// White share of that shadowing's variance (0: the AR(1) model).
+    pub nugget_fraction: f64,
 }
 
 /// The planner scores the horizontal position (the source altitude is the ROI floor).
@@ -322,7 +324,8 @@ pub fn information_waypoint(
                 posterior.channel,
                 HORIZONTAL_DIMS,
                 posterior.decorrelation_m,
-            );
+            )
+            .with_nugget(posterior.nugget_fraction);
             information.add(posterior.samples.iter().map(|s| s.position));
             information
         })
@@ -497,6 +500,7 @@ mod tests {
                 covariance: Some(&cov),
                 legs_flown: 3,
                 decorrelation_m: None,
+                nugget_fraction: 0.0,
             };
             let heading = rng.uniform_in(0.0, 7.0);
             let proposals = [
@@ -548,6 +552,7 @@ mod tests {
                 covariance: None,
                 legs_flown: 3,
                 decorrelation_m: (trial % 2 == 1).then_some(50.0),
+                nugget_fraction: 0.0,
             };
             let (w, plan) =
                 information_waypoint(&current, 0.0, &posterior, &cfg, &open_air()).unwrap();
@@ -579,6 +584,7 @@ mod tests {
             covariance: Some(&cov),
             legs_flown: 3,
             decorrelation_m: None,
+            nugget_fraction: 0.0,
         };
         let cfg = PlannerConfig {
             mode: crate::config::PlanningMode::InformationDriven,

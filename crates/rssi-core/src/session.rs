@@ -491,6 +491,12 @@ impl Session {
                         decorrelation_m: batch.as_ref().map_or(config.batch.decorrelation_m, |b| {
                             b.information_decorrelation_m
                         }),
+                        // And its white share, when the planner is to take it.
+                        nugget_fraction: batch
+                            .as_ref()
+                            .filter(|_| config.batch.information_nugget)
+                            .and_then(|b| b.information_nugget_fraction)
+                            .unwrap_or(0.0),
                     };
                     planner::information_waypoint(
                         &last,
