@@ -553,15 +553,30 @@ async fn readiness_and_metrics() {
 #[tokio::test]
 async fn a_batch_answer_reports_the_shadowing_structure_it_estimated_with_its_uncertainty() {
     let app = spawn_app().await;
-    let s = app
-        .create_session(&SessionCreate::new("uav-structure", 0.0, 0.0))
-        .await;
+    // A fixed seed: the first waypoint, and with it the leg, is drawn.
+    let mut req = SessionCreate::new("uav-structure", 0.0, 0.0);
+    req.seed = Some(7);
+    let s = app.create_session(&req).await;
+    // The first leg and a turn of 200 m (41 readings; a structure was found
+    // in each of 20 seeds' such legs, in 11 of 20 straight 21-reading ones).
     let mut leg = first_leg(&s);
-    // A smooth field along the leg (terrain, buildings): neighbouring
-    // readings share their shadowing, which the residuals show.
+    let (from, to) = (point(&s.start), point(&s.first_waypoint));
+    let turn = Point3::new(
+        to.x_m - (to.y_m - from.y_m),
+        to.y_m + (to.x_m - from.x_m),
+        to.z_m,
+    );
+    leg.samples.extend(
+        leg_between(1, to, turn, SOURCE, 8)
+            .samples
+            .into_iter()
+            .skip(1),
+    );
+    // A smooth field along it (terrain, buildings): neighbouring readings
+    // share their shadowing, which the residuals show.
     for sample in &mut leg.samples {
         let p = sample.position.as_ref().unwrap();
-        sample.rssi_dbm += 6.0 * ((p.x_m + p.y_m) / 12.0).sin();
+        sample.rssi_dbm += 6.0 * ((p.x_m + p.y_m) / 20.0).sin();
     }
     let r = post_leg(&app, &s.id, &leg).await;
     assert_eq!(r.status(), 201);
