@@ -924,21 +924,35 @@ macro_rules! sql_engine {
                     .await
                     .map_err(db)?;
                 if updated.rows_affected() == 0 {
-                    let current: Option<(i64, i64)> =
-                        sqlx::query_as("SELECT version, layout FROM sessions WHERE id = $1")
-                            .bind(id.as_str())
-                            .fetch_optional(&mut *tx)
-                            .await
-                            .map_err(db)?;
-                    match current {
-                        Some((version, layout @ (LAYOUT_WHOLE | LAYOUT_SPLIT)))
-                            if to_u64(version)? == append.expected_version =>
-                        {
-                            // A session still of an earlier layout: this append
-                            // converts it (the head is rewritten anyway), writing
-                            // the bodies of its earlier legs too if they are
-                            // still in its state (layout 1).
-                            update(None).execute(&mut *tx).await.map_err(db)?;
+                    let select_current = || {
+                        sqlx::query_as::<_, (i64, i64)>(
+                            "SELECT version, layout FROM sessions WHERE id = $1",
+                        )
+                        .bind(id.as_str())
+                    };
+                    let current = select_current()
+                        .fetch_optional(&mut *tx)
+                        .await
+                        .map_err(db)?;
+                    // At the expected version, the row is of an earlier layout
+                    // (this append converts it: the head is rewritten anyway,
+                    // and the bodies of its earlier legs are written too if
+                    // they are still in its state, layout 1), or another
+                    // replica's conversion at connect made it the current one
+                    // between the two statements: the append is made again.
+                    let retried = match current {
+                        Some((version, layout)) if to_u64(version)? == append.expected_version => {
+                            let earlier = matches!(layout, LAYOUT_WHOLE | LAYOUT_SPLIT);
+                            let again = update((!earlier).then_some(LAYOUT_COMPACT))
+                                .execute(&mut *tx)
+                                .await
+                                .map_err(db)?;
+                            (again.rows_affected() == 1).then_some(layout)
+                        }
+                        _ => None,
+                    };
+                    match retried {
+                        Some(layout) => {
                             if layout == LAYOUT_WHOLE {
                                 for k in 0..append.session.legs().len() - 1 {
                                     let earlier = encoded_leg(&append.session, k)?;
@@ -954,7 +968,12 @@ macro_rules! sql_engine {
                                 }
                             }
                         }
-                        current => {
+                        None => {
+                            // As the row is now (a retry that found the version moved on).
+                            let current = select_current()
+                                .fetch_optional(&mut *tx)
+                                .await
+                                .map_err(db)?;
                             tx.rollback().await.map_err(db)?;
                             return match current {
                                 None => Err(StoreError::NotFound(id.clone())),
