@@ -132,16 +132,18 @@ pub struct BatchView {
     /// White ("nugget") share of that structure's variance, 0–1 (absent: i.i.d.).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub information_nugget_fraction: Option<f64>,
-    /// Standard error of that white share, as the residuals' correlogram
-    /// tells it under independence of the residual pairs (a lower bound:
-    /// pairs sharing a sample are not independent); absent unless the
-    /// structure was estimated by the correlogram (`estimate_nugget`).
+    /// Standard error of that white share, from the estimate that made the
+    /// structure (`structure_estimate`: the likelihood's profile, or the
+    /// correlogram's under independence of the residual pairs); both run
+    /// narrow. Absent unless the structure was estimated from the residuals
+    /// (`estimate_nugget`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub information_nugget_fraction_std: Option<f64>,
-    /// The decorrelation distances, m, that the correlogram cannot tell
-    /// from `information_decorrelation_m` (its 68 % profile-likelihood
-    /// interval under the same independence, `[low, high]`; an end at 1 or
-    /// 10 000 m: the data do not bound it); absent as the standard error is.
+    /// The decorrelation distances, m, that the estimate cannot tell from
+    /// `information_decorrelation_m`: its 68 % profile interval,
+    /// `[low, high]` (an end at the shortest or longest distance the
+    /// estimate tried: the data do not bound it); absent as the standard
+    /// error is.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub information_decorrelation_interval_m: Option<[f64; 2]>,
     /// Readings left out of the fit as taken too far overhead

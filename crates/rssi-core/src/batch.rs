@@ -1368,18 +1368,20 @@ pub struct ShadowingStructure {
     pub nugget_fraction: f64,
 }
 
-/// How well the residuals tell their shadowing structure, from the
-/// correlogram fit of [`estimate_shadowing_structure`], both under
-/// independence of the residual pairs (pairs sharing a sample are not
-/// independent, so the true uncertainty is wider: a lower bound).
+/// How well the samples tell their shadowing structure, from whichever
+/// estimate made it: [`likelihood_shadowing_structure`] (profile intervals
+/// of the restricted likelihood on its grid) or [`estimate_shadowing_structure`]
+/// (the correlogram, under independence of the residual pairs). Both are
+/// too narrow (tests/core_uncertainty.rs measures how much).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct StructureUncertainty {
-    /// Standard error of the white share (the correlated share's, `1/√Σ n_b f_b²`).
+    /// Standard error of the white share: the likelihood's 95 % profile
+    /// interval over 2 × 1.96, or the correlogram's `1/√Σ n_b f_b²`.
     pub nugget_fraction_std: f64,
-    /// The decorrelation distances, m, whose best correlogram fit is within
-    /// one unit of weighted squared error of the estimate's: the 68 %
-    /// profile-likelihood interval (its ends at `decorrelation_range_m`
-    /// when the data do not bound it).
+    /// The decorrelation distances, m, of the 68 % profile interval: the
+    /// likelihood's `2Δℓ ≤ 1`, or the correlogram's fits within one unit of
+    /// weighted squared error of the estimate's (its ends at the ends of
+    /// the candidate distances when the data do not bound it).
     pub decorrelation_interval_m: (f64, f64),
 }
 
