@@ -11,7 +11,7 @@ use nalgebra::DMatrix;
 use rssi_core::batch::{ProfiledMlProblem, cramer_rao_bound_m, estimate_batch, ml_covariance};
 use rssi_core::config::{ChannelConfig, EstimatorKind, GlobalStart, SessionConfig};
 use rssi_core::geometry::{Point3, RegionOfInterest, Sample, leg_positions};
-use rssi_core::information::FisherInformation;
+use rssi_core::information::{FisherInformation, PlainFitCovariance};
 use rssi_core::leg::{DistanceRatioProblem, LegSolverConfig, estimate_leg, mirror_across_track};
 use rssi_core::lm::{ResidualModel, numerical_jacobian};
 use rssi_core::rng::SeededRng;
@@ -596,4 +596,53 @@ fn the_information_with_a_nugget_equals_the_dense_covariance_form() {
         (filtered - ar1).abs() > 0.1 * ar1,
         "{filtered} vs AR(1) {ar1}"
     );
+}
+
+/// The plain fit's covariance under correlated shadowing (what the planner
+/// scores legs by when the fit does not whiten) against its closed form
+/// `σ² A⁻¹ B A⁻¹`, `A = GᵀG`, `B = GᵀCG`,
+/// `C_ij = τ δ_ij + (1 − τ) exp(−|p_i − p_j|/d_c)` over every pair; a leg
+/// scored with a table of correlations equals the leg added; the plain fit
+/// is never more precise than the generalised least squares of the same
+/// covariance (Gauss–Markov), and with an all-white share it is the i.i.d. bound.
+#[test]
+fn the_plain_fit_covariance_equals_its_dense_sandwich_form() {
+    let ch = ChannelConfig::default();
+    let source = Point3::new(30.0, 20.0, 0.0);
+    let first = straight_leg((-200.0, -200.0), (200.0, -200.0), 100.0);
+    let second = straight_leg((200.0, -190.0), (-100.0, 200.0), 100.0);
+    let positions: Vec<Point3> = first.iter().chain(second.iter()).copied().collect();
+    let n = positions.len();
+    let sigma2 = ch.shadowing_sigma_db.powi(2);
+    let g = mean_gradients(&ch, &source, &positions);
+    let horizontal = |m: &DMatrix<f64>| m[(0, 0)] + m[(1, 1)];
+    for (decorrelation_m, tau) in [(60.0, 0.35), (40.0, 0.01), (80.0, 1.0)] {
+        let correlation = DMatrix::from_fn(n, n, |i, j| {
+            let white = if i == j { tau } else { 0.0 };
+            white + (1.0 - tau) * (-positions[i].distance_m(&positions[j]) / decorrelation_m).exp()
+        });
+        let a_inv = (g.transpose() * &g).try_inverse().unwrap();
+        let sandwich = &a_inv * (g.transpose() * &correlation * &g) * &a_inv * sigma2;
+        let dense = horizontal(&sandwich);
+        let mut covariance = PlainFitCovariance::new(source, &ch, 2, decorrelation_m, tau);
+        covariance.add(&first);
+        let table = covariance.correlations(&second);
+        let scored = covariance
+            .horizontal_variance_with_m2(&second, &table)
+            .unwrap();
+        covariance.add(&second);
+        let added = covariance.horizontal_variance_m2().unwrap();
+        assert!((added - dense).abs() < 1e-9 * dense, "{added} vs {dense}");
+        assert!((scored - added).abs() < 1e-9 * dense, "{scored} vs {added}");
+        let gls = (g.transpose() * (correlation * sigma2).try_inverse().unwrap() * &g)
+            .try_inverse()
+            .unwrap();
+        assert!(dense >= horizontal(&gls) * (1.0 - 1e-9), "{dense} vs GLS");
+        let iid = horizontal(&(a_inv * sigma2));
+        if tau == 1.0 {
+            assert!((dense - iid).abs() < 1e-9 * iid, "{dense} vs i.i.d. {iid}");
+        } else {
+            assert!(dense > 1.5 * iid, "τ {tau}: {dense} vs i.i.d. {iid}");
+        }
+    }
 }

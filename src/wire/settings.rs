@@ -518,6 +518,12 @@ pub struct BatchSettings {
     /// estimated white share of the shadowing too, not only its
     /// decorrelation distance (default true).
     pub information_nugget: bool,
+    /// With `structured_information` and a fit that is not whitened, the
+    /// information planner scores legs by that plain fit's covariance under
+    /// the estimated structure (the sandwich over every pair of samples),
+    /// not by the whitened Fisher information, which credits what only a
+    /// whitening fit uses (default true).
+    pub plain_fit_information: bool,
 }
 
 impl Default for BatchSettings {
@@ -558,6 +564,7 @@ impl From<&BatchConfig> for BatchSettings {
             correlation_pairs: b.correlation_pairs.into(),
             structure_estimate: b.structure_estimate.into(),
             information_nugget: b.information_nugget,
+            plain_fit_information: b.plain_fit_information,
         }
     }
 }
@@ -594,6 +601,7 @@ impl BatchSettings {
         b.correlation_pairs = self.correlation_pairs.into();
         b.structure_estimate = self.structure_estimate.into();
         b.information_nugget = self.information_nugget;
+        b.plain_fit_information = self.plain_fit_information;
     }
 }
 

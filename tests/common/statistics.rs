@@ -208,12 +208,12 @@ pub const ROWS: [Row; 7] = [
     // measured: median 3.0 m, p90 6.4 m, success 100 %, coverage 100 % (the
     // default allows a ±20 % exponent error this world does not have)
     row((BatchMl, 2.0, Iid), (2.9, 3.8), (5.9, 7.7), (0.95, 1.0), (0.90, 1.0)),
-    // measured: median 6.9 m, p90 11.8 m, success 98 %, coverage 99 %
+    // measured: median 6.8 m, p90 11.6 m, success 98 %, coverage 99 %
     row((BatchMl, 4.0, Iid), (5.8, 7.6), (10.2, 13.3), (0.95, 1.0), (0.90, 1.0)),
-    // measured: median 9.9 m, p90 17.8 m, success 92 %, coverage 100 %
+    // measured: median 10.1 m, p90 17.8 m, success 92 %, coverage 100 %
     row((BatchMl, 6.0, Iid), (9.5, 12.4), (17.3, 22.7), (0.84, 0.96), (0.89, 1.0)),
-    // measured: median 24.6 m, p90 84.1 m, success 42 %, coverage 99 %
-    row((BatchMl, 4.0, CORRELATED_50M), (20.9, 28.3), (71.5, 96.7), (0.32, 0.52), (0.90, 1.0)),
+    // measured: median 25.8 m, p90 49.5 m, success 34 %, coverage 100 %
+    row((BatchMl, 4.0, CORRELATED_50M), (21.9, 29.7), (42.1, 56.9), (0.24, 0.44), (0.90, 1.0)),
     // measured: median 510.3 m, p90 818.4 m, success 0 %, coverage 100 %
     row((Progressive, 2.0, Iid), (460.0, 560.0), (750.0, 900.0), (0.0, 0.03), (0.90, 1.0)),
     // measured: median 577.6 m, p90 882.2 m, success 0 %, coverage 100 %

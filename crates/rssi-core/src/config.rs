@@ -559,6 +559,14 @@ pub struct BatchConfig {
     /// (Absent from a stored configuration: off, as before the option existed.)
     #[serde(default)]
     pub information_nugget: bool,
+    /// With `structured_information` and a fit that is not whitened, the
+    /// information planner scores legs by that plain fit's covariance under
+    /// the estimated structure (the sandwich over every pair of samples),
+    /// not by the whitened Fisher information, which credits the
+    /// differences of neighbouring readings that only a whitening fit uses.
+    /// (Absent from a stored configuration: off, as before the option existed.)
+    #[serde(default)]
+    pub plain_fit_information: bool,
     /// The likelihood estimate is made up to this many observed samples
     /// (its cost grows as their cube); a longer flight has pairs enough for
     /// the correlogram, which it then uses.
@@ -614,6 +622,7 @@ impl Default for BatchConfig {
             correlation_pairs: CorrelationPairs::FlightOrder,
             structure_estimate: StructureEstimate::Likelihood,
             information_nugget: true,
+            plain_fit_information: true,
             structure_likelihood_max_samples: 72,
             structure_min_likelihood_ratio: 5.99,
             min_samples_after_elevation_gate: 8,

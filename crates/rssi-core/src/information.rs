@@ -19,6 +19,188 @@ use super::geometry::Point3;
 /// The parameters: up to three coordinates and the lumped power.
 const MAX_PARAMETERS: usize = 4;
 
+/// `∂μ/∂θ` of a sample at `sensor` for a source at `source`: the first
+/// `dims` coordinates, then 1 for the lumped power.
+fn mean_gradient(
+    source: &Point3,
+    channel: &ChannelConfig,
+    dims: usize,
+    sensor: &Point3,
+) -> [f64; MAX_PARAMETERS] {
+    let kappa = channel.kappa_db(sensor.z_m);
+    let d2 = source.distance_m(sensor).max(MIN_DISTANCE_M).powi(2);
+    let delta = [
+        source.x_m - sensor.x_m,
+        source.y_m - sensor.y_m,
+        source.z_m - sensor.z_m,
+    ];
+    let mut g = [0.0; MAX_PARAMETERS];
+    for c in 0..dims {
+        g[c] = -kappa / std::f64::consts::LN_10 * delta[c] / d2;
+    }
+    g[dims] = 1.0;
+    g
+}
+
+/// `trace([M]_xy)` of the `n × n` leading block inverse-sandwich
+/// `A⁻¹ B A⁻¹`, times `sigma2`; `None` when `A` is singular.
+fn sandwich_horizontal_variance(
+    a: &[[f64; MAX_PARAMETERS]; MAX_PARAMETERS],
+    b: &[[f64; MAX_PARAMETERS]; MAX_PARAMETERS],
+    n: usize,
+    sigma2: f64,
+) -> Option<f64> {
+    let a = DMatrix::from_fn(n, n, |r, c| a[r][c]);
+    let b = DMatrix::from_fn(n, n, |r, c| b[r][c]);
+    let a_inv = a.try_inverse()?;
+    let m = &a_inv * b * &a_inv;
+    let t = sigma2 * (m[(0, 0)] + m[(1, 1)]);
+    (t.is_finite() && t > 0.0).then_some(t)
+}
+
+/// The covariance of the plain least-squares fit (i.i.d. residuals) of
+/// samples whose shadowing is correlated, `σ²(τ δ_ij + (1 − τ) exp(−d_ij/d_c))`
+/// over every pair: `A⁻¹ B A⁻¹` with `A = GᵀG` and `B = GᵀCG`, `C` that
+/// correlation (the sandwich). This, not the whitened information
+/// `GᵀΣ⁻¹G`, is how precise a fit that does not whiten is: the whitened
+/// information credits the differences of neighbouring readings, which
+/// only a whitening fit uses.
+#[derive(Debug, Clone)]
+pub struct PlainFitCovariance {
+    source: Point3,
+    channel: ChannelConfig,
+    dims: usize,
+    decorrelation_m: f64,
+    nugget_fraction: f64,
+    positions: Vec<Point3>,
+    gradients: Vec<[f64; MAX_PARAMETERS]>,
+    /// `GᵀG` (unscaled).
+    bread: [[f64; MAX_PARAMETERS]; MAX_PARAMETERS],
+    /// `GᵀCG`, `C` the correlation matrix of the samples.
+    meat: [[f64; MAX_PARAMETERS]; MAX_PARAMETERS],
+}
+
+impl PlainFitCovariance {
+    /// No samples yet, for a source at `source`, under a structure of
+    /// decorrelation distance `decorrelation_m` and white share `nugget_fraction`.
+    pub fn new(
+        source: Point3,
+        channel: &ChannelConfig,
+        dims: usize,
+        decorrelation_m: f64,
+        nugget_fraction: f64,
+    ) -> Self {
+        Self {
+            source,
+            channel: *channel,
+            dims: dims.clamp(2, 3),
+            decorrelation_m: decorrelation_m.max(f64::MIN_POSITIVE),
+            nugget_fraction: nugget_fraction.clamp(0.0, 1.0),
+            positions: Vec::new(),
+            gradients: Vec::new(),
+            bread: [[0.0; MAX_PARAMETERS]; MAX_PARAMETERS],
+            meat: [[0.0; MAX_PARAMETERS]; MAX_PARAMETERS],
+        }
+    }
+
+    fn parameters(&self) -> usize {
+        self.dims + 1
+    }
+
+    /// Correlation of two distinct samples' shadowing.
+    fn correlation(&self, a: &Point3, b: &Point3) -> f64 {
+        (1.0 - self.nugget_fraction) * shadowing_correlation(a, b, self.decorrelation_m)
+    }
+
+    /// The correlations of each of `new` with every sample added so far and
+    /// with those of `new` before it, row by row (row `i`: `len() + i`
+    /// values). They depend on the positions only, so one table serves
+    /// every source position of [`Self::horizontal_variance_with_m2`].
+    pub fn correlations(&self, new: &[Point3]) -> Vec<f64> {
+        let mut table = Vec::with_capacity(new.len() * (self.positions.len() + new.len()));
+        for (i, p) in new.iter().enumerate() {
+            table.extend(self.positions.iter().map(|q| self.correlation(p, q)));
+            table.extend(new[..i].iter().map(|q| self.correlation(p, q)));
+        }
+        table
+    }
+
+    /// Add samples taken at `positions`.
+    pub fn add(&mut self, positions: &[Point3]) {
+        let table = self.correlations(positions);
+        let (bread, meat) = self.with(positions, &table);
+        self.bread = bread;
+        self.meat = meat;
+        for p in positions {
+            let g = mean_gradient(&self.source, &self.channel, self.dims, p);
+            self.positions.push(*p);
+            self.gradients.push(g);
+        }
+    }
+
+    /// `GᵀG` and `GᵀCG` with `new` added, `table` from [`Self::correlations`].
+    #[allow(
+        clippy::type_complexity,
+        reason = "the two fixed-size matrices of one sandwich"
+    )]
+    fn with(
+        &self,
+        new: &[Point3],
+        table: &[f64],
+    ) -> (
+        [[f64; MAX_PARAMETERS]; MAX_PARAMETERS],
+        [[f64; MAX_PARAMETERS]; MAX_PARAMETERS],
+    ) {
+        let n = self.parameters();
+        let (mut bread, mut meat) = (self.bread, self.meat);
+        let new_gradients: Vec<[f64; MAX_PARAMETERS]> = new
+            .iter()
+            .map(|p| mean_gradient(&self.source, &self.channel, self.dims, p))
+            .collect();
+        let mut offset = 0;
+        for (i, g) in new_gradients.iter().enumerate() {
+            let row = &table[offset..offset + self.gradients.len() + i];
+            offset += row.len();
+            // h = Σ_j c_ij g_j over the samples before this one.
+            let mut h = [0.0; MAX_PARAMETERS];
+            for (c, gj) in row
+                .iter()
+                .zip(self.gradients.iter().chain(new_gradients[..i].iter()))
+            {
+                for k in 0..n {
+                    h[k] += c * gj[k];
+                }
+            }
+            for r in 0..n {
+                for k in 0..n {
+                    bread[r][k] += g[r] * g[k];
+                    meat[r][k] += g[r] * g[k] + g[r] * h[k] + h[r] * g[k];
+                }
+            }
+        }
+        (bread, meat)
+    }
+
+    /// `trace([Cov]_xy)`, m², of the plain fit of the samples so far and
+    /// `new` (`table` = [`Self::correlations`] of `new`); `None` when singular.
+    pub fn horizontal_variance_with_m2(&self, new: &[Point3], table: &[f64]) -> Option<f64> {
+        let (bread, meat) = self.with(new, table);
+        sandwich_horizontal_variance(&bread, &meat, self.parameters(), self.sigma2())
+    }
+
+    /// `trace([Cov]_xy)`, m², of the plain fit of the samples so far.
+    pub fn horizontal_variance_m2(&self) -> Option<f64> {
+        sandwich_horizontal_variance(&self.bread, &self.meat, self.parameters(), self.sigma2())
+    }
+
+    fn sigma2(&self) -> f64 {
+        self.channel
+            .shadowing_sigma_db
+            .powi(2)
+            .max(f64::MIN_POSITIVE)
+    }
+}
+
 /// Fisher information accumulated sample by sample, in flight order.
 #[derive(Debug, Clone)]
 pub struct FisherInformation {
@@ -72,19 +254,7 @@ impl FisherInformation {
     }
 
     fn gradient(&self, sensor: &Point3) -> [f64; MAX_PARAMETERS] {
-        let kappa = self.channel.kappa_db(sensor.z_m);
-        let d2 = self.source.distance_m(sensor).max(MIN_DISTANCE_M).powi(2);
-        let delta = [
-            self.source.x_m - sensor.x_m,
-            self.source.y_m - sensor.y_m,
-            self.source.z_m - sensor.z_m,
-        ];
-        let mut g = [0.0; MAX_PARAMETERS];
-        for c in 0..self.dims {
-            g[c] = -kappa / std::f64::consts::LN_10 * delta[c] / d2;
-        }
-        g[self.dims] = 1.0;
-        g
+        mean_gradient(&self.source, &self.channel, self.dims, sensor)
     }
 
     /// Add samples taken at `positions`, continuing the flight of those added before.

@@ -4,7 +4,7 @@ use serde::{Deserialize, Serialize};
 
 use super::config::{ChannelConfig, PlannerConfig};
 use super::geometry::{Covariance, Point3, RegionOfInterest, Sample, leg_positions};
-use super::information::FisherInformation;
+use super::information::{FisherInformation, PlainFitCovariance};
 use super::rng::SeededRng;
 
 /// How the next waypoint was chosen.
@@ -237,17 +237,94 @@ pub struct Posterior<'a> {
     pub decorrelation_m: Option<f64>,
     /// White share of that shadowing's variance (0: the AR(1) model).
     pub nugget_fraction: f64,
+    /// The samples are fitted without whitening: with a decorrelation
+    /// distance, legs are scored by that plain fit's covariance under the
+    /// structure (the sandwich), not by the whitened Fisher information.
+    pub plain_fit: bool,
+}
+
+/// What the planner scores a candidate leg with, for each posterior point.
+#[derive(Debug, Clone)]
+enum Precision {
+    /// The whitened (or i.i.d.) Fisher information: the Cramér–Rao bound.
+    Fisher(Vec<FisherInformation>),
+    /// The plain fit's covariance under correlated shadowing.
+    PlainFit(Vec<PlainFitCovariance>),
+}
+
+impl Precision {
+    fn of(posterior: &Posterior<'_>, points: &[Point3]) -> Self {
+        let positions: Vec<Point3> = posterior.samples.iter().map(|s| s.position).collect();
+        match (posterior.plain_fit, posterior.decorrelation_m) {
+            (true, Some(decorrelation_m)) => Self::PlainFit(
+                points
+                    .iter()
+                    .map(|theta| {
+                        let mut covariance = PlainFitCovariance::new(
+                            *theta,
+                            posterior.channel,
+                            HORIZONTAL_DIMS,
+                            decorrelation_m,
+                            posterior.nugget_fraction,
+                        );
+                        covariance.add(&positions);
+                        covariance
+                    })
+                    .collect(),
+            ),
+            _ => Self::Fisher(
+                points
+                    .iter()
+                    .map(|theta| {
+                        let mut information = FisherInformation::new(
+                            *theta,
+                            posterior.channel,
+                            HORIZONTAL_DIMS,
+                            posterior.decorrelation_m,
+                        )
+                        .with_nugget(posterior.nugget_fraction);
+                        information.add(positions.iter().copied());
+                        information
+                    })
+                    .collect(),
+            ),
+        }
+    }
+
+    /// Mean horizontal variance over the posterior points with `leg` added, m².
+    fn mean_variance_with_m2(&self, leg: &[Point3]) -> f64 {
+        match self {
+            Self::Fisher(base) => {
+                base.iter()
+                    .map(|information| {
+                        let mut with_leg = information.clone();
+                        with_leg.add(leg.iter().copied());
+                        horizontal_variance_m2(with_leg.horizontal_variance_m2())
+                    })
+                    .sum::<f64>()
+                    / base.len() as f64
+            }
+            Self::PlainFit(base) => {
+                let table = base
+                    .first()
+                    .map(|c| c.correlations(leg))
+                    .unwrap_or_default();
+                base.iter()
+                    .map(|c| horizontal_variance_m2(c.horizontal_variance_with_m2(leg, &table)))
+                    .sum::<f64>()
+                    / base.len() as f64
+            }
+        }
+    }
 }
 
 /// The planner scores the horizontal position (the source altitude is the ROI floor).
 const HORIZONTAL_DIMS: usize = 2;
 
-/// Horizontal CRB variance of `information`, m²; a large value when singular.
-fn horizontal_variance_m2(information: &FisherInformation) -> f64 {
+/// A horizontal variance, m²; a large value when singular (`None`).
+fn horizontal_variance_m2(variance_m2: Option<f64>) -> f64 {
     const SINGULAR_VARIANCE_M2: f64 = 1e12;
-    information
-        .horizontal_variance_m2()
-        .map_or(SINGULAR_VARIANCE_M2, |v| v.min(SINGULAR_VARIANCE_M2))
+    variance_m2.map_or(SINGULAR_VARIANCE_M2, |v| v.min(SINGULAR_VARIANCE_M2))
 }
 
 /// Points that stand for the posterior: the estimate and the ends of the
@@ -316,20 +393,7 @@ pub fn information_waypoint(
         );
     }
     let points = posterior_points(posterior, config, airspace.roi);
-    let base: Vec<FisherInformation> = points
-        .iter()
-        .map(|theta| {
-            let mut information = FisherInformation::new(
-                *theta,
-                posterior.channel,
-                HORIZONTAL_DIMS,
-                posterior.decorrelation_m,
-            )
-            .with_nugget(posterior.nugget_fraction);
-            information.add(posterior.samples.iter().map(|s| s.position));
-            information
-        })
-        .collect();
+    let base = Precision::of(posterior, &points);
     let headings = config.information_headings.max(1);
     let lengths = config.information_lengths.max(1);
     let mut best: Option<(f64, Point3)> = None;
@@ -348,15 +412,7 @@ pub fn information_waypoint(
             }
             let start = Point3::new(current.x_m, current.y_m, config.altitude_m);
             let positions = leg_positions(&start, &end, config.sample_spacing_m);
-            let score = base
-                .iter()
-                .map(|information| {
-                    let mut with_leg = information.clone();
-                    with_leg.add(positions.iter().skip(1).copied());
-                    horizontal_variance_m2(&with_leg)
-                })
-                .sum::<f64>()
-                / points.len() as f64;
+            let score = base.mean_variance_with_m2(&positions[1.min(positions.len())..]);
             if best.as_ref().is_none_or(|(b, _)| score < *b) {
                 best = Some((score, end));
             }
@@ -501,6 +557,7 @@ mod tests {
                 legs_flown: 3,
                 decorrelation_m: None,
                 nugget_fraction: 0.0,
+                plain_fit: false,
             };
             let heading = rng.uniform_in(0.0, 7.0);
             let proposals = [
@@ -553,6 +610,7 @@ mod tests {
                 legs_flown: 3,
                 decorrelation_m: (trial % 2 == 1).then_some(50.0),
                 nugget_fraction: 0.0,
+                plain_fit: false,
             };
             let (w, plan) =
                 information_waypoint(&current, 0.0, &posterior, &cfg, &open_air()).unwrap();
@@ -585,6 +643,7 @@ mod tests {
             legs_flown: 3,
             decorrelation_m: None,
             nugget_fraction: 0.0,
+            plain_fit: false,
         };
         let cfg = PlannerConfig {
             mode: crate::config::PlanningMode::InformationDriven,

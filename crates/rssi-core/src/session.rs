@@ -497,6 +497,10 @@ impl Session {
                             .filter(|_| config.batch.information_nugget)
                             .and_then(|b| b.information_nugget_fraction)
                             .unwrap_or(0.0),
+                        // A fit that does not whiten is as precise as its
+                        // sandwich under that structure.
+                        plain_fit: config.batch.plain_fit_information
+                            && batch.as_ref().is_some_and(|b| b.decorrelation_m.is_none()),
                     };
                     planner::information_waypoint(
                         &last,
