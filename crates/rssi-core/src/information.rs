@@ -128,7 +128,13 @@ impl PlainFitCovariance {
     /// Add samples taken at `positions`.
     pub fn add(&mut self, positions: &[Point3]) {
         let table = self.correlations(positions);
-        let (bread, meat) = self.with(positions, &table);
+        self.add_with_correlations(positions, &table);
+    }
+
+    /// [`Self::add`] with `table` = [`Self::correlations`] of `positions`
+    /// (computed once for every source position of the same samples).
+    pub fn add_with_correlations(&mut self, positions: &[Point3], table: &[f64]) {
+        let (bread, meat) = self.with(positions, table);
         self.bread = bread;
         self.meat = meat;
         for p in positions {

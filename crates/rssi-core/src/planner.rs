@@ -256,22 +256,32 @@ impl Precision {
     fn of(posterior: &Posterior<'_>, points: &[Point3]) -> Self {
         let positions: Vec<Point3> = posterior.samples.iter().map(|s| s.position).collect();
         match (posterior.plain_fit, posterior.decorrelation_m) {
-            (true, Some(decorrelation_m)) => Self::PlainFit(
-                points
-                    .iter()
-                    .map(|theta| {
-                        let mut covariance = PlainFitCovariance::new(
-                            *theta,
-                            posterior.channel,
-                            HORIZONTAL_DIMS,
-                            decorrelation_m,
-                            posterior.nugget_fraction,
-                        );
-                        covariance.add(&positions);
-                        covariance
-                    })
-                    .collect(),
-            ),
+            (true, Some(decorrelation_m)) => {
+                let empty = |theta: &Point3| {
+                    PlainFitCovariance::new(
+                        *theta,
+                        posterior.channel,
+                        HORIZONTAL_DIMS,
+                        decorrelation_m,
+                        posterior.nugget_fraction,
+                    )
+                };
+                // The correlations depend on the positions alone: once for every point.
+                let table = points
+                    .first()
+                    .map(|theta| empty(theta).correlations(&positions))
+                    .unwrap_or_default();
+                Self::PlainFit(
+                    points
+                        .iter()
+                        .map(|theta| {
+                            let mut covariance = empty(theta);
+                            covariance.add_with_correlations(&positions, &table);
+                            covariance
+                        })
+                        .collect(),
+                )
+            }
             _ => Self::Fisher(
                 points
                     .iter()
