@@ -602,7 +602,8 @@ fn the_information_with_a_nugget_equals_the_dense_covariance_form() {
 /// scores legs by when the fit does not whiten) against its closed form
 /// `σ² A⁻¹ B A⁻¹`, `A = GᵀG`, `B = GᵀCG`,
 /// `C_ij = τ δ_ij + (1 − τ) exp(−|p_i − p_j|/d_c)` over every pair; a leg
-/// scored with a table of correlations equals the leg added; the plain fit
+/// scored with a table of correlations equals the leg added (and a table
+/// that does not fit is made afresh rather than misread); the plain fit
 /// is never more precise than the generalised least squares of the same
 /// covariance (Gauss–Markov), and with an all-white share it is the i.i.d. bound.
 #[test]
@@ -630,6 +631,11 @@ fn the_plain_fit_covariance_equals_its_dense_sandwich_form() {
         let scored = covariance
             .horizontal_variance_with_m2(&second, &table)
             .unwrap();
+        // A table that does not fit the leg is not trusted: it is made afresh.
+        let short = covariance
+            .horizontal_variance_with_m2(&second, &table[1..])
+            .unwrap();
+        assert_eq!(short.to_bits(), scored.to_bits());
         covariance.add(&second);
         let added = covariance.horizontal_variance_m2().unwrap();
         assert!((added - dense).abs() < 1e-9 * dense, "{added} vs {dense}");

@@ -7,8 +7,11 @@
 //! the flight (AR(1), or with a white share the Kalman filter of its
 //! correlated part) the rows are whitened as the estimator whitens its
 //! residuals, so `FIM = GᵀΣ⁻¹G` (tests/core_oracles.rs checks both against
-//! the dense covariance). Every sample counts as a measurement: sensor-floor
-//! censoring, which the estimator handles, is not modelled here.
+//! the dense covariance). A fit that does not whiten is as precise as its
+//! sandwich covariance under the structure ([`PlainFitCovariance`]), which
+//! the planner minimises for it instead. Every sample counts as a
+//! measurement: sensor-floor censoring, which the estimator handles, is not
+//! modelled here.
 
 use nalgebra::DMatrix;
 
@@ -18,6 +21,9 @@ use super::geometry::Point3;
 
 /// The parameters: up to three coordinates and the lumped power.
 const MAX_PARAMETERS: usize = 4;
+
+/// A matrix over the parameters (the leading `dims + 1` rows and columns used).
+type ParameterMatrix = [[f64; MAX_PARAMETERS]; MAX_PARAMETERS];
 
 /// `∂μ/∂θ` of a sample at `sensor` for a source at `source`: the first
 /// `dims` coordinates, then 1 for the lumped power.
@@ -45,8 +51,8 @@ fn mean_gradient(
 /// `trace([M]_xy)` of the `n × n` leading block inverse-sandwich
 /// `A⁻¹ B A⁻¹`, times `sigma2`; `None` when `A` is singular.
 fn sandwich_horizontal_variance(
-    a: &[[f64; MAX_PARAMETERS]; MAX_PARAMETERS],
-    b: &[[f64; MAX_PARAMETERS]; MAX_PARAMETERS],
+    a: &ParameterMatrix,
+    b: &ParameterMatrix,
     n: usize,
     sigma2: f64,
 ) -> Option<f64> {
@@ -75,9 +81,9 @@ pub struct PlainFitCovariance {
     positions: Vec<Point3>,
     gradients: Vec<[f64; MAX_PARAMETERS]>,
     /// `GᵀG` (unscaled).
-    bread: [[f64; MAX_PARAMETERS]; MAX_PARAMETERS],
+    bread: ParameterMatrix,
     /// `GᵀCG`, `C` the correlation matrix of the samples.
-    meat: [[f64; MAX_PARAMETERS]; MAX_PARAMETERS],
+    meat: ParameterMatrix,
 }
 
 impl PlainFitCovariance {
@@ -144,19 +150,18 @@ impl PlainFitCovariance {
         }
     }
 
-    /// `GᵀG` and `GᵀCG` with `new` added, `table` from [`Self::correlations`].
-    #[allow(
-        clippy::type_complexity,
-        reason = "the two fixed-size matrices of one sandwich"
-    )]
-    fn with(
-        &self,
-        new: &[Point3],
-        table: &[f64],
-    ) -> (
-        [[f64; MAX_PARAMETERS]; MAX_PARAMETERS],
-        [[f64; MAX_PARAMETERS]; MAX_PARAMETERS],
-    ) {
+    /// `GᵀG` and `GᵀCG` with `new` added, `table` from [`Self::correlations`]
+    /// (a table of another length is computed afresh instead).
+    fn with(&self, new: &[Point3], table: &[f64]) -> (ParameterMatrix, ParameterMatrix) {
+        let expected =
+            new.len() * self.positions.len() + new.len() * new.len().saturating_sub(1) / 2;
+        let own;
+        let table = if table.len() == expected {
+            table
+        } else {
+            own = self.correlations(new);
+            &own
+        };
         let n = self.parameters();
         let (mut bread, mut meat) = (self.bread, self.meat);
         let new_gradients: Vec<[f64; MAX_PARAMETERS]> = new
@@ -217,7 +222,7 @@ pub struct FisherInformation {
     decorrelation_m: Option<f64>,
     /// White share of the shadowing variance (0: the AR(1) model).
     nugget_fraction: f64,
-    matrix: [[f64; MAX_PARAMETERS]; MAX_PARAMETERS],
+    matrix: ParameterMatrix,
     /// The previous sample and its unwhitened gradient (for the AR(1) whitening).
     previous: Option<(Point3, [f64; MAX_PARAMETERS])>,
     /// With a white share: the previous sample, the filtered correlated
