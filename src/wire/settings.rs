@@ -503,8 +503,9 @@ pub struct BatchSettings {
     /// estimated structure still set how much the samples carry: the
     /// likelihood-ratio region is taken from the cost whitened with it (the
     /// i.i.d. cost of correlated residuals is too sharp, its region too
-    /// small), and the information planner whitens its Fisher information
-    /// with its decorrelation distance (default true).
+    /// small), and the information planner aims by it: by the plain fit's
+    /// covariance under it with `plain_fit_information`, else by its Fisher
+    /// information whitened with its decorrelation distance (default true).
     pub structured_information: bool,
     /// Which sample pairs the whitening by the estimated structure links,
     /// for the whitened refit and for the likelihood-ratio region (default

@@ -542,8 +542,10 @@ pub struct BatchConfig {
     /// estimated structure still sets how much the samples carry: the
     /// likelihood-ratio region is read off the cost whitened with it (the
     /// i.i.d. cost of correlated residuals is too sharp, its region too
-    /// small), and the information planner whitens its Fisher information
-    /// with its decorrelation distance ([`crate::batch::BatchEstimate::information_decorrelation_m`]).
+    /// small), and the information planner aims by it
+    /// ([`crate::batch::BatchEstimate::information_decorrelation_m`]): the
+    /// plain fit's covariance under it with `plain_fit_information`, else
+    /// its Fisher information whitened with its decorrelation distance.
     /// (Absent from a stored configuration: off, as before the option existed.)
     #[serde(default)]
     pub structured_information: bool,
