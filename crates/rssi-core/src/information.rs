@@ -140,19 +140,31 @@ impl PlainFitCovariance {
     /// [`Self::add`] with `table` = [`Self::correlations`] of `positions`
     /// (computed once for every source position of the same samples).
     pub fn add_with_correlations(&mut self, positions: &[Point3], table: &[f64]) {
-        let (bread, meat) = self.with(positions, table);
+        let gradients = self.gradients_at(positions);
+        let (bread, meat) = self.with(positions, &gradients, table);
         self.bread = bread;
         self.meat = meat;
-        for p in positions {
-            let g = mean_gradient(&self.source, &self.channel, self.dims, p);
-            self.positions.push(*p);
-            self.gradients.push(g);
-        }
+        self.positions.extend_from_slice(positions);
+        self.gradients.extend(gradients);
     }
 
-    /// `GᵀG` and `GᵀCG` with `new` added, `table` from [`Self::correlations`]
-    /// (a table of another length is computed afresh instead).
-    fn with(&self, new: &[Point3], table: &[f64]) -> (ParameterMatrix, ParameterMatrix) {
+    /// `∂μ/∂θ` of a sample at each of `positions`.
+    fn gradients_at(&self, positions: &[Point3]) -> Vec<[f64; MAX_PARAMETERS]> {
+        positions
+            .iter()
+            .map(|p| mean_gradient(&self.source, &self.channel, self.dims, p))
+            .collect()
+    }
+
+    /// `GᵀG` and `GᵀCG` with `new` added (`new_gradients` = [`Self::gradients_at`]
+    /// of `new`), `table` from [`Self::correlations`] (a table of another
+    /// length is computed afresh instead).
+    fn with(
+        &self,
+        new: &[Point3],
+        new_gradients: &[[f64; MAX_PARAMETERS]],
+        table: &[f64],
+    ) -> (ParameterMatrix, ParameterMatrix) {
         let expected =
             new.len() * self.positions.len() + new.len() * new.len().saturating_sub(1) / 2;
         let own;
@@ -164,10 +176,6 @@ impl PlainFitCovariance {
         };
         let n = self.parameters();
         let (mut bread, mut meat) = (self.bread, self.meat);
-        let new_gradients: Vec<[f64; MAX_PARAMETERS]> = new
-            .iter()
-            .map(|p| mean_gradient(&self.source, &self.channel, self.dims, p))
-            .collect();
         let mut offset = 0;
         for (i, g) in new_gradients.iter().enumerate() {
             let row = &table[offset..offset + self.gradients.len() + i];
@@ -195,7 +203,7 @@ impl PlainFitCovariance {
     /// `trace([Cov]_xy)`, m², of the plain fit of the samples so far and
     /// `new` (`table` = [`Self::correlations`] of `new`); `None` when singular.
     pub fn horizontal_variance_with_m2(&self, new: &[Point3], table: &[f64]) -> Option<f64> {
-        let (bread, meat) = self.with(new, table);
+        let (bread, meat) = self.with(new, &self.gradients_at(new), table);
         sandwich_horizontal_variance(&bread, &meat, self.parameters(), self.sigma2())
     }
 
