@@ -229,7 +229,7 @@ pub async fn deadline_problem(
     let mut problem = Problem::new(
         ProblemCode::RequestTimeout,
         format!(
-            "the request was not answered within the server's deadline of {deadline_ms} ms (--request-timeout-ms); retry: a leg stored before the deadline is answered by its retry"
+            "the request was not answered within the server's deadline of {deadline_ms} ms (--request-timeout-ms); retry: a leg the server stored is answered by its retry"
         ),
     );
     problem.instance = Some(path.clone());

@@ -453,8 +453,9 @@ impl Default for ServeOptions {
 /// `options.max_connections_per_client` connections has its next ones
 /// closed at once; a request not answered within `options.request_timeout`
 /// is answered `504 request_timeout` (its handler is dropped: what it had
-/// not committed is not stored, and a leg it had committed is answered by a
-/// retry, legs being idempotent).
+/// not handed to the store is not stored, and a leg it had committed or
+/// queued for the SQLite writer, which commits it all the same, is answered
+/// by a retry, legs being idempotent).
 pub async fn serve(
     listener: tokio::net::TcpListener,
     router: Router,

@@ -19,7 +19,8 @@
 //! by a partial unique index on `(tenant, uav_id) WHERE status = 'active'` (with the
 //! leg rows, in the same transaction, of an imported session), `append_leg`
 //! an `UPDATE … WHERE id = $ AND version = $` of the head plus an INSERT of
-//! the leg row in one transaction. [`open_with_keys`] picks the engine of a `--database-url`
+//! the leg row in one transaction (SQLite: in one savepoint of a transaction
+//! that commits the legs posted at the same time together). [`open_with_keys`] picks the engine of a `--database-url`
 //! (it also keeps the API keys: [`KeyStore`]).
 
 pub mod decoded;

@@ -16,6 +16,8 @@
 //!   INSERT of the leg row, whose primary key `(session_id, sequence)` makes
 //!   a duplicate leg impossible even past the version check. The leg is
 //!   acknowledged only after COMMIT (SQLite: WAL with `synchronous=FULL`).
+//!   SQLite commits concurrent legs in groups: one transaction, each leg in
+//!   a savepoint of its own, one fsync for all ([`SqliteStore`]).
 //! - A session is stored split (layout 3, `sessions.layout`): its head
 //!   ([`SessionHead`]: config, RNG and fusion state, status, leg count, last
 //!   estimate) in `sessions.head`, rewritten by every leg, and each leg
@@ -35,7 +37,8 @@
 //!   should one remain; the next leg appended to one converts it.
 
 use std::str::FromStr as _;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 
 use sqlx::Row as _;
@@ -60,6 +63,10 @@ const ACQUIRE_TIMEOUT: Duration = Duration::from_secs(10);
 const SQLITE_MAX_CONNECTIONS: u32 = 4;
 /// Pooled connections to PostgreSQL per process.
 const POSTGRES_MAX_CONNECTIONS: u32 = 8;
+/// Most legs one SQLite commit carries (see [`SqliteStore`]'s writer).
+const SQLITE_COMMIT_GROUP_MAX_LEGS: usize = 64;
+/// Legs that may wait for the SQLite writer; a post beyond them waits to queue.
+const SQLITE_WRITER_QUEUE_LEGS: usize = 1024;
 
 fn backend(e: impl std::fmt::Display) -> StoreError {
     StoreError::Backend(e.to_string())
@@ -459,6 +466,31 @@ fn encoded_leg(session: &Session, index: usize) -> Result<Vec<u8>, StoreError> {
     encode_leg(&leg)
 }
 
+/// What an append writes: its leg's row body and the session's new head.
+struct EncodedLeg {
+    body: Vec<u8>,
+    head: Vec<u8>,
+}
+
+impl EncodedLeg {
+    /// The bodies of `append`, after checking that its leg is the
+    /// session's last and numbered so (nothing of the earlier legs).
+    fn of(append: &LegAppend) -> Result<Self, StoreError> {
+        let sequence = append.leg.sequence;
+        let legs = append.session.legs().len();
+        if sequence == 0 || legs as u64 != sequence {
+            return Err(StoreError::LegOutOfOrder {
+                got: sequence,
+                legs: legs.saturating_sub(1) as u64,
+            });
+        }
+        Ok(Self {
+            body: encoded_leg(&append.session, legs - 1)?,
+            head: encode_head(&append.session.head())?,
+        })
+    }
+}
+
 /// A whole session as layout 1 stored it.
 fn decode_session(json: &str) -> Result<Session, StoreError> {
     serde_json::from_str(json)
@@ -818,12 +850,33 @@ macro_rules! sql_engine {
                 append: LegAppend,
                 now_ms: u64,
             ) -> Result<SessionRecord, StoreError> {
-                let mut conn = WriteConn::acquire(&self.pool).await?;
-                let result = self.append_on(&mut conn, id, &append, now_ms).await;
-                conn.finish(&result);
-                drop(conn);
-                result?;
+                let append = self.commit_leg(id, append, now_ms).await?;
                 self.appended(id, append, now_ms).await
+            }
+
+            /// One append in a transaction of its own on a connection of
+            /// `pool`; `Ok` once it is committed.
+            async fn append_alone(
+                pool: &sqlx::Pool<$db>,
+                id: &SessionId,
+                append: &LegAppend,
+                encoded: &EncodedLeg,
+                now_ms: u64,
+            ) -> Result<(), StoreError> {
+                let mut conn = WriteConn::acquire(pool).await?;
+                let result = async {
+                    let mut tx = conn.begin().await?;
+                    match Self::append_statements(&mut *tx, id, append, encoded, now_ms).await {
+                        Ok(()) => tx.commit().await.map_err(db),
+                        Err(e) => {
+                            tx.rollback().await.map_err(db)?;
+                            Err(e)
+                        }
+                    }
+                }
+                .await;
+                conn.finish(&result);
+                result
             }
 
             /// The record `append` committed, without decoding a leg: a
@@ -885,27 +938,20 @@ macro_rules! sql_engine {
                 })
             }
 
-            /// The append's transaction; `Ok` once it is committed.
-            async fn append_on(
-                &self,
-                conn: &mut WriteConn<$db>,
+            /// The append's statements, in the transaction (or savepoint)
+            /// `tx` is in. On an error the caller rolls `tx` back: the
+            /// statements may have written part of the append.
+            async fn append_statements(
+                tx: &mut <$db as sqlx::Database>::Connection,
                 id: &SessionId,
                 append: &LegAppend,
+                encoded: &EncodedLeg,
                 now_ms: u64,
             ) -> Result<(), StoreError> {
                 let sequence = append.leg.sequence;
-                if sequence == 0 || append.session.legs().len() as u64 != sequence {
-                    return Err(StoreError::LegOutOfOrder {
-                        got: sequence,
-                        legs: append.session.legs().len().saturating_sub(1) as u64,
-                    });
-                }
-                // This leg's row and the head: nothing of the earlier legs.
-                let body = encoded_leg(&append.session, append.session.legs().len() - 1)?;
-                let head = encode_head(&append.session.head())?;
+                let EncodedLeg { body, head } = encoded;
                 let now = to_i64(now_ms)?;
                 let expected = to_i64(append.expected_version)?;
-                let mut tx = conn.begin().await?;
                 let update = |layout: Option<i64>| {
                     sqlx::query(
                         "UPDATE sessions SET version = version + 1, status = $1, head = $2, state = NULL, \
@@ -913,7 +959,7 @@ macro_rules! sql_engine {
                          WHERE id = $4 AND version = $5 AND (CAST($7 AS BIGINT) IS NULL OR layout = $7)",
                     )
                     .bind(status_text(append.session.status()))
-                    .bind(head.clone())
+                    .bind(head.as_slice())
                     .bind(now)
                     .bind(id.as_str())
                     .bind(expected)
@@ -975,7 +1021,6 @@ macro_rules! sql_engine {
                                 .fetch_optional(&mut *tx)
                                 .await
                                 .map_err(db)?;
-                            tx.rollback().await.map_err(db)?;
                             return match current {
                                 None => Err(StoreError::NotFound(id.clone())),
                                 Some((current, _)) => Err(StoreError::VersionConflict {
@@ -998,18 +1043,14 @@ macro_rules! sql_engine {
                 .bind(body.as_slice())
                 .execute(&mut *tx)
                 .await;
-                if let Err(e) = leg {
-                    tx.rollback().await.map_err(db)?;
-                    return Err(if is_unique_violation(&e) {
-                        StoreError::LegOutOfOrder {
-                            got: sequence,
-                            legs: sequence,
-                        }
-                    } else {
-                        db(e)
-                    });
+                match leg {
+                    Ok(_) => Ok(()),
+                    Err(e) if is_unique_violation(&e) => Err(StoreError::LegOutOfOrder {
+                        got: sequence,
+                        legs: sequence,
+                    }),
+                    Err(e) => Err(db(e)),
                 }
-                tx.commit().await.map_err(db)
             }
 
             async fn page(&self, query: ListQuery) -> Result<Page, StoreError> {
@@ -1331,8 +1372,22 @@ macro_rules! sql_engine {
 
 /// Sessions in a SQLite file: WAL journal, `synchronous=FULL`, so that a
 /// committed leg survives a crash of the process or of the machine.
+///
+/// Legs are committed by one writer task, in groups: the legs posted while
+/// the previous commit waits for its `fsync` go into the next transaction
+/// together (up to [`SQLITE_COMMIT_GROUP_MAX_LEGS`]), each in a savepoint of
+/// its own, so one fsync makes them all durable and none is acknowledged
+/// before it. A leg that fails alone (a version conflict, a leg out of
+/// order) is rolled back to its savepoint and the others commit; a failure
+/// of the engine (a full disk, an I/O error) rolls back the whole group and
+/// is every leg's answer. A leg that arrives alone is committed alone, as
+/// soon as it arrives: nothing waits for company.
 pub struct SqliteStore {
     pool: SqlitePool,
+    /// The queue of the writer task that commits legs ([`write_leg_groups`]).
+    writer: tokio::sync::mpsc::Sender<PendingLeg>,
+    /// What the writer has committed.
+    commits: Arc<CommitCounts>,
     /// The last operation failed for want of the engine (see `tracked`).
     failing: AtomicBool,
     /// Sessions read or written last, decoded (see [`DecodedSessions`]).
@@ -1448,8 +1503,13 @@ impl SqliteStore {
             .run(&pool)
             .await
             .map_err(|e| StoreError::Unavailable(e.to_string()))?;
+        let (writer, queue) = tokio::sync::mpsc::channel(SQLITE_WRITER_QUEUE_LEGS);
+        let commits = Arc::new(CommitCounts::default());
+        tokio::spawn(write_leg_groups(pool.clone(), queue, commits.clone()));
         let store = Self {
             pool,
+            writer,
+            commits,
             failing: AtomicBool::new(false),
             decoded: DecodedSessions::default(),
             _lock: lock,
@@ -1475,13 +1535,169 @@ impl SqliteStore {
                 "the WAL checkpoint was blocked ({checkpointed_frames} of {log_frames} frames copied)"
             )));
         }
+        let tally = self.commit_tally();
         tracing::info!(
             store = "sqlite",
             wal.frames = log_frames,
             wal.checkpointed = checkpointed_frames,
+            legs.committed = tally.legs,
+            legs.commits = tally.commits,
             "session store checkpointed and closed"
         );
         Ok(())
+    }
+}
+
+impl SqliteStore {
+    /// Commit one leg through the writer; the append back once it is durable.
+    async fn commit_leg(
+        &self,
+        id: &SessionId,
+        append: LegAppend,
+        now_ms: u64,
+    ) -> Result<LegAppend, StoreError> {
+        let stopped = || StoreError::Unavailable("the SQLite writer has stopped".to_owned());
+        // Encoded here, on the post's own task: the writer only writes.
+        let encoded = EncodedLeg::of(&append)?;
+        let (reply, outcome) = tokio::sync::oneshot::channel();
+        let leg = PendingLeg {
+            id: id.clone(),
+            append,
+            encoded,
+            now_ms,
+            reply,
+        };
+        self.writer.send(leg).await.map_err(|_| stopped())?;
+        let (append, committed) = outcome.await.map_err(|_| stopped())?;
+        committed.map(|()| append)
+    }
+
+    /// The commits the writer has made and the legs they held.
+    pub fn commit_tally(&self) -> CommitTally {
+        CommitTally {
+            commits: self.commits.commits.load(Ordering::Relaxed),
+            legs: self.commits.legs.load(Ordering::Relaxed),
+        }
+    }
+}
+
+/// A leg waiting for the SQLite writer, and where its outcome goes (with
+/// the append handed back, which the caller answers from).
+struct PendingLeg {
+    id: SessionId,
+    append: LegAppend,
+    encoded: EncodedLeg,
+    now_ms: u64,
+    reply: tokio::sync::oneshot::Sender<(LegAppend, Result<(), StoreError>)>,
+}
+
+/// Counters of the SQLite writer.
+#[derive(Debug, Default)]
+struct CommitCounts {
+    commits: AtomicU64,
+    legs: AtomicU64,
+}
+
+/// Commits of the SQLite writer and the legs they held: as many commits
+/// as legs while legs arrive one at a time, fewer under concurrent load.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CommitTally {
+    pub commits: u64,
+    pub legs: u64,
+}
+
+/// The SQLite writer: each turn takes every leg waiting (up to
+/// [`SQLITE_COMMIT_GROUP_MAX_LEGS`]) and commits them together. Runs until
+/// the store is dropped. A post cancelled while its leg waits here does
+/// not cancel the leg: it is committed, and a retry of the post gets the
+/// stored answer.
+async fn write_leg_groups(
+    pool: SqlitePool,
+    mut queue: tokio::sync::mpsc::Receiver<PendingLeg>,
+    commits: Arc<CommitCounts>,
+) {
+    let mut group = Vec::with_capacity(SQLITE_COMMIT_GROUP_MAX_LEGS);
+    while queue
+        .recv_many(&mut group, SQLITE_COMMIT_GROUP_MAX_LEGS)
+        .await
+        > 0
+    {
+        let outcomes = if let [leg] = group.as_slice() {
+            vec![
+                SqliteStore::append_alone(&pool, &leg.id, &leg.append, &leg.encoded, leg.now_ms)
+                    .await,
+            ]
+        } else {
+            commit_group(&pool, &group).await
+        };
+        let committed = outcomes.iter().filter(|o| o.is_ok()).count() as u64;
+        if committed > 0 {
+            commits.commits.fetch_add(1, Ordering::Relaxed);
+            commits.legs.fetch_add(committed, Ordering::Relaxed);
+        }
+        for (leg, outcome) in group.drain(..).zip(outcomes) {
+            // A post that was cancelled has no one to answer.
+            let _ = leg.reply.send((leg.append, outcome));
+        }
+    }
+}
+
+/// The outcome of each leg of `group`, all in one transaction, each in a
+/// savepoint: a leg that fails alone is rolled back alone; a failure of the
+/// engine (or of the commit) rolls back every leg and is every leg's outcome.
+async fn commit_group(pool: &SqlitePool, group: &[PendingLeg]) -> Vec<Result<(), StoreError>> {
+    let mut conn = match WriteConn::acquire(pool).await {
+        Ok(conn) => conn,
+        Err(e) => return vec![Err(e); group.len()],
+    };
+    let result = async {
+        let mut tx = conn.begin().await?;
+        let mut outcomes = Vec::with_capacity(group.len());
+        for leg in group {
+            let mut savepoint = sqlx::Connection::begin(&mut *tx).await.map_err(db)?;
+            match SqliteStore::append_statements(
+                &mut savepoint,
+                &leg.id,
+                &leg.append,
+                &leg.encoded,
+                leg.now_ms,
+            )
+            .await
+            {
+                Ok(()) => {
+                    savepoint.commit().await.map_err(db)?;
+                    outcomes.push(Ok(()));
+                }
+                // Dropping the transaction rolls every leg back.
+                Err(e @ StoreError::Unavailable(_)) => return Err(e),
+                Err(e) => {
+                    savepoint.rollback().await.map_err(db)?;
+                    outcomes.push(Err(e));
+                }
+            }
+        }
+        tx.commit().await.map_err(db)?;
+        Ok(outcomes)
+    }
+    .await;
+    conn.finish(&result);
+    result.unwrap_or_else(|e| vec![Err(e); group.len()])
+}
+
+impl PostgresStore {
+    /// Commit one leg in a transaction of its own: PostgreSQL commits
+    /// concurrent transactions side by side (and groups their WAL flushes
+    /// itself), so legs are not grouped here.
+    async fn commit_leg(
+        &self,
+        id: &SessionId,
+        append: LegAppend,
+        now_ms: u64,
+    ) -> Result<LegAppend, StoreError> {
+        let encoded = EncodedLeg::of(&append)?;
+        Self::append_alone(&self.pool, id, &append, &encoded, now_ms)
+            .await
+            .map(|()| append)
     }
 }
 
@@ -1671,6 +1887,106 @@ mod tests {
         assert!(store.delete(&fresh.id).await.unwrap());
         assert!(!store.delete(&fresh.id).await.unwrap());
         assert_eq!(store.get(&fresh.id).await.unwrap(), None);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// Legs posted together are committed together, one transaction with a
+    /// savepoint per leg: a leg that fails (a stale version, a session that
+    /// does not exist, the loser of two posts of one leg) fails alone, the
+    /// others are committed, and all of it is in the file once reopened.
+    #[tokio::test]
+    async fn concurrent_legs_commit_in_groups_and_a_leg_that_fails_fails_alone() {
+        let (dir, url) = temp_sqlite();
+        let store = Arc::new(SqliteStore::connect(&url).await.unwrap());
+        let mut appends = Vec::new();
+        let mut ids = Vec::new();
+        for k in 0..24 {
+            let session =
+                Session::new(SessionConfig::default(), Point3::new(0.0, 0.0, 0.0), k).unwrap();
+            let rec = SessionRecord::new(
+                SessionId::generate(),
+                "t".into(),
+                format!("uav-{k}"),
+                session,
+                1_000,
+            );
+            let created = store.create(rec).await.unwrap();
+            let mut s = created.session.clone();
+            s.ingest_leg(&leg(s.start(), s.first_waypoint())).unwrap();
+            let append = LegAppend {
+                expected_version: 1,
+                session: s,
+                leg: LegRecord {
+                    sequence: 1,
+                    fingerprint: format!("f{k}"),
+                    received_at_ms: 2_000,
+                },
+            };
+            ids.push(created.id.clone());
+            appends.push((created.id, append));
+        }
+        let mut stale = appends[0].1.clone();
+        stale.expected_version = 7;
+        let twice = appends[1].clone();
+        let missing = (SessionId::generate(), appends[2].1.clone());
+        appends.push((ids[0].clone(), stale));
+        appends.push(twice);
+        appends.push(missing);
+        let before = store.commit_tally();
+        // Spawned together on this test's one thread: every post is queued
+        // before the writer next runs.
+        let posts: Vec<_> = appends
+            .into_iter()
+            .map(|(id, append)| {
+                let store = store.clone();
+                tokio::spawn(async move { store.append_leg(&id, append, 2_000).await })
+            })
+            .collect();
+        let mut outcomes = Vec::new();
+        for post in posts {
+            outcomes.push(post.await.unwrap());
+        }
+        let tally = store.commit_tally();
+        assert_eq!(tally.legs - before.legs, 24, "each session's leg, once");
+        assert!(
+            tally.commits - before.commits < 5,
+            "{} commits for 24 legs: not grouped",
+            tally.commits - before.commits
+        );
+        assert!(
+            outcomes[..24]
+                .iter()
+                .all(|o| o.as_ref().is_ok_and(|r| r.version == 2))
+        );
+        assert!(matches!(
+            outcomes[24],
+            Err(StoreError::VersionConflict {
+                expected: 7,
+                current: 2,
+                ..
+            })
+        ));
+        assert!(matches!(
+            outcomes[25],
+            Err(StoreError::VersionConflict {
+                expected: 1,
+                current: 2,
+                ..
+            })
+        ));
+        assert!(matches!(outcomes[26], Err(StoreError::NotFound(_))));
+        let answered: Vec<SessionRecord> =
+            outcomes[..24].iter().map(|o| o.clone().unwrap()).collect();
+        drop(store);
+        let store = SqliteStore::connect(&url).await.unwrap();
+        for (id, answer) in ids.iter().zip(&answered) {
+            let stored = store.get(id).await.unwrap().unwrap();
+            assert_eq!(
+                &stored, answer,
+                "what was acknowledged is what the file holds"
+            );
+            assert_eq!(stored.legs.len(), 1);
+        }
         let _ = std::fs::remove_dir_all(&dir);
     }
 
