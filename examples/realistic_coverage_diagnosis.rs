@@ -4,10 +4,12 @@
 //! the source, for the reported ellipse and for five regions a user cannot
 //! have but the simulator can:
 //!
-//! - `wald-true`: the sandwich covariance of the fit under the world's true
-//!   shadowing structure (σ, white share and decorrelation distance);
-//! - `lr-true`: the likelihood-ratio region of the fit's own whitened cost
-//!   (consecutive samples, as the fit whitens) under that structure,
+//! - `wald-true`: the sandwich covariance of the (i.i.d.) fit under the
+//!   world's true shadowing structure (σ, white share and decorrelation
+//!   distance);
+//! - `lr-true`: the likelihood-ratio region of the cost the default ellipse's
+//!   region is read from (the i.i.d. fit's cost whitened along the flight
+//!   order, `batch.structured_information`), under that structure,
 //!   `2·[C(source) − min C] / σ² ≤ χ²₂(0.95)` (minimum over a 5 m grid);
 //! - `lr-true + exponent`: the same with the world's true path-loss exponent;
 //! - `full GLS + exponent`: the likelihood-ratio region of the generalised
@@ -59,6 +61,18 @@ fn trial_coverage(
     let roi = REALISTIC_ROI;
     let trial = RealisticTrial::draw(seed, t, &roi, conditions);
     let config = trial.session_config(SessionConfig::default(), &roi, conditions);
+    // The fit the oracles below rebuild: i.i.d. on every sample (no whitened
+    // refit, no overhead gate, no censoring), its region read off the cost
+    // whitened with the estimated structure.
+    let batch = config.batch;
+    assert!(
+        !batch.estimate_decorrelation
+            && batch.structured_covariance
+            && batch.structured_information
+            && batch.max_elevation_deg.is_none()
+            && batch.sensor_floor_dbm.is_none(),
+        "the defaults are no longer the fit this diagnosis rebuilds"
+    );
     let mut session = trial.session(config).unwrap();
     let mut world = trial.world();
     let record = fly_realistic(&mut session, &mut world, &trial).unwrap();
@@ -94,7 +108,7 @@ fn trial_coverage(
 
     let whitened = problem
         .clone()
-        .with_correlation(Some(decorrelation_m), structure.nugget_fraction);
+        .with_structure(structure, batch.correlation_pairs);
     let cost = |x: f64, y: f64| 0.5 * whitened.whitened_residuals(&[x, y]).norm_squared();
     let (minimum, _) = grid_minimum(&cost, at);
     let lr_true =
@@ -103,7 +117,7 @@ fn trial_coverage(
     let mut true_channel = config.channel;
     true_channel.a *= trial.world.exponent_scale;
     let exact = ProfiledMlProblem::new(&samples, &true_channel, 2, roi.z_min_m)
-        .with_correlation(Some(decorrelation_m), structure.nugget_fraction);
+        .with_structure(structure, batch.correlation_pairs);
     let cost_exact = |x: f64, y: f64| 0.5 * exact.whitened_residuals(&[x, y]).norm_squared();
     let (minimum_exact, _) = grid_minimum(&cost_exact, at);
     let lr_exact = 2.0 * (cost_exact(trial.source.x_m, trial.source.y_m) - minimum_exact)
@@ -121,25 +135,27 @@ fn trial_coverage(
             * total_db
             * (if i == j { tau } else { 0.0 } + (1.0 - tau) * (-d / decorrelation_m).exp())
     });
-    let cholesky = sigma_matrix.cholesky().unwrap();
-    let ones_weight = cholesky
-        .solve(&nalgebra::DVector::from_element(n, 1.0))
-        .sum();
+    // Σ = L·Lᵀ: whitened by one triangular solve, `w = L⁻¹r`, the profiled
+    // cost is `(r − P·1)ᵀΣ⁻¹(r − P·1) = wᵀw − (uᵀw)²/uᵀu`, `u = L⁻¹1`.
+    let lower = sigma_matrix.cholesky().unwrap().unpack();
+    let mut unit = nalgebra::DVector::from_element(n, 1.0);
+    assert!(lower.solve_lower_triangular_mut(&mut unit));
+    let unit_squared = unit.norm_squared();
     // The GLS cost of a source at (x, y) under `channel`, power profiled out.
     let gls_cost_with = |channel: rssi_core::config::ChannelConfig| {
-        let cholesky = &cholesky;
+        let (lower, unit) = (&lower, &unit);
         let samples = &samples;
         move |x: f64, y: f64| {
             let source = Point3::new(x, y, roi.z_min_m);
-            let r = nalgebra::DVector::from_fn(n, |k, _| {
+            let mut w = nalgebra::DVector::from_fn(n, |k, _| {
                 let s = &samples[k];
                 s.rssi_dbm
                     + channel.kappa_db(s.position.z_m)
                         * source.distance_m(&s.position).max(1e-3).log10()
             });
-            let power = cholesky.solve(&r).sum() / ones_weight;
-            let centred = r.add_scalar(-power);
-            centred.dot(&cholesky.solve(&centred))
+            assert!(lower.solve_lower_triangular_mut(&mut w));
+            let uw = unit.dot(&w);
+            w.norm_squared() - uw * uw / unit_squared
         }
     };
     let gls_true_exponent = gls_cost_with(true_channel);
