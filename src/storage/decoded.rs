@@ -16,7 +16,8 @@ use rssi_core::session::Session;
 
 /// Samples of all kept sessions together (a 30-leg session of 11-sample
 /// legs holds 330, so about 400 such sessions); the least recently used
-/// sessions go first beyond it. The bound is in samples because a session's
+/// sessions go first beyond it. The in-memory store keeps as many decoded
+/// ([`super::memory`]) and encodes the rest. The bound is in samples because a session's
 /// size grows with them (its answers with its legs); its bytes were not
 /// measured.
 pub const DECODED_SESSION_SAMPLES: usize = 1 << 17;

@@ -1,18 +1,127 @@
 //! The in-memory engine: one mutex over a map. Every operation holds the lock
 //! for its whole (short, non-async) body, which makes each one atomic.
+//!
+//! The sessions read or written last are kept decoded, up to
+//! [`DECODED_SESSION_SAMPLES`] samples of them all; beyond that the least
+//! recently used are encoded as the SQL stores keep a session (its head
+//! and each leg a stored body, [`super::body`]: CBOR, deflated, about 580
+//! bytes for an 11-sample leg), so an idle session costs its bytes, not its
+//! decoded form, and a flight's next leg finds its session decoded. A
+//! session is encoded outside the lock, from a copy, and kept encoded only
+//! if nothing used it meanwhile; reading an encoded session decodes it.
 
 use std::collections::{BTreeMap, HashMap};
 use std::sync::{Mutex, MutexGuard, PoisonError};
 
+use super::body::{decode_body, decode_leg, encode_head, encoded_leg};
+use super::decoded::DECODED_SESSION_SAMPLES;
+use super::recently_used::RecentlyUsed;
 use super::{
-    ApiKeyRecord, KeyStore, LegAppend, ListQuery, Page, SessionId, SessionListing, SessionRecord,
-    SessionStore, StatusCounts, StoreError, StoreFuture,
+    ApiKeyRecord, KeyStore, LegAppend, LegRecord, ListQuery, Page, SessionId, SessionListing,
+    SessionRecord, SessionStore, StatusCounts, StoreError, StoreFuture,
 };
-use rssi_core::session::SessionStatus;
+use rssi_core::session::{Session, SessionHead, SessionStatus};
+
+/// A stored session's state: decoded while in use, encoded once idle.
+#[derive(Debug)]
+enum Body {
+    /// Boxed: a decoded session is 1.3 KB before its heap parts, an
+    /// encoded one 48 bytes.
+    Decoded(Box<Session>),
+    /// The head and each leg's samples and answer, stored bodies.
+    Encoded { head: Vec<u8>, legs: Vec<Vec<u8>> },
+}
+
+/// One stored session: its metadata, its state, its leg records.
+#[derive(Debug)]
+struct Stored {
+    tenant: String,
+    uav_id: String,
+    created_at_ms: u64,
+    updated_at_ms: u64,
+    version: u64,
+    frame: Option<String>,
+    status: SessionStatus,
+    legs: Vec<LegRecord>,
+    body: Body,
+}
+
+impl Stored {
+    fn of(record: &SessionRecord) -> Self {
+        Self {
+            tenant: record.tenant.clone(),
+            uav_id: record.uav_id.clone(),
+            created_at_ms: record.created_at_ms,
+            updated_at_ms: record.updated_at_ms,
+            version: record.version,
+            frame: record.frame.clone(),
+            status: record.status(),
+            legs: record.legs.clone(),
+            body: Body::Decoded(Box::new(record.session.clone())),
+        }
+    }
+
+    /// The session, decoding its bodies (and keeping it decoded) when it is encoded.
+    fn session(&mut self, id: &SessionId) -> Result<&Session, StoreError> {
+        if let Body::Encoded { head, legs } = &self.body {
+            let legs = legs
+                .iter()
+                .map(|b| decode_leg(b))
+                .collect::<Result<Vec<_>, _>>()?;
+            let session =
+                Session::from_parts(decode_body(head, "session head")?, legs).map_err(|e| {
+                    StoreError::Backend(format!("stored session {id} does not rebuild: {e}"))
+                })?;
+            self.body = Body::Decoded(Box::new(session));
+        }
+        match &self.body {
+            Body::Decoded(session) => Ok(session),
+            Body::Encoded { .. } => Err(StoreError::Backend(format!(
+                "stored session {id} stayed encoded"
+            ))),
+        }
+    }
+
+    fn head(&self) -> Result<SessionHead, StoreError> {
+        match &self.body {
+            Body::Decoded(session) => Ok(session.head()),
+            Body::Encoded { head, .. } => decode_body(head, "session head"),
+        }
+    }
+
+    fn record(&self, id: &SessionId, session: Session) -> SessionRecord {
+        SessionRecord {
+            id: id.clone(),
+            tenant: self.tenant.clone(),
+            uav_id: self.uav_id.clone(),
+            created_at_ms: self.created_at_ms,
+            updated_at_ms: self.updated_at_ms,
+            version: self.version,
+            session,
+            legs: self.legs.clone(),
+            frame: self.frame.clone(),
+        }
+    }
+}
+
+fn samples_of(session: &Session) -> usize {
+    session.legs().iter().map(Vec::len).sum()
+}
+
+/// `session` as stored bodies: its head and each leg.
+fn encode(session: &Session) -> Result<Body, StoreError> {
+    let legs = (0..session.legs().len())
+        .map(|k| encoded_leg(session, k))
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(Body::Encoded {
+        head: encode_head(&session.head())?,
+        legs,
+    })
+}
 
 #[derive(Debug, Default)]
 struct Inner {
-    sessions: BTreeMap<SessionId, SessionRecord>,
+    sessions: BTreeMap<SessionId, Stored>,
     /// (tenant, UAV id) → its active session (at most one).
     active_by_uav: HashMap<(String, String), SessionId>,
     /// Insertion order, so that sessions created in the same millisecond list
@@ -21,12 +130,25 @@ struct Inner {
     next_insertion: u64,
     /// API keys in creation order.
     keys: Vec<ApiKeyRecord>,
+    /// The decoded sessions by last use, each with its samples.
+    decoded: RecentlyUsed<usize>,
+    /// Samples of the sessions in `decoded`.
+    decoded_samples: usize,
 }
 
 /// Sessions kept in process memory; lost on restart.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct MemoryStore {
     inner: Mutex<Inner>,
+    /// Samples of all decoded sessions beyond which the least recently used
+    /// are encoded.
+    decoded_capacity_samples: usize,
+}
+
+impl Default for MemoryStore {
+    fn default() -> Self {
+        Self::with_decoded_samples(DECODED_SESSION_SAMPLES)
+    }
 }
 
 impl MemoryStore {
@@ -34,14 +156,78 @@ impl MemoryStore {
         Self::default()
     }
 
+    /// A store that keeps at most `samples` samples' worth of sessions
+    /// decoded (0: a session is encoded as soon as the write or read that
+    /// used it is done).
+    pub fn with_decoded_samples(samples: usize) -> Self {
+        Self {
+            inner: Mutex::default(),
+            decoded_capacity_samples: samples,
+        }
+    }
+
     fn lock(&self) -> MutexGuard<'_, Inner> {
         // Every critical section leaves the maps consistent before it can
         // panic, so a poisoned lock still guards valid data.
         self.inner.lock().unwrap_or_else(PoisonError::into_inner)
     }
+
+    /// Encode the least recently used decoded sessions until the decoded
+    /// ones hold at most the capacity's samples. Each is encoded from a copy
+    /// outside the lock, and kept encoded only if it was not used meanwhile.
+    fn encode_idle(&self) {
+        loop {
+            let (id, version, session) = {
+                let mut inner = self.lock();
+                if inner.decoded_samples <= self.decoded_capacity_samples {
+                    return;
+                }
+                let Some((id, samples)) = inner.decoded.pop_oldest_entry() else {
+                    return;
+                };
+                inner.decoded_samples -= samples;
+                match inner.sessions.get(&id) {
+                    Some(Stored {
+                        version,
+                        body: Body::Decoded(session),
+                        ..
+                    }) => (id, *version, Session::clone(session)),
+                    _ => continue,
+                }
+            };
+            let body = match encode(&session) {
+                Ok(body) => body,
+                Err(e) => {
+                    // Kept decoded (it no longer counts against the capacity).
+                    tracing::error!(session.id = %id, error = %e, "could not encode an idle session");
+                    continue;
+                }
+            };
+            let mut inner = self.lock();
+            let used_meanwhile = inner.decoded.contains(&id);
+            if let Some(stored) = inner.sessions.get_mut(&id)
+                && stored.version == version
+                && !used_meanwhile
+            {
+                stored.body = body;
+            }
+        }
+    }
 }
 
 impl Inner {
+    /// `id` (holding `samples` samples, decoded) is now the most recently used.
+    fn used(&mut self, id: &SessionId, samples: usize) {
+        let before = self.decoded.insert(id.clone(), samples).unwrap_or(0);
+        self.decoded_samples = self.decoded_samples - before + samples;
+    }
+
+    fn forget(&mut self, id: &SessionId) {
+        if let Some(samples) = self.decoded.remove(id) {
+            self.decoded_samples -= samples;
+        }
+    }
+
     fn create(&mut self, record: SessionRecord) -> Result<SessionRecord, StoreError> {
         record.check_legs()?;
         if self.sessions.contains_key(&record.id) {
@@ -60,8 +246,19 @@ impl Inner {
         self.insertion
             .insert(record.id.clone(), self.next_insertion);
         self.next_insertion += 1;
-        self.sessions.insert(record.id.clone(), record.clone());
+        self.used(&record.id, samples_of(&record.session));
+        self.sessions.insert(record.id.clone(), Stored::of(&record));
         Ok(record)
+    }
+
+    fn get(&mut self, id: &SessionId) -> Result<Option<SessionRecord>, StoreError> {
+        let Some(stored) = self.sessions.get_mut(id) else {
+            return Ok(None);
+        };
+        let session = stored.session(id)?.clone();
+        let record = stored.record(id, session);
+        self.used(id, samples_of(&record.session));
+        Ok(Some(record))
     }
 
     fn append_leg(
@@ -88,11 +285,13 @@ impl Inner {
                 legs,
             });
         }
-        record.session = append.session;
+        record.body = Body::Decoded(Box::new(append.session.clone()));
+        record.status = append.session.status();
         record.legs.push(append.leg);
         record.version += 1;
         record.updated_at_ms = now_ms;
-        let updated = record.clone();
+        let updated = record.record(id, append.session);
+        self.used(id, samples_of(&updated.session));
         let key = (updated.tenant.clone(), updated.uav_id.clone());
         if updated.status() != SessionStatus::Active && self.active_by_uav.get(&key) == Some(id) {
             self.active_by_uav.remove(&key);
@@ -100,37 +299,49 @@ impl Inner {
         Ok(updated)
     }
 
-    fn list(&self, query: &ListQuery) -> Page {
-        let mut matching: Vec<&SessionRecord> = self
+    fn list(&self, query: &ListQuery) -> Result<Page, StoreError> {
+        let mut matching: Vec<(&SessionId, &Stored)> = self
             .sessions
-            .values()
-            .filter(|r| r.tenant == query.tenant)
-            .filter(|r| query.uav_id.as_ref().is_none_or(|u| &r.uav_id == u))
-            .filter(|r| query.status.is_none_or(|s| r.status() == s))
+            .iter()
+            .filter(|(_, r)| r.tenant == query.tenant)
+            .filter(|(_, r)| query.uav_id.as_ref().is_none_or(|u| &r.uav_id == u))
+            .filter(|(_, r)| query.status.is_none_or(|s| r.status == s))
             .collect();
         let total = matching.len();
         if query.limit == 0 {
             // A count (the tenant quota asks for one per create): no order needed.
-            return Page {
+            return Ok(Page {
                 items: Vec::new(),
                 total,
-            };
+            });
         }
-        let order = |r: &SessionRecord| (r.created_at_ms, self.insertion.get(&r.id).copied());
-        matching.sort_by_key(|r| order(r));
+        let order = |id: &SessionId, r: &Stored| (r.created_at_ms, self.insertion.get(id).copied());
+        matching.sort_by_key(|(id, r)| order(id, r));
         let items = matching
             .into_iter()
             .skip(query.offset)
             .take(query.limit)
-            .map(SessionListing::of)
-            .collect();
-        Page { items, total }
+            .map(|(id, r)| {
+                Ok(SessionListing {
+                    id: id.clone(),
+                    tenant: r.tenant.clone(),
+                    uav_id: r.uav_id.clone(),
+                    created_at_ms: r.created_at_ms,
+                    updated_at_ms: r.updated_at_ms,
+                    version: r.version,
+                    head: r.head()?,
+                    frame: r.frame.clone(),
+                })
+            })
+            .collect::<Result<Vec<_>, StoreError>>()?;
+        Ok(Page { items, total })
     }
 
     fn delete(&mut self, id: &SessionId) -> bool {
         match self.sessions.remove(id) {
             Some(record) => {
                 self.insertion.remove(id);
+                self.forget(id);
                 let key = (record.tenant, record.uav_id);
                 if self.active_by_uav.get(&key) == Some(id) {
                     self.active_by_uav.remove(&key);
@@ -144,9 +355,9 @@ impl Inner {
     fn delete_stale(&mut self, updated_before_ms: u64) -> u64 {
         let stale: Vec<SessionId> = self
             .sessions
-            .values()
-            .filter(|r| r.updated_at_ms < updated_before_ms)
-            .map(|r| r.id.clone())
+            .iter()
+            .filter(|(_, r)| r.updated_at_ms < updated_before_ms)
+            .map(|(id, _)| id.clone())
             .collect();
         for id in &stale {
             self.delete(id);
@@ -157,7 +368,7 @@ impl Inner {
     fn counts(&self) -> StatusCounts {
         let mut counts = StatusCounts::default();
         for r in self.sessions.values() {
-            match r.status() {
+            match r.status {
                 SessionStatus::Active => counts.active += 1,
                 SessionStatus::Converged => counts.converged += 1,
                 SessionStatus::Terminated => counts.terminated += 1,
@@ -174,17 +385,19 @@ impl SessionStore for MemoryStore {
 
     fn create(&self, record: SessionRecord) -> StoreFuture<'_, SessionRecord> {
         let result = self.lock().create(record);
+        self.encode_idle();
         Box::pin(async move { result })
     }
 
     fn get<'a>(&'a self, id: &'a SessionId) -> StoreFuture<'a, Option<SessionRecord>> {
-        let result = self.lock().sessions.get(id).cloned();
-        Box::pin(async move { Ok(result) })
+        let result = self.lock().get(id);
+        self.encode_idle();
+        Box::pin(async move { result })
     }
 
     fn list(&self, query: ListQuery) -> StoreFuture<'_, Page> {
         let page = self.lock().list(&query);
-        Box::pin(async move { Ok(page) })
+        Box::pin(async move { page })
     }
 
     fn append_leg<'a>(
@@ -194,6 +407,7 @@ impl SessionStore for MemoryStore {
         now_ms: u64,
     ) -> StoreFuture<'a, SessionRecord> {
         let result = self.lock().append_leg(id, append, now_ms);
+        self.encode_idle();
         Box::pin(async move { result })
     }
 
@@ -271,7 +485,6 @@ impl KeyStore for MemoryStore {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::storage::LegRecord;
     use crate::storage::test_support::leg;
     use rssi_core::config::SessionConfig;
     use rssi_core::geometry::Point3;
@@ -355,6 +568,65 @@ mod tests {
         assert_eq!(
             block_on(store.count_by_status()).expect("counts"),
             StatusCounts::default()
+        );
+    }
+
+    /// With nothing kept decoded, every read decodes the stored bodies and
+    /// answers what the writes answered, bit for bit, and the flight goes
+    /// on from it identically.
+    #[test]
+    fn a_session_read_back_from_its_bodies_is_the_one_written() {
+        let cached = MemoryStore::new();
+        let bodies_only = MemoryStore::with_decoded_samples(0);
+        let rec = record("uav-3", 11);
+        for store in [&cached, &bodies_only] {
+            block_on(store.create(rec.clone())).expect("create");
+        }
+        let mut session = rec.session.clone();
+        let mut from = session.start();
+        let mut to = session.first_waypoint();
+        for sequence in 1..=4 {
+            session.ingest_leg(&leg(from, to)).expect("leg ingests");
+            let append = LegAppend {
+                expected_version: sequence,
+                session: session.clone(),
+                leg: LegRecord {
+                    sequence,
+                    fingerprint: format!("f{sequence}"),
+                    received_at_ms: 1_000 + sequence,
+                },
+            };
+            let answers: Vec<SessionRecord> = [&cached, &bodies_only]
+                .iter()
+                .map(|s| block_on(s.append_leg(&rec.id, append.clone(), 2_000 + sequence)).unwrap())
+                .collect();
+            assert_eq!(answers[0], answers[1]);
+            let encoded = |store: &MemoryStore| {
+                matches!(store.lock().sessions[&rec.id].body, Body::Encoded { .. })
+            };
+            assert!(encoded(&bodies_only), "idle at once beyond a capacity of 0");
+            assert!(!encoded(&cached), "kept decoded within the capacity");
+            let read = block_on(bodies_only.get(&rec.id)).unwrap().unwrap();
+            assert_eq!(read, answers[0], "leg {sequence}: decoded from the bodies");
+            // The next leg is flown from the session read back.
+            session = read.session;
+            from = to;
+            match session.next_waypoint() {
+                Some(next) => to = next,
+                None => break,
+            }
+        }
+        let page = block_on(bodies_only.list(ListQuery {
+            tenant: "t".into(),
+            limit: 10,
+            ..ListQuery::default()
+        }))
+        .unwrap();
+        assert_eq!(
+            page.items,
+            vec![SessionListing::of(
+                &block_on(cached.get(&rec.id)).unwrap().unwrap()
+            )]
         );
     }
 

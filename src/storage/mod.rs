@@ -23,6 +23,7 @@
 //! that commits the legs posted at the same time together). [`open_with_keys`] picks the engine of a `--database-url`
 //! (it also keeps the API keys: [`KeyStore`]).
 
+pub mod body;
 pub mod decoded;
 pub mod memory;
 pub mod recently_used;

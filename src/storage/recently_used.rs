@@ -48,12 +48,22 @@ impl<V> RecentlyUsed<V> {
 
     /// Take out the least recently used value.
     pub fn pop_oldest(&mut self) -> Option<V> {
+        self.pop_oldest_entry().map(|(_, v)| v)
+    }
+
+    /// Take out the least recently used value, with its session.
+    pub fn pop_oldest_entry(&mut self) -> Option<(SessionId, V)> {
         let oldest = self
             .by_session
             .iter()
             .min_by_key(|(_, (used, _))| *used)
             .map(|(id, _)| id.clone())?;
-        self.remove(&oldest)
+        let value = self.remove(&oldest)?;
+        Some((oldest, value))
+    }
+
+    pub fn contains(&self, id: &SessionId) -> bool {
+        self.by_session.contains_key(id)
     }
 
     pub fn len(&self) -> usize {

@@ -21,12 +21,12 @@
 //! - A session is stored split (layout 3, `sessions.layout`): its head
 //!   ([`SessionHead`]: config, RNG and fusion state, status, leg count, last
 //!   estimate) in `sessions.head`, rewritten by every leg, and each leg
-//!   ([`SessionLeg`]: samples and answer) in `legs.body`, written once by its
-//!   own append; so a leg writes the same bytes whatever its number. Both are
-//!   stored bodies ([`encode_body`]): CBOR (ciborium: binary floats,
-//!   shortened only where no bit is lost) with field names numbered
-//!   ([`BODY_FIELDS`]), deflated (miniz_oxide): about 580 bytes for an
-//!   11-sample leg, about 710 for a head. CBOR gives back every f64 bit for
+//!   ([`SessionLeg`](rssi_core::session::SessionLeg): samples and answer)
+//!   in `legs.body`, written once by its own append; so a leg writes the
+//!   same bytes whatever its number. Both are stored bodies
+//!   ([`super::body`]): CBOR (ciborium: binary floats, shortened only where
+//!   no bit is lost) with field names numbered, deflated (miniz_oxide):
+//!   about 580 bytes for an 11-sample leg, about 710 for a head. CBOR gives back every f64 bit for
 //!   bit, the RNG state included; each write checks that what it encoded
 //!   reads back equal before committing it. A listing decodes heads only;
 //!   `get` decodes every leg and rebuilds the session
@@ -48,12 +48,13 @@ use sqlx::sqlite::{
     SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous,
 };
 
+use super::body::{EncodedLeg, decode_body, decode_leg, encode_head, encoded_leg};
 use super::decoded::{DecodedSessions, RowStamp};
 use super::{
     ApiKeyRecord, KeyStore, LegAppend, LegRecord, ListQuery, Page, SessionId, SessionListing,
     SessionRecord, SessionStore, StatusCounts, StoreError, StoreFuture,
 };
-use rssi_core::session::{Session, SessionHead, SessionLeg, SessionStatus};
+use rssi_core::session::{Session, SessionHead, SessionStatus};
 
 /// How long a connection waits for SQLite's write lock before a write fails.
 const SQLITE_BUSY_TIMEOUT: Duration = Duration::from_secs(10);
@@ -160,7 +161,7 @@ const LAYOUT_WHOLE: i64 = 1;
 /// in its own `legs.body`; converted at connect.
 const LAYOUT_SPLIT: i64 = 2;
 /// `sessions.layout` of a row holding the head as a stored body (see
-/// [`encode_body`]) in `head`, `state` NULL, each leg in its own
+/// [`super::body`]) in `head`, `state` NULL, each leg in its own
 /// `legs.body`: what this version writes.
 const LAYOUT_COMPACT: i64 = 3;
 /// Sessions of an earlier layout converted per query of the conversion at connect.
@@ -170,325 +171,6 @@ const CONVERSION_BATCH: i64 = 100;
 fn decode_json_head(json: &str) -> Result<SessionHead, StoreError> {
     serde_json::from_str(json)
         .map_err(|e| StoreError::Backend(format!("stored session head is unreadable: {e}")))
-}
-
-/// Field names of a [`SessionLeg`] and of a [`SessionHead`] written as their
-/// index in this list in a stored body ([`encode_body`]), instead of the
-/// name: append only, never reorder (the bodies already stored name fields
-/// by these numbers). A name missing here is written as text and reads back
-/// as well.
-const BODY_FIELDS: &[&str] = &[
-    "samples",
-    "outcome",
-    "position",
-    "x_m",
-    "y_m",
-    "z_m",
-    "rssi_dbm",
-    "timestamp_s",
-    "leg_number",
-    "leg",
-    "estimate",
-    "cost",
-    "kappa_db",
-    "pso_iterations",
-    "pso_stop",
-    "lm_evaluations",
-    "lm_termination",
-    "mirror_ambiguous",
-    "ambiguity_resolved",
-    "covariance",
-    "dims",
-    "values_m2",
-    "leg_confidence",
-    "estimator",
-    "estimate_confidence",
-    "error_ellipse",
-    "reference_covariance",
-    "on_roi_boundary",
-    "batch",
-    "next_waypoint",
-    "next_leg_plan",
-    "status",
-    "stop_reason",
-    "kind",
-    "probability",
-    "semi_major_m",
-    "semi_minor_m",
-    "orientation_deg",
-    "power_dbm",
-    "residual_sigma_db",
-    "covariance_sigma_db",
-    "exponent",
-    "exponent_fallback",
-    "outliers",
-    "censored",
-    "decorrelation_m",
-    "nugget_fraction",
-    "decorrelation_estimated",
-    "effective_samples",
-    "curvature_covariance",
-    "overhead_excluded",
-    "residual_spread_db",
-    "robust_scale_db",
-    "irls_iterations",
-    "starts",
-    "evaluations",
-    "moved_m",
-    "threshold_m",
-    "window_legs",
-    "radius95_m",
-    "target_m",
-    "max_legs",
-    // those of a session head (layout 3)
-    "config",
-    "roi",
-    "x_min_m",
-    "x_max_m",
-    "y_min_m",
-    "y_max_m",
-    "z_min_m",
-    "z_max_m",
-    "channel",
-    "frequency_ghz",
-    "a",
-    "b",
-    "shadowing_sigma_db",
-    "pso",
-    "particles",
-    "inertia",
-    "cognitive",
-    "social",
-    "max_iterations",
-    "stall_iterations",
-    "stall_rel_tol",
-    "initial_velocity_fraction",
-    "max_velocity_fraction",
-    "lm",
-    "ftol",
-    "xtol",
-    "gtol",
-    "patience",
-    "mirror_rel_tol",
-    "mirror_min_separation_m",
-    "confidence",
-    "mode",
-    "min_confidence",
-    "fusion",
-    "p0_m2",
-    "weighting",
-    "process_noise_m2",
-    "min_leg_variance_m2",
-    "max_leg_variance_m2",
-    "global_start",
-    "grid_search",
-    "grid_points_per_axis",
-    "multistarts",
-    "coarse_grid_fraction",
-    "coarse_multistarts",
-    "loss",
-    "robust_starts",
-    "outlier_threshold_sigma",
-    "estimate_exponent",
-    "exponent_prior_std",
-    "exponent_max_std",
-    "exponent_scale_min",
-    "exponent_scale_max",
-    "estimate_decorrelation",
-    "decorrelation_max_lag_m",
-    "decorrelation_min_pairs",
-    "decorrelation_min_correlation",
-    "decorrelation_min_residual_db",
-    "decorrelation_range_m",
-    "estimate_nugget",
-    "correlogram_bins",
-    "correlogram_min_bin_pairs",
-    "correlogram_window_samples",
-    "colocated_within_m",
-    "min_nugget_fraction",
-    "sensor_floor_dbm",
-    "inflate_covariance",
-    "structured_covariance",
-    "max_elevation_deg",
-    "exponent_uncertainty",
-    "likelihood_region_points_per_axis",
-    "min_samples_after_elevation_gate",
-    "baseline",
-    "max_triples",
-    "ratio_unity_tol",
-    "planner",
-    "leg_length_m",
-    "sample_spacing_m",
-    "altitude_m",
-    "heading_candidates",
-    "min_leg_length_m",
-    "max_leg_length_m",
-    "information_headings",
-    "information_lengths",
-    "opening_legs",
-    "approach_distance_m",
-    "termination",
-    "min_legs",
-    "converge_move_m",
-    "converge_window_legs",
-    "target_radius95_m",
-    "converge_max_radius95_m",
-    "limits",
-    "max_abs_coordinate_m",
-    "max_altitude_m",
-    "min_rssi_dbm",
-    "max_rssi_dbm",
-    "min_leg_span_m",
-    "max_samples_per_leg",
-    "max_roi_diagonals_outside",
-    "seed",
-    "rng",
-    "state",
-    "start",
-    "first_waypoint",
-    "no_fly_zones",
-    "leg_count",
-    "last_estimate",
-    "legs_fused",
-    "vertices_m",
-    "threshold",
-    "scale",
-    "correlogram_min_share_z",
-    "structured_information",
-    "correlation_pairs",
-    "structure_estimate",
-    "structure_likelihood_max_samples",
-    "structure_min_likelihood_ratio",
-    "information_nugget",
-    "plain_fit_information",
-];
-/// Deflate level of a stored body (miniz: 0 none … 10 smallest).
-const BODY_DEFLATE_LEVEL: u8 = 6;
-/// Largest inflated body read back (a leg holds at most a few thousand
-/// samples, a head a few kilobytes: far less).
-const MAX_BODY_BYTES: usize = 64 * 1024 * 1024;
-
-/// Every map key of `value` that names a field of [`BODY_FIELDS`], as its index.
-fn number_fields(value: &mut ciborium::Value) {
-    match value {
-        ciborium::Value::Map(entries) => {
-            for (key, v) in entries.iter_mut() {
-                if let Some(i) = key
-                    .as_text()
-                    .and_then(|k| BODY_FIELDS.iter().position(|f| *f == k))
-                {
-                    *key = ciborium::Value::Integer(i.into());
-                }
-                number_fields(v);
-            }
-        }
-        ciborium::Value::Array(items) => items.iter_mut().for_each(number_fields),
-        ciborium::Value::Tag(_, inner) => number_fields(inner),
-        _ => {}
-    }
-}
-
-/// [`number_fields`] undone: every integer map key as its field name.
-fn name_fields(value: &mut ciborium::Value) -> Result<(), StoreError> {
-    match value {
-        ciborium::Value::Map(entries) => {
-            for (key, v) in entries.iter_mut() {
-                if let Some(i) = key.as_integer() {
-                    let name = usize::try_from(i)
-                        .ok()
-                        .and_then(|i| BODY_FIELDS.get(i))
-                        .ok_or_else(|| backend("stored body names an unknown field number"))?;
-                    *key = ciborium::Value::Text((*name).to_owned());
-                }
-                name_fields(v)?;
-            }
-        }
-        ciborium::Value::Array(items) => {
-            for item in items {
-                name_fields(item)?;
-            }
-        }
-        ciborium::Value::Tag(_, inner) => name_fields(inner)?,
-        _ => {}
-    }
-    Ok(())
-}
-
-/// `value` (a leg or a session head) as a stored body: CBOR (ciborium:
-/// binary floats, shortened only where no bit is lost; field names numbered,
-/// see [`BODY_FIELDS`]), deflated (miniz_oxide); checked to read back equal.
-fn encode_body<T>(value: &T, what: &str) -> Result<Vec<u8>, StoreError>
-where
-    T: serde::Serialize + serde::de::DeserializeOwned + PartialEq,
-{
-    let mut tree = ciborium::Value::serialized(value).map_err(backend)?;
-    number_fields(&mut tree);
-    let mut cbor = Vec::new();
-    ciborium::into_writer(&tree, &mut cbor).map_err(backend)?;
-    let bytes = miniz_oxide::deflate::compress_to_vec(&cbor, BODY_DEFLATE_LEVEL);
-    let back: T = decode_body(&bytes, what)?;
-    if &back != value {
-        return Err(StoreError::Backend(format!(
-            "{what} does not read back equal from its body"
-        )));
-    }
-    Ok(bytes)
-}
-
-/// [`encode_body`] undone.
-fn decode_body<T: serde::de::DeserializeOwned>(bytes: &[u8], what: &str) -> Result<T, StoreError> {
-    let unreadable = |e: String| StoreError::Backend(format!("stored {what} is unreadable: {e}"));
-    let cbor = miniz_oxide::inflate::decompress_to_vec_with_limit(bytes, MAX_BODY_BYTES)
-        .map_err(|e| unreadable(e.to_string()))?;
-    let mut tree: ciborium::Value =
-        ciborium::from_reader(cbor.as_slice()).map_err(|e| unreadable(e.to_string()))?;
-    name_fields(&mut tree)?;
-    tree.deserialized().map_err(|e| unreadable(e.to_string()))
-}
-
-fn encode_leg(leg: &SessionLeg) -> Result<Vec<u8>, StoreError> {
-    encode_body(leg, "leg")
-}
-
-fn decode_leg(bytes: &[u8]) -> Result<SessionLeg, StoreError> {
-    decode_body(bytes, "leg")
-}
-
-fn encode_head(head: &SessionHead) -> Result<Vec<u8>, StoreError> {
-    encode_body(head, "session head")
-}
-
-/// Leg `index` (0-based) of `session`, encoded.
-fn encoded_leg(session: &Session, index: usize) -> Result<Vec<u8>, StoreError> {
-    let leg = session
-        .leg_part(index)
-        .ok_or_else(|| backend(format!("the session has no leg {}", index + 1)))?;
-    encode_leg(&leg)
-}
-
-/// What an append writes: its leg's row body and the session's new head.
-struct EncodedLeg {
-    body: Vec<u8>,
-    head: Vec<u8>,
-}
-
-impl EncodedLeg {
-    /// The bodies of `append`, after checking that its leg is the
-    /// session's last and numbered so (nothing of the earlier legs).
-    fn of(append: &LegAppend) -> Result<Self, StoreError> {
-        let sequence = append.leg.sequence;
-        let legs = append.session.legs().len();
-        if sequence == 0 || legs as u64 != sequence {
-            return Err(StoreError::LegOutOfOrder {
-                got: sequence,
-                legs: legs.saturating_sub(1) as u64,
-            });
-        }
-        Ok(Self {
-            body: encoded_leg(&append.session, legs - 1)?,
-            head: encode_head(&append.session.head())?,
-        })
-    }
 }
 
 /// A whole session as layout 1 stored it.
