@@ -485,7 +485,7 @@ impl KeyStore for MemoryStore {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::storage::test_support::leg;
+    use crate::storage::test_support::{leg, next_leg};
     use rssi_core::config::SessionConfig;
     use rssi_core::geometry::Point3;
     use rssi_core::session::Session;
@@ -523,18 +523,7 @@ mod tests {
         );
         block_on(store.create(record("uav-2", 3))).expect("other UAV");
 
-        let mut session = a.session.clone();
-        let samples = leg(session.start(), session.first_waypoint());
-        session.ingest_leg(&samples).expect("leg ingests");
-        let append = LegAppend {
-            expected_version: 1,
-            session: session.clone(),
-            leg: LegRecord {
-                sequence: 1,
-                fingerprint: "f".into(),
-                received_at_ms: 2_000,
-            },
-        };
+        let append = next_leg(&a, "f", 2_000);
         let updated = block_on(store.append_leg(&a.id, append.clone(), 2_000)).expect("cas ok");
         assert_eq!(updated.version, 2);
         assert_eq!(updated.legs.len(), 1);
@@ -582,20 +571,10 @@ mod tests {
         for store in [&cached, &bodies_only] {
             block_on(store.create(rec.clone())).expect("create");
         }
-        let mut session = rec.session.clone();
-        let mut from = session.start();
-        let mut to = session.first_waypoint();
+        // Each leg is flown from the session read back from the bodies.
+        let mut read = rec.clone();
         for sequence in 1..=4 {
-            session.ingest_leg(&leg(from, to)).expect("leg ingests");
-            let append = LegAppend {
-                expected_version: sequence,
-                session: session.clone(),
-                leg: LegRecord {
-                    sequence,
-                    fingerprint: format!("f{sequence}"),
-                    received_at_ms: 1_000 + sequence,
-                },
-            };
+            let append = next_leg(&read, &format!("f{sequence}"), 1_000 + sequence);
             let answers: Vec<SessionRecord> = [&cached, &bodies_only]
                 .iter()
                 .map(|s| block_on(s.append_leg(&rec.id, append.clone(), 2_000 + sequence)).unwrap())
@@ -606,15 +585,8 @@ mod tests {
             };
             assert!(encoded(&bodies_only), "idle at once beyond a capacity of 0");
             assert!(!encoded(&cached), "kept decoded within the capacity");
-            let read = block_on(bodies_only.get(&rec.id)).unwrap().unwrap();
+            read = block_on(bodies_only.get(&rec.id)).unwrap().unwrap();
             assert_eq!(read, answers[0], "leg {sequence}: decoded from the bodies");
-            // The next leg is flown from the session read back.
-            session = read.session;
-            from = to;
-            match session.next_waypoint() {
-                Some(next) => to = next,
-                None => break,
-            }
         }
         let page = block_on(bodies_only.list(ListQuery {
             tenant: "t".into(),

@@ -434,7 +434,31 @@ pub async fn sweep_stale_sessions(
 /// Helpers of the engines' unit tests.
 #[cfg(test)]
 pub(crate) mod test_support {
+    use super::{LegAppend, LegRecord, SessionRecord};
     use rssi_core::geometry::{Point3, Sample};
+
+    /// The next leg of `record` as the service would append it: eleven
+    /// samples ([`leg`]) from where its last leg ended (its start before
+    /// the first) to its next waypoint.
+    pub fn next_leg(record: &SessionRecord, fingerprint: &str, received_at_ms: u64) -> LegAppend {
+        let mut session = record.session.clone();
+        let from = session
+            .legs()
+            .last()
+            .and_then(|l| l.last())
+            .map_or(session.start(), |x| x.position);
+        let to = session.next_waypoint().expect("an active session");
+        session.ingest_leg(&leg(from, to)).expect("the leg ingests");
+        LegAppend {
+            expected_version: record.version,
+            session,
+            leg: LegRecord {
+                sequence: record.legs.len() as u64 + 1,
+                fingerprint: fingerprint.to_owned(),
+                received_at_ms,
+            },
+        }
+    }
 
     /// Eleven noise-free samples from `from` to `to` at 100 m, a source at (0, 300).
     pub fn leg(from: Point3, to: Point3) -> Vec<Sample> {

@@ -1474,7 +1474,7 @@ sql_engine!(PostgresStore, "postgres", sqlx::Postgres);
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::storage::test_support::leg;
+    use crate::storage::test_support::{leg, next_leg};
     use rssi_core::config::SessionConfig;
     use rssi_core::geometry::Point3;
 
@@ -1512,17 +1512,7 @@ mod tests {
             Err(StoreError::DuplicateId(_))
         ));
 
-        let mut s = a.session.clone();
-        s.ingest_leg(&leg(s.start(), s.first_waypoint())).unwrap();
-        let append = LegAppend {
-            expected_version: 1,
-            session: s,
-            leg: LegRecord {
-                sequence: 1,
-                fingerprint: "f".into(),
-                received_at_ms: 2_000,
-            },
-        };
+        let append = next_leg(&a, "f", 2_000);
         let updated = store
             .append_leg(&a.id, append.clone(), 2_000)
             .await
@@ -1593,17 +1583,7 @@ mod tests {
                 1_000,
             );
             let created = store.create(rec).await.unwrap();
-            let mut s = created.session.clone();
-            s.ingest_leg(&leg(s.start(), s.first_waypoint())).unwrap();
-            let append = LegAppend {
-                expected_version: 1,
-                session: s,
-                leg: LegRecord {
-                    sequence: 1,
-                    fingerprint: format!("f{k}"),
-                    received_at_ms: 2_000,
-                },
-            };
+            let append = next_leg(&created, &format!("f{k}"), 2_000);
             ids.push(created.id.clone());
             appends.push((created.id, append));
         }
@@ -1692,25 +1672,8 @@ mod tests {
             1_000,
         );
         a.create(rec.clone()).await.unwrap();
-        let append_to = |record: &SessionRecord, at_ms: u64| {
-            let mut s = record.session.clone();
-            let from = s
-                .legs()
-                .last()
-                .and_then(|l| l.last())
-                .map_or(s.start(), |x| x.position);
-            let to = s.next_waypoint().unwrap();
-            s.ingest_leg(&leg(from, to)).unwrap();
-            LegAppend {
-                expected_version: record.version,
-                session: s,
-                leg: LegRecord {
-                    sequence: record.legs.len() as u64 + 1,
-                    fingerprint: format!("f{at_ms}"),
-                    received_at_ms: at_ms,
-                },
-            }
-        };
+        let append_to =
+            |record: &SessionRecord, at_ms: u64| next_leg(record, &format!("f{at_ms}"), at_ms);
         let first = a
             .append_leg(&rec.id, append_to(&rec, 2_000), 2_000)
             .await
