@@ -50,7 +50,7 @@ bin=target/release/rssi-locator
 # which the fuzzer and the generated client send as `Authorization: Bearer`.
 # schemathesis' `ignored_auth` check (in `--checks all`) also sends requests
 # without the key and requires 401 from every operation that declares the
-# scheme. No per-tenant rate limit (`--rate-limit-per-s 0`): two workers may
+# scheme. No per-tenant rate limit (`--rate-limit-per-s 0`): the fuzzer may
 # pass the default 100 requests/s, and a 429 of valid data would be a finding
 # of the limit, not of the API (tests/api/auth.rs checks the limit).
 store_dir="$work"
@@ -81,13 +81,18 @@ for line in open(sys.argv[1]):
 # event stream of an active session, never ends, so each generated request
 # would hold a worker until its timeout (tests/api/events.rs checks the
 # stream, its ids and its errors).
+# One worker: a CI run with two failed with a SystemError ("AST constructor
+# recursion depth mismatch") raised inside CPython 3.11's ast.parse, which
+# hypothesis called while both worker threads built strategies; that is an
+# error of the tool, not a finding, and one worker does not parse from two
+# threads at once.
 fuzz() {
     local name="$1" spec="$2" log="$3" examples="$4"; shift 4
     local rc=0
     echo "== schemathesis $SCHEMATHESIS_VERSION ($name): all checks, all phases, $examples examples"
     "$work/venv/bin/schemathesis" --config-file .ci/schemathesis.toml run "$spec" \
         --url "$base" "$@" --phases examples,coverage,fuzzing,stateful \
-        --max-examples "$examples" --seed "$SEED" --workers 2 \
+        --max-examples "$examples" --seed "$SEED" --workers 1 \
         --suppress-health-check all --no-color \
         --exclude-operation-id session_events || rc=$?
     python3 - "$log" "$name" <<'PY'
@@ -137,7 +142,7 @@ PY
 # and the generated client send as `Authorization: Bearer`. schemathesis'
 # `ignored_auth` check (in `--checks all`) also sends requests without the
 # key and requires 401 from every operation that declares the scheme. No
-# per-tenant rate limit (`--rate-limit-per-s 0`): two workers may pass the
+# per-tenant rate limit (`--rate-limit-per-s 0`): the fuzzer may pass the
 # default 100 requests/s, and a 429 of valid data would be a finding of the
 # limit, not of the API (tests/api/auth.rs checks the limit).
 db="sqlite://$store_dir/spec.db"
