@@ -942,6 +942,7 @@ macro_rules! sql_engine {
 
             fn ping(&self) -> StoreFuture<'_, ()> {
                 Box::pin(async move {
+                    self.writer_running()?;
                     if self.failing.load(Ordering::SeqCst) {
                         // A read works on a full disk: only a write says
                         // whether the store takes sessions again.
@@ -1068,6 +1069,8 @@ pub struct SqliteStore {
     pool: SqlitePool,
     /// The queue of the writer task that commits legs ([`write_leg_groups`]).
     writer: tokio::sync::mpsc::Sender<PendingLeg>,
+    /// That task, so that `/readyz` can tell when it has ended.
+    writer_task: tokio::task::JoinHandle<()>,
     /// What the writer has committed.
     commits: Arc<CommitCounts>,
     /// The last operation failed for want of the engine (see `tracked`).
@@ -1187,10 +1190,11 @@ impl SqliteStore {
             .map_err(|e| StoreError::Unavailable(e.to_string()))?;
         let (writer, queue) = tokio::sync::mpsc::channel(SQLITE_WRITER_QUEUE_LEGS);
         let commits = Arc::new(CommitCounts::default());
-        tokio::spawn(write_leg_groups(pool.clone(), queue, commits.clone()));
+        let writer_task = tokio::spawn(write_leg_groups(pool.clone(), queue, commits.clone()));
         let store = Self {
             pool,
             writer,
+            writer_task,
             commits,
             failing: AtomicBool::new(false),
             decoded: DecodedSessions::default(),
@@ -1254,6 +1258,17 @@ impl SqliteStore {
         committed.map(|()| append)
     }
 
+    /// Whether the writer still runs: without it no leg commits, so the
+    /// store is not ready (`/readyz` answers 503 and says why).
+    fn writer_running(&self) -> Result<(), StoreError> {
+        if self.writer_task.is_finished() {
+            return Err(StoreError::Unavailable(
+                "the SQLite writer has stopped; restart the service".to_owned(),
+            ));
+        }
+        Ok(())
+    }
+
     /// The commits the writer has made and the legs they held.
     pub fn commit_tally(&self) -> CommitTally {
         CommitTally {
@@ -1304,13 +1319,22 @@ async fn write_leg_groups(
         .await
         > 0
     {
-        let outcomes = if let [leg] = group.as_slice() {
-            vec![
-                SqliteStore::append_alone(&pool, &leg.id, &leg.append, &leg.encoded, leg.now_ms)
-                    .await,
-            ]
-        } else {
-            commit_group(&pool, &group).await
+        // Each group commits on a task of its own, so that a panic in it
+        // ends that group (its posts lose their reply and are answered 503
+        // `storage_unavailable`), not the writer.
+        let pool = pool.clone();
+        let committing = tokio::spawn(async move {
+            let outcomes = commit_legs(&pool, &group).await;
+            (group, outcomes)
+        });
+        let outcomes;
+        (group, outcomes) = match committing.await {
+            Ok(done) => done,
+            Err(e) => {
+                tracing::error!(error = %e, "a group of legs failed to commit: its posts are answered 503");
+                group = Vec::with_capacity(SQLITE_COMMIT_GROUP_MAX_LEGS);
+                continue;
+            }
         };
         let committed = outcomes.iter().filter(|o| o.is_ok()).count() as u64;
         if committed > 0 {
@@ -1321,6 +1345,16 @@ async fn write_leg_groups(
             // A post that was cancelled has no one to answer.
             let _ = leg.reply.send((leg.append, outcome));
         }
+    }
+}
+
+/// The outcome of each leg of `group`: one leg alone in its own
+/// transaction, several through [`commit_group`].
+async fn commit_legs(pool: &SqlitePool, group: &[PendingLeg]) -> Vec<Result<(), StoreError>> {
+    if let [leg] = group {
+        vec![SqliteStore::append_alone(pool, &leg.id, &leg.append, &leg.encoded, leg.now_ms).await]
+    } else {
+        commit_group(pool, group).await
     }
 }
 
@@ -1467,6 +1501,16 @@ impl PostgresStore {
         self.pool.close().await;
         Ok(())
     }
+
+    /// PostgreSQL commits on the request's own task: no writer to watch.
+    #[allow(
+        clippy::unnecessary_wraps,
+        clippy::unused_self,
+        reason = "the per-engine hook of the shared `ping`"
+    )]
+    fn writer_running(&self) -> Result<(), StoreError> {
+        Ok(())
+    }
 }
 
 sql_engine!(PostgresStore, "postgres", sqlx::Postgres);
@@ -1560,6 +1604,40 @@ mod tests {
         assert!(!store.delete(&fresh.id).await.unwrap());
         assert_eq!(store.get(&fresh.id).await.unwrap(), None);
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// A store whose writer has ended is not ready, and a leg posted to it
+    /// is refused as unavailable (503), not left waiting.
+    #[tokio::test]
+    async fn a_store_without_its_writer_is_not_ready() {
+        let (_dir, url) = temp_sqlite();
+        let store = SqliteStore::connect(&url).await.unwrap();
+        let session =
+            Session::new(SessionConfig::default(), Point3::new(0.0, 0.0, 0.0), 1).unwrap();
+        let rec = SessionRecord::new(
+            SessionId::generate(),
+            "t".into(),
+            "uav".into(),
+            session,
+            1_000,
+        );
+        let created = store.create(rec).await.unwrap();
+        store.ping().await.unwrap();
+        store.writer_task.abort();
+        while !store.writer_task.is_finished() {
+            tokio::task::yield_now().await;
+        }
+        let not_ready = store.ping().await;
+        assert!(
+            matches!(&not_ready, Err(StoreError::Unavailable(m)) if m.contains("writer")),
+            "{not_ready:?}"
+        );
+        let append = next_leg(&created, "f", 2_000);
+        let refused = store.append_leg(&created.id, append, 2_000).await;
+        assert!(
+            matches!(refused, Err(StoreError::Unavailable(_))),
+            "{refused:?}"
+        );
     }
 
     /// Legs posted together are committed together, one transaction with a
