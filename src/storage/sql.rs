@@ -1254,7 +1254,11 @@ impl SqliteStore {
             reply,
         };
         self.writer.send(leg).await.map_err(|_| stopped())?;
-        let (append, committed) = outcome.await.map_err(|_| stopped())?;
+        let (append, committed) = outcome.await.map_err(|_| {
+            StoreError::Unavailable(
+                "the leg's commit ended without an answer; retry the post".to_owned(),
+            )
+        })?;
         committed.map(|()| append)
     }
 
@@ -1319,22 +1323,15 @@ async fn write_leg_groups(
         .await
         > 0
     {
-        // Each group commits on a task of its own, so that a panic in it
-        // ends that group (its posts lose their reply and are answered 503
-        // `storage_unavailable`), not the writer.
-        let pool = pool.clone();
-        let committing = tokio::spawn(async move {
-            let outcomes = commit_legs(&pool, &group).await;
-            (group, outcomes)
-        });
-        let outcomes;
-        (group, outcomes) = match committing.await {
-            Ok(done) => done,
-            Err(e) => {
-                tracing::error!(error = %e, "a group of legs failed to commit: its posts are answered 503");
-                group = Vec::with_capacity(SQLITE_COMMIT_GROUP_MAX_LEGS);
-                continue;
-            }
+        // A panic while committing ends that group (its posts lose their
+        // reply and are answered 503 `storage_unavailable`), not the writer.
+        let committing = std::panic::AssertUnwindSafe(commit_legs(&pool, &group));
+        let Ok(outcomes) = futures_util::FutureExt::catch_unwind(committing).await else {
+            tracing::error!(
+                "a group of legs panicked while committing: its posts are answered 503"
+            );
+            group.clear();
+            continue;
         };
         let committed = outcomes.iter().filter(|o| o.is_ok()).count() as u64;
         if committed > 0 {
