@@ -17,12 +17,28 @@
 //!   `σ²[τI + (1−τ)exp(−d/L)]`, and the true exponent;
 //! - `jackknife`: the leg jackknife's covariance with Hotelling's factor.
 //!
+//! Then regions a user could have, each from a fit re-solved on the same
+//! samples:
+//!
+//! - `all pairs, estimated`: the reported ellipse of the fit with
+//!   `batch.correlation_pairs=all_pairs` (every pair, the estimated structure);
+//! - `∪ gate 45°`, `∪ huber`: the reported ellipse or that of the fit with
+//!   `batch.max_elevation_deg=45` (with `batch.loss=huber`): either holds it;
+//! - `+ distance allowance`: the reported covariance scaled by the largest
+//!   ratio of the sandwich with the decorrelation distance at the upper end
+//!   of its 68 % interval to the sandwich under the estimated structure
+//!   (never narrowed); `+ structure allowance`: the same with the white
+//!   share 1.96 standard errors lower as well.
+//!
 //! A second table gives the median error of the defaults, of `grid_fit`,
 //! and of the GLS estimate (the grid minimum of that cost) under the true
-//! structure, with the configured and with the true exponent.
+//! structure, with the configured and with the true exponent, and in how
+//! many trials `grid_fit`'s point has a lower i.i.d. cost than the
+//! default's estimate (more than two of its grid steps away: the default's
+//! search missed that basin), and in how many of those it is closer.
 //!
 //! `cargo run --example realistic_coverage_diagnosis -- TRIALS SEED`
-//! (defaults 100 and 7331).
+//! (defaults 100 and 7331); `DIAGNOSIS_SCENARIOS=a,b` runs only those.
 
 #![allow(
     clippy::unwrap_used,
@@ -35,10 +51,10 @@ use rssi_core::batch::{
     BatchSolverConfig, ProfiledMlProblem, ShadowingStructure, estimate_batch,
     estimated_scale_widening, structured_covariance,
 };
-use rssi_core::config::SessionConfig;
+use rssi_core::config::{CorrelationPairs, RobustLoss, SessionConfig};
 use rssi_core::geometry::{Point3, chi_square_2d};
 use rssi_core::rng::SeededRng;
-use rssi_locator::experiments::realistic::realistic_scenarios;
+use rssi_locator::experiments::realistic::{HUBER_THRESHOLD, realistic_scenarios};
 use rssi_locator::simulation::{REALISTIC_ROI, RealisticTrial, fly_realistic};
 
 /// Probability of every region here.
@@ -163,8 +179,17 @@ fn trial_coverage(
     let lr_gls = gls_true_exponent(trial.source.x_m, trial.source.y_m) - minimum_gls <= chi;
     let (_, gls_configured_at) = grid_minimum(&gls_cost_with(config.channel), at);
     let error_of = |p: [f64; 2]| (p[0] - trial.source.x_m).hypot(p[1] - trial.source.y_m);
-    let grid_fit_error_m = grid_fit(&samples, &config.channel, &config.roi, GRID_FIT_STEP_M)
-        .map_or(f64::NAN, |g| error_of([g.estimate.x_m, g.estimate.y_m]));
+    let grid_fit_at = grid_fit(&samples, &config.channel, &config.roi, GRID_FIT_STEP_M)
+        .map(|g| [g.estimate.x_m, g.estimate.y_m]);
+    let grid_fit_error_m = grid_fit_at.map_or(f64::NAN, error_of);
+    // The i.i.d. cost both estimates minimise: is the default's minimum the
+    // lower one, or did its search miss the basin `grid_fit`'s 5 m grid found?
+    let iid_cost = |p: [f64; 2]| 0.5 * problem.whitened_residuals(&p).norm_squared();
+    let search_missed = grid_fit_at.is_some_and(|g| {
+        let (default_cost, grid_cost) = (iid_cost(at), iid_cost(g));
+        grid_cost < default_cost - 1e-6 * default_cost.abs().max(1.0)
+            && (g[0] - at[0]).hypot(g[1] - at[1]) > 2.0 * GRID_FIT_STEP_M
+    });
     // Leg jackknife: the fit without each leg in turn.
     let legs = session.legs();
     let g = legs.len() as f64;
@@ -201,6 +226,86 @@ fn trial_coverage(
     }
     let hotelling = (g - 1.0) / (g - 2.0) * estimated_scale_widening(g - 2.0, PROBABILITY);
     let jackknife_covers = mahalanobis_squared(jackknife, error) <= chi * hotelling;
+    // The fit re-solved on the same samples with one setting changed: does
+    // its reported ellipse hold the source?
+    let variant_covers = |change: fn(&mut rssi_core::config::BatchConfig)| {
+        let mut variant = config;
+        change(&mut variant.batch);
+        let fit = estimate_batch(
+            &samples,
+            BatchSolverConfig::from_session(&variant),
+            &[last.estimate],
+            &mut SeededRng::from_seed(t),
+        );
+        fit.covariance.is_some_and(|c| {
+            c.error_ellipse(PROBABILITY)
+                .contains(&fit.estimate, &trial.source)
+        })
+    };
+    // The default fit's covariance widened for the structure estimate's own
+    // uncertainty: by the largest ratio of the sandwich under a more
+    // correlated structure (the decorrelation distance at the upper end of
+    // its 68 % interval; and with the white share 1.96 standard errors
+    // lower as well) to the sandwich under the estimate.
+    let default_fit = estimate_batch(
+        &samples,
+        BatchSolverConfig::from_session(&config),
+        &[last.estimate],
+        &mut SeededRng::from_seed(t),
+    );
+    let structure_allowance = |nugget_sds: f64| {
+        let (Some(reported_c), Some(l), Some(tau), Some(u)) = (
+            default_fit.covariance.as_ref(),
+            default_fit.information_decorrelation_m,
+            default_fit.information_nugget_fraction,
+            default_fit.information_structure_uncertainty,
+        ) else {
+            return reported;
+        };
+        let at_fit = [default_fit.estimate.x_m, default_fit.estimate.y_m];
+        let estimated = ShadowingStructure {
+            decorrelation_m: l,
+            nugget_fraction: tau,
+        };
+        let wider = ShadowingStructure {
+            decorrelation_m: u.decorrelation_interval_m.1.max(l),
+            nugget_fraction: (tau - nugget_sds * 1.96 * u.nugget_fraction_std)
+                .max(config.batch.min_nugget_fraction),
+        };
+        let block = |c: nalgebra::DMatrix<f64>| [[c[(0, 0)], c[(0, 1)]], [c[(1, 0)], c[(1, 1)]]];
+        let (Some((c0, _)), Some((c1, _))) = (
+            structured_covariance(&problem, &at_fit, estimated, total_db),
+            structured_covariance(&problem, &at_fit, wider, total_db),
+        ) else {
+            return reported;
+        };
+        let (c0, c1) = (block(c0), block(c1));
+        // Largest λ with det(c1 − λ c0) = 0.
+        let det = |m: [[f64; 2]; 2]| m[0][0] * m[1][1] - m[0][1] * m[1][0];
+        let b = c0[0][0] * c1[1][1] + c0[1][1] * c1[0][0] - 2.0 * c0[0][1] * c1[0][1];
+        let disc = (b * b - 4.0 * det(c0) * det(c1)).max(0.0);
+        let lambda = (b + disc.sqrt()) / (2.0 * det(c0));
+        let mut h = reported_c.horizontal();
+        for row in &mut h {
+            for v in row {
+                *v *= lambda.max(1.0);
+            }
+        }
+        let e = [
+            default_fit.estimate.x_m - trial.source.x_m,
+            default_fit.estimate.y_m - trial.source.y_m,
+        ];
+        mahalanobis_squared(h, e) <= chi
+    };
+    let with_distance_allowance = structure_allowance(0.0);
+    let with_structure_allowance = structure_allowance(1.0);
+    let all_pairs = variant_covers(|b| b.correlation_pairs = CorrelationPairs::AllPairs);
+    let gated = variant_covers(|b| b.max_elevation_deg = Some(45.0));
+    let huber = variant_covers(|b| {
+        b.loss = RobustLoss::Huber {
+            threshold: HUBER_THRESHOLD,
+        }
+    });
     TrialDiagnosis {
         covered: [
             reported,
@@ -209,6 +314,11 @@ fn trial_coverage(
             lr_exact,
             lr_gls,
             jackknife_covers,
+            all_pairs,
+            reported || gated,
+            reported || huber,
+            with_distance_allowance,
+            with_structure_allowance,
         ],
         errors_m: [
             error_of(at),
@@ -216,16 +326,20 @@ fn trial_coverage(
             error_of(gls_configured_at),
             error_of(gls_true_exponent_at),
         ],
+        search_missed,
     }
 }
 
 /// What one trial tells.
 struct TrialDiagnosis {
     /// Which regions hold the source, in the coverage table's column order.
-    covered: [bool; 6],
+    covered: [bool; 11],
     /// Horizontal errors, m: the defaults, `grid_fit`, the GLS estimate under
     /// the true structure (configured exponent), and with the true exponent.
     errors_m: [f64; 4],
+    /// `grid_fit`'s point has a lower i.i.d. cost than the default's
+    /// estimate and lies more than two of its grid steps away.
+    search_missed: bool,
 }
 
 /// The lowest of `cost` at `start` and on a grid of `LR_GRID_STEP_M` over
@@ -256,10 +370,17 @@ fn main() {
     let seed: u64 = args.next().map_or(7331, |a| a.parse().unwrap());
     let mut medians = Vec::new();
     println!(
-        "| scenario | reported | wald-true | lr-true | lr-true + exponent | full GLS + exponent | jackknife |"
+        "| scenario | reported | wald-true | lr-true | lr-true + exponent | full GLS + exponent | jackknife | all pairs, estimated | ∪ gate 45° | ∪ huber | + distance allowance | + structure allowance |"
     );
-    println!("|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
+    let only = std::env::var("DIAGNOSIS_SCENARIOS").ok();
     for (name, conditions) in realistic_scenarios() {
+        if only
+            .as_ref()
+            .is_some_and(|o| !o.split(',').any(|s| s == name))
+        {
+            continue;
+        }
         let seen: Vec<TrialDiagnosis> = (0..trials)
             .into_par_iter()
             .map(|t| trial_coverage(seed, t, &conditions))
@@ -267,29 +388,43 @@ fn main() {
         let share =
             |k: usize| 100.0 * seen.iter().filter(|d| d.covered[k]).count() as f64 / trials as f64;
         println!(
-            "| {name} | {:.0} % | {:.0} % | {:.0} % | {:.0} % | {:.0} % | {:.0} % |",
+            "| {name} | {:.0} % | {:.0} % | {:.0} % | {:.0} % | {:.0} % | {:.0} % | {:.0} % | {:.0} % | {:.0} % | {:.0} % | {:.0} % |",
             share(0),
             share(1),
             share(2),
             share(3),
             share(4),
-            share(5)
+            share(5),
+            share(6),
+            share(7),
+            share(8),
+            share(9),
+            share(10)
         );
         let median = |k: usize| {
             let mut e: Vec<f64> = seen.iter().map(|d| d.errors_m[k]).collect();
             e.sort_by(f64::total_cmp);
             e[e.len() / 2]
         };
-        medians.push((name, [median(0), median(1), median(2), median(3)]));
+        let missed: Vec<&TrialDiagnosis> = seen.iter().filter(|d| d.search_missed).collect();
+        let grid_fit_closer = missed
+            .iter()
+            .filter(|d| d.errors_m[1] < d.errors_m[0])
+            .count();
+        medians.push((
+            name,
+            [median(0), median(1), median(2), median(3)],
+            (missed.len(), grid_fit_closer),
+        ));
     }
     println!();
     println!(
-        "| scenario | defaults median m | grid_fit median m | GLS, true structure, median m | GLS, true structure + exponent, median m |"
+        "| scenario | defaults median m | grid_fit median m | GLS, true structure, median m | GLS, true structure + exponent, median m | grid_fit lower cost | of which grid_fit closer |"
     );
-    println!("|---|---|---|---|---|");
-    for (name, m) in medians {
+    println!("|---|---|---|---|---|---|---|");
+    for (name, m, (missed, closer)) in medians {
         println!(
-            "| {name} | {:.1} | {:.1} | {:.1} | {:.1} |",
+            "| {name} | {:.1} | {:.1} | {:.1} | {:.1} | {missed} | {closer} |",
             m[0], m[1], m[2], m[3]
         );
     }
