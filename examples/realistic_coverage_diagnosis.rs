@@ -27,8 +27,9 @@
 //! - `+ distance allowance`: the reported covariance scaled by the largest
 //!   ratio of the sandwich with the decorrelation distance at the upper end
 //!   of its 68 % interval to the sandwich under the estimated structure
-//!   (never narrowed); `+ structure allowance`: the same with the white
-//!   share 1.96 standard errors lower as well.
+//!   (never narrowed); `+ structure allowance`: the fit with
+//!   `batch.structure_allowance` (the same with the white share 1.96
+//!   standard errors lower as well).
 //!
 //! A second table gives the median error of the defaults, of `grid_fit`,
 //! and of the GLS estimate (the grid minimum of that cost) under the true
@@ -48,8 +49,8 @@
 use rayon::prelude::*;
 use rssi_core::baselines::{GRID_FIT_STEP_M, grid_fit};
 use rssi_core::batch::{
-    BatchSolverConfig, ProfiledMlProblem, ShadowingStructure, estimate_batch,
-    estimated_scale_widening, structured_covariance,
+    BatchSolverConfig, ProfiledMlProblem, ShadowingStructure, StructureUncertainty, estimate_batch,
+    estimated_scale_widening, structure_allowance_factor, structured_covariance,
 };
 use rssi_core::config::{CorrelationPairs, RobustLoss, SessionConfig};
 use rssi_core::geometry::{Point3, chi_square_2d};
@@ -243,62 +244,46 @@ fn trial_coverage(
         })
     };
     // The default fit's covariance widened for the structure estimate's own
-    // uncertainty: by the largest ratio of the sandwich under a more
-    // correlated structure (the decorrelation distance at the upper end of
-    // its 68 % interval; and with the white share 1.96 standard errors
-    // lower as well) to the sandwich under the estimate.
+    // uncertainty by the decorrelation distance alone (the white share's
+    // standard error taken as 0); `batch.structure_allowance` below widens
+    // for both.
     let default_fit = estimate_batch(
         &samples,
         BatchSolverConfig::from_session(&config),
         &[last.estimate],
         &mut SeededRng::from_seed(t),
     );
-    let structure_allowance = |nugget_sds: f64| {
-        let (Some(reported_c), Some(l), Some(tau), Some(u)) = (
-            default_fit.covariance.as_ref(),
-            default_fit.information_decorrelation_m,
-            default_fit.information_nugget_fraction,
-            default_fit.information_structure_uncertainty,
-        ) else {
-            return reported;
-        };
-        let at_fit = [default_fit.estimate.x_m, default_fit.estimate.y_m];
-        let estimated = ShadowingStructure {
-            decorrelation_m: l,
-            nugget_fraction: tau,
-        };
-        let wider = ShadowingStructure {
-            decorrelation_m: u.decorrelation_interval_m.1.max(l),
-            nugget_fraction: (tau - nugget_sds * 1.96 * u.nugget_fraction_std)
-                .max(config.batch.min_nugget_fraction),
-        };
-        let block = |c: nalgebra::DMatrix<f64>| [[c[(0, 0)], c[(0, 1)]], [c[(1, 0)], c[(1, 1)]]];
-        let (Some((c0, _)), Some((c1, _))) = (
-            structured_covariance(&problem, &at_fit, estimated, total_db),
-            structured_covariance(&problem, &at_fit, wider, total_db),
-        ) else {
-            return reported;
-        };
-        let (c0, c1) = (block(c0), block(c1));
-        // Largest λ with det(c1 − λ c0) = 0.
-        let det = |m: [[f64; 2]; 2]| m[0][0] * m[1][1] - m[0][1] * m[1][0];
-        let b = c0[0][0] * c1[1][1] + c0[1][1] * c1[0][0] - 2.0 * c0[0][1] * c1[0][1];
-        let disc = (b * b - 4.0 * det(c0) * det(c1)).max(0.0);
-        let lambda = (b + disc.sqrt()) / (2.0 * det(c0));
-        let mut h = reported_c.horizontal();
-        for row in &mut h {
-            for v in row {
-                *v *= lambda.max(1.0);
-            }
+    let with_distance_allowance = match (
+        default_fit.covariance.as_ref(),
+        default_fit.information_decorrelation_m,
+        default_fit.information_nugget_fraction,
+        default_fit.information_structure_uncertainty,
+    ) {
+        (Some(c), Some(decorrelation_m), Some(nugget_fraction), Some(u)) => {
+            let at_fit = [default_fit.estimate.x_m, default_fit.estimate.y_m];
+            let factor = structure_allowance_factor(
+                &problem,
+                &at_fit,
+                ShadowingStructure {
+                    decorrelation_m,
+                    nugget_fraction,
+                },
+                StructureUncertainty {
+                    nugget_fraction_std: 0.0,
+                    ..u
+                },
+                config.batch.min_nugget_fraction,
+            );
+            let h = c.horizontal().map(|row| row.map(|v| v * factor));
+            let e = [
+                default_fit.estimate.x_m - trial.source.x_m,
+                default_fit.estimate.y_m - trial.source.y_m,
+            ];
+            mahalanobis_squared(h, e) <= chi
         }
-        let e = [
-            default_fit.estimate.x_m - trial.source.x_m,
-            default_fit.estimate.y_m - trial.source.y_m,
-        ];
-        mahalanobis_squared(h, e) <= chi
+        _ => reported,
     };
-    let with_distance_allowance = structure_allowance(0.0);
-    let with_structure_allowance = structure_allowance(1.0);
+    let with_structure_allowance = variant_covers(|b| b.structure_allowance = true);
     let all_pairs = variant_covers(|b| b.correlation_pairs = CorrelationPairs::AllPairs);
     let gated = variant_covers(|b| b.max_elevation_deg = Some(45.0));
     let huber = variant_covers(|b| {

@@ -12,7 +12,7 @@ mod batch_solver;
 use nalgebra::{DMatrix, DVector};
 use rssi_core::batch::{
     ProfiledMlProblem, ShadowingStructure, StructureUncertainty, estimate_batch,
-    estimated_scale_widening, structured_covariance,
+    estimated_scale_widening, structure_allowance_factor, structured_covariance,
 };
 use rssi_core::channel::shadowing_correlation;
 use rssi_core::config::{SessionConfig, StructureEstimate};
@@ -72,6 +72,22 @@ fn with_field(
         .zip(noise.iter())
         .map(|(s, e)| Sample::new(s.position, s.rssi_dbm + e))
         .collect()
+}
+
+/// The loops' noise-free samples under `config`, and the same with one
+/// draw of a 60 m field with a 30 % white share, σ 3 dB.
+fn one_correlated_field(config: &SessionConfig) -> (Vec<Sample>, Vec<Sample>) {
+    let positions = loop_positions();
+    let clean = noise_free(config, &positions);
+    let structure = ShadowingStructure {
+        decorrelation_m: 60.0,
+        nugget_fraction: 0.3,
+    };
+    let cholesky = field_covariance(&positions, structure, 3.0)
+        .cholesky()
+        .unwrap();
+    let samples = with_field(&clean, &cholesky, &mut SeededRng::for_stream(20_261_218, 0));
+    (clean, samples)
 }
 
 fn config() -> SessionConfig {
@@ -183,16 +199,7 @@ fn an_unwhitened_fit_reports_the_structure_its_information_is_reckoned_with() {
     // defaults: the estimate is the i.i.d. fit's, the planner's information
     // follows the estimated structure (`structured_information`).
     let defaults = SessionConfig::default();
-    let positions = loop_positions();
-    let clean = noise_free(&defaults, &positions);
-    let structure = ShadowingStructure {
-        decorrelation_m: 60.0,
-        nugget_fraction: 0.3,
-    };
-    let cholesky = field_covariance(&positions, structure, 3.0)
-        .cholesky()
-        .unwrap();
-    let samples = with_field(&clean, &cholesky, &mut SeededRng::for_stream(20_261_218, 0));
+    let (_, samples) = one_correlated_field(&defaults);
     let fit =
         |c: &SessionConfig| estimate_batch(&samples, solver(c), &[], &mut SeededRng::from_seed(1));
 
@@ -390,4 +397,64 @@ fn the_likelihood_estimate_recovers_the_structure_and_leaves_white_shadowing_whi
     assert!((0.6..=0.99).contains(&share_held), "{share_held}");
     assert!((0.5..=0.9).contains(&distance_held), "{distance_held}");
     assert!(false_alarms <= 15, "{false_alarms}");
+}
+
+/// `batch.structure_allowance` scales the reported covariance by exactly
+/// [`structure_allowance_factor`] and moves nothing else; the factor is
+/// more than 1 on a correlated field (its decorrelation distance's
+/// interval reaches beyond the estimate), 1 when the structure is taken as
+/// exact, and nothing changes where the fit finds no structure.
+#[test]
+fn the_structure_allowance_widens_the_covariance_by_its_factor_and_only_that() {
+    let defaults = SessionConfig::default();
+    let (clean, samples) = one_correlated_field(&defaults);
+    let fit = |c: &SessionConfig, samples: &[Sample]| {
+        estimate_batch(samples, solver(c), &[], &mut SeededRng::from_seed(1))
+    };
+    let mut allowed = defaults;
+    allowed.batch.structure_allowance = true;
+    let (plain, widened) = (fit(&defaults, &samples), fit(&allowed, &samples));
+    assert_eq!(widened.estimate, plain.estimate, "no estimate moves");
+    assert_eq!(widened.cost, plain.cost);
+
+    let estimated = ShadowingStructure {
+        decorrelation_m: plain.information_decorrelation_m.unwrap(),
+        nugget_fraction: plain.information_nugget_fraction.unwrap(),
+    };
+    let uncertainty = plain.information_structure_uncertainty.unwrap();
+    let problem = ProfiledMlProblem::new(&samples, &defaults.channel, 2, defaults.roi.z_min_m);
+    let x = [plain.estimate.x_m, plain.estimate.y_m];
+    let min_nugget = defaults.batch.min_nugget_fraction;
+    let factor = structure_allowance_factor(&problem, &x, estimated, uncertainty, min_nugget);
+    assert!(factor > 1.05, "a correlated field's factor: {factor}");
+    let (p, w) = (
+        plain.covariance.unwrap().values_m2,
+        widened.covariance.unwrap().values_m2,
+    );
+    for (p, w) in p.iter().zip(&w) {
+        assert!(
+            (w - p * factor).abs() <= 1e-9 * p.abs().max(1.0),
+            "{w} vs {p} × {factor}"
+        );
+    }
+    // The structure taken as exact: no allowance.
+    let exact = StructureUncertainty {
+        nugget_fraction_std: 0.0,
+        decorrelation_interval_m: (estimated.decorrelation_m, estimated.decorrelation_m),
+    };
+    let one = structure_allowance_factor(&problem, &x, estimated, exact, min_nugget);
+    assert!((one - 1.0).abs() < 1e-9, "{one}");
+
+    // White shadowing: the fit finds no structure, and the option changes nothing.
+    let mut rng = SeededRng::for_stream(20_261_218, 1);
+    let white: Vec<Sample> = clean
+        .iter()
+        .map(|s| Sample::new(s.position, s.rssi_dbm + 3.0 * rng.standard_normal()))
+        .collect();
+    let (plain, widened) = (fit(&defaults, &white), fit(&allowed, &white));
+    assert_eq!(
+        plain.information_decorrelation_m, None,
+        "white: no structure"
+    );
+    assert_eq!(widened.covariance, plain.covariance);
 }

@@ -203,6 +203,7 @@ const BODY_FIELDS: &[&str] = &[
     "structure_min_likelihood_ratio",
     "information_nugget",
     "plain_fit_information",
+    "structure_allowance",
 ];
 /// Deflate level of a stored body (miniz: 0 none … 10 smallest).
 const BODY_DEFLATE_LEVEL: u8 = 6;

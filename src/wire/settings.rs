@@ -493,6 +493,14 @@ pub struct BatchSettings {
     /// (the paper's model).
     #[schema(nullable = true)]
     pub exponent_uncertainty: Option<f64>,
+    /// With `structured_covariance`, widen the reported covariance for the
+    /// shadowing structure having been estimated: scaled up (never down) by
+    /// the largest ratio of the sandwich covariance under a more correlated
+    /// structure (the decorrelation distance at the upper end of its 68 %
+    /// profile interval, the white share 1.96 standard errors lower) to the
+    /// one under the estimate; nothing changes where the fit finds no
+    /// structure (default false).
+    pub structure_allowance: bool,
     /// Widen the covariance until its 95 % ellipse holds the
     /// likelihood-ratio region, found on a grid of this many points per
     /// horizontal axis over the ROI, 2–256 (default 32); `null`: the
@@ -560,6 +568,7 @@ impl From<&BatchConfig> for BatchSettings {
             structured_covariance: b.structured_covariance,
             max_elevation_deg: b.max_elevation_deg,
             exponent_uncertainty: b.exponent_uncertainty,
+            structure_allowance: b.structure_allowance,
             likelihood_region_points_per_axis: b.likelihood_region_points_per_axis.map(to_u32),
             structured_information: b.structured_information,
             correlation_pairs: b.correlation_pairs.into(),
@@ -596,6 +605,7 @@ impl BatchSettings {
         b.structured_covariance = self.structured_covariance;
         b.max_elevation_deg = self.max_elevation_deg;
         b.exponent_uncertainty = self.exponent_uncertainty;
+        b.structure_allowance = self.structure_allowance;
         b.likelihood_region_points_per_axis =
             self.likelihood_region_points_per_axis.map(|p| p as usize);
         b.structured_information = self.structured_information;

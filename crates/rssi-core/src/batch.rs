@@ -1173,6 +1173,20 @@ pub fn estimate_batch_with_cache(
         );
         *c *= factor;
     }
+    // The structure was itself estimated: allow for a more correlated one.
+    if config.batch.structure_allowance
+        && config.batch.structured_covariance
+        && let (Some(structure), Some(uncertainty)) = (structure, structure_uncertainty)
+        && let Some(c) = covariance.as_mut()
+    {
+        *c *= structure_allowance_factor(
+            &fit.problem,
+            x,
+            structure,
+            uncertainty,
+            config.batch.min_nugget_fraction,
+        );
+    }
     let covariance = covariance.and_then(|c| horizontal_block(&c, dims));
     // The structure the samples' information is reckoned with: the
     // whitening's, else the one the region was read under.
@@ -1777,6 +1791,58 @@ fn robust_covariance(
     let (psi2, dpsi) = (psi2 / n as f64, dpsi / n as f64);
     let effective_db = scale_db * psi2.sqrt() / dpsi;
     (effective_db, parameter_covariance(&plain, x, effective_db))
+}
+
+/// How much wider the position covariance of `problem` fitted at `x` is
+/// under a more correlated structure than `structure`, within what the
+/// samples tell of it (`uncertainty`): the decorrelation distance at the
+/// upper end of its 68 % interval and the white share 1.96 standard errors
+/// lower (at least `min_nugget_fraction`). The largest generalised
+/// eigenvalue of the two sandwich covariances' position blocks
+/// (`batch.structure_allowance`), at least 1; 1 where either is singular.
+pub fn structure_allowance_factor(
+    problem: &ProfiledMlProblem,
+    x: &[f64],
+    structure: ShadowingStructure,
+    uncertainty: StructureUncertainty,
+    min_nugget_fraction: f64,
+) -> f64 {
+    let wider = ShadowingStructure {
+        decorrelation_m: uncertainty
+            .decorrelation_interval_m
+            .1
+            .max(structure.decorrelation_m),
+        nugget_fraction: (structure.nugget_fraction
+            - NORMAL_QUANTILE_975 * uncertainty.nugget_fraction_std)
+            .max(min_nugget_fraction),
+    };
+    let dims = problem.dims;
+    // σ cancels in the ratio.
+    let block = |st| {
+        structured_covariance(problem, x, st, 1.0)
+            .map(|(c, _)| c.view((0, 0), (dims, dims)).into_owned())
+    };
+    let (Some(estimated), Some(widened)) = (block(structure), block(wider)) else {
+        return 1.0;
+    };
+    let Some(factor) = estimated.cholesky() else {
+        return 1.0;
+    };
+    let lower = factor.l();
+    let Some(inverse) = lower.clone().try_inverse() else {
+        return 1.0;
+    };
+    let relative = &inverse * widened * inverse.transpose();
+    let largest = relative
+        .symmetric_eigenvalues()
+        .iter()
+        .copied()
+        .fold(f64::NEG_INFINITY, f64::max);
+    if largest.is_finite() {
+        largest.max(1.0)
+    } else {
+        1.0
+    }
 }
 
 /// Covariance of the parameters of `problem` fitted at `x` when the

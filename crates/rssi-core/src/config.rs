@@ -530,6 +530,16 @@ pub struct BatchConfig {
     /// (Absent from a stored configuration: off, as before the option existed.)
     #[serde(default)]
     pub exponent_uncertainty: Option<f64>,
+    /// With `structured_covariance`, widen the reported covariance for the
+    /// shadowing structure having been estimated: scaled (never narrowed)
+    /// by the largest generalised eigenvalue of the sandwich under a more
+    /// correlated structure (the decorrelation distance at the upper end of
+    /// its 68 % profile interval, the white share 1.96 standard errors
+    /// lower) against the sandwich under the estimate. Nothing changes
+    /// where the fit finds no structure.
+    /// (Absent from a stored configuration: off, as before the option existed.)
+    #[serde(default)]
+    pub structure_allowance: bool,
     /// Widen the covariance until its 95 % ellipse holds the likelihood-ratio
     /// region, found on a grid of this many points per horizontal axis over
     /// the ROI (a second minimum nearly as good as the estimate, or a long
@@ -619,6 +629,7 @@ impl Default for BatchConfig {
             structured_covariance: true,
             max_elevation_deg: None,
             exponent_uncertainty: Some(0.2),
+            structure_allowance: false,
             likelihood_region_points_per_axis: Some(32),
             structured_information: true,
             correlation_pairs: CorrelationPairs::FlightOrder,
