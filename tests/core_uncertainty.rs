@@ -427,6 +427,8 @@ fn the_structure_allowance_widens_the_covariance_by_its_factor_and_only_that() {
     let min_nugget = defaults.batch.min_nugget_fraction;
     let factor = structure_allowance_factor(&problem, &x, estimated, uncertainty, min_nugget);
     assert!(factor > 1.05, "a correlated field's factor: {factor}");
+    assert_eq!(widened.structure_allowance_factor, Some(factor));
+    assert_eq!(plain.structure_allowance_factor, None);
     let (p, w) = (
         plain.covariance.unwrap().values_m2,
         widened.covariance.unwrap().values_m2,
@@ -457,4 +459,5 @@ fn the_structure_allowance_widens_the_covariance_by_its_factor_and_only_that() {
         "white: no structure"
     );
     assert_eq!(widened.covariance, plain.covariance);
+    assert_eq!(widened.structure_allowance_factor, None);
 }

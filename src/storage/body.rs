@@ -204,6 +204,7 @@ const BODY_FIELDS: &[&str] = &[
     "information_nugget",
     "plain_fit_information",
     "structure_allowance",
+    "structure_allowance_factor",
 ];
 /// Deflate level of a stored body (miniz: 0 none … 10 smallest).
 const BODY_DEFLATE_LEVEL: u8 = 6;

@@ -122,6 +122,10 @@ pub struct BatchView {
     /// (`structured_covariance`; absent: the i.i.d. covariance).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub effective_samples: Option<f64>,
+    /// The factor `structure_allowance` scaled the covariance by, at least 1
+    /// (absent: the option is off or the fit found no structure).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub structure_allowance_factor: Option<f64>,
     /// Decorrelation distance of the shadowing structure that the
     /// covariance's likelihood region and the planner reckon the samples'
     /// information with, m: the whitening's when the fit was whitened, else
@@ -194,6 +198,7 @@ impl From<&BatchEstimate> for BatchView {
             nugget_fraction: b.nugget_fraction,
             decorrelation_estimated: b.decorrelation_estimated,
             effective_samples: b.effective_samples,
+            structure_allowance_factor: b.structure_allowance_factor,
             information_decorrelation_m: b.information_decorrelation_m,
             information_nugget_fraction: b.information_nugget_fraction,
             information_nugget_fraction_std: b

@@ -638,6 +638,10 @@ pub struct BatchEstimate {
     /// covariance is then the i.i.d. one).
     #[serde(default)]
     pub effective_samples: Option<f64>,
+    /// How much `batch.structure_allowance` widened the covariance (the
+    /// factor it was scaled by, at least 1; `None`: not applied).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub structure_allowance_factor: Option<f64>,
     /// The covariance before the allowances for model error (exponent
     /// uncertainty, likelihood region): the local curvature's, which the
     /// planner aims its legs with (`None` in estimates stored before it).
@@ -1174,18 +1178,21 @@ pub fn estimate_batch_with_cache(
         *c *= factor;
     }
     // The structure was itself estimated: allow for a more correlated one.
+    let mut allowance = None;
     if config.batch.structure_allowance
         && config.batch.structured_covariance
         && let (Some(structure), Some(uncertainty)) = (structure, structure_uncertainty)
         && let Some(c) = covariance.as_mut()
     {
-        *c *= structure_allowance_factor(
+        let factor = structure_allowance_factor(
             &fit.problem,
             x,
             structure,
             uncertainty,
             config.batch.min_nugget_fraction,
         );
+        *c *= factor;
+        allowance = Some(factor);
     }
     let covariance = covariance.and_then(|c| horizontal_block(&c, dims));
     // The structure the samples' information is reckoned with: the
@@ -1230,6 +1237,7 @@ pub fn estimate_batch_with_cache(
         information_nugget_fraction: information.map(ProfiledMlProblem::nugget_fraction),
         information_structure_uncertainty: information.and(structure_uncertainty),
         effective_samples,
+        structure_allowance_factor: allowance,
         curvature_covariance,
         overhead_excluded: 0,
         residual_spread_db,
