@@ -485,22 +485,8 @@ impl KeyStore for MemoryStore {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::storage::test_support::{leg, next_leg};
-    use rssi_core::config::SessionConfig;
-    use rssi_core::geometry::Point3;
+    use crate::storage::test_support::{leg, next_leg, record};
     use rssi_core::session::Session;
-
-    fn record(uav: &str, seed: u64) -> SessionRecord {
-        let session = Session::new(SessionConfig::default(), Point3::new(0.0, 0.0, 0.0), seed)
-            .expect("default config is valid");
-        SessionRecord::new(
-            SessionId::generate(),
-            "t".into(),
-            uav.to_owned(),
-            session,
-            1_000,
-        )
-    }
 
     fn block_on<T>(f: StoreFuture<'_, T>) -> Result<T, StoreError> {
         tokio::runtime::Builder::new_current_thread()

@@ -434,8 +434,24 @@ pub async fn sweep_stale_sessions(
 /// Helpers of the engines' unit tests.
 #[cfg(test)]
 pub(crate) mod test_support {
-    use super::{LegAppend, LegRecord, SessionRecord};
+    use super::{LegAppend, LegRecord, SessionId, SessionRecord};
+    use rssi_core::config::SessionConfig;
     use rssi_core::geometry::{Point3, Sample};
+    use rssi_core::session::Session;
+
+    /// A new session of tenant `t` for `uav`, the defaults started at the
+    /// origin with `seed`, created at 1 000 ms.
+    pub fn record(uav: &str, seed: u64) -> SessionRecord {
+        let session = Session::new(SessionConfig::default(), Point3::new(0.0, 0.0, 0.0), seed)
+            .expect("default config is valid");
+        SessionRecord::new(
+            SessionId::generate(),
+            "t".into(),
+            uav.to_owned(),
+            session,
+            1_000,
+        )
+    }
 
     /// The next leg of `record` as the service would append it: eleven
     /// samples ([`leg`]) from where its last leg ended (its start before

@@ -1515,7 +1515,7 @@ sql_engine!(PostgresStore, "postgres", sqlx::Postgres);
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::storage::test_support::{leg, next_leg};
+    use crate::storage::test_support::{leg, next_leg, record};
     use rssi_core::config::SessionConfig;
     use rssi_core::geometry::Point3;
 
@@ -1532,15 +1532,7 @@ mod tests {
     async fn sqlite_file_keeps_sessions_and_compares_and_swaps_versions() {
         let (dir, url) = temp_sqlite();
         let store = SqliteStore::connect(&url).await.unwrap();
-        let session =
-            Session::new(SessionConfig::default(), Point3::new(0.0, 0.0, 0.0), 9).unwrap();
-        let rec = SessionRecord::new(
-            SessionId::generate(),
-            "t".into(),
-            "uav-1".into(),
-            session,
-            1_000,
-        );
+        let rec = record("uav-1", 9);
         let a = store.create(rec.clone()).await.unwrap();
         let mut other = rec.clone();
         other.id = SessionId::generate();
@@ -1609,16 +1601,7 @@ mod tests {
     async fn a_store_without_its_writer_is_not_ready() {
         let (_dir, url) = temp_sqlite();
         let store = SqliteStore::connect(&url).await.unwrap();
-        let session =
-            Session::new(SessionConfig::default(), Point3::new(0.0, 0.0, 0.0), 1).unwrap();
-        let rec = SessionRecord::new(
-            SessionId::generate(),
-            "t".into(),
-            "uav".into(),
-            session,
-            1_000,
-        );
-        let created = store.create(rec).await.unwrap();
+        let created = store.create(record("uav", 1)).await.unwrap();
         store.ping().await.unwrap();
         store.writer_task.abort();
         while !store.writer_task.is_finished() {
@@ -1648,16 +1631,7 @@ mod tests {
         let mut appends = Vec::new();
         let mut ids = Vec::new();
         for k in 0..24 {
-            let session =
-                Session::new(SessionConfig::default(), Point3::new(0.0, 0.0, 0.0), k).unwrap();
-            let rec = SessionRecord::new(
-                SessionId::generate(),
-                "t".into(),
-                format!("uav-{k}"),
-                session,
-                1_000,
-            );
-            let created = store.create(rec).await.unwrap();
+            let created = store.create(record(&format!("uav-{k}"), k)).await.unwrap();
             let append = next_leg(&created, &format!("f{k}"), 2_000);
             ids.push(created.id.clone());
             appends.push((created.id, append));
@@ -1737,15 +1711,7 @@ mod tests {
             SqliteStore::connect(&url).await.unwrap(),
             SqliteStore::connect_beside_server(&url).await.unwrap(),
         );
-        let session =
-            Session::new(SessionConfig::default(), Point3::new(0.0, 0.0, 0.0), 9).unwrap();
-        let rec = SessionRecord::new(
-            SessionId::generate(),
-            "t".into(),
-            "u".into(),
-            session,
-            1_000,
-        );
+        let rec = record("u", 9);
         a.create(rec.clone()).await.unwrap();
         let append_to =
             |record: &SessionRecord, at_ms: u64| next_leg(record, &format!("f{at_ms}"), at_ms);
