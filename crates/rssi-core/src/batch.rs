@@ -1836,8 +1836,7 @@ pub fn structure_allowance_factor(
     let Some(factor) = estimated.cholesky() else {
         return 1.0;
     };
-    let lower = factor.l();
-    let Some(inverse) = lower.clone().try_inverse() else {
+    let Some(inverse) = factor.l().try_inverse() else {
         return 1.0;
     };
     let relative = &inverse * widened * inverse.transpose();
