@@ -3,7 +3,8 @@
 //!
 //! The sessions read or written last are kept decoded, up to
 //! [`DECODED_SESSION_SAMPLES`] samples of them all; beyond that the least
-//! recently used are encoded as the SQL stores keep a session (its head
+//! recently used are encoded (never the one used last, however large) as
+//! the SQL stores keep a session (its head
 //! and each leg a stored body, [`super::body`]: CBOR, deflated, about 580
 //! bytes for an 11-sample leg), so an idle session costs its bytes, not its
 //! decoded form, and a flight's next leg finds its session decoded. A
@@ -141,7 +142,7 @@ struct Inner {
 pub struct MemoryStore {
     inner: Mutex<Inner>,
     /// Samples of all decoded sessions beyond which the least recently used
-    /// are encoded.
+    /// are encoded (all but the one used last, if it alone holds more).
     decoded_capacity_samples: usize,
 }
 
@@ -173,13 +174,19 @@ impl MemoryStore {
     }
 
     /// Encode the least recently used decoded sessions until the decoded
-    /// ones hold at most the capacity's samples. Each is encoded from a copy
+    /// ones hold at most the capacity's samples, or only the session used
+    /// last is left (with a capacity above 0). Each is encoded from a copy
     /// outside the lock, and kept encoded only if it was not used meanwhile.
     fn encode_idle(&self) {
         loop {
             let (id, version, session) = {
                 let mut inner = self.lock();
-                if inner.decoded_samples <= self.decoded_capacity_samples {
+                // The session used last stays decoded however large (unless
+                // nothing is kept decoded): encoding a session larger than
+                // the capacity after every use would cost its whole size per leg.
+                let only_the_last_used =
+                    inner.decoded.len() <= 1 && self.decoded_capacity_samples > 0;
+                if inner.decoded_samples <= self.decoded_capacity_samples || only_the_last_used {
                     return;
                 }
                 let Some((id, samples)) = inner.decoded.pop_oldest_entry() else {
@@ -586,6 +593,36 @@ mod tests {
                 &block_on(cached.get(&rec.id)).unwrap().unwrap()
             )]
         );
+    }
+
+    /// A session holding more samples than the whole capacity stays decoded
+    /// while it is the one used last (it is not encoded after every leg);
+    /// the others are encoded, and it is once another is used after it.
+    #[test]
+    fn the_session_used_last_stays_decoded_beyond_the_capacity() {
+        // One 11-sample leg is more than the capacity.
+        let store = MemoryStore::with_decoded_samples(5);
+        let (big, other) = (record("uav-big", 3), record("uav-other", 4));
+        let encoded =
+            |id: &SessionId| matches!(store.lock().sessions[id].body, Body::Encoded { .. });
+        block_on(store.create(other.clone())).expect("create");
+        block_on(store.create(big.clone())).expect("create");
+        let mut read = big.clone();
+        for sequence in 1..=3 {
+            let append = next_leg(&read, &format!("b{sequence}"), 1_000 + sequence);
+            read = block_on(store.append_leg(&big.id, append, 2_000 + sequence)).expect("leg");
+            assert!(
+                !encoded(&big.id),
+                "leg {sequence}: the session used last is decoded"
+            );
+            assert!(encoded(&other.id), "leg {sequence}: the other is encoded");
+        }
+        let before = read;
+        block_on(store.get(&other.id)).expect("get").expect("found");
+        assert!(encoded(&big.id), "encoded once another was used after it");
+        assert!(!encoded(&other.id));
+        let after = block_on(store.get(&big.id)).expect("get").expect("found");
+        assert_eq!(after, before, "decoded from its bodies, unchanged");
     }
 
     #[test]
