@@ -1,8 +1,9 @@
 //! Why the batch fit's 95 % ellipse under-covers on the realistic world
 //! (docs/RESULTS.md, "Why the batch ellipse under-covers"): for each
 //! scenario, the share of trials of the session defaults whose region holds
-//! the source, for the reported ellipse and for five regions a user cannot
-//! have but the simulator can:
+//! the source, for the ellipse before the structure allowance (`reported`:
+//! the defaults with `batch.structure_allowance=false`) and for five regions
+//! a user cannot have but the simulator can:
 //!
 //! - `wald-true`: the sandwich covariance of the (i.i.d.) fit under the
 //!   world's true shadowing structure (σ, white share and decorrelation
@@ -29,7 +30,7 @@
 //!   of its 68 % interval to the sandwich under the estimated structure
 //!   (never narrowed); `+ structure allowance`: the fit with
 //!   `batch.structure_allowance` (the same with the white share 1.96
-//!   standard errors lower as well).
+//!   standard errors lower as well), the default's reported ellipse.
 //!
 //! A second table gives the median error of the defaults, of `grid_fit`,
 //! and of the GLS estimate (the grid minimum of that cost) under the true
@@ -77,7 +78,12 @@ fn trial_coverage(
 ) -> TrialDiagnosis {
     let roi = REALISTIC_ROI;
     let trial = RealisticTrial::draw(seed, t, &roi, conditions);
-    let config = trial.session_config(SessionConfig::default(), &roi, conditions);
+    let mut config = trial.session_config(SessionConfig::default(), &roi, conditions);
+    // Every region below is one change from the covariance before the
+    // structure allowance; `+ structure allowance` is the default's own
+    // (the allowance moves no leg and no estimate, so the flights are the
+    // defaults').
+    config.batch.structure_allowance = false;
     // The fit the oracles below rebuild: i.i.d. on every sample (no whitened
     // refit, no overhead gate, no censoring), its region read off the cost
     // whitened with the estimated structure.

@@ -234,8 +234,9 @@ fn the_95_percent_ellipse_covers_the_source_in_about_95_percent_of_trials() {
         "correlated 50 m: coverage of the i.i.d. fit with the structured covariance {:.1} %",
         100.0 * structured
     );
-    // Measured 95.0 % (97.3 % with the structure from the lag-one rule and
-    // the likelihood region of the i.i.d. cost).
+    // Measured 96.0 % (95.0 % without the structure allowance; 97.3 % with
+    // the structure from the lag-one rule and the likelihood region of the
+    // i.i.d. cost).
     assert!(
         (0.90..=0.985).contains(&structured),
         "structured coverage {structured}"
@@ -264,9 +265,9 @@ fn the_95_percent_ellipse_covers_the_source_in_about_95_percent_of_trials() {
         "correlated 50 m: coverage with the estimated decorrelation distance {:.1} %",
         100.0 * estimated
     );
-    // Measured 96.0 % with the default covariance allowances and the joint
-    // nugget estimate (97.3 % with the lag-one rule, 90.7 % before the
-    // allowances): the estimated distance is biased short (median 33 m for
+    // Measured 97.0 % with the default covariance allowances and the joint
+    // nugget estimate (96.0 % without the structure allowance, 97.3 % with
+    // the lag-one rule, 90.7 % before the allowances): the estimated distance is biased short (median 33 m for
     // 50 m), so the lower bound sits one binomial standard error below 90 %.
     assert!(
         (0.88..=0.985).contains(&estimated),

@@ -411,9 +411,11 @@ fn the_structure_allowance_widens_the_covariance_by_its_factor_and_only_that() {
     let fit = |c: &SessionConfig, samples: &[Sample]| {
         estimate_batch(samples, solver(c), &[], &mut SeededRng::from_seed(1))
     };
-    let mut allowed = defaults;
-    allowed.batch.structure_allowance = true;
-    let (plain, widened) = (fit(&defaults, &samples), fit(&allowed, &samples));
+    let allowed = defaults;
+    assert!(allowed.batch.structure_allowance, "on by default");
+    let mut without = defaults;
+    without.batch.structure_allowance = false;
+    let (plain, widened) = (fit(&without, &samples), fit(&allowed, &samples));
     assert_eq!(widened.estimate, plain.estimate, "no estimate moves");
     assert_eq!(widened.cost, plain.cost);
 
@@ -453,7 +455,7 @@ fn the_structure_allowance_widens_the_covariance_by_its_factor_and_only_that() {
         .iter()
         .map(|s| Sample::new(s.position, s.rssi_dbm + 3.0 * rng.standard_normal()))
         .collect();
-    let (plain, widened) = (fit(&defaults, &white), fit(&allowed, &white));
+    let (plain, widened) = (fit(&without, &white), fit(&allowed, &white));
     assert_eq!(
         plain.information_decorrelation_m, None,
         "white: no structure"

@@ -67,7 +67,7 @@ pub const REALISTIC_ROWS: &[RealisticRow] = &[
     RealisticRow { name: "batch.inflate_covariance=false", configure: |c| c.batch.inflate_covariance = false },
     RealisticRow { name: "batch.structured_covariance=false", configure: |c| c.batch.structured_covariance = false },
     RealisticRow { name: "batch.exponent_uncertainty=null", configure: |c| c.batch.exponent_uncertainty = None },
-    RealisticRow { name: "batch.structure_allowance=true", configure: |c| c.batch.structure_allowance = true },
+    RealisticRow { name: "batch.structure_allowance=false", configure: |c| c.batch.structure_allowance = false },
     RealisticRow { name: "batch.likelihood_region_points_per_axis=null", configure: |c| c.batch.likelihood_region_points_per_axis = None },
     RealisticRow { name: "batch.structured_information=false", configure: |c| c.batch.structured_information = false },
     RealisticRow { name: "batch.correlation_pairs=all_pairs", configure: |c| c.batch.correlation_pairs = CorrelationPairs::AllPairs },

@@ -499,7 +499,7 @@ pub struct BatchSettings {
     /// structure (the decorrelation distance at the upper end of its 68 %
     /// profile interval, the white share 1.96 standard errors lower) to the
     /// one under the estimate; nothing changes where the fit finds no
-    /// structure (default false).
+    /// structure (default true).
     pub structure_allowance: bool,
     /// Widen the covariance until its 95 % ellipse holds the
     /// likelihood-ratio region, found on a grid of this many points per

@@ -629,7 +629,7 @@ impl Default for BatchConfig {
             structured_covariance: true,
             max_elevation_deg: None,
             exponent_uncertainty: Some(0.2),
-            structure_allowance: false,
+            structure_allowance: true,
             likelihood_region_points_per_axis: Some(32),
             structured_information: true,
             correlation_pairs: CorrelationPairs::FlightOrder,
