@@ -82,12 +82,13 @@ const COVERAGE_TRIALS: usize = 200;
 /// chosen on 5151, docs/RESULTS.md reports 7331).
 const COVERAGE_SEED: u64 = 4242;
 
-/// Measured on seed 4242: `progressive` 0.990, `batch_ml` 0.865 (2-core VM,
-/// 2026-12-18, `cargo test --test core_realistic realistic_world -- --nocapture`).
+/// Measured on seed 4242: `progressive` 0.990, `batch_ml` 0.890 (0.865
+/// without the structure allowance) (2-core VM, 2026-12-18,
+/// `cargo test --test core_realistic realistic_world -- --nocapture`).
 /// Each bound is the measured share less about two binomial standard
-/// errors (0.007 and 0.024).
+/// errors (0.007 and 0.022).
 const PROGRESSIVE_COVERAGE_MIN: f64 = 0.96;
-const BATCH_COVERAGE_MIN: f64 = 0.81;
+const BATCH_COVERAGE_MIN: f64 = 0.84;
 
 /// Share of the trials of `row` on the default realistic world whose final
 /// 95 % ellipse holds the source.
@@ -117,7 +118,7 @@ fn realistic_coverage(row_name: &str) -> f64 {
 /// The 95 % ellipse on the realistic world (model wrong on purpose: 200
 /// trials, seed 4242). Issue 15's goal is 90–98 % for every estimator;
 /// neither meets it: `progressive` over-covers (99 %), `batch_ml`
-/// under-covers (86.5 %; docs/RESULTS.md, "Why the batch ellipse
+/// under-covers (89 %; docs/RESULTS.md, "Why the batch ellipse
 /// under-covers": regions read along the flight order under the world's
 /// true structure cover 48–91 % per scenario, a GLS over every pair of
 /// samples with the true structure and exponent 54–98 %). The lower
