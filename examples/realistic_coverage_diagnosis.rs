@@ -1,9 +1,9 @@
 //! Why the batch fit's 95 % ellipse under-covers on the realistic world
 //! (docs/RESULTS.md, "Why the batch ellipse under-covers"): for each
 //! scenario, the share of trials of the session defaults whose region holds
-//! the source, for the ellipse before the structure allowance (`reported`:
-//! the defaults with `batch.structure_allowance=false`) and for five regions
-//! a user cannot have but the simulator can:
+//! the source, for the ellipse before the structure allowance (`without
+//! allowance`: the defaults with `batch.structure_allowance=false`) and for
+//! five regions a user cannot have but the simulator can:
 //!
 //! - `wald-true`: the sandwich covariance of the (i.i.d.) fit under the
 //!   world's true shadowing structure (σ, white share and decorrelation
@@ -21,11 +21,11 @@
 //! Then regions a user could have, each from a fit re-solved on the same
 //! samples:
 //!
-//! - `all pairs, estimated`: the reported ellipse of the fit with
+//! - `all pairs, estimated`: the ellipse (without the allowance) of the fit with
 //!   `batch.correlation_pairs=all_pairs` (every pair, the estimated structure);
-//! - `∪ gate 45°`, `∪ huber`: the reported ellipse or that of the fit with
+//! - `∪ gate 45°`, `∪ huber`: the ellipse without the allowance or that of the fit with
 //!   `batch.max_elevation_deg=45` (with `batch.loss=huber`): either holds it;
-//! - `+ distance allowance`: the reported covariance scaled by the largest
+//! - `+ distance allowance`: the covariance without the allowance scaled by the largest
 //!   ratio of the sandwich with the decorrelation distance at the upper end
 //!   of its 68 % interval to the sandwich under the estimated structure
 //!   (never narrowed); `+ structure allowance`: the fit with
@@ -361,7 +361,7 @@ fn main() {
     let seed: u64 = args.next().map_or(7331, |a| a.parse().unwrap());
     let mut medians = Vec::new();
     println!(
-        "| scenario | reported | wald-true | lr-true | lr-true + exponent | full GLS + exponent | jackknife | all pairs, estimated | ∪ gate 45° | ∪ huber | + distance allowance | + structure allowance |"
+        "| scenario | without allowance | wald-true | lr-true | lr-true + exponent | full GLS + exponent | jackknife | all pairs, estimated | ∪ gate 45° | ∪ huber | + distance allowance | + structure allowance (defaults) |"
     );
     println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     let only = std::env::var("DIAGNOSIS_SCENARIOS").ok();
