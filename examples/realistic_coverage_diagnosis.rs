@@ -80,9 +80,9 @@ fn trial_coverage(
     let trial = RealisticTrial::draw(seed, t, &roi, conditions);
     let mut config = trial.session_config(SessionConfig::default(), &roi, conditions);
     // Every region below is one change from the covariance before the
-    // structure allowance; `+ structure allowance` is the default's own
-    // (the allowance moves no leg and no estimate, so the flights are the
-    // defaults').
+    // structure allowance; `+ structure allowance` is the default's own.
+    // The allowance moves no estimate, and no leg on the reported seed
+    // (7331: the realistic table's row without it flies the defaults' legs).
     config.batch.structure_allowance = false;
     // The fit the oracles below rebuild: i.i.d. on every sample (no whitened
     // refit, no overhead gate, no censoring), its region read off the cost
