@@ -1,6 +1,8 @@
 //! Criterion benchmarks of the numerical core: one per-leg solve (11
 //! samples), one batch solve over 11–330 samples (the exhaustive grid, the
-//! default, and the coarse-to-fine option), the incremental batch solve
+//! default, and the coarse-to-fine option), one over 110 samples under
+//! correlated shadowing with and without the structure allowance, the
+//! incremental batch solve
 //! of a session's 30th leg, a whole 30-leg session.
 //! Figures and machine: docs/PERFORMANCE.md. Run: `cargo bench --bench core`.
 
@@ -13,7 +15,7 @@ use rssi_core::geometry::{Point3, Sample};
 use rssi_core::leg::{LegSolverConfig, estimate_leg};
 use rssi_core::rng::SeededRng;
 use rssi_core::session::Session;
-use rssi_locator::simulation::{World, WorldConfig, fly_closed_loop};
+use rssi_locator::simulation::{ShadowingModel, World, WorldConfig, fly_closed_loop};
 
 fn world() -> WorldConfig {
     WorldConfig {
@@ -79,6 +81,46 @@ fn batch(c: &mut Criterion) {
     }
 }
 
+/// A fresh batch solve over 10 legs (110 samples) flown under 50 m
+/// correlated shadowing, whose fit finds the structure: with the default
+/// structure allowance and without it (what the allowance costs).
+fn structured(c: &mut Criterion) {
+    let mut config = SessionConfig::default();
+    config.termination.set_max_legs(10);
+    config.planner.mode = PlanningMode::TowardEstimate;
+    let mut session = Session::new(config, start(), 7).expect("valid config");
+    let correlated = WorldConfig {
+        shadowing: ShadowingModel::Correlated {
+            decorrelation_m: 50.0,
+        },
+        ..world()
+    };
+    let mut w = World::new(correlated, 8);
+    let samples = fly_closed_loop(&mut session, &mut w)
+        .expect("valid legs")
+        .legs
+        .concat();
+    let mut without = SessionConfig::default();
+    without.batch.structure_allowance = false;
+    for (config, suffix) in [
+        (SessionConfig::default(), ""),
+        (without, "_without_structure_allowance"),
+    ] {
+        let solver = BatchSolverConfig::from_session(&config);
+        let fit = estimate_batch(&samples, solver, &[], &mut SeededRng::from_seed(1));
+        assert_eq!(
+            fit.structure_allowance_factor.is_some(),
+            config.batch.structure_allowance,
+            "the fit finds a structure to allow for"
+        );
+        let name = format!("batch_ml_{}_samples_correlated{suffix}", samples.len());
+        c.bench_function(&name, |b| {
+            let mut rng = SeededRng::from_seed(1);
+            b.iter(|| estimate_batch(black_box(&samples), solver, &[], &mut rng))
+        });
+    }
+}
+
 /// Leg 30 of a batch session: the grid sums hold legs 1–29, the previous
 /// estimate is an extra start (what `Session` does on every leg).
 fn incremental(c: &mut Criterion) {
@@ -131,5 +173,5 @@ fn session(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, per_leg, batch, incremental, session);
+criterion_group!(benches, per_leg, batch, structured, incremental, session);
 criterion_main!(benches);
