@@ -31,11 +31,16 @@ fn start() -> Point3 {
 /// The samples of the first `legs` legs of a seeded batch-ML flight on the
 /// paper's path (100 m legs of 11 samples, so the sizes stay fixed).
 fn flown_samples(legs: usize) -> Vec<Sample> {
-    let mut config = SessionConfig::default();
-    config.termination.set_max_legs(legs);
-    config.planner.mode = PlanningMode::TowardEstimate;
-    let mut session = Session::new(config, start(), 7).expect("valid config");
-    let mut w = World::new(world(), 8);
+    flown_samples_in(world(), legs)
+}
+
+/// [`flown_samples`] in the world `config`.
+fn flown_samples_in(config: WorldConfig, legs: usize) -> Vec<Sample> {
+    let mut session_config = SessionConfig::default();
+    session_config.termination.set_max_legs(legs);
+    session_config.planner.mode = PlanningMode::TowardEstimate;
+    let mut session = Session::new(session_config, start(), 7).expect("valid config");
+    let mut w = World::new(config, 8);
     let record = fly_closed_loop(&mut session, &mut w).expect("valid legs");
     record.legs.concat()
 }
@@ -85,21 +90,13 @@ fn batch(c: &mut Criterion) {
 /// correlated shadowing, whose fit finds the structure: with the default
 /// structure allowance and without it (what the allowance costs).
 fn structured(c: &mut Criterion) {
-    let mut config = SessionConfig::default();
-    config.termination.set_max_legs(10);
-    config.planner.mode = PlanningMode::TowardEstimate;
-    let mut session = Session::new(config, start(), 7).expect("valid config");
     let correlated = WorldConfig {
         shadowing: ShadowingModel::Correlated {
             decorrelation_m: 50.0,
         },
         ..world()
     };
-    let mut w = World::new(correlated, 8);
-    let samples = fly_closed_loop(&mut session, &mut w)
-        .expect("valid legs")
-        .legs
-        .concat();
+    let samples = flown_samples_in(correlated, 10);
     let mut without = SessionConfig::default();
     without.batch.structure_allowance = false;
     for (config, suffix) in [

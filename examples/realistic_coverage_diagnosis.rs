@@ -105,7 +105,7 @@ fn trial_coverage(
         last.estimate.y_m - trial.source.y_m,
     ];
     let chi = chi_square_2d(PROBABILITY);
-    let reported = last
+    let without_allowance = last
         .error_ellipse
         .is_some_and(|e| e.contains(&last.estimate, &trial.source));
 
@@ -287,7 +287,7 @@ fn trial_coverage(
             ];
             mahalanobis_squared(h, e) <= chi
         }
-        _ => reported,
+        _ => without_allowance,
     };
     let with_structure_allowance = variant_covers(|b| b.structure_allowance = true);
     let all_pairs = variant_covers(|b| b.correlation_pairs = CorrelationPairs::AllPairs);
@@ -299,15 +299,15 @@ fn trial_coverage(
     });
     TrialDiagnosis {
         covered: [
-            reported,
+            without_allowance,
             wald_true,
             lr_true,
             lr_exact,
             lr_gls,
             jackknife_covers,
             all_pairs,
-            reported || gated,
-            reported || huber,
+            without_allowance || gated,
+            without_allowance || huber,
             with_distance_allowance,
             with_structure_allowance,
         ],
