@@ -12,7 +12,9 @@
 //! same for every row; a pre-planned route then gives every row the same
 //! samples, a closed loop the same world.
 
+use std::collections::HashMap;
 use std::path::PathBuf;
+use std::sync::{Mutex, PoisonError};
 
 use anyhow::Context;
 use rayon::prelude::*;
@@ -21,11 +23,12 @@ use super::summary::{SUCCESS_RADIUS_M, quantile};
 use super::{CAUCHY_SCALE, ExperimentOptions, progress_counter, write_file};
 use crate::simulation::{REALISTIC_ROI, RealisticConditions, RealisticTrial, Route, fly_realistic};
 use rssi_core::baselines::{GRID_FIT_STEP_M, grid_fit, weighted_centroid};
+use rssi_core::config::ChannelConfig;
 use rssi_core::config::{
     CorrelationPairs, EstimatorKind, GlobalStart, GridSearch, PlanningMode, RobustLoss,
     SessionConfig, StructureEstimate,
 };
-use rssi_core::geometry::Point3;
+use rssi_core::geometry::{Point3, RegionOfInterest, Sample};
 
 /// Errors below this count as a success at real-air flight lengths, m.
 pub const REAL_AIR_SUCCESS_RADIUS_M: f64 = 50.0;
@@ -194,12 +197,63 @@ fn noise_free(mut conditions: RealisticConditions) -> RealisticConditions {
     conditions
 }
 
+/// `grid_fit`'s estimate of every sample set fitted so far, keyed by the
+/// samples' bits and their exponents': the rows that fly the same samples
+/// (every row of a pre-planned route, the rows that change only what is
+/// reported) share one fit. The fit is a pure function of its key, so the
+/// memo changes no figure, only how often the same one is computed.
+#[derive(Default)]
+pub struct GridFitMemo {
+    estimates: Mutex<HashMap<Vec<u64>, Option<Point3>>>,
+}
+
+impl GridFitMemo {
+    /// [`grid_fit`]'s estimate on `samples` over `roi` with the default step.
+    fn estimate(
+        &self,
+        samples: &[Sample],
+        channel: &ChannelConfig,
+        roi: &RegionOfInterest,
+    ) -> Option<Point3> {
+        let key: Vec<u64> = samples
+            .iter()
+            .flat_map(|s| {
+                let p = &s.position;
+                [p.x_m, p.y_m, p.z_m, s.rssi_dbm, channel.kappa_db(p.z_m)].map(f64::to_bits)
+            })
+            .collect();
+        let known = self.lock().get(&key).copied();
+        known.unwrap_or_else(|| {
+            let estimate = grid_fit(samples, channel, roi, GRID_FIT_STEP_M).map(|g| g.estimate);
+            self.lock().insert(key, estimate);
+            estimate
+        })
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, HashMap<Vec<u64>, Option<Point3>>> {
+        self.estimates
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+    }
+}
+
 /// Fly trial `t` of `row` under `conditions`.
 pub fn run_realistic_trial(
     row: &RealisticRow,
     conditions: &RealisticConditions,
     options: &ExperimentOptions,
     t: usize,
+) -> anyhow::Result<RealisticOutcome> {
+    run_realistic_trial_with(row, conditions, options, t, &GridFitMemo::default())
+}
+
+/// [`run_realistic_trial`] with the scenario's [`GridFitMemo`].
+pub fn run_realistic_trial_with(
+    row: &RealisticRow,
+    conditions: &RealisticConditions,
+    options: &ExperimentOptions,
+    t: usize,
+    grid_fits: &GridFitMemo,
 ) -> anyhow::Result<RealisticOutcome> {
     let conditions = if options.noise_free {
         noise_free(*conditions)
@@ -225,8 +279,9 @@ pub fn run_realistic_trial(
             .error_ellipse
             .map(|e| e.contains(&last.estimate, &trial.source)),
         legs_flown: record.outcomes.len(),
-        grid_fit_error_m: grid_fit(&samples, &config.channel, &roi, GRID_FIT_STEP_M)
-            .map(|g| error(&g.estimate)),
+        grid_fit_error_m: grid_fits
+            .estimate(&samples, &config.channel, &roi)
+            .map(|g| error(&g)),
         centroid_error_m: weighted_centroid(&samples, roi.z_min_m).map(|c| error(&c)),
     })
 }
@@ -361,10 +416,11 @@ pub fn realistic_experiment(options: &ExperimentOptions) -> anyhow::Result<Vec<P
             .flat_map(|r| (0..options.trials).map(move |t| (r, t)))
             .collect();
         let tick = progress_counter(jobs.len(), name, options);
+        let grid_fits = GridFitMemo::default();
         let results: Vec<anyhow::Result<(usize, RealisticOutcome)>> = jobs
             .par_iter()
             .map(|&(r, t)| {
-                let out = run_realistic_trial(&rows[r], conditions, options, t)
+                let out = run_realistic_trial_with(&rows[r], conditions, options, t, &grid_fits)
                     .with_context(|| format!("{name}, {}, trial {t}", rows[r].name))
                     .map(|o| (r, o));
                 tick();

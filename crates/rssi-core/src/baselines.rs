@@ -3,6 +3,7 @@
 //! [`crate::leg::estimate_leg`] on the first leg alone. Beside them, the plain
 //! grid fit ([`grid_fit`]) of issue 15: the bar a fit on real flights must beat.
 
+use super::bounded_log::{LOG10_OF_ROOT_ERROR_BOUND, log10_of_root};
 use super::channel::MIN_DISTANCE_M;
 use super::config::{BaselineConfig, ChannelConfig};
 use super::geometry::{Point3, RegionOfInterest, Sample};
@@ -49,6 +50,17 @@ pub fn grid_fit(
     roi: &RegionOfInterest,
     step_m: f64,
 ) -> Option<GridFit> {
+    grid_fit_screened(samples, channel, roi, step_m).and_then(|(fit, _)| fit)
+}
+
+/// [`grid_fit`] and the number of nodes its screen kept for the exact
+/// evaluation (`None`: refused, as [`grid_fit`]).
+fn grid_fit_screened(
+    samples: &[Sample],
+    channel: &ChannelConfig,
+    roi: &RegionOfInterest,
+    step_m: f64,
+) -> Option<(Option<GridFit>, usize)> {
     if samples.len() < GRID_FIT_PARAMETERS || !(step_m.is_finite() && step_m > 0.0) {
         return None;
     }
@@ -59,23 +71,47 @@ pub fn grid_fit(
     {
         return None;
     }
+    let (nodes_x, nodes_y) = (nodes_x as usize, nodes_y as usize);
     let z = roi.z_min_m;
+    let node = |i: usize, j: usize| {
+        Point3::new(
+            roi.x_min_m + i as f64 * step_m,
+            roi.y_min_m + j as f64 * step_m,
+            z,
+        )
+    };
     let kappa: Vec<f64> = samples
         .iter()
         .map(|s| channel.kappa_db(s.position.z_m))
         .collect();
+    // Screen every node with the bounded logarithm: a node whose cost is
+    // certainly above the least certain upper bound cannot be the best.
+    let mut screen = GridFitScreen::new(samples, &kappa, roi);
+    let mut lower_bounds = Vec::with_capacity(nodes_x * nodes_y);
+    let mut least_upper = f64::INFINITY;
+    for i in 0..nodes_x {
+        for j in 0..nodes_y {
+            let (lower, upper) = screen.cost_bounds(&node(i, j));
+            lower_bounds.push(lower);
+            least_upper = least_upper.min(upper);
+        }
+    }
     let n = samples.len() as f64;
     // Profiled cost at `p`: the residuals' sum of squares with the best power
-    // term (two passes over one buffer: no cancellation on exact data).
+    // term (two passes over one buffer: no cancellation on exact data),
+    // evaluated exactly at the nodes the screen kept, in the scan's order,
+    // so the first best node of the full scan is found with its bits.
     let mut offsets = Vec::with_capacity(samples.len());
     let mut best: Option<(f64, f64, Point3)> = None;
-    for i in 0..nodes_x as usize {
-        for j in 0..nodes_y as usize {
-            let p = Point3::new(
-                roi.x_min_m + i as f64 * step_m,
-                roi.y_min_m + j as f64 * step_m,
-                z,
-            );
+    let mut kept = 0;
+    for i in 0..nodes_x {
+        for j in 0..nodes_y {
+            // Never NaN: a bound is finite or −∞, the least upper bound finite or +∞.
+            if lower_bounds[i * nodes_y + j] > least_upper {
+                continue;
+            }
+            kept += 1;
+            let p = node(i, j);
             offsets.clear();
             offsets.extend(samples.iter().zip(&kappa).map(|(s, k)| {
                 s.rssi_dbm + k * p.distance_m(&s.position).max(MIN_DISTANCE_M).log10()
@@ -88,11 +124,123 @@ pub fn grid_fit(
         }
     }
     let dof = (n - GRID_FIT_PARAMETERS as f64).max(1.0);
-    best.map(|(cost, power_dbm, estimate)| GridFit {
+    let fit = best.map(|(cost, power_dbm, estimate)| GridFit {
         estimate,
         power_dbm,
         residual_sigma_db: (cost / dof).sqrt(),
-    })
+    });
+    Some((fit, kept))
+}
+
+/// Bounds on [`grid_fit`]'s cost at a node from [`log10_of_root`], about
+/// eight times cheaper than the exact cost's square root and `log10`.
+///
+/// With `o_k` the exact offsets and `õ_k` the screen's, both costs are
+/// `‖P·o‖²` for the centring projection `P`, so their square roots differ by
+/// at most `‖õ − o‖` plus the rounding of each evaluation: the margin adds
+/// the logarithm's bound times `|κ_k|`, a few roundings of every offset and
+/// of the sums, and doubles the total.
+struct GridFitScreen {
+    x_m: Vec<f64>,
+    y_m: Vec<f64>,
+    z_m: Vec<f64>,
+    rssi_dbm: Vec<f64>,
+    kappa_db: Vec<f64>,
+    offsets: Vec<f64>,
+    /// Absolute part of the margin on the square root of the cost, dB.
+    margin_db: f64,
+    /// Relative part of the margin on the square root of the cost.
+    margin_relative: f64,
+}
+
+impl GridFitScreen {
+    fn new(samples: &[Sample], kappa_db: &[f64], roi: &RegionOfInterest) -> Self {
+        let n = samples.len() as f64;
+        // The largest |log10 d| a node of the ROI can meet.
+        let (mut lo, mut hi) = (
+            [roi.x_min_m, roi.y_min_m, roi.z_min_m],
+            [roi.x_max_m, roi.y_max_m, roi.z_max_m],
+        );
+        for s in samples {
+            for (axis, v) in [s.position.x_m, s.position.y_m, s.position.z_m]
+                .into_iter()
+                .enumerate()
+            {
+                lo[axis] = lo[axis].min(v);
+                hi[axis] = hi[axis].max(v);
+            }
+        }
+        let diagonal_m = lo
+            .iter()
+            .zip(&hi)
+            .map(|(a, b)| (b - a).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        let max_abs_log = MIN_DISTANCE_M
+            .log10()
+            .abs()
+            .max(diagonal_m.max(1.0).log10())
+            + 1.0;
+        let rounding = 8.0 * f64::EPSILON;
+        let mut offset_error_sq = 0.0;
+        let mut max_offset = 0.0f64;
+        for (s, k) in samples.iter().zip(kappa_db) {
+            let size = s.rssi_dbm.abs() + k.abs() * max_abs_log;
+            let e = k.abs() * LOG10_OF_ROOT_ERROR_BOUND + rounding * size;
+            offset_error_sq += e * e;
+            max_offset = max_offset.max(size);
+        }
+        let mean_rounding = n.sqrt() * (n + 1.0) * rounding * max_offset;
+        Self {
+            x_m: samples.iter().map(|s| s.position.x_m).collect(),
+            y_m: samples.iter().map(|s| s.position.y_m).collect(),
+            z_m: samples.iter().map(|s| s.position.z_m).collect(),
+            rssi_dbm: samples.iter().map(|s| s.rssi_dbm).collect(),
+            kappa_db: kappa_db.to_vec(),
+            offsets: vec![0.0; samples.len()],
+            margin_db: 2.0 * (offset_error_sq.sqrt() + 2.0 * mean_rounding),
+            margin_relative: 4.0 * (n + 2.0) * rounding,
+        }
+    }
+
+    /// `(lower, upper)` bounds on the exact cost at `p`; `(−∞, +∞)` where
+    /// the screen's own cost is not finite.
+    fn cost_bounds(&mut self, p: &Point3) -> (f64, f64) {
+        let min_sq = MIN_DISTANCE_M * MIN_DISTANCE_M;
+        let samples = self
+            .x_m
+            .iter()
+            .zip(&self.y_m)
+            .zip(&self.z_m)
+            .zip(self.rssi_dbm.iter().zip(&self.kappa_db));
+        for (o, (((x, y), z), (r, k))) in self.offsets.iter_mut().zip(samples) {
+            let (dx, dy, dz) = (p.x_m - x, p.y_m - y, p.z_m - z);
+            let squared = (dx * dx + dy * dy + dz * dz).max(min_sq);
+            *o = r + k * log10_of_root(squared);
+        }
+        let power = lane_sum(&self.offsets, |o| o) / self.offsets.len() as f64;
+        let cost = lane_sum(&self.offsets, |o| (o - power) * (o - power));
+        let root = cost.sqrt();
+        let margin = self.margin_db + self.margin_relative * root;
+        if !(cost.is_finite() && margin.is_finite()) {
+            return (f64::NEG_INFINITY, f64::INFINITY);
+        }
+        ((root - margin).max(0.0).powi(2), (root + margin).powi(2))
+    }
+}
+
+/// `Σ f(v)` over four interleaved partial sums (the order does not matter
+/// to a bound, and four chains let the compiler pack the additions).
+fn lane_sum(values: &[f64], f: impl Fn(f64) -> f64) -> f64 {
+    let mut lanes = [0.0; 4];
+    let chunks = values.chunks_exact(4);
+    let tail = chunks.remainder();
+    for chunk in chunks {
+        for (lane, v) in lanes.iter_mut().zip(chunk) {
+            *lane += f(*v);
+        }
+    }
+    (lanes[0] + lanes[1]) + (lanes[2] + lanes[3]) + tail.iter().map(|v| f(*v)).sum::<f64>()
 }
 
 /// Centroid of the sample positions weighted by received power in mW
@@ -259,6 +407,7 @@ pub fn trilateration(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::rng::SeededRng;
 
     fn samples_around(
         source: &Point3,
@@ -345,6 +494,147 @@ mod tests {
             );
             assert!(fit.residual_sigma_db > 0.0);
         }
+    }
+
+    /// `(cost, power)` at `p` as [`grid_fit`] evaluates them exactly.
+    fn exact_cost(samples: &[Sample], kappa: &[f64], p: &Point3) -> (f64, f64) {
+        let offsets: Vec<f64> = samples
+            .iter()
+            .zip(kappa)
+            .map(|(s, k)| s.rssi_dbm + k * p.distance_m(&s.position).max(MIN_DISTANCE_M).log10())
+            .collect();
+        let power = offsets.iter().sum::<f64>() / samples.len() as f64;
+        (
+            offsets.iter().map(|o| (o - power).powi(2)).sum::<f64>(),
+            power,
+        )
+    }
+
+    /// The full scan [`grid_fit`] screens: every node evaluated exactly.
+    fn grid_fit_exhaustive(
+        samples: &[Sample],
+        channel: &ChannelConfig,
+        roi: &RegionOfInterest,
+        step_m: f64,
+    ) -> Option<GridFit> {
+        let nodes_x = ((roi.x_max_m - roi.x_min_m) / step_m).floor() as usize + 1;
+        let nodes_y = ((roi.y_max_m - roi.y_min_m) / step_m).floor() as usize + 1;
+        let kappa: Vec<f64> = samples
+            .iter()
+            .map(|s| channel.kappa_db(s.position.z_m))
+            .collect();
+        let n = samples.len() as f64;
+        let mut best: Option<(f64, f64, Point3)> = None;
+        for i in 0..nodes_x {
+            for j in 0..nodes_y {
+                let p = Point3::new(
+                    roi.x_min_m + i as f64 * step_m,
+                    roi.y_min_m + j as f64 * step_m,
+                    roi.z_min_m,
+                );
+                let (cost, power) = exact_cost(samples, &kappa, &p);
+                if cost.is_finite() && best.is_none_or(|(c, _, _)| cost < c) {
+                    best = Some((cost, power, p));
+                }
+            }
+        }
+        let dof = (n - GRID_FIT_PARAMETERS as f64).max(1.0);
+        best.map(|(cost, power_dbm, estimate)| GridFit {
+            estimate,
+            power_dbm,
+            residual_sigma_db: (cost / dof).sqrt(),
+        })
+    }
+
+    #[test]
+    fn the_screened_grid_fit_returns_the_full_scans_node_with_its_bits() {
+        let ch = ChannelConfig::default();
+        let mut rng = SeededRng::from_seed(2027);
+        let mut kept_total = 0;
+        let mut nodes_total = 0;
+        for trial in 0..60 {
+            let half_m = rng.uniform_in(150.0, 600.0);
+            let roi = RegionOfInterest::ground(-half_m, half_m, -half_m, 0.8 * half_m);
+            let step_m = rng.uniform_in(4.0, 25.0);
+            let source = Point3::new(
+                rng.uniform_in(-1.5 * half_m, 1.5 * half_m),
+                rng.uniform_in(-1.5 * half_m, 1.5 * half_m),
+                0.0,
+            );
+            let sigma_db = [0.0, 2.0, 8.0][trial % 3];
+            let count = 3 + (rng.uniform() * 60.0) as usize;
+            let mut samples: Vec<Sample> = (0..count)
+                .map(|_| {
+                    let p = Point3::new(
+                        rng.uniform_in(-half_m, half_m),
+                        rng.uniform_in(-half_m, half_m),
+                        rng.uniform_in(1.0, 120.0),
+                    );
+                    let r = ch.mean_rssi_dbm(-20.0, &source, &p) + sigma_db * rng.standard_normal();
+                    Sample::new(p, r)
+                })
+                .collect();
+            // Repeated hovers: the same spot read again.
+            if trial % 4 == 0 {
+                let again: Vec<Sample> = samples.iter().take(5).cloned().collect();
+                samples.extend(again);
+            }
+            let (fit, kept) = grid_fit_screened(&samples, &ch, &roi, step_m).unwrap();
+            assert_eq!(
+                fit,
+                grid_fit_exhaustive(&samples, &ch, &roi, step_m),
+                "trial {trial}"
+            );
+            // The screen's contract: the exact cost lies within its bounds.
+            let kappa: Vec<f64> = samples
+                .iter()
+                .map(|s| ch.kappa_db(s.position.z_m))
+                .collect();
+            let mut screen = GridFitScreen::new(&samples, &kappa, &roi);
+            for _ in 0..50 {
+                let p = Point3::new(
+                    rng.uniform_in(roi.x_min_m, roi.x_max_m),
+                    rng.uniform_in(roi.y_min_m, roi.y_max_m),
+                    0.0,
+                );
+                let (lower, upper) = screen.cost_bounds(&p);
+                let exact = exact_cost(&samples, &kappa, &p).0;
+                assert!(lower <= exact && exact <= upper, "{lower} {exact} {upper}");
+                assert!(
+                    upper - lower <= 1e-6 * (1.0 + exact),
+                    "{lower} {exact} {upper}"
+                );
+            }
+            assert!(kept >= 1, "trial {trial}");
+            kept_total += kept;
+            nodes_total += (((roi.x_max_m - roi.x_min_m) / step_m).floor() as usize + 1)
+                * (((roi.y_max_m - roi.y_min_m) / step_m).floor() as usize + 1);
+        }
+        // The screen is what makes it cheap: it leaves almost no node to the exact cost.
+        assert!(
+            kept_total * 1000 < nodes_total,
+            "kept {kept_total} of {nodes_total}"
+        );
+    }
+
+    #[test]
+    fn the_screened_grid_fit_breaks_an_exact_tie_as_the_full_scan_does() {
+        // Samples on the line x = 0 in a ROI symmetric about it: the nodes
+        // (x, y) and (−x, y) have the same distances, bit for bit, so the
+        // full scan's first best node (the one at negative x) must be kept.
+        let ch = ChannelConfig::default();
+        let roi = RegionOfInterest::ground(-200.0, 200.0, -200.0, 200.0);
+        let source = Point3::new(60.0, 25.0, 0.0);
+        let positions: Vec<(f64, f64)> = (0..12).map(|k| (0.0, -150.0 + 25.0 * k as f64)).collect();
+        let samples = samples_around(&source, &ch, &positions);
+        let (fit, kept) = grid_fit_screened(&samples, &ch, &roi, GRID_FIT_STEP_M).unwrap();
+        let fit = fit.unwrap();
+        assert_eq!(
+            Some(fit),
+            grid_fit_exhaustive(&samples, &ch, &roi, GRID_FIT_STEP_M)
+        );
+        assert_eq!(fit.estimate.x_m, -60.0, "{fit:?}");
+        assert!(kept >= 2, "both mirror nodes are candidates: {kept}");
     }
 
     #[test]

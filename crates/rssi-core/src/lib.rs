@@ -9,6 +9,7 @@
 
 pub mod baselines;
 pub mod batch;
+pub mod bounded_log;
 pub mod cancel;
 pub mod channel;
 pub mod confidence;
