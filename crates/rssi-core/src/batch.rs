@@ -6,11 +6,13 @@
 //! `R + g(θ)`, `g_k = κ_k·log10 d_k`, and its exact Jacobian is the centred
 //! `∂g/∂θ` (variable projection). At the optimum this equals LM on `(θ, P)`.
 
+use std::collections::BTreeMap;
 use std::sync::Arc;
 
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
+use super::bounded_log::{LOG10_OF_ROOT_ERROR_BOUND, log10_of_root};
 use super::channel::{MIN_DISTANCE_M, innovation_std, shadowing_correlation};
 use super::config::{
     BatchConfig, ChannelConfig, CorrelationPairs, GlobalStart, GridSearch, LmConfig, PsoConfig,
@@ -2064,6 +2066,14 @@ pub fn ml_covariance(problem: &ProfiledMlProblem, x: &[f64], sigma_db: f64) -> O
 /// so when a session's samples grow the sums take the new samples alone
 /// instead of re-evaluating the whole grid. The arithmetic is the same
 /// sequence either way: a kept cache gives bit-identical costs to a fresh one.
+///
+/// Every cell's sums are kept *screened*: with the bounded logarithm
+/// ([`crate::bounded_log`]) instead of `log10`, about eight times cheaper,
+/// with a bound on how far each screened cost can lie from the exact one.
+/// The exact sums are kept only for the cells a start selection could not
+/// decide without them (the candidate minima and their neighbours), so the
+/// starts are those of the exact grid, bit for bit (test
+/// `grid_starts_are_those_of_the_exact_grid`).
 /// Derived data: never serialised, rebuilt whenever it does not match.
 #[derive(Clone, Default)]
 pub struct GridCache {
@@ -2073,15 +2083,113 @@ pub struct GridCache {
     last: Option<Sample>,
     /// Position of the last observed (not censored) sample summed.
     last_observed: Option<Point3>,
-    cells: Vec<CellSums>,
+    /// Every cell's sums with the bounded logarithm.
+    screened: Vec<CellSums>,
+    /// The exact sums of the cells a selection needed, by cell index.
+    exact: BTreeMap<usize, CellSums>,
+    bound: ScreenBound,
 }
 
 impl std::fmt::Debug for GridCache {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("GridCache")
-            .field("cells", &self.cells.len())
+            .field("cells", &self.screened.len())
+            .field("exact_cells", &self.exact.len())
             .field("samples_summed", &self.seen)
             .finish()
+    }
+}
+
+/// What bounds the distance between a cell's screened and exact costs.
+///
+/// Both are `½‖P·v‖²` with `P` the projection off `u` (the same vector for
+/// both), so `|‖P·ṽ‖ − ‖P·v‖| ≤ ‖ṽ − v‖` once the shift (which `P` removes)
+/// is set aside: each row's `ṽ_k − v_k` is at most the implied powers'
+/// errors `e_k + |ρ_k|·e_(k−1)` over the innovation, with `e_k` the
+/// logarithm's bound times `|κ_k|` plus a few roundings of each path; the
+/// sums' own rounding is allowed for on the costs. Every term is doubled.
+#[derive(Clone, Copy, Debug, Default)]
+struct ScreenBound {
+    /// `Σ_k (bound on |ṽ_k − v_k|)²` over the rows summed.
+    squared_v_error: f64,
+    /// The bound on the last observed row's implied power error, dB.
+    previous_offset_error_db: f64,
+    /// The first observed row's (the shift's) implied power error, dB.
+    first_offset_error_db: f64,
+    /// The largest `|R_k| + |κ_k|·max|log10 d|` of the rows summed, dB.
+    max_offset_db: f64,
+    /// Observed rows summed.
+    rows: usize,
+}
+
+impl ScreenBound {
+    fn add(&mut self, row: &GridRow, sample: &Sample, layout: &GridLayout) {
+        // The farthest a cell can lie from the sample: a corner of the box.
+        let far_sq: f64 = [
+            sample.position.x_m,
+            sample.position.y_m,
+            sample.position.z_m,
+        ]
+        .iter()
+        .enumerate()
+        .map(|(axis, v)| {
+            let (lo, hi) = match (layout.lower.get(axis), layout.upper.get(axis)) {
+                (Some(lo), Some(hi)) => (*lo, *hi),
+                _ => (layout.z_fixed_m, layout.z_fixed_m),
+            };
+            (v - lo).abs().max((v - hi).abs()).powi(2)
+        })
+        .sum();
+        let max_abs_log = MIN_DISTANCE_M
+            .log10()
+            .abs()
+            .max(far_sq.sqrt().max(1.0).log10())
+            + 1.0;
+        let size = row.rssi_dbm.abs() + row.kappa_db.abs() * max_abs_log;
+        self.max_offset_db = self.max_offset_db.max(size);
+        let rounding = 8.0 * f64::EPSILON;
+        let offset_error = row.kappa_db.abs() * LOG10_OF_ROOT_ERROR_BOUND + rounding * size;
+        if row.first {
+            self.first_offset_error_db = offset_error;
+        }
+        let v_error = 2.0
+            * (offset_error
+                + row.rho.abs() * self.previous_offset_error_db
+                + 4.0 * rounding * self.max_offset_db)
+            / row.innovation;
+        self.squared_v_error += v_error * v_error;
+        self.previous_offset_error_db = offset_error;
+        self.rows += 1;
+    }
+
+    /// `(lower, upper)` bounds on the exact cost of a cell whose screened
+    /// sums are `screened`; `(0, +∞)` where they are not finite.
+    fn cost_bounds(&self, screened: &CellSums) -> (f64, f64) {
+        let n = self.rows as f64;
+        let v_error = self.squared_v_error.sqrt();
+        let rounding = 16.0 * (n + 2.0) * f64::EPSILON;
+        let screened_cost = screened.cost();
+        let screened_rounding = rounding * (screened.vv + 1.0);
+        // The exact sums' Σv², which the shift moves by at most its error times ‖u‖.
+        let exact_vv = (screened.vv.max(0.0).sqrt()
+            + v_error
+            + self.first_offset_error_db * screened.uu.max(0.0).sqrt()
+            + 1.0)
+            .powi(2);
+        let exact_rounding = rounding * exact_vv;
+        let root = |c: f64| (2.0 * c.max(0.0)).sqrt();
+        let lower = 0.5
+            * (root(screened_cost - screened_rounding) - v_error)
+                .max(0.0)
+                .powi(2)
+            - exact_rounding;
+        let upper =
+            0.5 * (root(screened_cost + screened_rounding) + v_error).powi(2) + exact_rounding;
+        if lower.is_finite() && upper.is_finite() {
+            (lower.max(0.0), upper)
+        } else {
+            (0.0, f64::INFINITY)
+        }
     }
 }
 
@@ -2106,6 +2214,105 @@ struct CellSums {
     vv: f64,
     uv: f64,
     uu: f64,
+}
+
+impl CellSums {
+    fn at(point: Point3) -> Self {
+        Self {
+            point,
+            shift_dbm: 0.0,
+            previous_db: 0.0,
+            vv: 0.0,
+            uv: 0.0,
+            uu: 0.0,
+        }
+    }
+
+    /// Add `row` with the log-distance `log_distance` (exact or screened).
+    #[inline(always)]
+    fn add(&mut self, row: &GridRow, log_distance: f64) {
+        let a = row.rssi_dbm + row.kappa_db * log_distance;
+        if row.first {
+            self.shift_dbm = a;
+        }
+        let b = a - self.shift_dbm;
+        let v = (b - row.rho * self.previous_db) / row.innovation;
+        self.previous_db = b;
+        self.vv += v * v;
+        self.uv += row.u * v;
+        self.uu += row.u * row.u;
+    }
+
+    /// The profiled cost at the cell (+∞ where it is not finite).
+    fn cost(&self) -> f64 {
+        let cost = 0.5 * (self.vv - self.uv * self.uv / self.uu.max(f64::MIN_POSITIVE)).max(0.0);
+        if cost.is_finite() {
+            cost
+        } else {
+            f64::INFINITY
+        }
+    }
+}
+
+/// One observed sample's part of the grid sums, the same at every cell.
+#[derive(Debug, Clone, Copy)]
+struct GridRow {
+    rssi_dbm: f64,
+    kappa_db: f64,
+    /// The first observed sample (its implied power is the shift).
+    first: bool,
+    rho: f64,
+    innovation: f64,
+    u: f64,
+}
+
+impl GridLayout {
+    /// The row of `sample` after the observed sample `last_observed` (which
+    /// it becomes); `None` for a censored sample, which stays out of the grid.
+    fn row(&self, sample: &Sample, last_observed: &mut Option<Point3>) -> Option<GridRow> {
+        if self.sensor_floor_dbm.is_some_and(|f| sample.rssi_dbm <= f) {
+            return None;
+        }
+        let (rho, innovation) = match (*last_observed, self.decorrelation_m) {
+            (Some(previous), Some(d)) => {
+                let rho = shadowing_correlation(&previous, &sample.position, d);
+                (rho, innovation_std(rho))
+            }
+            _ => (0.0, 1.0),
+        };
+        let first = last_observed.is_none();
+        *last_observed = Some(sample.position);
+        Some(GridRow {
+            rssi_dbm: sample.rssi_dbm,
+            kappa_db: self.channel.kappa_db(sample.position.z_m),
+            first,
+            rho,
+            innovation,
+            u: (1.0 - rho) / innovation,
+        })
+    }
+
+    /// The exact sums at `point` over `samples`, row by row as
+    /// [`GridCache::update`] adds them (so the same bits).
+    fn exact_sums(&self, point: Point3, samples: &[Sample]) -> CellSums {
+        let mut sums = CellSums::at(point);
+        let mut last_observed = None;
+        for sample in samples {
+            if let Some(row) = self.row(sample, &mut last_observed) {
+                sums.add(&row, exact_log_distance(&point, sample));
+            }
+        }
+        sums
+    }
+}
+
+/// `log10` of the distance from a cell to a sample, floored at [`MIN_DISTANCE_M`].
+#[inline(always)]
+fn exact_log_distance(point: &Point3, sample: &Sample) -> f64 {
+    point
+        .distance_m(&sample.position)
+        .max(MIN_DISTANCE_M)
+        .log10()
 }
 
 impl GridLayout {
@@ -2145,8 +2352,8 @@ impl GridLayout {
     }
 }
 
-/// Grid cells a [`GridCache`] update takes at a time (distances, then
-/// logarithms, then sums).
+/// Grid cells a [`GridCache`] update takes at a time (squared distances,
+/// then their bounded logarithms, then the sums).
 const GRID_UPDATE_BLOCK: usize = 16;
 
 impl GridCache {
@@ -2156,18 +2363,9 @@ impl GridCache {
         let history_matches = self.seen <= samples.len()
             && (self.seen == 0 || self.last.as_ref() == Some(&samples[self.seen - 1]));
         if self.layout.as_ref() != Some(&layout) || !history_matches {
-            self.cells = layout
-                .cells()
-                .into_iter()
-                .map(|point| CellSums {
-                    point,
-                    shift_dbm: 0.0,
-                    previous_db: 0.0,
-                    vv: 0.0,
-                    uv: 0.0,
-                    uu: 0.0,
-                })
-                .collect();
+            self.screened = layout.cells().into_iter().map(CellSums::at).collect();
+            self.exact.clear();
+            self.bound = ScreenBound::default();
             self.seen = 0;
             self.last_observed = None;
             self.layout = Some(layout);
@@ -2175,6 +2373,7 @@ impl GridCache {
         let Some(layout) = &self.layout else {
             return;
         };
+        let min_squared = MIN_DISTANCE_M * MIN_DISTANCE_M;
         for (index, sample) in samples.iter().enumerate().skip(self.seen) {
             if crate::cancel::cancelled() {
                 // Sums over the samples before `index` exactly: a later
@@ -2183,70 +2382,66 @@ impl GridCache {
                 self.last = index.checked_sub(1).and_then(|i| samples.get(i)).copied();
                 return;
             }
-            if layout
-                .sensor_floor_dbm
-                .is_some_and(|f| sample.rssi_dbm <= f)
-            {
+            let Some(row) = layout.row(sample, &mut self.last_observed) else {
                 continue;
-            }
-            let kappa_db = layout.channel.kappa_db(sample.position.z_m);
-            let (rho, innovation) = match (self.last_observed, layout.decorrelation_m) {
-                (Some(previous), Some(d)) => {
-                    let rho = shadowing_correlation(&previous, &sample.position, d);
-                    (rho, innovation_std(rho))
-                }
-                _ => (0.0, 1.0),
             };
-            let first = self.last_observed.is_none();
-            self.last_observed = Some(sample.position);
-            let u = (1.0 - rho) / innovation;
-            // In blocks of cells: the distances first (packed square roots),
-            // then their logarithms, then the sums, each cell's operations
-            // the same as one cell at a time, so the same bits.
-            for block in self.cells.chunks_mut(GRID_UPDATE_BLOCK) {
+            self.bound.add(&row, sample, layout);
+            let p = &sample.position;
+            for block in self.screened.chunks_mut(GRID_UPDATE_BLOCK) {
                 let mut log_distance = [0.0; GRID_UPDATE_BLOCK];
                 let log_distance = &mut log_distance[..block.len()];
                 for (l, cell) in log_distance.iter_mut().zip(block.iter()) {
-                    *l = cell.point.distance_m(&sample.position).max(MIN_DISTANCE_M);
-                }
-                for l in log_distance.iter_mut() {
-                    *l = l.log10();
+                    let (dx, dy, dz) = (
+                        cell.point.x_m - p.x_m,
+                        cell.point.y_m - p.y_m,
+                        cell.point.z_m - p.z_m,
+                    );
+                    *l = log10_of_root((dx * dx + dy * dy + dz * dz).max(min_squared));
                 }
                 for (cell, l) in block.iter_mut().zip(log_distance.iter()) {
-                    let a = sample.rssi_dbm + kappa_db * l;
-                    if first {
-                        cell.shift_dbm = a;
-                    }
-                    let b = a - cell.shift_dbm;
-                    let v = (b - rho * cell.previous_db) / innovation;
-                    cell.previous_db = b;
-                    cell.vv += v * v;
-                    cell.uv += u * v;
-                    cell.uu += u * u;
+                    cell.add(&row, *l);
                 }
+            }
+            for cell in self.exact.values_mut() {
+                let l = exact_log_distance(&cell.point, sample);
+                cell.add(&row, l);
             }
         }
         self.seen = samples.len();
         self.last = samples.last().copied();
     }
 
-    fn costs(&self) -> Vec<f64> {
-        self.cells
-            .iter()
-            .map(|c| {
-                let cost = 0.5 * (c.vv - c.uv * c.uv / c.uu.max(f64::MIN_POSITIVE)).max(0.0);
-                if cost.is_finite() {
-                    cost
-                } else {
-                    f64::INFINITY
-                }
-            })
+    /// The exact cost of cell `i`, its sums computed over the samples summed
+    /// so far if no selection needed them before.
+    fn exact_cost(&mut self, i: usize, samples: &[Sample]) -> f64 {
+        if let Some(sums) = self.exact.get(&i) {
+            return sums.cost();
+        }
+        let (Some(layout), Some(cell)) = (&self.layout, self.screened.get(i)) else {
+            return f64::INFINITY;
+        };
+        let sums = layout.exact_sums(cell.point, &samples[..self.seen.min(samples.len())]);
+        self.exact.insert(i, sums);
+        sums.cost()
+    }
+
+    /// Every cell's exact cost (each cell's sums kept from now on).
+    #[cfg(test)]
+    fn exact_costs(&mut self, samples: &[Sample]) -> Vec<f64> {
+        (0..self.screened.len())
+            .map(|i| self.exact_cost(i, samples))
             .collect()
     }
 }
 
 /// Grid of `points_per_axis` over the box; LM starts at the lowest local
 /// minima of the grid, then the lowest cells, `multistarts` in all.
+///
+/// The cells are screened by their cost bounds ([`GridCache`]); the exact
+/// cost is taken only where a bound leaves the choice open, and the choice
+/// is then the one the exact costs of every cell give: the local minima
+/// (no neighbour strictly lower) in cell order, sorted by cost (ties in
+/// cell order), then, if fewer than `multistarts`, the lowest other cells.
 fn grid_starts(
     samples: &[Sample],
     config: &BatchSolverConfig<'_>,
@@ -2268,60 +2463,12 @@ fn grid_starts(
     let g = layout.points_per_axis;
     let gz = layout.z_layers();
     cache.update(samples, layout);
-    let costs = cache.costs();
-    let index = |ix: usize, iy: usize, iz: usize| (iz * g + iy) * g + ix;
-    let mut minima = Vec::new();
-    for iz in 0..gz {
-        for iy in 0..g {
-            for ix in 0..g {
-                let c = costs[index(ix, iy, iz)];
-                let mut is_min = true;
-                for (dx, dy) in [
-                    (-1i64, -1i64),
-                    (-1, 0),
-                    (-1, 1),
-                    (0, -1),
-                    (0, 1),
-                    (1, -1),
-                    (1, 0),
-                    (1, 1),
-                ] {
-                    let (nx, ny) = (ix as i64 + dx, iy as i64 + dy);
-                    if nx >= 0
-                        && ny >= 0
-                        && (nx as usize) < g
-                        && (ny as usize) < g
-                        && costs[index(nx as usize, ny as usize, iz)] < c
-                    {
-                        is_min = false;
-                        break;
-                    }
-                }
-                if is_min {
-                    minima.push(index(ix, iy, iz));
-                }
-            }
-        }
-    }
-    let by_cost = |a: &usize, b: &usize| costs[*a].total_cmp(&costs[*b]);
-    minima.sort_by(by_cost);
-    let mut chosen: Vec<usize> = minima.into_iter().take(multistarts).collect();
-    if chosen.len() < multistarts {
-        let mut all: Vec<usize> = (0..costs.len()).collect();
-        all.sort_by(by_cost);
-        for i in all {
-            if chosen.len() >= multistarts {
-                break;
-            }
-            if !chosen.contains(&i) {
-                chosen.push(i);
-            }
-        }
-    }
+    let chosen = lowest_cells(cache, samples, g, gz, multistarts);
+    let cells = cache.screened.len();
     let starts = chosen
         .into_iter()
         .map(|i| {
-            cache.cells[i]
+            cache.screened[i]
                 .point
                 .to_vector(dims)
                 .iter()
@@ -2329,8 +2476,96 @@ fn grid_starts(
                 .collect()
         })
         .collect();
-    (starts, costs.len())
+    (starts, cells)
 }
+
+/// The `count` cells [`grid_starts`] starts from, by index.
+fn lowest_cells(
+    cache: &mut GridCache,
+    samples: &[Sample],
+    g: usize,
+    gz: usize,
+    count: usize,
+) -> Vec<usize> {
+    let cells = cache.screened.len();
+    if count == 0 || cells == 0 {
+        return Vec::new();
+    }
+    let bounds: Vec<(f64, f64)> = cache
+        .screened
+        .iter()
+        .map(|c| cache.bound.cost_bounds(c))
+        .collect();
+    let neighbours = |i: usize| {
+        let (ix, iy, iz) = (i % g, (i / g) % g, i / (g * g));
+        NEIGHBOURS.iter().filter_map(move |(dx, dy)| {
+            let (nx, ny) = (ix as i64 + dx, iy as i64 + dy);
+            (nx >= 0 && ny >= 0 && (nx as usize) < g && (ny as usize) < g)
+                .then(|| (iz * g + ny as usize) * g + nx as usize)
+        })
+    };
+    debug_assert_eq!(cells, g * g * gz);
+    // A local minimum for certain: no neighbour can be lower. Possibly one:
+    // no neighbour is lower for certain.
+    let certain: Vec<usize> = (0..cells)
+        .filter(|&i| neighbours(i).all(|j| bounds[j].0 >= bounds[i].1))
+        .collect();
+    let mut candidates: Vec<usize> = (0..cells)
+        .filter(|&i| neighbours(i).all(|j| bounds[j].1 >= bounds[i].0))
+        .collect();
+    if certain.len() >= count {
+        // The `count` lowest minima cost at most the count-th lowest upper
+        // bound of the certain ones.
+        let mut uppers: Vec<f64> = certain.iter().map(|&i| bounds[i].1).collect();
+        uppers.sort_by(f64::total_cmp);
+        let threshold = uppers[count - 1];
+        candidates.retain(|&i| bounds[i].0 <= threshold);
+    }
+    let mut minima: Vec<(usize, f64)> = Vec::new();
+    for &i in &candidates {
+        let c = cache.exact_cost(i, samples);
+        let lower_neighbour = neighbours(i).any(|j| cache.exact_cost(j, samples) < c);
+        if !lower_neighbour {
+            minima.push((i, c));
+        }
+    }
+    // Stable: equal costs stay in cell order.
+    minima.sort_by(|a, b| a.1.total_cmp(&b.1));
+    let mut chosen: Vec<usize> = minima.into_iter().take(count).map(|(i, _)| i).collect();
+    if chosen.len() < count {
+        // Every minimum is chosen; the rest are the lowest other cells, each
+        // costing at most the count-th lowest upper bound of all.
+        let mut uppers: Vec<f64> = bounds.iter().map(|b| b.1).collect();
+        uppers.sort_by(f64::total_cmp);
+        let threshold = uppers[count.min(cells) - 1];
+        let mut lowest: Vec<(usize, f64)> = (0..cells)
+            .filter(|&i| bounds[i].0 <= threshold)
+            .map(|i| (i, cache.exact_cost(i, samples)))
+            .collect();
+        lowest.sort_by(|a, b| a.1.total_cmp(&b.1));
+        for (i, _) in lowest {
+            if chosen.len() >= count {
+                break;
+            }
+            if !chosen.contains(&i) {
+                chosen.push(i);
+            }
+        }
+    }
+    chosen
+}
+
+/// The eight neighbours of a grid cell in its layer.
+const NEIGHBOURS: [(i64, i64); 8] = [
+    (-1, -1),
+    (-1, 0),
+    (-1, 1),
+    (0, -1),
+    (0, 1),
+    (1, -1),
+    (1, 0),
+    (1, 1),
+];
 
 /// Cramér–Rao bound on the horizontal position error, m, for a source at
 /// `source` seen from `samples` (in flight order) with shadowing σ, i.i.d. or
@@ -2593,16 +2828,20 @@ mod tests {
             };
             let mut at_once = GridCache::default();
             at_once.update(&samples, layout.clone());
+            // Every cell's exact sums kept from the first leg on, then added
+            // to leg by leg.
             let mut by_leg = GridCache::default();
-            for n in (10..=samples.len()).step_by(10) {
+            by_leg.update(&samples[..10], layout.clone());
+            by_leg.exact_costs(&samples[..10]);
+            for n in (20..=samples.len()).step_by(10) {
                 by_leg.update(&samples[..n], layout.clone());
             }
             let problem = ProfiledMlProblem::new(&samples, &channel, 2, roi.z_min_m)
                 .with_decorrelation(decorrelation_m);
-            let costs = at_once.costs();
+            let costs = at_once.exact_costs(&samples);
+            let leg_costs = by_leg.exact_costs(&samples);
             assert_eq!(costs.len(), 49);
-            for (cell, (cost, leg_cost)) in
-                at_once.cells.iter().zip(costs.iter().zip(by_leg.costs()))
+            for (cell, (cost, leg_cost)) in at_once.screened.iter().zip(costs.iter().zip(leg_costs))
             {
                 let exact = problem.cost(&[cell.point.x_m, cell.point.y_m]);
                 assert!(
@@ -2612,5 +2851,161 @@ mod tests {
                 assert_eq!(cost.to_bits(), leg_cost.to_bits());
             }
         }
+    }
+
+    /// Samples over `roi` for the grid tests: noise-free, noisy or flat,
+    /// some of them repeated, some below a floor.
+    fn grid_test_samples(rng: &mut SeededRng, roi: &RegionOfInterest, kind: usize) -> Vec<Sample> {
+        let channel = ChannelConfig::default();
+        let source = Point3::new(
+            rng.uniform_in(roi.x_min_m - 200.0, roi.x_max_m + 200.0),
+            rng.uniform_in(roi.y_min_m - 200.0, roi.y_max_m + 200.0),
+            0.0,
+        );
+        let count = 3 + (rng.uniform() * 80.0) as usize;
+        let mut samples: Vec<Sample> = (0..count)
+            .map(|_| {
+                let p = Point3::new(
+                    rng.uniform_in(roi.x_min_m, roi.x_max_m),
+                    rng.uniform_in(roi.y_min_m, roi.y_max_m),
+                    rng.uniform_in(20.0, 120.0),
+                );
+                let r = match kind % 3 {
+                    0 => channel.mean_rssi_dbm(-20.0, &source, &p),
+                    1 => channel.mean_rssi_dbm(-20.0, &source, &p) + 6.0 * rng.standard_normal(),
+                    _ => -70.0,
+                };
+                Sample::new(p, r)
+            })
+            .collect();
+        if kind.is_multiple_of(2) {
+            let again: Vec<Sample> = samples.iter().take(4).copied().collect();
+            samples.extend(again);
+        }
+        samples
+    }
+
+    fn grid_test_layout(rng: &mut SeededRng, roi: &RegionOfInterest, kind: usize) -> GridLayout {
+        let (lower, upper) = roi.bounds();
+        GridLayout {
+            channel: ChannelConfig::default(),
+            points_per_axis: 2 + (rng.uniform() * 14.0) as usize,
+            lower,
+            upper,
+            z_fixed_m: roi.z_min_m,
+            decorrelation_m: (kind % 4 < 2).then(|| rng.uniform_in(10.0, 300.0)),
+            sensor_floor_dbm: kind.is_multiple_of(5).then_some(-80.0),
+        }
+    }
+
+    #[test]
+    fn screened_bounds_hold_the_exact_cost_at_every_cell() {
+        let mut rng = SeededRng::from_seed(4711);
+        let roi = RegionOfInterest::ground(-400.0, 500.0, -300.0, 350.0);
+        let mut widest: f64 = 0.0;
+        for kind in 0..40 {
+            let samples = grid_test_samples(&mut rng, &roi, kind);
+            let layout = grid_test_layout(&mut rng, &roi, kind);
+            let mut cache = GridCache::default();
+            // In two steps, as a session's legs add to the sums.
+            let half = samples.len() / 2;
+            cache.update(&samples[..half], layout.clone());
+            cache.update(&samples, layout);
+            for i in 0..cache.screened.len() {
+                let (lower, upper) = cache.bound.cost_bounds(&cache.screened[i]);
+                let exact = cache.exact_cost(i, &samples);
+                assert!(
+                    lower <= exact && exact <= upper,
+                    "{kind}: {lower} {exact} {upper}"
+                );
+                widest = widest.max((upper - lower) / (1.0 + exact));
+            }
+        }
+        // Tight enough to leave almost every cell to the screen alone.
+        assert!(widest < 1e-6, "widest relative bound {widest:e}");
+    }
+
+    /// The starts of the exact grid: every cell's exact cost, the local
+    /// minima in cell order sorted by cost, then the lowest other cells.
+    fn exact_grid_starts(costs: &[f64], g: usize, gz: usize, count: usize) -> Vec<usize> {
+        let index = |ix: usize, iy: usize, iz: usize| (iz * g + iy) * g + ix;
+        let mut minima = Vec::new();
+        for iz in 0..gz {
+            for iy in 0..g {
+                for ix in 0..g {
+                    let c = costs[index(ix, iy, iz)];
+                    let lower_neighbour = NEIGHBOURS.iter().any(|(dx, dy)| {
+                        let (nx, ny) = (ix as i64 + dx, iy as i64 + dy);
+                        nx >= 0
+                            && ny >= 0
+                            && (nx as usize) < g
+                            && (ny as usize) < g
+                            && costs[index(nx as usize, ny as usize, iz)] < c
+                    });
+                    if !lower_neighbour {
+                        minima.push(index(ix, iy, iz));
+                    }
+                }
+            }
+        }
+        let by_cost = |a: &usize, b: &usize| costs[*a].total_cmp(&costs[*b]);
+        minima.sort_by(by_cost);
+        let mut chosen: Vec<usize> = minima.into_iter().take(count).collect();
+        let mut all: Vec<usize> = (0..costs.len()).collect();
+        all.sort_by(by_cost);
+        for i in all {
+            if chosen.len() >= count {
+                break;
+            }
+            if !chosen.contains(&i) {
+                chosen.push(i);
+            }
+        }
+        chosen
+    }
+
+    #[test]
+    fn grid_starts_are_those_of_the_exact_grid() {
+        let mut rng = SeededRng::from_seed(8088);
+        let mut exact_share = 0.0;
+        let mut layers_tried = false;
+        for kind in 0..120 {
+            let roi = if kind % 7 == 3 {
+                layers_tried = true;
+                RegionOfInterest {
+                    x_min_m: -300.0,
+                    x_max_m: 300.0,
+                    y_min_m: -300.0,
+                    y_max_m: 300.0,
+                    z_min_m: 0.0,
+                    z_max_m: 60.0,
+                }
+            } else {
+                RegionOfInterest::ground(-300.0, 300.0, -250.0, 300.0)
+            };
+            let samples = grid_test_samples(&mut rng, &roi, kind);
+            let layout = grid_test_layout(&mut rng, &roi, kind);
+            let (g, gz) = (layout.points_per_axis, layout.z_layers());
+            let count = (rng.uniform() * 20.0) as usize;
+            let mut cache = GridCache::default();
+            cache.update(&samples, layout.clone());
+            let chosen = lowest_cells(&mut cache, &samples, g, gz, count);
+            exact_share += cache.exact.len() as f64 / cache.screened.len() as f64;
+            let mut reference = GridCache::default();
+            reference.update(&samples, layout);
+            let costs = reference.exact_costs(&samples);
+            assert_eq!(
+                chosen,
+                exact_grid_starts(&costs, g, gz, count),
+                "case {kind}"
+            );
+        }
+        assert!(layers_tried);
+        // What the screen saves: on average most cells never need their exact cost.
+        assert!(
+            exact_share / 120.0 < 0.6,
+            "exact share {}",
+            exact_share / 120.0
+        );
     }
 }
