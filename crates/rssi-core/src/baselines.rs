@@ -41,7 +41,10 @@ pub struct GridFit {
 /// and the cost is scanned over a regular grid of the ROI's horizontal box
 /// with spacing `step_m` ([`GRID_FIT_STEP_M`] by default), nodes at
 /// `x_min + i·step` up to the box's edge. No polishing, no robust loss, no
-/// floor handling: it is deliberately plain. `None` with fewer than three
+/// floor handling: it is deliberately plain. The nodes are screened first by
+/// bounds on their cost from a cheaper logarithm (`GridFitScreen`) and only
+/// those the bounds cannot rule out are evaluated exactly: the full scan's
+/// first best node, bit for bit. `None` with fewer than three
 /// samples, a step that is not a positive number, or more than
 /// [`GRID_FIT_MAX_NODES`] nodes.
 pub fn grid_fit(
@@ -132,8 +135,8 @@ fn grid_fit_screened(
     Some((fit, kept))
 }
 
-/// Bounds on [`grid_fit`]'s cost at a node from [`log10_of_root`], about
-/// eight times cheaper than the exact cost's square root and `log10`.
+/// Bounds on [`grid_fit`]'s cost at a node from [`log10_of_root`] (no
+/// square root, no call to `log10`, packed into SIMD lanes).
 ///
 /// With `o_k` the exact offsets and `õ_k` the screen's, both costs are
 /// `‖P·o‖²` for the centring projection `P`, so their square roots differ by

@@ -511,6 +511,113 @@ impl ProfiledMlProblem {
         Some(if c.is_finite() { c } else { f64::INFINITY })
     }
 
+    /// Bounds on [`Self::cost_unless_above`] at `LANES` points, the other
+    /// parameters (the exponent scale) those of `x`, from the bounded
+    /// logarithm: `Above` when even the cost's lower bound over a prefix or
+    /// the whole lies above `bound`, else `(lower, upper)` around the exact
+    /// cost. `screen` must be this problem's, for `x`'s exponent scale.
+    ///
+    /// Each point's rows are a chain of dependent operations (the
+    /// whitening's state), and interleaved points let the processor overlap
+    /// the chains. The rows are shifted by each point's first implied power,
+    /// as [`Self::cost_unless_above`] sums them; no censored sample and no
+    /// factor over every pair (as [`RegionScreen::new`] requires), so each
+    /// row's link is to the row before it.
+    fn screened_costs_unless_above<const LANES: usize>(
+        &self,
+        points: [Point3; LANES],
+        x: &[f64],
+        bound: f64,
+        screen: &RegionScreen,
+    ) -> [ScreenedCost; LANES] {
+        let n = self.positions.len();
+        let s = self.exponent_scale(x);
+        let min_squared = MIN_DISTANCE_M * MIN_DISTANCE_M;
+        let check_prefix = n >= PREFIX_MIN_SAMPLES && bound.is_finite();
+        let mut first = [0.0; LANES];
+        let mut previous = [0.0; LANES];
+        let mut state = [0.0; LANES];
+        let (mut vv, mut uv, mut uu) = ([0.0; LANES], [0.0; LANES], 0.0);
+        let mut above = [false; LANES];
+        let mut log_distance = [[0.0; LANES]; PREFIX_CHECK_ROWS];
+        for k in 0..n {
+            if k % PREFIX_CHECK_ROWS == 0 {
+                let rows = PREFIX_CHECK_ROWS.min(n - k);
+                for (logs, position) in log_distance[..rows].iter_mut().zip(&self.positions[k..]) {
+                    for (l, p) in logs.iter_mut().zip(&points) {
+                        let (dx, dy, dz) = (
+                            p.x_m - position.x_m,
+                            p.y_m - position.y_m,
+                            p.z_m - position.z_m,
+                        );
+                        *l = log10_of_root((dx * dx + dy * dy + dz * dz).max(min_squared));
+                    }
+                }
+            }
+            let logs = &log_distance[k % PREFIX_CHECK_ROWS];
+            let slope = s * self.kappa_db[k];
+            let (u, weight) = (self.unit[k], self.sqrt_weights[k]);
+            for lane in 0..LANES {
+                let implied = self.rssi_dbm[k] + slope * logs[lane];
+                if k == 0 {
+                    first[lane] = implied;
+                }
+                let a = implied - first[lane];
+                let whitened = match (&self.innovations, &self.correlation) {
+                    (Some(steps), _) => {
+                        let (rho, inverse_std, gain) = steps[k];
+                        let predicted = rho * state[lane];
+                        let innovation = a - predicted;
+                        state[lane] = predicted + gain * innovation;
+                        innovation * inverse_std
+                    }
+                    (None, Some(links)) => {
+                        let (j, rho) = links[k];
+                        debug_assert!(rho == 0.0 || j + 1 == k);
+                        if rho != 0.0 && j < k {
+                            (a - rho * previous[lane]) / innovation_std(rho)
+                        } else {
+                            a
+                        }
+                    }
+                    (None, None) => a,
+                };
+                previous[lane] = a;
+                let v = whitened * weight;
+                vv[lane] += v * v;
+                uv[lane] += u * v;
+            }
+            uu += u * u;
+            if check_prefix && (k + 1) % PREFIX_CHECK_ROWS == 0 && k + 1 < n {
+                for lane in 0..LANES {
+                    let cost = 0.5 * (vv[lane] - uv[lane] * uv[lane] / uu.max(f64::MIN_POSITIVE));
+                    let lower = screen.lower_bound(cost, vv[lane], k + 1);
+                    above[lane] |= lower.is_finite()
+                        && lower > bound + PREFIX_BOUND_MARGIN * (bound.abs() + vv[lane]);
+                }
+                if above.iter().all(|a| *a) {
+                    return [const { ScreenedCost::Above }; LANES];
+                }
+            }
+        }
+        let prior = self
+            .prior_row()
+            .map_or(0.0, |w| 0.5 * (w * (s - 1.0)).powi(2));
+        std::array::from_fn(|lane| {
+            if above[lane] {
+                return ScreenedCost::Above;
+            }
+            let cost = 0.5 * (vv[lane] - uv[lane] * uv[lane] / uu.max(f64::MIN_POSITIVE));
+            let (lower, upper) = screen.bounds(cost, vv[lane], n);
+            let (lower, upper) = (lower + prior, upper + prior * (1.0 + 8.0 * f64::EPSILON));
+            if lower.is_finite() && upper.is_finite() {
+                ScreenedCost::Between(lower, upper)
+            } else {
+                ScreenedCost::Between(0.0, f64::INFINITY)
+            }
+        })
+    }
+
     pub fn len(&self) -> usize {
         self.positions.len()
     }
@@ -1168,15 +1275,13 @@ pub fn estimate_batch_with_cache(
         && let Some(c) = covariance.as_mut()
         && let Some(naive) = parameter_covariance(region_problem, x, covariance_sigma_db)
     {
-        let factor = likelihood_region_widening(
-            region_problem,
-            x,
-            c,
-            &naive,
-            covariance_sigma_db,
-            config.roi,
+        let scan = RegionScan {
+            roi: config.roi,
             points,
-        );
+            screened: true,
+        };
+        let factor =
+            likelihood_region_widening(region_problem, x, c, &naive, covariance_sigma_db, &scan);
         *c *= factor;
     }
     // The structure was itself estimated: allow for a more correlated one.
@@ -1969,6 +2074,175 @@ const PREFIX_MIN_SAMPLES: usize = 64;
 /// the likelihood region resolves.
 const PREFIX_BOUND_MARGIN: f64 = 1e-9;
 
+/// The likelihood-region scan's grid: `points × points` over the ROI, and
+/// whether the screen ([`RegionScreen`]) decides the points it can (the
+/// same verdicts as the exact cost; `false` only to test that).
+struct RegionScan<'a> {
+    roi: &'a RegionOfInterest,
+    points: usize,
+    screened: bool,
+}
+
+/// Points of the likelihood-region scan the screen takes at a time.
+const SCAN_LANES: usize = 4;
+
+/// What the screened scan knows of a point's cost.
+enum ScreenedCost {
+    /// Above the bound, for certain.
+    Above,
+    /// Between these bounds.
+    Between(f64, f64),
+}
+
+/// The bounds of the likelihood-region scan's screen, fixed by the problem.
+///
+/// The exact and the screened cost are both `½‖P·v‖²` (plus the exponent
+/// prior's row, the same for both) with `P` the projection off `u = M·1`,
+/// and the shift by the first implied power lies along `u`, so over any
+/// prefix of the rows their square roots differ by at most the norm of
+/// the rows' differences. Each row's difference is bounded by carrying the
+/// implied powers' bound (the logarithm's bound times `|s·κ_k|`, plus the
+/// rounding of each path) through the whitening with absolute values,
+/// together with a bound on the rows' size for the rounding of the sums.
+/// Every term is doubled.
+struct RegionScreen {
+    /// `Σ_{j≤k}` of the squared bound on row `j`'s difference, by row.
+    prefix_error_sq: Vec<f64>,
+    /// `Σ_{j≤k}` of the squared bound on row `j`'s size, by row.
+    prefix_size_sq: Vec<f64>,
+}
+
+impl RegionScreen {
+    /// The screen of `problem` at exponent scale `s` for points in `roi`;
+    /// `None` where the scan's prefix rule does not apply (censored
+    /// samples, a factor over every pair).
+    fn new(problem: &ProfiledMlProblem, roi: &RegionOfInterest, s: f64) -> Option<Self> {
+        if problem.censored.contains(&true) || problem.pair_factor.is_some() || !s.is_finite() {
+            return None;
+        }
+        let (lower, upper) = roi.bounds();
+        let rounding = 8.0 * f64::EPSILON;
+        // Each row's implied-power error and size, dB.
+        let rows: Vec<(f64, f64)> = problem
+            .positions
+            .iter()
+            .zip(problem.rssi_dbm.iter().zip(&problem.kappa_db))
+            .map(|(p, (r, k))| {
+                let far_sq: f64 = [p.x_m, p.y_m, p.z_m]
+                    .iter()
+                    .enumerate()
+                    .map(|(axis, v)| {
+                        let (lo, hi) = match (lower.get(axis), upper.get(axis)) {
+                            (Some(lo), Some(hi)) => (*lo, *hi),
+                            _ => (problem.z_fixed_m, problem.z_fixed_m),
+                        };
+                        (v - lo).abs().max((v - hi).abs()).powi(2)
+                    })
+                    .sum();
+                let max_abs_log = MIN_DISTANCE_M
+                    .log10()
+                    .abs()
+                    .max(far_sq.sqrt().max(1.0).log10())
+                    + 1.0;
+                let slope = (s * k).abs();
+                let size = r.abs() + slope * max_abs_log;
+                (slope * LOG10_OF_ROOT_ERROR_BOUND + rounding * size, size)
+            })
+            .collect();
+        // The shifted rows are at most twice the largest size.
+        let shifted_size = 2.0 * rows.iter().map(|r| r.1).fold(0.0, f64::max);
+        let (mut state_error, mut state_size) = (0.0f64, 0.0f64);
+        let mut prefix_error_sq = Vec::with_capacity(rows.len());
+        let mut prefix_size_sq = Vec::with_capacity(rows.len());
+        let (mut error_sq, mut size_sq) = (0.0, 0.0);
+        for (k, (offset_error, _)) in rows.iter().enumerate() {
+            let (error, size) = match (&problem.innovations, &problem.correlation) {
+                (Some(steps), _) => {
+                    let (rho, inverse_std, gain) = steps[k];
+                    let innovation_size = shifted_size + rho.abs() * state_size;
+                    let innovation_error =
+                        offset_error + rho.abs() * state_error + rounding * innovation_size;
+                    state_size = rho.abs() * state_size + gain.abs() * innovation_size;
+                    state_error = rho.abs() * state_error
+                        + gain.abs() * innovation_error
+                        + rounding * state_size;
+                    (
+                        innovation_error * inverse_std.abs(),
+                        innovation_size * inverse_std.abs(),
+                    )
+                }
+                (None, Some(links)) => {
+                    let (j, rho) = links[k];
+                    if rho != 0.0 && j < k {
+                        let scale = 1.0 / innovation_std(rho);
+                        let size = shifted_size * (1.0 + rho.abs());
+                        (
+                            (offset_error + rho.abs() * rows[j].0 + rounding * size) * scale,
+                            size * scale,
+                        )
+                    } else {
+                        (offset_error + rounding * shifted_size, shifted_size)
+                    }
+                }
+                (None, None) => (offset_error + rounding * shifted_size, shifted_size),
+            };
+            let weight = problem.sqrt_weights[k].abs();
+            let row_error = 2.0 * (error + rounding * size) * weight;
+            error_sq += row_error * row_error;
+            size_sq += (size * weight).powi(2);
+            prefix_error_sq.push(error_sq);
+            prefix_size_sq.push(size_sq);
+        }
+        Some(Self {
+            prefix_error_sq,
+            prefix_size_sq,
+        })
+    }
+
+    /// A lower bound on the exact cost of the whole flight, from the
+    /// screened cost `cost` of its first `rows` rows (sums `Σv² = vv`).
+    fn lower_bound(&self, cost: f64, vv: f64, rows: usize) -> f64 {
+        self.bounds_over(cost, vv, rows).0 - self.sums_rounding(self.rows(), 0.0)
+    }
+
+    /// `(lower, upper)` on the exact cost from the screened cost `cost` of
+    /// the first `rows` rows (`Σv² = vv`).
+    fn bounds(&self, cost: f64, vv: f64, rows: usize) -> (f64, f64) {
+        let (lower, upper) = self.bounds_over(cost, vv, rows);
+        let exact = self.sums_rounding(rows, 0.0);
+        (lower - exact, upper + exact)
+    }
+
+    fn rows(&self) -> usize {
+        self.prefix_error_sq.len()
+    }
+
+    /// The rounding of a cost's sums over `rows` rows: on the exact rows'
+    /// sizes, and on the screened ones' `Σv² = screened_vv`.
+    fn sums_rounding(&self, rows: usize, screened_vv: f64) -> f64 {
+        let size_sq = rows
+            .checked_sub(1)
+            .and_then(|k| self.prefix_size_sq.get(k))
+            .copied()
+            .unwrap_or(0.0);
+        16.0 * (rows as f64 + 2.0) * f64::EPSILON * (size_sq + screened_vv + 1.0)
+    }
+
+    /// Bounds on the exact *mathematical* cost of the first `rows` rows
+    /// from their screened cost (its own rounding allowed for).
+    fn bounds_over(&self, cost: f64, vv: f64, rows: usize) -> (f64, f64) {
+        let error = rows
+            .checked_sub(1)
+            .and_then(|k| self.prefix_error_sq.get(k))
+            .map_or(f64::INFINITY, |e| e.sqrt());
+        let screened = self.sums_rounding(rows, vv.max(0.0));
+        let root = |c: f64| (2.0 * c.max(0.0)).sqrt();
+        let lower = 0.5 * (root(cost - screened) - error).max(0.0).powi(2);
+        let upper = 0.5 * (root(cost + screened) + error).powi(2);
+        (lower, upper)
+    }
+}
+
 /// The factor (≥ 1) by which the covariance `c` of the fit of `problem` at
 /// `x` must grow for its 95 % ellipse to hold the likelihood-ratio region:
 /// every point `p` of a `points × points` grid over the ROI (horizontal; the
@@ -1988,9 +2262,9 @@ fn likelihood_region_widening(
     c: &DMatrix<f64>,
     naive: &DMatrix<f64>,
     sigma_db: f64,
-    roi: &RegionOfInterest,
-    points: usize,
+    scan: &RegionScan<'_>,
 ) -> f64 {
+    let (roi, points) = (scan.roi, scan.points);
     let chi_square = chi_square_2d(ELLIPSE_PROBABILITY);
     let h = c.view((0, 0), (2, 2)).into_owned();
     let naive_trace = naive[(0, 0)] + naive[(1, 1)];
@@ -2003,21 +2277,50 @@ fn likelihood_region_widening(
     let points = points.max(2);
     let mut at = x.to_vec();
     let mut widest = chi_square;
+    let screen =
+        RegionScreen::new(problem, roi, problem.exponent_scale(x)).filter(|_| scan.screened);
+    let bound = best + threshold;
+    let grid = |i: usize, lo: f64, hi: f64| lo + i as f64 / (points - 1) as f64 * (hi - lo);
     for iy in 0..points {
-        for ix in 0..points {
-            let u = ix as f64 / (points - 1) as f64;
-            let v = iy as f64 / (points - 1) as f64;
-            at[0] = roi.x_min_m + u * (roi.x_max_m - roi.x_min_m);
-            at[1] = roi.y_min_m + v * (roi.y_max_m - roi.y_min_m);
-            match problem.cost_unless_above(&at, best + threshold) {
-                None => continue,
-                Some(cost) if cost - best > threshold => continue,
-                Some(_) => {}
-            }
-            let d = nalgebra::Vector2::new(at[0] - x[0], at[1] - x[1]);
-            let m = (d.transpose() * inverse.fixed_view::<2, 2>(0, 0) * d)[(0, 0)];
-            if m.is_finite() {
-                widest = widest.max(m);
+        for first_ix in (0..points).step_by(SCAN_LANES) {
+            // The screen decides the points far from the threshold, a few at
+            // a time (the subtraction is monotone, so its verdict is the
+            // exact cost's); the exact cost decides the rest.
+            let lane_ix: [usize; SCAN_LANES] =
+                std::array::from_fn(|lane| (first_ix + lane).min(points - 1));
+            let lane_point = |lane: usize| {
+                Point3::new(
+                    grid(lane_ix[lane], roi.x_min_m, roi.x_max_m),
+                    grid(iy, roi.y_min_m, roi.y_max_m),
+                    problem.point(x).z_m,
+                )
+            };
+            let verdicts = screen.as_ref().map(|screen| {
+                problem.screened_costs_unless_above::<SCAN_LANES>(
+                    std::array::from_fn(lane_point),
+                    x,
+                    bound,
+                    screen,
+                )
+            });
+            for lane in 0..SCAN_LANES.min(points - first_ix) {
+                at[0] = lane_point(lane).x_m;
+                at[1] = lane_point(lane).y_m;
+                match verdicts.as_ref().map(|v| &v[lane]) {
+                    Some(ScreenedCost::Above) => continue,
+                    Some(ScreenedCost::Between(lower, _)) if lower - best > threshold => continue,
+                    Some(ScreenedCost::Between(_, upper)) if upper - best <= threshold => {}
+                    _ => match problem.cost_unless_above(&at, bound) {
+                        None => continue,
+                        Some(cost) if cost - best > threshold => continue,
+                        Some(_) => {}
+                    },
+                }
+                let d = nalgebra::Vector2::new(at[0] - x[0], at[1] - x[1]);
+                let m = (d.transpose() * inverse.fixed_view::<2, 2>(0, 0) * d)[(0, 0)];
+                if m.is_finite() {
+                    widest = widest.max(m);
+                }
             }
         }
     }
@@ -2068,7 +2371,7 @@ pub fn ml_covariance(problem: &ProfiledMlProblem, x: &[f64], sigma_db: f64) -> O
 /// sequence either way: a kept cache gives bit-identical costs to a fresh one.
 ///
 /// Every cell's sums are kept *screened*: with the bounded logarithm
-/// ([`crate::bounded_log`]) instead of `log10`, about eight times cheaper,
+/// ([`crate::bounded_log`]) instead of `log10`, packed into SIMD lanes,
 /// with a bound on how far each screened cost can lie from the exact one.
 /// The exact sums are kept only for the cells a start selection could not
 /// decide without them (the candidate minima and their neighbours), so the
@@ -2721,8 +3024,14 @@ mod tests {
     /// the exponent estimated under a prior; bounds at and just below the
     /// cost); it does give up on most points far from the samples' optimum,
     /// which is the likelihood scan's saving.
-    #[test]
-    fn the_cost_with_a_prefix_bound_is_the_cost_or_above_the_bound() {
+    /// Problems over one 80-sample flight for the prefix-bound tests: i.i.d.,
+    /// AR(1), the nugget filter, IRLS weights, the exponent under a prior;
+    /// with the ROI and the source.
+    fn prefix_test_problems() -> (
+        Vec<(&'static str, ProfiledMlProblem)>,
+        RegionOfInterest,
+        Point3,
+    ) {
         let config = SessionConfig::default();
         let (channel, roi) = (config.channel, config.roi);
         let mut rng = SeededRng::from_seed(11);
@@ -2746,7 +3055,7 @@ mod tests {
                 .map(|k| 0.2 + (k % 5) as f64 * 0.3)
                 .collect(),
         );
-        let problems = [
+        let problems = vec![
             ("iid", base.clone()),
             ("ar1", base.clone().with_decorrelation(Some(30.0))),
             ("nugget", base.clone().with_correlation(Some(30.0), 0.4)),
@@ -2757,9 +3066,21 @@ mod tests {
                     .with_exponent_estimation(true)
                     .with_exponent_prior(Some(0.2), 4.0),
             ),
+            (
+                "short nugget",
+                ProfiledMlProblem::new(&samples[..40], &channel, 2, roi.z_min_m)
+                    .with_correlation(Some(30.0), 0.4),
+            ),
         ];
+        (problems, roi, source)
+    }
+
+    #[test]
+    fn the_cost_with_a_prefix_bound_is_the_cost_or_above_the_bound() {
+        let (problems, roi, source) = prefix_test_problems();
+        let problems = &problems[..5];
         let (mut checked, mut far, mut pruned_far) = (0, 0, 0);
-        for (name, problem) in &problems {
+        for (name, problem) in problems {
             let best = problem.cost(&[source.x_m, source.y_m, 1.0]);
             for iy in 0..15 {
                 for ix in 0..15 {
@@ -2795,6 +3116,166 @@ mod tests {
         assert!(
             2 * pruned_far > far,
             "pruned only {pruned_far} of {far} far points"
+        );
+    }
+
+    /// The screen's verdict at the one point `x`.
+    fn screened_at(
+        problem: &ProfiledMlProblem,
+        x: &[f64],
+        bound: f64,
+        screen: &RegionScreen,
+    ) -> ScreenedCost {
+        let [verdict] = problem.screened_costs_unless_above([problem.point(x)], x, bound, screen);
+        verdict
+    }
+
+    #[test]
+    fn the_screened_cost_holds_the_exact_cost_or_is_above_the_bound() {
+        let (problems, roi, source) = prefix_test_problems();
+        let (mut far, mut decided_far) = (0, 0);
+        let mut widest: f64 = 0.0;
+        for (name, problem) in &problems {
+            let best = problem.cost(&[source.x_m, source.y_m, 1.0]);
+            let screen = RegionScreen::new(problem, &roi, 0.9).unwrap();
+            for iy in 0..15 {
+                for ix in 0..15 {
+                    let x = [
+                        roi.x_min_m + (roi.x_max_m - roi.x_min_m) * ix as f64 / 14.0,
+                        roi.y_min_m + (roi.y_max_m - roi.y_min_m) * iy as f64 / 14.0,
+                        0.9,
+                    ];
+                    let cost = problem.cost(&x);
+                    for bound in [
+                        cost,
+                        cost * (1.0 - 1e-6),
+                        cost * 0.5,
+                        2.0 * cost,
+                        1.2 * best,
+                    ] {
+                        match screened_at(problem, &x, bound, &screen) {
+                            ScreenedCost::Above => assert!(
+                                cost > bound,
+                                "{name}: {cost} at {x:?} screened out below {bound}"
+                            ),
+                            ScreenedCost::Between(lower, upper) => {
+                                assert!(
+                                    lower <= cost && cost <= upper,
+                                    "{name} at {x:?}: {lower} {cost} {upper}"
+                                );
+                                widest = widest.max((upper - lower) / (1.0 + cost));
+                            }
+                        }
+                    }
+                    if cost > 1.6 * best {
+                        far += 1;
+                        let verdict = screened_at(problem, &x, 1.2 * best, &screen);
+                        if matches!(verdict, ScreenedCost::Above) {
+                            decided_far += 1;
+                        }
+                    }
+                }
+            }
+        }
+        // Each row's bound holds the rows' difference itself (the shift aside:
+        // unshifted rows), not only the costs made of them.
+        for (name, problem) in &problems {
+            let screen = RegionScreen::new(problem, &roi, 1.0).unwrap();
+            for k in 0..40 {
+                let at = [-600.0 + 30.0 * k as f64, 500.0 - 25.0 * k as f64, 1.0];
+                let p = problem.point(&at);
+                let exact = problem.transform(problem.implied_power(&at));
+                let screened: Vec<f64> = (0..problem.len())
+                    .map(|j| {
+                        let d = problem.positions[j].distance_m(&p).max(MIN_DISTANCE_M);
+                        problem.rssi_dbm[j] + problem.kappa_db[j] * log10_of_root(d * d)
+                    })
+                    .collect();
+                let screened = problem.transform(DVector::from_vec(screened));
+                let mut previous = 0.0;
+                for (j, (a, b)) in exact.iter().zip(screened.iter()).enumerate() {
+                    let row_bound = (screen.prefix_error_sq[j] - previous).sqrt();
+                    previous = screen.prefix_error_sq[j];
+                    assert!(
+                        (a - b).abs() <= row_bound,
+                        "{name}, row {j}: {a} {b} {row_bound:e}"
+                    );
+                }
+            }
+        }
+        // Tight, and deciding the far points without their exact cost.
+        assert!(widest < 1e-6, "widest relative bound {widest:e}");
+        assert!(far > 100 && 2 * decided_far > far, "{decided_far} of {far}");
+        // Censored samples and a factor over every pair are not screened.
+        let (_, problem) = &problems[0];
+        let mut censored = problem.clone();
+        censored.censored[3] = true;
+        assert!(RegionScreen::new(&censored, &roi, 1.0).is_none());
+    }
+
+    #[test]
+    fn the_screened_region_scan_gives_the_exact_scans_factor() {
+        let (problems, roi, source) = prefix_test_problems();
+        let (mut widened, mut just_outside) = (0, 0);
+        for (name, problem) in &problems {
+            let x = [source.x_m + 15.0, source.y_m - 10.0, 1.0];
+            for (variance_m2, sigma_db) in [(100.0, 4.0), (900.0, 4.0), (2500.0, 6.0), (40.0, 2.0)]
+            {
+                let c = DMatrix::from_row_slice(
+                    2,
+                    2,
+                    &[
+                        variance_m2,
+                        0.3 * variance_m2,
+                        0.3 * variance_m2,
+                        1.5 * variance_m2,
+                    ],
+                );
+                let naive = &c * 0.8;
+                let factor = |screened| {
+                    let scan = RegionScan {
+                        roi: &roi,
+                        points: 32,
+                        screened,
+                    };
+                    likelihood_region_widening(problem, &x, &c, &naive, sigma_db, &scan)
+                };
+                let exact = factor(false);
+                assert_eq!(
+                    factor(true).to_bits(),
+                    exact.to_bits(),
+                    "{name}, {variance_m2} m²"
+                );
+                if exact > 1.0 {
+                    widened += 1;
+                }
+                // Points just outside the region: a screen that let them in
+                // would widen the factor.
+                let threshold =
+                    0.5 * sigma_db * sigma_db * chi_square_2d(ELLIPSE_PROBABILITY) * 1.25;
+                let best = problem.cost(&x);
+                for iy in 0..32 {
+                    for ix in 0..32 {
+                        let at = [
+                            roi.x_min_m + (roi.x_max_m - roi.x_min_m) * ix as f64 / 31.0,
+                            roi.y_min_m + (roi.y_max_m - roi.y_min_m) * iy as f64 / 31.0,
+                            1.0,
+                        ];
+                        let excess = problem.cost(&at) - best - threshold;
+                        if excess > 0.0 && excess < 0.5 * threshold {
+                            just_outside += 1;
+                        }
+                    }
+                }
+            }
+        }
+        assert!(
+            widened >= 6,
+            "only {widened} scans widened: the test decides nothing"
+        );
+        assert!(
+            just_outside >= 20,
+            "only {just_outside} points near the regions' edges"
         );
     }
 
