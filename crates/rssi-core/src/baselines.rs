@@ -3,7 +3,7 @@
 //! [`crate::leg::estimate_leg`] on the first leg alone. Beside them, the plain
 //! grid fit ([`grid_fit`]) of issue 15: the bar a fit on real flights must beat.
 
-use super::bounded_log::{LOG10_OF_ROOT_ERROR_BOUND, log10_of_root};
+use super::bounded_log::{LOG10_OF_ROOT_ERROR_BOUND, log10_of_root, max_abs_log10_distance};
 use super::channel::MIN_DISTANCE_M;
 use super::config::{BaselineConfig, ChannelConfig};
 use super::geometry::{Point3, RegionOfInterest, Sample};
@@ -159,35 +159,14 @@ struct GridFitScreen {
 impl GridFitScreen {
     fn new(samples: &[Sample], kappa_db: &[f64], roi: &RegionOfInterest) -> Self {
         let n = samples.len() as f64;
-        // The largest |log10 d| a node of the ROI can meet.
-        let (mut lo, mut hi) = (
-            [roi.x_min_m, roi.y_min_m, roi.z_min_m],
-            [roi.x_max_m, roi.y_max_m, roi.z_max_m],
-        );
-        for s in samples {
-            for (axis, v) in [s.position.x_m, s.position.y_m, s.position.z_m]
-                .into_iter()
-                .enumerate()
-            {
-                lo[axis] = lo[axis].min(v);
-                hi[axis] = hi[axis].max(v);
-            }
-        }
-        let diagonal_m = lo
-            .iter()
-            .zip(&hi)
-            .map(|(a, b)| (b - a).powi(2))
-            .sum::<f64>()
-            .sqrt();
-        let max_abs_log = MIN_DISTANCE_M
-            .log10()
-            .abs()
-            .max(diagonal_m.max(1.0).log10())
-            + 1.0;
+        // Nodes lie in the ROI's horizontal box at its lowest height.
+        let (lower, upper) = ([roi.x_min_m, roi.y_min_m], [roi.x_max_m, roi.y_max_m]);
         let rounding = 8.0 * f64::EPSILON;
         let mut offset_error_sq = 0.0;
         let mut max_offset = 0.0f64;
         for (s, k) in samples.iter().zip(kappa_db) {
+            let max_abs_log =
+                max_abs_log10_distance(&s.position, &lower, &upper, roi.z_min_m, MIN_DISTANCE_M);
             let size = s.rssi_dbm.abs() + k.abs() * max_abs_log;
             let e = k.abs() * LOG10_OF_ROOT_ERROR_BOUND + rounding * size;
             offset_error_sq += e * e;

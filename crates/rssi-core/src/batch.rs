@@ -12,7 +12,7 @@ use std::sync::Arc;
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
-use super::bounded_log::{LOG10_OF_ROOT_ERROR_BOUND, log10_of_root};
+use super::bounded_log::{LOG10_OF_ROOT_ERROR_BOUND, log10_of_root, max_abs_log10_distance};
 use super::channel::{MIN_DISTANCE_M, innovation_std, shadowing_correlation};
 use super::config::{
     BatchConfig, ChannelConfig, CorrelationPairs, GlobalStart, GridSearch, LmConfig, PsoConfig,
@@ -2128,22 +2128,8 @@ impl RegionScreen {
             .iter()
             .zip(problem.rssi_dbm.iter().zip(&problem.kappa_db))
             .map(|(p, (r, k))| {
-                let far_sq: f64 = [p.x_m, p.y_m, p.z_m]
-                    .iter()
-                    .enumerate()
-                    .map(|(axis, v)| {
-                        let (lo, hi) = match (lower.get(axis), upper.get(axis)) {
-                            (Some(lo), Some(hi)) => (*lo, *hi),
-                            _ => (problem.z_fixed_m, problem.z_fixed_m),
-                        };
-                        (v - lo).abs().max((v - hi).abs()).powi(2)
-                    })
-                    .sum();
-                let max_abs_log = MIN_DISTANCE_M
-                    .log10()
-                    .abs()
-                    .max(far_sq.sqrt().max(1.0).log10())
-                    + 1.0;
+                let max_abs_log =
+                    max_abs_log10_distance(p, &lower, &upper, problem.z_fixed_m, MIN_DISTANCE_M);
                 let slope = (s * k).abs();
                 let size = r.abs() + slope * max_abs_log;
                 (slope * LOG10_OF_ROOT_ERROR_BOUND + rounding * size, size)
@@ -2256,6 +2242,9 @@ impl RegionScreen {
 /// `problem` may be whitened where the fit was not: `cost(x)` is then above
 /// that cost's minimum, so the region holds every point the same threshold
 /// above that minimum would, the whitened optimum among them, and more.
+/// The points are screened first ([`RegionScreen`], `scan.screened`): the
+/// exact cost is taken only where the screen's bounds straddle the
+/// threshold, so the factor is the exact scan's, bit for bit.
 fn likelihood_region_widening(
     problem: &ProfiledMlProblem,
     x: &[f64],
@@ -2427,27 +2416,13 @@ struct ScreenBound {
 
 impl ScreenBound {
     fn add(&mut self, row: &GridRow, sample: &Sample, layout: &GridLayout) {
-        // The farthest a cell can lie from the sample: a corner of the box.
-        let far_sq: f64 = [
-            sample.position.x_m,
-            sample.position.y_m,
-            sample.position.z_m,
-        ]
-        .iter()
-        .enumerate()
-        .map(|(axis, v)| {
-            let (lo, hi) = match (layout.lower.get(axis), layout.upper.get(axis)) {
-                (Some(lo), Some(hi)) => (*lo, *hi),
-                _ => (layout.z_fixed_m, layout.z_fixed_m),
-            };
-            (v - lo).abs().max((v - hi).abs()).powi(2)
-        })
-        .sum();
-        let max_abs_log = MIN_DISTANCE_M
-            .log10()
-            .abs()
-            .max(far_sq.sqrt().max(1.0).log10())
-            + 1.0;
+        let max_abs_log = max_abs_log10_distance(
+            &sample.position,
+            &layout.lower,
+            &layout.upper,
+            layout.z_fixed_m,
+            MIN_DISTANCE_M,
+        );
         let size = row.rssi_dbm.abs() + row.kappa_db.abs() * max_abs_log;
         self.max_offset_db = self.max_offset_db.max(size);
         let rounding = 8.0 * f64::EPSILON;
@@ -3213,6 +3188,46 @@ mod tests {
         assert!(RegionScreen::new(&censored, &roi, 1.0).is_none());
     }
 
+    /// The likelihood-region factor by the whole scan: every point in grid
+    /// order, each with its exact cost.
+    fn full_scan_widening(
+        problem: &ProfiledMlProblem,
+        x: &[f64],
+        c: &DMatrix<f64>,
+        naive: &DMatrix<f64>,
+        sigma_db: f64,
+        roi: &RegionOfInterest,
+        points: usize,
+    ) -> f64 {
+        let chi_square = chi_square_2d(ELLIPSE_PROBABILITY);
+        let h = c.view((0, 0), (2, 2)).into_owned();
+        let inverse = h.clone().try_inverse().unwrap();
+        let f = ((h[(0, 0)] + h[(1, 1)]) / (naive[(0, 0)] + naive[(1, 1)])).max(1.0);
+        let threshold = 0.5 * sigma_db * sigma_db * chi_square * f;
+        let best = problem.cost(x);
+        let mut at = x.to_vec();
+        let mut widest = chi_square;
+        for iy in 0..points {
+            for ix in 0..points {
+                let u = ix as f64 / (points - 1) as f64;
+                let v = iy as f64 / (points - 1) as f64;
+                at[0] = roi.x_min_m + u * (roi.x_max_m - roi.x_min_m);
+                at[1] = roi.y_min_m + v * (roi.y_max_m - roi.y_min_m);
+                match problem.cost_unless_above(&at, best + threshold) {
+                    None => continue,
+                    Some(cost) if cost - best > threshold => continue,
+                    Some(_) => {}
+                }
+                let d = nalgebra::Vector2::new(at[0] - x[0], at[1] - x[1]);
+                let m = (d.transpose() * inverse.fixed_view::<2, 2>(0, 0) * d)[(0, 0)];
+                if m.is_finite() {
+                    widest = widest.max(m);
+                }
+            }
+        }
+        widest / chi_square
+    }
+
     #[test]
     fn the_screened_region_scan_gives_the_exact_scans_factor() {
         let (problems, roi, source) = prefix_test_problems();
@@ -3240,9 +3255,14 @@ mod tests {
                     };
                     likelihood_region_widening(problem, &x, &c, &naive, sigma_db, &scan)
                 };
-                let exact = factor(false);
+                let exact = full_scan_widening(problem, &x, &c, &naive, sigma_db, &roi, 32);
                 assert_eq!(
                     factor(true).to_bits(),
+                    exact.to_bits(),
+                    "{name}, {variance_m2} m²"
+                );
+                assert_eq!(
+                    factor(false).to_bits(),
                     exact.to_bits(),
                     "{name}, {variance_m2} m²"
                 );

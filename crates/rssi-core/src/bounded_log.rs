@@ -10,6 +10,8 @@
 //! too, and is built from arithmetic and bit operations alone (no table, no
 //! branch), which the compiler packs into SIMD lanes.
 
+use crate::geometry::Point3;
+
 /// `|log10_of_root(x) − log10(√x)|` is at most this for every `x` it accepts.
 ///
 /// The series below is cut after its `t¹³` term, whose remainder is below
@@ -51,6 +53,35 @@ pub fn log10_of_root(x: f64) -> f64 {
     } else {
         f64::NAN
     }
+}
+
+/// The largest `|log10 d|` a screen can meet between `point` and a point
+/// of the box `[lower, upper]` (per axis; an axis the box does not have
+/// lies at `fixed_m`), with `d` floored at `floor_m` as the scans floor it,
+/// plus one: the size a screen's rounding allowance is taken on.
+pub fn max_abs_log10_distance(
+    point: &Point3,
+    lower: &[f64],
+    upper: &[f64],
+    fixed_m: f64,
+    floor_m: f64,
+) -> f64 {
+    let farthest_sq: f64 = [point.x_m, point.y_m, point.z_m]
+        .iter()
+        .enumerate()
+        .map(|(axis, v)| {
+            let (lo, hi) = match (lower.get(axis), upper.get(axis)) {
+                (Some(lo), Some(hi)) => (*lo, *hi),
+                _ => (fixed_m, fixed_m),
+            };
+            (v - lo).abs().max((v - hi).abs()).powi(2)
+        })
+        .sum();
+    floor_m
+        .log10()
+        .abs()
+        .max(farthest_sq.sqrt().max(1.0).log10())
+        + 1.0
 }
 
 #[cfg(test)]
@@ -103,6 +134,39 @@ mod tests {
         for k in -30..=30 {
             let x = 10f64.powi(2 * k);
             assert!((log10_of_root(x) - k as f64).abs() < 1e-12, "{k}");
+        }
+    }
+
+    #[test]
+    fn no_point_of_the_box_lies_farther_in_log_distance() {
+        let mut rng = SeededRng::from_seed(91);
+        for _ in 0..200 {
+            let (lower, upper) = ([-300.0, -200.0], [400.0, 250.0]);
+            let fixed_m = rng.uniform_in(0.0, 50.0);
+            let point = Point3::new(
+                rng.uniform_in(-2_000.0, 2_000.0),
+                rng.uniform_in(-2_000.0, 2_000.0),
+                rng.uniform_in(0.0, 150.0),
+            );
+            let bound = max_abs_log10_distance(&point, &lower, &upper, fixed_m, 1e-6);
+            for _ in 0..50 {
+                let q = Point3::new(
+                    rng.uniform_in(lower[0], upper[0]),
+                    rng.uniform_in(lower[1], upper[1]),
+                    fixed_m,
+                );
+                let log = point.distance_m(&q).max(1e-6).log10().abs();
+                assert!(log + 1.0 <= bound, "{log} {bound}");
+            }
+            // Its own corner is as far as it goes, and no farther than one more decade.
+            let corner = Point3::new(
+                if point.x_m > 50.0 { lower[0] } else { upper[0] },
+                if point.y_m > 25.0 { lower[1] } else { upper[1] },
+                fixed_m,
+            );
+            assert!(
+                bound <= point.distance_m(&corner).max(1e-6).log10().abs().max(6.0) + 1.0 + 1e-12
+            );
         }
     }
 
