@@ -12,7 +12,9 @@ use std::sync::Arc;
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
-use super::bounded_log::{LOG10_OF_ROOT_ERROR_BOUND, log10_of_root, max_abs_log10_distance};
+use super::bounded_log::{
+    LOG10_OF_ROOT_ERROR_BOUND, half_squared_norm_bounds, log10_of_root, max_abs_log10_distance,
+};
 use super::channel::{MIN_DISTANCE_M, innovation_std, shadowing_correlation};
 use super::config::{
     BatchConfig, ChannelConfig, CorrelationPairs, GlobalStart, GridSearch, LmConfig, PsoConfig,
@@ -2221,11 +2223,7 @@ impl RegionScreen {
             .checked_sub(1)
             .and_then(|k| self.prefix_error_sq.get(k))
             .map_or(f64::INFINITY, |e| e.sqrt());
-        let screened = self.sums_rounding(rows, vv.max(0.0));
-        let root = |c: f64| (2.0 * c.max(0.0)).sqrt();
-        let lower = 0.5 * (root(cost - screened) - error).max(0.0).powi(2);
-        let upper = 0.5 * (root(cost + screened) + error).powi(2);
-        (lower, upper)
+        half_squared_norm_bounds(cost, self.sums_rounding(rows, vv.max(0.0)), error)
     }
 }
 
@@ -2455,14 +2453,8 @@ impl ScreenBound {
             + 1.0)
             .powi(2);
         let exact_rounding = rounding * exact_vv;
-        let root = |c: f64| (2.0 * c.max(0.0)).sqrt();
-        let lower = 0.5
-            * (root(screened_cost - screened_rounding) - v_error)
-                .max(0.0)
-                .powi(2)
-            - exact_rounding;
-        let upper =
-            0.5 * (root(screened_cost + screened_rounding) + v_error).powi(2) + exact_rounding;
+        let (lower, upper) = half_squared_norm_bounds(screened_cost, screened_rounding, v_error);
+        let (lower, upper) = (lower - exact_rounding, upper + exact_rounding);
         if lower.is_finite() && upper.is_finite() {
             (lower.max(0.0), upper)
         } else {

@@ -84,6 +84,17 @@ pub fn max_abs_log10_distance(
         + 1.0
 }
 
+/// Bounds on the exact value of a cost `½‖v‖²` from a screened one: the
+/// screened cost `cost` lies within `rounding` of its own exact value, and
+/// its vector within `root_error` (in norm) of the exact cost's vector, so
+/// the exact cost lies in `[½(max(0, √(2(c − r)) − e))², ½(√(2(c + r)) + e)²]`.
+pub fn half_squared_norm_bounds(cost: f64, rounding: f64, root_error: f64) -> (f64, f64) {
+    let root = |c: f64| (2.0 * c.max(0.0)).sqrt();
+    let lower = 0.5 * (root(cost - rounding) - root_error).max(0.0).powi(2);
+    let upper = 0.5 * (root(cost + rounding) + root_error).powi(2);
+    (lower, upper)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
