@@ -17,8 +17,8 @@ use rssi_core::batch::GridCache;
 /// Default number of sessions whose grid sums are kept. Each holds 64 bytes
 /// per grid cell: 144 KiB with the default 2-D 48 × 48 grid, 36 MiB for 256
 /// sessions (a 3-D ROI has a grid per altitude layer), and about 72 bytes
-/// more per cell whose exact sums a start selection needed (typically a
-/// few hundred cells).
+/// more per cell whose exact sums a start selection needed (10–321 cells,
+/// median 119, over the golden flights' legs: docs/PERFORMANCE.md).
 pub const DEFAULT_GRID_CACHE_SESSIONS: usize = 256;
 
 /// At most `capacity` sessions' grid sums (0: none kept).

@@ -16,6 +16,7 @@ use super::bounded_log::{
     LOG10_OF_ROOT_ERROR_BOUND, half_squared_norm_bounds, log10_of_root, max_abs_log10_distance,
 };
 use super::channel::{MIN_DISTANCE_M, innovation_std, shadowing_correlation};
+use super::cholesky::LowerCholesky;
 use super::config::{
     BatchConfig, ChannelConfig, CorrelationPairs, GlobalStart, GridSearch, LmConfig, PsoConfig,
     RobustLoss, StructureEstimate,
@@ -227,16 +228,18 @@ impl ProfiledMlProblem {
     /// included); `None` if the factorisation fails all the same.
     fn correlation_factor(&self, d: f64, tau: f64) -> Option<Arc<DMatrix<f64>>> {
         let n = self.positions.len();
-        let correlation = DMatrix::from_fn(n, n, |i, j| {
-            if i == j {
-                1.0
-            } else if self.censored[i] || self.censored[j] {
-                0.0
-            } else {
-                (1.0 - tau) * shadowing_correlation(&self.positions[i], &self.positions[j], d)
-            }
-        });
-        correlation.cholesky().map(|c| Arc::new(c.unpack()))
+        let mut factor = LowerCholesky::new();
+        factor
+            .factor(n, |i, j| {
+                if i == j {
+                    1.0
+                } else if self.censored[i] || self.censored[j] {
+                    0.0
+                } else {
+                    (1.0 - tau) * shadowing_correlation(&self.positions[i], &self.positions[j], d)
+                }
+            })
+            .then(|| Arc::new(factor.into_matrix()))
     }
 
     /// Also estimate the path-loss exponent's scale `s` (the last parameter).
@@ -1790,14 +1793,35 @@ pub fn likelihood_shadowing_structure(
     let distance = DMatrix::from_fn(m, m, |i, j| {
         problem.positions[observed[i]].distance_m(&problem.positions[observed[j]])
     });
-    let restricted = |correlated: &DMatrix<f64>, tau: f64| -> Option<f64> {
-        let mut r = correlated * (1.0 - tau);
-        r.fill_diagonal(1.0);
-        let factor = r.cholesky()?.unpack();
-        let log_det = 2.0 * factor.diagonal().iter().map(|v| v.ln()).sum::<f64>();
-        let w = factor.solve_lower_triangular(&mean_model)?;
-        let z = factor.solve_lower_triangular(&a)?;
-        likelihood(&w, &z, log_det)
+    // `ℓ` under `R = (1 − τ)·C + τ·I`, `C` the candidate's correlations
+    // below the diagonal (column-major, as `factor`): factored and solved
+    // with nalgebra's rounding (`cholesky`), in buffers kept over the grid.
+    let mut factor = LowerCholesky::new();
+    let mut whitened = Vec::with_capacity(m * (fixed + 1));
+    let mut restricted = |correlated: &[f64], tau: f64| -> Option<f64> {
+        let off_diagonal = 1.0 - tau;
+        if !factor.factor(m, |i, j| {
+            if i == j {
+                1.0
+            } else {
+                correlated[i + j * m] * off_diagonal
+            }
+        }) {
+            return None;
+        }
+        let log_det = factor.log_determinant();
+        whitened.clear();
+        whitened.extend_from_slice(mean_model.as_slice());
+        whitened.extend_from_slice(a.as_slice());
+        if !factor.solve_lower_in_place(&mut whitened) {
+            return None;
+        }
+        let (w, z) = whitened.split_at(m * fixed);
+        likelihood(
+            &DMatrix::from_column_slice(m, fixed, w),
+            &DVector::from_column_slice(z),
+            log_det,
+        )
     };
     // Candidate distances between half the closest spacing and twice the
     // widest (shorter ones look white, longer ones like a constant the
@@ -1820,8 +1844,13 @@ pub fn likelihood_shadowing_structure(
         .collect();
     // ℓ over the grid, rows the distances, columns the white shares.
     let mut surface = DMatrix::from_element(distances.len(), nuggets.len(), f64::NEG_INFINITY);
+    let mut correlated = vec![0.0; m * m];
     for (i, d_c) in distances.iter().enumerate() {
-        let correlated = distance.map(|d| (-d / d_c).exp());
+        for col in 0..m {
+            for row in col + 1..m {
+                correlated[row + col * m] = (-distance[(row, col)] / d_c).exp();
+            }
+        }
         for (j, tau) in nuggets.iter().enumerate() {
             if let Some(l) = restricted(&correlated, *tau) {
                 surface[(i, j)] = l;
@@ -2088,6 +2117,9 @@ struct RegionScan<'a> {
 /// Points of the likelihood-region scan the screen takes at a time.
 const SCAN_LANES: usize = 4;
 
+/// Points per ring of the likelihood-region scan (`likelihood_region_widening`).
+const SCAN_RING_POINTS: usize = 64;
+
 /// What the screened scan knows of a point's cost.
 enum ScreenedCost {
     /// Above the bound, for certain.
@@ -2263,25 +2295,59 @@ fn likelihood_region_widening(
     let best = problem.cost(x);
     let points = points.max(2);
     let mut at = x.to_vec();
-    let mut widest = chi_square;
     let screen =
         RegionScreen::new(problem, roi, problem.exponent_scale(x)).filter(|_| scan.screened);
     let bound = best + threshold;
     let grid = |i: usize, lo: f64, hi: f64| lo + i as f64 / (points - 1) as f64 * (hi - lo);
-    for iy in 0..points {
-        for first_ix in (0..points).step_by(SCAN_LANES) {
-            // The screen decides the points far from the threshold, a few at
-            // a time (the subtraction is monotone, so its verdict is the
+    let point_at = |k: usize| {
+        Point3::new(
+            grid(k % points, roi.x_min_m, roi.x_max_m),
+            grid(k / points, roi.y_min_m, roi.y_max_m),
+            problem.point(x).z_m,
+        )
+    };
+    // The factor is the largest Mahalanobis distance `m` of a point in the
+    // region, at least χ²: only points outside the ellipse can raise it.
+    // They are visited in rings of decreasing `m` (each ring in grid order,
+    // so that the lanes of a chunk are neighbours, whose costs the screen
+    // settles at about the same sample); within a ring only points farther
+    // than the widest found so far are tried, and after a ring that found
+    // one no later ring can hold a farther point.
+    let metric = Mahalanobis2::new(&inverse);
+    let (xs, ys): (Vec<f64>, Vec<f64>) = (0..points)
+        .map(|i| {
+            (
+                grid(i, roi.x_min_m, roi.x_max_m) - x[0],
+                grid(i, roi.y_min_m, roi.y_max_m) - x[1],
+            )
+        })
+        .unzip();
+    let mut outside: Vec<(f64, usize)> = (0..points * points)
+        .filter_map(|k| {
+            let m = metric.squared(xs[k % points], ys[k / points]);
+            (m.is_finite() && m > chi_square).then_some((m, k))
+        })
+        .collect();
+    let farthest_first =
+        |a: &(f64, usize), b: &(f64, usize)| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1));
+    let mut widest = chi_square;
+    let mut rest = &mut outside[..];
+    while !rest.is_empty() {
+        let size = SCAN_RING_POINTS.min(rest.len());
+        if size < rest.len() {
+            rest.select_nth_unstable_by(size - 1, farthest_first);
+        }
+        let (ring, later) = rest.split_at_mut(size);
+        rest = later;
+        ring.sort_unstable_by_key(|(_, k)| *k);
+        for chunk in ring.chunks(SCAN_LANES) {
+            if chunk.iter().all(|(m, _)| *m <= widest) {
+                continue;
+            }
+            // The screen decides the points far from the threshold, a few
+            // at a time (the subtraction is monotone, so its verdict is the
             // exact cost's); the exact cost decides the rest.
-            let lane_ix: [usize; SCAN_LANES] =
-                std::array::from_fn(|lane| (first_ix + lane).min(points - 1));
-            let lane_point = |lane: usize| {
-                Point3::new(
-                    grid(lane_ix[lane], roi.x_min_m, roi.x_max_m),
-                    grid(iy, roi.y_min_m, roi.y_max_m),
-                    problem.point(x).z_m,
-                )
-            };
+            let lane_point = |lane: usize| point_at(chunk[lane.min(chunk.len() - 1)].1);
             let verdicts = screen.as_ref().map(|screen| {
                 problem.screened_costs_unless_above::<SCAN_LANES>(
                     std::array::from_fn(lane_point),
@@ -2290,28 +2356,52 @@ fn likelihood_region_widening(
                     screen,
                 )
             });
-            for lane in 0..SCAN_LANES.min(points - first_ix) {
-                at[0] = lane_point(lane).x_m;
-                at[1] = lane_point(lane).y_m;
+            for (lane, (m, _)) in chunk.iter().enumerate() {
+                if *m <= widest {
+                    continue;
+                }
                 match verdicts.as_ref().map(|v| &v[lane]) {
                     Some(ScreenedCost::Above) => continue,
                     Some(ScreenedCost::Between(lower, _)) if lower - best > threshold => continue,
                     Some(ScreenedCost::Between(_, upper)) if upper - best <= threshold => {}
-                    _ => match problem.cost_unless_above(&at, bound) {
-                        None => continue,
-                        Some(cost) if cost - best > threshold => continue,
-                        Some(_) => {}
-                    },
+                    _ => {
+                        let p = lane_point(lane);
+                        (at[0], at[1]) = (p.x_m, p.y_m);
+                        match problem.cost_unless_above(&at, bound) {
+                            None => continue,
+                            Some(cost) if cost - best > threshold => continue,
+                            Some(_) => {}
+                        }
+                    }
                 }
-                let d = nalgebra::Vector2::new(at[0] - x[0], at[1] - x[1]);
-                let m = (d.transpose() * inverse.fixed_view::<2, 2>(0, 0) * d)[(0, 0)];
-                if m.is_finite() {
-                    widest = widest.max(m);
-                }
+                widest = *m;
             }
+        }
+        if widest > chi_square {
+            break;
         }
     }
     widest / chi_square
+}
+
+/// `dᵀ·A·d` for a 2 × 2 matrix `A`, in the order nalgebra evaluates
+/// `(dᵀ * A * d)[(0, 0)]` (test `the_scalar_mahalanobis_distance_is_nalgebras`).
+struct Mahalanobis2 {
+    a: [[f64; 2]; 2],
+}
+
+impl Mahalanobis2 {
+    fn new(a: &DMatrix<f64>) -> Self {
+        Self {
+            a: [[a[(0, 0)], a[(0, 1)]], [a[(1, 0)], a[(1, 1)]]],
+        }
+    }
+
+    fn squared(&self, d0: f64, d1: f64) -> f64 {
+        let a = &self.a;
+        let row = [d0 * a[0][0] + d1 * a[1][0], d0 * a[0][1] + d1 * a[1][1]];
+        row[0] * d0 + row[1] * d1
+    }
 }
 
 /// How much wider (in variance) a `probability` region in the horizontal
@@ -3218,6 +3308,19 @@ mod tests {
             }
         }
         widest / chi_square
+    }
+
+    #[test]
+    fn the_scalar_mahalanobis_distance_is_nalgebras() {
+        let mut rng = SeededRng::from_seed(6883);
+        for _ in 0..20_000 {
+            let mut draw = || rng.normal(0.0, 1.0) * 10f64.powf(rng.uniform_in(-4.0, 4.0));
+            let a = DMatrix::from_fn(2, 2, |_, _| draw());
+            let d = nalgebra::Vector2::new(draw(), draw());
+            let theirs = (d.transpose() * a.fixed_view::<2, 2>(0, 0) * d)[(0, 0)];
+            let ours = Mahalanobis2::new(&a).squared(d[0], d[1]);
+            assert_eq!(ours.to_bits(), theirs.to_bits(), "{a} {d}");
+        }
     }
 
     #[test]

@@ -88,6 +88,7 @@ pub fn max_abs_log10_distance(
 /// screened cost `cost` lies within `rounding` of its own exact value, and
 /// its vector within `root_error` (in norm) of the exact cost's vector, so
 /// the exact cost lies in `[½(max(0, √(2(c − r)) − e))², ½(√(2(c + r)) + e)²]`.
+#[inline]
 pub fn half_squared_norm_bounds(cost: f64, rounding: f64, root_error: f64) -> (f64, f64) {
     let root = |c: f64| (2.0 * c.max(0.0)).sqrt();
     let lower = 0.5 * (root(cost - rounding) - root_error).max(0.0).powi(2);

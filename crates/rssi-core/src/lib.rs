@@ -12,6 +12,7 @@ pub mod batch;
 pub mod bounded_log;
 pub mod cancel;
 pub mod channel;
+pub mod cholesky;
 pub mod confidence;
 pub mod config;
 pub mod fusion;
