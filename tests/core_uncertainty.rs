@@ -90,6 +90,14 @@ fn one_correlated_field(config: &SessionConfig) -> (Vec<Sample>, Vec<Sample>) {
     (clean, samples)
 }
 
+/// `clean` with white shadowing of σ 3 dB drawn from `rng`.
+fn white_field(clean: &[Sample], mut rng: SeededRng) -> Vec<Sample> {
+    clean
+        .iter()
+        .map(|s| Sample::new(s.position, s.rssi_dbm + 3.0 * rng.standard_normal()))
+        .collect()
+}
+
 fn config() -> SessionConfig {
     let mut c = SessionConfig::default();
     c.batch.estimate_decorrelation = false;
@@ -450,11 +458,7 @@ fn the_structure_allowance_widens_the_covariance_by_its_factor_and_only_that() {
     assert!((one - 1.0).abs() < 1e-9, "{one}");
 
     // White shadowing: the fit finds no structure, and the option changes nothing.
-    let mut rng = SeededRng::for_stream(20_261_218, 1);
-    let white: Vec<Sample> = clean
-        .iter()
-        .map(|s| Sample::new(s.position, s.rssi_dbm + 3.0 * rng.standard_normal()))
-        .collect();
+    let white = white_field(&clean, SeededRng::for_stream(20_261_218, 1));
     let (plain, widened) = (fit(&without, &white), fit(&allowed, &white));
     assert_eq!(
         plain.information_decorrelation_m, None,
@@ -462,4 +466,69 @@ fn the_structure_allowance_widens_the_covariance_by_its_factor_and_only_that() {
     );
     assert_eq!(widened.covariance, plain.covariance);
     assert_eq!(widened.structure_allowance_factor, None);
+}
+
+/// The ellipse's own structure threshold
+/// (`batch.covariance_structure_min_likelihood_ratio`): on white shadowing
+/// over many draws, at 0 the ellipse takes the likelihood's best structure
+/// exactly when it fits at least as well as i.i.d. shadowing, and is then
+/// at least as wide; the estimate and the planner's structure (its own
+/// threshold, 5.99) do not move; at the default (the planner's 5.99) it
+/// is the same fit as before the threshold existed.
+#[test]
+fn the_ellipse_takes_a_structure_at_its_own_threshold_and_nothing_else_moves() {
+    use rssi_core::batch::likelihood_shadowing_structure;
+    let defaults = SessionConfig::default();
+    assert_eq!(
+        defaults.batch.covariance_structure_min_likelihood_ratio,
+        defaults.batch.structure_min_likelihood_ratio,
+        "by default the ellipse's threshold is the planner's"
+    );
+    let mut at_zero = defaults;
+    at_zero.batch.covariance_structure_min_likelihood_ratio = 0.0;
+    let (clean, _) = one_correlated_field(&defaults);
+    let fit = |c: &SessionConfig, samples: &[Sample]| {
+        estimate_batch(samples, solver(c), &[], &mut SeededRng::from_seed(1))
+    };
+    let trace = |c: &rssi_core::geometry::Covariance| c.values_m2[0] + c.values_m2[3];
+    let (mut weak, mut none, mut strong) = (0, 0, 0);
+    for draw in 0..40 {
+        let white = white_field(&clean, SeededRng::for_stream(20_261_219, draw));
+        let (before, after) = (fit(&defaults, &white), fit(&at_zero, &white));
+        assert_eq!(
+            after.estimate, before.estimate,
+            "draw {draw}: no estimate moves"
+        );
+        assert_eq!(
+            after.information_decorrelation_m, before.information_decorrelation_m,
+            "draw {draw}: the planner's structure does not move"
+        );
+        let problem = ProfiledMlProblem::new(&white, &defaults.channel, 2, defaults.roi.z_min_m);
+        let x = [before.estimate.x_m, before.estimate.y_m];
+        let ratio = likelihood_shadowing_structure(&problem, &x, &defaults.batch)
+            .expect("tried: 72 samples")
+            .map(|found| found.likelihood_ratio);
+        let (b, a) = (before.covariance.unwrap(), after.covariance.unwrap());
+        match ratio {
+            Some(r) if r >= defaults.batch.structure_min_likelihood_ratio => {
+                strong += 1;
+                assert_eq!(a, b, "draw {draw}: a structure both take");
+            }
+            Some(r) if r >= 0.0 => {
+                weak += 1;
+                assert!(after.effective_samples.is_some(), "draw {draw}: ratio {r}");
+                assert_eq!(before.effective_samples, None, "draw {draw}");
+                assert!(trace(&a) >= trace(&b), "draw {draw}: {a:?} against {b:?}");
+            }
+            _ => {
+                none += 1;
+                assert_eq!(a, b, "draw {draw}: no structure fits better than i.i.d.");
+            }
+        }
+    }
+    // Each branch happened: white data give weak structures often.
+    assert!(
+        weak >= 5 && none + strong >= 1,
+        "{weak} weak, {none} none, {strong} strong"
+    );
 }

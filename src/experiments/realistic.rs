@@ -83,6 +83,7 @@ pub const REALISTIC_ROWS: &[RealisticRow] = &[
     RealisticRow { name: "batch.max_elevation_deg=60", configure: |c| c.batch.max_elevation_deg = Some(60.0) },
     RealisticRow { name: "batch.sensor_floor_dbm=-95", configure: |c| c.batch.sensor_floor_dbm = Some(TOLD_FLOOR_DBM) },
     RealisticRow { name: "batch.global_start=pso", configure: |c| c.batch.global_start = GlobalStart::Pso },
+    RealisticRow { name: "batch.covariance_structure_min_likelihood_ratio=0", configure: |c| c.batch.covariance_structure_min_likelihood_ratio = 0.0 },
     RealisticRow { name: "channel.shadowing_sigma_db=8", configure: |c| c.channel.shadowing_sigma_db = TOLD_REAL_AIR_SIGMA_DB },
     RealisticRow { name: "planner.mode=toward_estimate", configure: |c| c.planner.mode = PlanningMode::TowardEstimate },
     RealisticRow { name: "estimator=progressive", configure: |c| c.estimator = EstimatorKind::Progressive },

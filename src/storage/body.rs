@@ -205,6 +205,7 @@ const BODY_FIELDS: &[&str] = &[
     "plain_fit_information",
     "structure_allowance",
     "structure_allowance_factor",
+    "covariance_structure_min_likelihood_ratio",
 ];
 /// Deflate level of a stored body (miniz: 0 none … 10 smallest).
 const BODY_DEFLATE_LEVEL: u8 = 6;

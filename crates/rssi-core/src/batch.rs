@@ -1144,22 +1144,43 @@ pub fn estimate_batch_with_cache(
     evaluations += model.evaluations;
     let mut decorrelation_estimated = false;
     // The shadowing's structure, read off the i.i.d. fit's residuals: for
-    // the whitened refit and for the covariance.
-    let (structure, structure_uncertainty) = if config.batch.decorrelation_m.is_none()
+    // the whitened refit and the planner's information where the data
+    // reject i.i.d. shadowing (`structure_min_likelihood_ratio`), for the
+    // ellipse where they reject it at `covariance_structure_min_likelihood_ratio`
+    // (the correlogram's structure serves both).
+    let ((structure, structure_uncertainty), (ellipse_structure, ellipse_uncertainty)) = if config
+        .batch
+        .decorrelation_m
+        .is_none()
         && (config.batch.estimate_decorrelation || config.batch.structured_covariance)
     {
+        let unzip = |found: Option<(ShadowingStructure, StructureUncertainty)>| {
+            found.map_or((None, None), |(st, u)| (Some(st), Some(u)))
+        };
+        let split = |found| {
+            let pair = unzip(found);
+            (pair, pair)
+        };
         if config.batch.estimate_nugget {
             let (problem, x) = (&model.fit.problem, &model.fit.x);
             match config.batch.structure_estimate {
                 StructureEstimate::Correlogram => {
-                    estimate_shadowing_structure(problem, x, config.batch)
+                    split(estimate_shadowing_structure(problem, x, config.batch))
                 }
                 StructureEstimate::Likelihood => {
-                    likelihood_shadowing_structure(problem, x, config.batch)
-                        .unwrap_or_else(|| estimate_shadowing_structure(problem, x, config.batch))
+                    match likelihood_shadowing_structure(problem, x, config.batch) {
+                        None => split(estimate_shadowing_structure(problem, x, config.batch)),
+                        Some(found) => {
+                            let at =
+                                |min_ratio| unzip(LikelihoodStructure::at_least(found, min_ratio));
+                            (
+                                at(config.batch.structure_min_likelihood_ratio),
+                                at(config.batch.covariance_structure_min_likelihood_ratio),
+                            )
+                        }
+                    }
                 }
             }
-            .map_or((None, None), |(st, u)| (Some(st), Some(u)))
         } else {
             let lag_one = estimate_decorrelation_m(&model.fit.problem, &model.fit.x, config.batch)
                 .map(|d| ShadowingStructure {
@@ -1171,10 +1192,10 @@ pub fn estimate_batch_with_cache(
                     )
                     .unwrap_or(config.batch.min_nugget_fraction),
                 });
-            (lag_one, None)
+            ((lag_one, None), (lag_one, None))
         }
     } else {
-        (None, None)
+        ((None, None), (None, None))
     };
     if config.batch.estimate_decorrelation
         && let Some(structure) = structure
@@ -1225,7 +1246,7 @@ pub fn estimate_batch_with_cache(
     let (mut covariance_sigma_db, mut covariance) = (covariance_sigma_db, covariance);
     let mut effective_samples = None;
     if config.batch.structured_covariance
-        && let Some(structure) = structure
+        && let Some(structure) = ellipse_structure
         && let Some((_, _, variance)) = iid_residuals(&fit.problem, x, config.batch)
     {
         // σ of the correlated model: the plain residuals' spread (dof
@@ -1263,16 +1284,19 @@ pub fn estimate_batch_with_cache(
     // An i.i.d. fit of correlated residuals has a cost too sharp for its
     // likelihood region: the region is read off the cost whitened with the
     // estimated structure instead (the whitened fit's own cost already is).
-    let structured_region = (config.batch.structured_covariance
-        && config.batch.structured_information
-        && !decorrelation_estimated)
-        .then_some(structure)
-        .flatten()
-        .map(|st| {
-            fit.problem
-                .clone()
-                .with_structure(st, config.batch.correlation_pairs)
-        });
+    let structured = |structure: Option<ShadowingStructure>| {
+        (config.batch.structured_covariance
+            && config.batch.structured_information
+            && !decorrelation_estimated)
+            .then_some(structure)
+            .flatten()
+            .map(|st| {
+                fit.problem
+                    .clone()
+                    .with_structure(st, config.batch.correlation_pairs)
+            })
+    };
+    let structured_region = structured(ellipse_structure);
     let region_problem = structured_region.as_ref().unwrap_or(&fit.problem);
     // Nonlinearity and other minima: widen until the ellipse holds every
     // point the likelihood cannot tell from the estimate.
@@ -1293,7 +1317,7 @@ pub fn estimate_batch_with_cache(
     let mut allowance = None;
     if config.batch.structure_allowance
         && config.batch.structured_covariance
-        && let (Some(structure), Some(uncertainty)) = (structure, structure_uncertainty)
+        && let (Some(structure), Some(uncertainty)) = (ellipse_structure, ellipse_uncertainty)
         && let Some(c) = covariance.as_mut()
     {
         let factor = structure_allowance_factor(
@@ -1308,11 +1332,19 @@ pub fn estimate_batch_with_cache(
     }
     let covariance = covariance.and_then(|c| horizontal_block(&c, dims));
     // The structure the samples' information is reckoned with: the
-    // whitening's, else the one the region was read under.
+    // whitening's, else the one the data reject i.i.d. shadowing for (the
+    // region's, when it is the same).
+    let information_problem = if structure == ellipse_structure {
+        None
+    } else {
+        structured(structure)
+    };
     let information = if fit.problem.decorrelation_m.is_some() {
         Some(&fit.problem)
-    } else {
+    } else if structure == ellipse_structure {
         structured_region.as_ref()
+    } else {
+        information_problem.as_ref()
     }
     .filter(|p| p.decorrelation_m.is_some());
     // Judged on the data's own (robust) scale wherever it is wider than the
@@ -1728,21 +1760,25 @@ const LIKELIHOOD_NUGGET_TENTHS: usize = 9;
 /// residuals' `R⁻¹` norm, on a grid of distances and white shares. Unlike
 /// the correlogram it sees pairs at every distance, and the restricted
 /// likelihood allows for what the fitted power and position absorb of the
-/// field, which a correlogram of residuals reads as a shorter distance. `Some(None)` when the i.i.d. model
-/// (`τ = 1`) is not rejected by the likelihood ratio at
-/// `structure_min_likelihood_ratio`; `None` (not tried) with more observed
+/// field, which a correlogram of residuals reads as a shorter distance. The
+/// best candidate comes with its likelihood ratio against the i.i.d. model
+/// (`τ = 1`), which the caller tests; `Some(None)` when no candidate has a
+/// finite likelihood; `None` (not tried) with more observed
 /// samples than `structure_likelihood_max_samples` (a Cholesky factor per
 /// candidate, O(m³); a long flight has pairs enough for the correlogram),
 /// fewer than `decorrelation_min_pairs`, or negligible residuals.
 /// The uncertainty: the distance's profile interval `2Δℓ ≤ 1` (68 %), and
 /// as the white share's standard error its 95 % profile interval
 /// (`2Δℓ ≤ 3.84`) over 2 × 1.96, at least half a grid step.
-#[allow(clippy::option_option, reason = "not tried is not the same as i.i.d.")]
+#[allow(
+    clippy::option_option,
+    reason = "not tried is not the same as no finite optimum"
+)]
 pub fn likelihood_shadowing_structure(
     problem: &ProfiledMlProblem,
     x: &[f64],
     config: &BatchConfig,
-) -> Option<Option<(ShadowingStructure, StructureUncertainty)>> {
+) -> Option<Option<LikelihoodStructure>> {
     let observed: Vec<usize> = (0..problem.len())
         .filter(|k| !problem.censored[*k])
         .collect();
@@ -1861,7 +1897,7 @@ pub fn likelihood_shadowing_structure(
         .map(|k| (k % distances.len(), k / distances.len()))
         .max_by(|p, q| surface[*p].total_cmp(&surface[*q]))?;
     let best = surface[(best_i, best_j)];
-    if !best.is_finite() || 2.0 * (best - iid) < config.structure_min_likelihood_ratio {
+    if !best.is_finite() {
         return Some(None);
     }
     // The contiguous run of candidates around the best whose profile is
@@ -1886,17 +1922,42 @@ pub fn likelihood_shadowing_structure(
     let (d_low, d_high) = interval(&by_distance, best_i, PROFILE_CHI_SQUARE_68);
     let (t_low, t_high) = interval(&by_nugget, best_j, PROFILE_CHI_SQUARE_95);
     let half_step = 0.5 / LIKELIHOOD_NUGGET_TENTHS as f64;
-    Some(Some((
-        ShadowingStructure {
+    Some(Some(LikelihoodStructure {
+        structure: ShadowingStructure {
             decorrelation_m: distances[best_i],
             nugget_fraction: nuggets[best_j],
         },
-        StructureUncertainty {
+        uncertainty: StructureUncertainty {
             nugget_fraction_std: ((nuggets[t_high] - nuggets[t_low]) / (2.0 * NORMAL_QUANTILE_975))
                 .max(half_step),
             decorrelation_interval_m: (distances[d_low], distances[d_high]),
         },
-    )))
+        likelihood_ratio: 2.0 * (best - iid),
+    }))
+}
+
+/// The restricted likelihood's best structure on its grid
+/// ([`likelihood_shadowing_structure`]), its uncertainty, and twice its log
+/// likelihood ratio against i.i.d. shadowing (what the thresholds
+/// `structure_min_likelihood_ratio` and
+/// `covariance_structure_min_likelihood_ratio` are compared with).
+#[derive(Debug, Clone, Copy)]
+pub struct LikelihoodStructure {
+    pub structure: ShadowingStructure,
+    pub uncertainty: StructureUncertainty,
+    pub likelihood_ratio: f64,
+}
+
+impl LikelihoodStructure {
+    /// The structure and its uncertainty when the ratio reaches `min_ratio`.
+    fn at_least(
+        found: Option<Self>,
+        min_ratio: f64,
+    ) -> Option<(ShadowingStructure, StructureUncertainty)> {
+        found
+            .filter(|f| f.likelihood_ratio >= min_ratio)
+            .map(|f| (f.structure, f.uncertainty))
+    }
 }
 
 /// Covariance of a robust (M-estimator) fit: Huber's sandwich

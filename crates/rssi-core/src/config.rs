@@ -587,9 +587,30 @@ pub struct BatchConfig {
     /// likelihood ratio against i.i.d. shadowing is at least this (5.99:
     /// χ² with 2 degrees of freedom at 95 %).
     pub structure_min_likelihood_ratio: f64,
+    /// The likelihood estimate's structure widens the ellipse (the sandwich
+    /// covariance, the region's whitened cost, the structure allowance)
+    /// when twice its log likelihood ratio against i.i.d. shadowing is at
+    /// least this; by default the planner's threshold, 5.99 (also when
+    /// absent from a stored configuration).
+    #[serde(default = "stored_covariance_structure_min_likelihood_ratio")]
+    pub covariance_structure_min_likelihood_ratio: f64,
     /// The refit without overhead readings is made only when at least this
     /// many readings (and half of them) remain.
     pub min_samples_after_elevation_gate: usize,
+}
+
+/// Twice the log likelihood ratio a structure needs to be taken for the
+/// whitened refit and the planner: χ² with 2 degrees of freedom at 95 %.
+pub const STRUCTURE_MIN_LIKELIHOOD_RATIO: f64 = 5.99;
+
+/// The same for the ellipse, by default the planner's (0 would let any
+/// structure that fits the samples at least as well as i.i.d. shadowing
+/// widen it: measured in docs/RESULTS.md, "The ellipse's structure
+/// threshold", not the default).
+pub const COVARIANCE_STRUCTURE_MIN_LIKELIHOOD_RATIO: f64 = STRUCTURE_MIN_LIKELIHOOD_RATIO;
+
+fn stored_covariance_structure_min_likelihood_ratio() -> f64 {
+    COVARIANCE_STRUCTURE_MIN_LIKELIHOOD_RATIO
 }
 
 impl Default for BatchConfig {
@@ -637,7 +658,8 @@ impl Default for BatchConfig {
             information_nugget: true,
             plain_fit_information: true,
             structure_likelihood_max_samples: 72,
-            structure_min_likelihood_ratio: 5.99,
+            structure_min_likelihood_ratio: STRUCTURE_MIN_LIKELIHOOD_RATIO,
+            covariance_structure_min_likelihood_ratio: COVARIANCE_STRUCTURE_MIN_LIKELIHOOD_RATIO,
             min_samples_after_elevation_gate: 8,
         }
     }
