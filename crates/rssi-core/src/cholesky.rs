@@ -5,8 +5,10 @@
 //!
 //! The batch fit's restricted likelihood (`batch::likelihood_shadowing_structure`)
 //! factors a correlation matrix of up to 72 samples at each of 160 candidate
-//! structures per solve; there nalgebra's per-column `axpy` calls, the
-//! factor's copy and the solves' allocations cost more than the arithmetic.
+//! structures per solve; there nalgebra's factorisation and solves (a call
+//! to `axpy` per column pair, a copy of the factor, an allocation per
+//! solve) took about a quarter of a 33-sample batch solve
+//! (docs/PERFORMANCE.md).
 //!
 //! nalgebra's factorisation is left-looking by columns: entry `(i, j)`,
 //! `i ≥ j`, starts at `A_ij`, has `L_jk·L_ik` subtracted for `k = 0, 1, …,
@@ -35,11 +37,6 @@ impl LowerCholesky {
     /// An empty factor; [`LowerCholesky::factor`] fills it.
     pub fn new() -> Self {
         Self::default()
-    }
-
-    /// The order of the last factored matrix.
-    pub fn order(&self) -> usize {
-        self.order
     }
 
     /// Distance between columns in the buffer.
