@@ -2360,11 +2360,12 @@ fn likelihood_region_widening(
         RegionScreen::new(problem, roi, problem.exponent_scale(x)).filter(|_| scan.screened);
     let bound = best + threshold;
     let grid = |i: usize, lo: f64, hi: f64| lo + i as f64 / (points - 1) as f64 * (hi - lo);
+    let z_m = problem.point(x).z_m;
     let point_at = |k: usize| {
         Point3::new(
             grid(k % points, roi.x_min_m, roi.x_max_m),
             grid(k / points, roi.y_min_m, roi.y_max_m),
-            problem.point(x).z_m,
+            z_m,
         )
     };
     // The factor is the largest Mahalanobis distance `m` of a point in the
@@ -3193,6 +3194,20 @@ mod tests {
         (problems, roi, source)
     }
 
+    /// The 15 × 15 grid over `roi` the prefix and screen tests evaluate,
+    /// at exponent scale 0.9.
+    fn test_grid_points(roi: &RegionOfInterest) -> impl Iterator<Item = [f64; 3]> + '_ {
+        (0..15).flat_map(move |iy| {
+            (0..15).map(move |ix| {
+                [
+                    roi.x_min_m + (roi.x_max_m - roi.x_min_m) * ix as f64 / 14.0,
+                    roi.y_min_m + (roi.y_max_m - roi.y_min_m) * iy as f64 / 14.0,
+                    0.9,
+                ]
+            })
+        })
+    }
+
     #[test]
     fn the_cost_with_a_prefix_bound_is_the_cost_or_above_the_bound() {
         let (problems, roi, source) = prefix_test_problems();
@@ -3200,30 +3215,23 @@ mod tests {
         let (mut checked, mut far, mut pruned_far) = (0, 0, 0);
         for (name, problem) in problems {
             let best = problem.cost(&[source.x_m, source.y_m, 1.0]);
-            for iy in 0..15 {
-                for ix in 0..15 {
-                    let x = [
-                        roi.x_min_m + (roi.x_max_m - roi.x_min_m) * ix as f64 / 14.0,
-                        roi.y_min_m + (roi.y_max_m - roi.y_min_m) * iy as f64 / 14.0,
-                        0.9,
-                    ];
-                    let cost = problem.cost(&x);
-                    for bound in [cost, cost * (1.0 - 1e-6), cost - 1e-9, cost * 0.5] {
-                        match problem.cost_unless_above(&x, bound) {
-                            Some(c) => assert_eq!(c.to_bits(), cost.to_bits(), "{name} at {x:?}"),
-                            None => assert!(
-                                cost > bound,
-                                "{name}: {cost} at {x:?} given up on below {bound}"
-                            ),
-                        }
-                        checked += 1;
+            for x in test_grid_points(&roi) {
+                let cost = problem.cost(&x);
+                for bound in [cost, cost * (1.0 - 1e-6), cost - 1e-9, cost * 0.5] {
+                    match problem.cost_unless_above(&x, bound) {
+                        Some(c) => assert_eq!(c.to_bits(), cost.to_bits(), "{name} at {x:?}"),
+                        None => assert!(
+                            cost > bound,
+                            "{name}: {cost} at {x:?} given up on below {bound}"
+                        ),
                     }
-                    // A scan's bound is a little above the best cost.
-                    if cost > 1.6 * best {
-                        far += 1;
-                        if problem.cost_unless_above(&x, 1.2 * best).is_none() {
-                            pruned_far += 1;
-                        }
+                    checked += 1;
+                }
+                // A scan's bound is a little above the best cost.
+                if cost > 1.6 * best {
+                    far += 1;
+                    if problem.cost_unless_above(&x, 1.2 * best).is_none() {
+                        pruned_far += 1;
                     }
                 }
             }
@@ -3256,41 +3264,34 @@ mod tests {
         for (name, problem) in &problems {
             let best = problem.cost(&[source.x_m, source.y_m, 1.0]);
             let screen = RegionScreen::new(problem, &roi, 0.9).unwrap();
-            for iy in 0..15 {
-                for ix in 0..15 {
-                    let x = [
-                        roi.x_min_m + (roi.x_max_m - roi.x_min_m) * ix as f64 / 14.0,
-                        roi.y_min_m + (roi.y_max_m - roi.y_min_m) * iy as f64 / 14.0,
-                        0.9,
-                    ];
-                    let cost = problem.cost(&x);
-                    for bound in [
-                        cost,
-                        cost * (1.0 - 1e-6),
-                        cost * 0.5,
-                        2.0 * cost,
-                        1.2 * best,
-                    ] {
-                        match screened_at(problem, &x, bound, &screen) {
-                            ScreenedCost::Above => assert!(
-                                cost > bound,
-                                "{name}: {cost} at {x:?} screened out below {bound}"
-                            ),
-                            ScreenedCost::Between(lower, upper) => {
-                                assert!(
-                                    lower <= cost && cost <= upper,
-                                    "{name} at {x:?}: {lower} {cost} {upper}"
-                                );
-                                widest = widest.max((upper - lower) / (1.0 + cost));
-                            }
+            for x in test_grid_points(&roi) {
+                let cost = problem.cost(&x);
+                for bound in [
+                    cost,
+                    cost * (1.0 - 1e-6),
+                    cost * 0.5,
+                    2.0 * cost,
+                    1.2 * best,
+                ] {
+                    match screened_at(problem, &x, bound, &screen) {
+                        ScreenedCost::Above => assert!(
+                            cost > bound,
+                            "{name}: {cost} at {x:?} screened out below {bound}"
+                        ),
+                        ScreenedCost::Between(lower, upper) => {
+                            assert!(
+                                lower <= cost && cost <= upper,
+                                "{name} at {x:?}: {lower} {cost} {upper}"
+                            );
+                            widest = widest.max((upper - lower) / (1.0 + cost));
                         }
                     }
-                    if cost > 1.6 * best {
-                        far += 1;
-                        let verdict = screened_at(problem, &x, 1.2 * best, &screen);
-                        if matches!(verdict, ScreenedCost::Above) {
-                            decided_far += 1;
-                        }
+                }
+                if cost > 1.6 * best {
+                    far += 1;
+                    let verdict = screened_at(problem, &x, 1.2 * best, &screen);
+                    if matches!(verdict, ScreenedCost::Above) {
+                        decided_far += 1;
                     }
                 }
             }
