@@ -8,6 +8,7 @@ use super::channel::MIN_DISTANCE_M;
 use super::config::{BaselineConfig, ChannelConfig};
 use super::geometry::{Point3, RegionOfInterest, Sample};
 use super::leg::mean_altitude_m;
+use super::simd;
 
 /// Default node spacing of [`grid_fit`], m: fine enough that the grid's
 /// quantisation (at most `step/√2` from the best continuous point) is well
@@ -75,13 +76,13 @@ fn grid_fit_screened(
         return None;
     }
     let (nodes_x, nodes_y) = (nodes_x as usize, nodes_y as usize);
-    let z = roi.z_min_m;
-    let node = |i: usize, j: usize| {
-        Point3::new(
-            roi.x_min_m + i as f64 * step_m,
-            roi.y_min_m + j as f64 * step_m,
-            z,
-        )
+    let nodes = GridNodes {
+        x_min_m: roi.x_min_m,
+        y_min_m: roi.y_min_m,
+        z_m: roi.z_min_m,
+        step_m,
+        nodes_x,
+        nodes_y,
     };
     let kappa: Vec<f64> = samples
         .iter()
@@ -89,16 +90,10 @@ fn grid_fit_screened(
         .collect();
     // Screen every node with the bounded logarithm: a node whose cost is
     // certainly above the least certain upper bound cannot be the best.
-    let mut screen = GridFitScreen::new(samples, &kappa, roi);
-    let mut lower_bounds = Vec::with_capacity(nodes_x * nodes_y);
-    let mut least_upper = f64::INFINITY;
-    for i in 0..nodes_x {
-        for j in 0..nodes_y {
-            let (lower, upper) = screen.cost_bounds(&node(i, j));
-            lower_bounds.push(lower);
-            least_upper = least_upper.min(upper);
-        }
-    }
+    let (lower_bounds, least_upper) = simd::widest_lanes(ScreenNodes {
+        screen: GridFitScreen::new(samples, &kappa, roi),
+        nodes,
+    });
     let n = samples.len() as f64;
     // Profiled cost at `p`: the residuals' sum of squares with the best power
     // term (two passes over one buffer: no cancellation on exact data),
@@ -114,7 +109,7 @@ fn grid_fit_screened(
                 continue;
             }
             kept += 1;
-            let p = node(i, j);
+            let p = nodes.at(i, j);
             offsets.clear();
             offsets.extend(samples.iter().zip(&kappa).map(|(s, k)| {
                 s.rssi_dbm + k * p.distance_m(&s.position).max(MIN_DISTANCE_M).log10()
@@ -133,6 +128,53 @@ fn grid_fit_screened(
         residual_sigma_db: (cost / dof).sqrt(),
     });
     Some((fit, kept))
+}
+
+/// The grid fit's nodes: `x_min + i·step`, `y_min + j·step` at height `z_m`.
+#[derive(Debug, Clone, Copy)]
+struct GridNodes {
+    x_min_m: f64,
+    y_min_m: f64,
+    z_m: f64,
+    step_m: f64,
+    nodes_x: usize,
+    nodes_y: usize,
+}
+
+impl GridNodes {
+    #[inline(always)]
+    fn at(&self, i: usize, j: usize) -> Point3 {
+        Point3::new(
+            self.x_min_m + i as f64 * self.step_m,
+            self.y_min_m + j as f64 * self.step_m,
+            self.z_m,
+        )
+    }
+}
+
+/// Every node's bounds from the screen, in scan order (`i` outer, `j`
+/// inner), and the least upper bound: a [`simd::Kernel`].
+struct ScreenNodes {
+    screen: GridFitScreen,
+    nodes: GridNodes,
+}
+
+impl simd::Kernel for ScreenNodes {
+    type Output = (Vec<f64>, f64);
+
+    #[inline(always)]
+    fn run(mut self) -> Self::Output {
+        let mut lower_bounds = Vec::with_capacity(self.nodes.nodes_x * self.nodes.nodes_y);
+        let mut least_upper = f64::INFINITY;
+        for i in 0..self.nodes.nodes_x {
+            for j in 0..self.nodes.nodes_y {
+                let (lower, upper) = self.screen.cost_bounds(&self.nodes.at(i, j));
+                lower_bounds.push(lower);
+                least_upper = least_upper.min(upper);
+            }
+        }
+        (lower_bounds, least_upper)
+    }
 }
 
 /// Bounds on [`grid_fit`]'s cost at a node from [`log10_of_root`] (no
@@ -186,7 +228,9 @@ impl GridFitScreen {
     }
 
     /// `(lower, upper)` bounds on the exact cost at `p`; `(−∞, +∞)` where
-    /// the screen's own cost is not finite.
+    /// the screen's own cost is not finite. Always inlined, so that
+    /// [`ScreenNodes`] compiles it for the lanes it runs on.
+    #[inline(always)]
     fn cost_bounds(&mut self, p: &Point3) -> (f64, f64) {
         let min_sq = MIN_DISTANCE_M * MIN_DISTANCE_M;
         let samples = self
@@ -213,6 +257,7 @@ impl GridFitScreen {
 
 /// `Σ f(v)` over four interleaved partial sums (the order does not matter
 /// to a bound, and four chains let the compiler pack the additions).
+#[inline(always)]
 fn lane_sum(values: &[f64], f: impl Fn(f64) -> f64) -> f64 {
     let mut lanes = [0.0; 4];
     let chunks = values.chunks_exact(4);
@@ -452,6 +497,49 @@ mod tests {
         );
         assert!((fit.power_dbm - (-20.0)).abs() < 1e-9, "{fit:?}");
         assert!(fit.residual_sigma_db < 1e-9, "{fit:?}");
+    }
+
+    /// The grid fit's screen on AVX2 (where this processor has it) gives
+    /// the baseline build's bounds, bit for bit, at every node.
+    #[test]
+    fn the_grid_fit_screen_has_its_bits_on_the_widest_lanes() {
+        let ch = ChannelConfig::default();
+        let roi = RegionOfInterest::ground(-500.0, 500.0, -500.0, 500.0);
+        let mut rng = SeededRng::from_seed(77);
+        let mut nodes_compared = 0;
+        for trial in 0..6 {
+            let source = Point3::new(
+                rng.uniform_in(-400.0, 400.0),
+                rng.uniform_in(-400.0, 400.0),
+                0.0,
+            );
+            let mut s = samples_around(&source, &ch, &ring_around(&source)[..7 + 5 * trial]);
+            for sample in &mut s {
+                sample.rssi_dbm += 5.0 * rng.standard_normal();
+            }
+            let kappa: Vec<f64> = s.iter().map(|x| ch.kappa_db(x.position.z_m)).collect();
+            let nodes = GridNodes {
+                x_min_m: roi.x_min_m,
+                y_min_m: roi.y_min_m,
+                z_m: roi.z_min_m,
+                step_m: 20.0,
+                nodes_x: 51,
+                nodes_y: 51,
+            };
+            let kernel = || ScreenNodes {
+                screen: GridFitScreen::new(&s, &kappa, &roi),
+                nodes,
+            };
+            let (baseline, baseline_upper) = simd::baseline_lanes(kernel());
+            let (widest, widest_upper) = simd::widest_lanes(kernel());
+            assert_eq!(baseline_upper.to_bits(), widest_upper.to_bits());
+            assert_eq!(baseline.len(), 51 * 51);
+            for (a, b) in baseline.iter().zip(&widest) {
+                assert_eq!(a.to_bits(), b.to_bits(), "trial {trial}: {a} against {b}");
+            }
+            nodes_compared += baseline.len();
+        }
+        assert_eq!(nodes_compared, 6 * 51 * 51);
     }
 
     #[test]

@@ -28,6 +28,7 @@ use super::lm::{self, LmStop, ResidualModel};
 use super::pso;
 use super::rng::SeededRng;
 use super::session::ELLIPSE_PROBABILITY;
+use super::simd;
 
 /// The profiled least-squares problem over all samples.
 ///
@@ -528,6 +529,7 @@ impl ProfiledMlProblem {
     /// as [`Self::cost_unless_above`] sums them; no censored sample and no
     /// factor over every pair (as [`RegionScreen::new`] requires), so each
     /// row's link is to the row before it.
+    #[inline(always)]
     fn screened_costs_unless_above<const LANES: usize>(
         &self,
         points: [Point3; LANES],
@@ -2411,12 +2413,13 @@ fn likelihood_region_widening(
             // exact cost's); the exact cost decides the rest.
             let lane_point = |lane: usize| point_at(chunk[lane.min(chunk.len() - 1)].1);
             let verdicts = screen.as_ref().map(|screen| {
-                problem.screened_costs_unless_above::<SCAN_LANES>(
-                    std::array::from_fn(lane_point),
+                simd::widest_lanes(ScreenedLanes::<SCAN_LANES> {
+                    problem,
+                    points: std::array::from_fn(lane_point),
                     x,
                     bound,
                     screen,
-                )
+                })
             });
             for (lane, (m, _)) in chunk.iter().enumerate() {
                 if *m <= widest {
@@ -2444,6 +2447,25 @@ fn likelihood_region_widening(
         }
     }
     widest / chi_square
+}
+
+/// [`ProfiledMlProblem::screened_costs_unless_above`] as a [`simd::Kernel`].
+struct ScreenedLanes<'a, const LANES: usize> {
+    problem: &'a ProfiledMlProblem,
+    points: [Point3; LANES],
+    x: &'a [f64],
+    bound: f64,
+    screen: &'a RegionScreen,
+}
+
+impl<const LANES: usize> simd::Kernel for ScreenedLanes<'_, LANES> {
+    type Output = [ScreenedCost; LANES];
+
+    #[inline(always)]
+    fn run(self) -> Self::Output {
+        self.problem
+            .screened_costs_unless_above(self.points, self.x, self.bound, self.screen)
+    }
 }
 
 /// `dᵀ·A·d` for a 2 × 2 matrix `A`, in the order nalgebra evaluates
@@ -2774,13 +2796,41 @@ impl GridLayout {
     }
 }
 
+/// [`GridCache::update`] as a [`simd::Kernel`].
+struct GridUpdate<'a> {
+    cache: &'a mut GridCache,
+    samples: &'a [Sample],
+    layout: GridLayout,
+}
+
+impl simd::Kernel for GridUpdate<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn run(self) {
+        self.cache.update(self.samples, self.layout);
+    }
+}
+
 /// Grid cells a [`GridCache`] update takes at a time (squared distances,
 /// then their bounded logarithms, then the sums).
 const GRID_UPDATE_BLOCK: usize = 16;
 
 impl GridCache {
+    /// [`Self::update`] compiled for AVX2 where the processor has it (the
+    /// same sums, bit for bit).
+    fn update_on_widest_lanes(&mut self, samples: &[Sample], layout: GridLayout) {
+        simd::widest_lanes(GridUpdate {
+            cache: self,
+            samples,
+            layout,
+        });
+    }
+
     /// Bring the sums up to `samples` (rebuilding them when the layout or the
-    /// history differs from what was summed).
+    /// history differs from what was summed). Always inlined, so that
+    /// [`GridUpdate`] compiles it for the lanes it runs on.
+    #[inline(always)]
     fn update(&mut self, samples: &[Sample], layout: GridLayout) {
         let history_matches = self.seen <= samples.len()
             && (self.seen == 0 || self.last.as_ref() == Some(&samples[self.seen - 1]));
@@ -2884,7 +2934,7 @@ fn grid_starts(
     };
     let g = layout.points_per_axis;
     let gz = layout.z_layers();
-    cache.update(samples, layout);
+    cache.update_on_widest_lanes(samples, layout);
     let chosen = lowest_cells(cache, samples, g, gz, multistarts);
     let cells = cache.screened.len();
     let starts = chosen
@@ -3581,6 +3631,100 @@ mod tests {
         }
         // Tight enough to leave almost every cell to the screen alone.
         assert!(widest < 1e-6, "widest relative bound {widest:e}");
+    }
+
+    /// Every field of a cell's sums, as bits.
+    fn sum_bits(c: &CellSums) -> [u64; 8] {
+        [
+            c.point.x_m.to_bits(),
+            c.point.y_m.to_bits(),
+            c.point.z_m.to_bits(),
+            c.shift_dbm.to_bits(),
+            c.previous_db.to_bits(),
+            c.vv.to_bits(),
+            c.uv.to_bits(),
+            c.uu.to_bits(),
+        ]
+    }
+
+    /// The grid sums on AVX2 (where this processor has it) are the
+    /// baseline build's, bit for bit, summed at once and in two steps.
+    #[test]
+    fn the_grid_sums_have_their_bits_on_the_widest_lanes() {
+        if !simd::has_wider_lanes() {
+            eprintln!("this processor has no AVX2: both paths are the baseline's");
+        }
+        let mut rng = SeededRng::from_seed(4713);
+        let roi = RegionOfInterest::ground(-400.0, 500.0, -300.0, 350.0);
+        let mut cells = 0;
+        for kind in 0..40 {
+            let samples = grid_test_samples(&mut rng, &roi, kind);
+            let layout = grid_test_layout(&mut rng, &roi, kind);
+            let half = samples.len() / 2;
+            let (mut baseline, mut widest) = (GridCache::default(), GridCache::default());
+            for upto in [half, samples.len()] {
+                simd::baseline_lanes(GridUpdate {
+                    cache: &mut baseline,
+                    samples: &samples[..upto],
+                    layout: layout.clone(),
+                });
+                widest.update_on_widest_lanes(&samples[..upto], layout.clone());
+                assert_eq!(baseline.screened.len(), widest.screened.len());
+                for (a, b) in baseline.screened.iter().zip(&widest.screened) {
+                    assert_eq!(sum_bits(a), sum_bits(b), "{kind}: {a:?} against {b:?}");
+                    cells += 1;
+                }
+                assert_eq!(
+                    format!("{:?}", baseline.bound),
+                    format!("{:?}", widest.bound)
+                );
+            }
+        }
+        assert!(cells > 2000, "only {cells} cells compared");
+    }
+
+    /// The region scan's screened costs on AVX2 (where this processor has
+    /// it) are the baseline build's, bit for bit.
+    #[test]
+    fn the_screened_costs_have_their_bits_on_the_widest_lanes() {
+        let (problems, roi, source) = prefix_test_problems();
+        let bits = |verdicts: [ScreenedCost; SCAN_LANES]| {
+            verdicts.map(|v| match v {
+                ScreenedCost::Above => None,
+                ScreenedCost::Between(lower, upper) => Some((lower.to_bits(), upper.to_bits())),
+            })
+        };
+        let (mut compared, mut above) = (0, 0);
+        for (name, problem) in &problems {
+            let scale = problem.exponent_scale(&[source.x_m, source.y_m, 0.9]);
+            let Some(screen) = RegionScreen::new(problem, &roi, scale) else {
+                continue;
+            };
+            let best = problem.cost(&[source.x_m, source.y_m, 0.9]);
+            let points: Vec<[f64; 3]> = test_grid_points(&roi).collect();
+            for chunk in points.chunks_exact(SCAN_LANES) {
+                let x = chunk[0];
+                let lanes: [Point3; SCAN_LANES] = std::array::from_fn(|lane| {
+                    problem.point(&[chunk[lane][0], chunk[lane][1], x[2]])
+                });
+                for bound in [1.2 * best, problem.cost(&x), f64::INFINITY] {
+                    let kernel = || ScreenedLanes::<SCAN_LANES> {
+                        problem,
+                        points: lanes,
+                        x: &x,
+                        bound,
+                        screen: &screen,
+                    };
+                    let baseline = bits(simd::baseline_lanes(kernel()));
+                    let widest = bits(simd::widest_lanes(kernel()));
+                    assert_eq!(baseline, widest, "{name} at {chunk:?} below {bound}");
+                    above += baseline.iter().filter(|v| v.is_none()).count();
+                    compared += SCAN_LANES;
+                }
+            }
+        }
+        assert!(compared > 2000, "only {compared} points compared");
+        assert!(above > 100, "only {above} points screened out");
     }
 
     /// The starts of the exact grid: every cell's exact cost, the local

@@ -27,7 +27,7 @@ pub const LOG10_OF_ROOT_ERROR_BOUND: f64 = 1e-11;
 ///
 /// `x = m·2^e` with `m` in `[√½, √2)`, and `ln m = 2·atanh t` with
 /// `t = (m − 1)/(m + 1)`, `|t| ≤ 0.1716`, summed to its `t¹³` term.
-#[inline]
+#[inline(always)]
 pub fn log10_of_root(x: f64) -> f64 {
     const MANTISSA: u64 = 0x000F_FFFF_FFFF_FFFF;
     const ONE_EXPONENT: u64 = 0x3FF0_0000_0000_0000;

@@ -4,8 +4,9 @@
 //!
 //! It is its own crate so that the dependency rule is a compile error: it
 //! knows nothing of HTTP, JSON, async runtimes or storage (its only
-//! dependencies are nalgebra, levenberg-marquardt, libm, serde's derives and
-//! thiserror). The service, the simulator and the experiments build on it.
+//! dependencies are nalgebra, levenberg-marquardt, libm, serde's derives,
+//! thiserror and pulp, the safe run-time choice of AVX2 behind [`simd`]).
+//! The service, the simulator and the experiments build on it.
 
 pub mod baselines;
 pub mod batch;
@@ -25,4 +26,5 @@ pub mod planner;
 pub mod pso;
 pub mod rng;
 pub mod session;
+pub mod simd;
 pub mod validation;
