@@ -1,0 +1,86 @@
+//! How far outside its reported 95 % ellipse the source lies when the
+//! default session's ellipse misses it, per realistic scenario: the factor
+//! by which the ellipse's axes would have to grow to hold the source
+//! (`√((u/a)² + (v/b)²)` in the ellipse's own axes), binned. If the misses
+//! were near the edge, a wider ellipse would mend the coverage; if they lie
+//! far outside, the estimate is biased beyond what a covariance can allow
+//! for (docs/RESULTS.md, "Why the batch ellipse under-covers").
+//!
+//! `cargo run --example coverage_margin -- <trials> <seed>`
+
+#![allow(
+    clippy::unwrap_used,
+    reason = "a diagnosis run by hand panics on purpose"
+)]
+
+use rayon::prelude::*;
+use rssi_core::config::SessionConfig;
+use rssi_locator::experiments::realistic::realistic_scenarios;
+use rssi_locator::simulation::{REALISTIC_ROI, RealisticConditions, RealisticTrial, fly_realistic};
+
+/// Upper edges of the bins of the axis factor a miss needs.
+const FACTOR_BINS: [f64; 5] = [1.1, 1.25, 1.5, 2.0, 4.0];
+
+/// The final estimate's horizontal error, m, and the factor its 95 %
+/// ellipse's axes would need to hold the source (≤ 1: held).
+fn final_margin(seed: u64, t: u64, conditions: &RealisticConditions) -> (f64, f64) {
+    let roi = REALISTIC_ROI;
+    let trial = RealisticTrial::draw(seed, t, &roi, conditions);
+    let config = trial.session_config(SessionConfig::default(), &roi, conditions);
+    let mut session = trial.session(config).unwrap();
+    let mut world = trial.world();
+    let record = fly_realistic(&mut session, &mut world, &trial).unwrap();
+    let last = record.outcomes.last().unwrap();
+    let ellipse = last.error_ellipse.unwrap();
+    let (s, c) = ellipse.orientation_deg.to_radians().sin_cos();
+    let (dx, dy) = (
+        trial.source.x_m - last.estimate.x_m,
+        trial.source.y_m - last.estimate.y_m,
+    );
+    let (u, v) = (dx * c + dy * s, -dx * s + dy * c);
+    let factor = ((u / ellipse.semi_major_m).powi(2) + (v / ellipse.semi_minor_m).powi(2)).sqrt();
+    (last.estimate.horizontal_distance_m(&trial.source), factor)
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn main() {
+    let mut args = std::env::args().skip(1);
+    let trials: u64 = args.next().map_or(100, |a| a.parse().unwrap());
+    let seed: u64 = args.next().map_or(6991, |a| a.parse().unwrap());
+    println!(
+        "| scenario | coverage | misses | factor ≤ 1.1 | 1.1–1.25 | 1.25–1.5 | 1.5–2 | 2–4 | > 4 | median error m, held | median error m, missed |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    for (name, conditions) in realistic_scenarios() {
+        let margins: Vec<(f64, f64)> = (0..trials)
+            .into_par_iter()
+            .map(|t| final_margin(seed, t, &conditions))
+            .collect();
+        let missed: Vec<&(f64, f64)> = margins.iter().filter(|(_, f)| *f > 1.0).collect();
+        let mut bins = [0usize; FACTOR_BINS.len() + 1];
+        for (_, f) in &missed {
+            bins[FACTOR_BINS.iter().take_while(|edge| *f > **edge).count()] += 1;
+        }
+        let held_errors = margins.iter().filter(|(_, f)| *f <= 1.0).map(|(e, _)| *e);
+        println!(
+            "| {name} | {:.0} % | {} | {} | {} | {} | {} | {} | {} | {:.1} | {:.1} |",
+            100.0 * (margins.len() - missed.len()) as f64 / margins.len() as f64,
+            missed.len(),
+            bins[0],
+            bins[1],
+            bins[2],
+            bins[3],
+            bins[4],
+            bins[5],
+            median(held_errors.collect()),
+            median(missed.iter().map(|(e, _)| *e).collect()),
+        );
+    }
+}
