@@ -503,6 +503,9 @@ mod tests {
     /// the baseline build's bounds, bit for bit, at every node.
     #[test]
     fn the_grid_fit_screen_has_its_bits_on_the_widest_lanes() {
+        if !simd::has_wider_lanes() {
+            eprintln!("this processor has no AVX2: both paths are the baseline's");
+        }
         let ch = ChannelConfig::default();
         let roi = RegionOfInterest::ground(-500.0, 500.0, -500.0, 500.0);
         let mut rng = SeededRng::from_seed(77);

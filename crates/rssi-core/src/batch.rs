@@ -3648,7 +3648,8 @@ mod tests {
     }
 
     /// The grid sums on AVX2 (where this processor has it) are the
-    /// baseline build's, bit for bit, summed at once and in two steps.
+    /// baseline build's, bit for bit, after each of two steps (half the
+    /// samples, then all), as a session's legs add to them.
     #[test]
     fn the_grid_sums_have_their_bits_on_the_widest_lanes() {
         if !simd::has_wider_lanes() {
@@ -3687,6 +3688,9 @@ mod tests {
     /// it) are the baseline build's, bit for bit.
     #[test]
     fn the_screened_costs_have_their_bits_on_the_widest_lanes() {
+        if !simd::has_wider_lanes() {
+            eprintln!("this processor has no AVX2: both paths are the baseline's");
+        }
         let (problems, roi, source) = prefix_test_problems();
         let bits = |verdicts: [ScreenedCost; SCAN_LANES]| {
             verdicts.map(|v| match v {
@@ -3723,7 +3727,8 @@ mod tests {
                 }
             }
         }
-        assert!(compared > 2000, "only {compared} points compared");
+        // Every problem screened: 56 chunks of four of the 225 points, three bounds.
+        assert_eq!(compared, problems.len() * 56 * SCAN_LANES * 3);
         assert!(above > 100, "only {above} points screened out");
     }
 
