@@ -1120,7 +1120,7 @@ pub fn estimate_batch_with_cache(
             config.batch.multistarts,
         ),
         GlobalStart::Pso => {
-            let r = pso::minimise(|x| problem.cost(x), &lower, &upper, config.pso, rng);
+            let r = pso::minimise(|x: &[f64]| problem.cost(x), &lower, &upper, config.pso, rng);
             (vec![r.best], r.evaluations)
         }
     };

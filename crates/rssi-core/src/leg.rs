@@ -192,6 +192,64 @@ impl ResidualModel for DistanceRatioProblem {
     }
 }
 
+/// Particles the swarm's cost evaluates side by side: independent chains of
+/// square roots and divisions the processor overlaps.
+const SWARM_LANES: usize = 4;
+
+impl DistanceRatioProblem {
+    /// [`ResidualModel::cost`] at `LANES` points, side by side: each point's
+    /// operations are `cost`'s, in its order, so each cost has its bits.
+    #[inline(always)]
+    fn costs_side_by_side<const LANES: usize>(&self, xs: [&[f64]; LANES]) -> [f64; LANES] {
+        let points: [Point3; LANES] = std::array::from_fn(|l| self.point(xs[l]));
+        let d1: [f64; LANES] =
+            std::array::from_fn(|l| points[l].distance_m(&self.positions[0]).max(MIN_DISTANCE_M));
+        let m = self.ratios.len();
+        let whole = m - m % SUM_LANES;
+        let mut sums: [SumOfSquaresInNalgebraOrder; LANES] =
+            std::array::from_fn(|_| Default::default());
+        let mut blocks = [[0.0; SUM_LANES]; LANES];
+        for first in (0..whole).step_by(SUM_LANES) {
+            for l in 0..LANES {
+                self.residual_block(&points[l], d1[l], first, &mut blocks[l]);
+                sums[l].add_block(&blocks[l]);
+            }
+        }
+        let mut costs = [0.0; LANES];
+        for (l, sum) in sums.into_iter().enumerate() {
+            let tail = &mut blocks[l][..m - whole];
+            self.residual_block(&points[l], d1[l], whole, tail);
+            let c = 0.5 * sum.finish(tail);
+            costs[l] = if c.is_finite() { c } else { f64::INFINITY };
+        }
+        costs
+    }
+}
+
+impl pso::SwarmCost for &DistanceRatioProblem {
+    fn cost(&self, x: &[f64]) -> f64 {
+        ResidualModel::cost(*self, x)
+    }
+
+    /// The swarm's particles [`SWARM_LANES`] at a time.
+    fn costs(&self, positions: &[f64], dims: usize, out: &mut [f64]) {
+        let mut groups = positions
+            .chunks_exact(SWARM_LANES * dims)
+            .zip(out.chunks_exact_mut(SWARM_LANES));
+        for (xs, costs) in groups.by_ref() {
+            let lanes = std::array::from_fn(|l| &xs[l * dims..(l + 1) * dims]);
+            costs.copy_from_slice(&self.costs_side_by_side::<SWARM_LANES>(lanes));
+        }
+        let done = positions.len() / (SWARM_LANES * dims) * SWARM_LANES;
+        for (x, c) in positions[done * dims..]
+            .chunks_exact(dims)
+            .zip(&mut out[done..])
+        {
+            *c = ResidualModel::cost(*self, x);
+        }
+    }
+}
+
 /// Everything the per-leg estimator needs from a session's configuration.
 #[derive(Debug, Clone, Copy)]
 pub struct LegSolverConfig<'a> {
@@ -253,7 +311,7 @@ pub fn estimate_leg(
     let dims = config.roi.search_dims();
     let problem = DistanceRatioProblem::new(samples, kappa_db, dims, config.roi.z_min_m);
     let (lower, upper) = config.roi.bounds();
-    let swarm = pso::minimise(|x| problem.cost(x), &lower, &upper, config.pso, rng);
+    let swarm = pso::minimise(&problem, &lower, &upper, config.pso, rng);
     let primary = lm::refine(&problem, &swarm.best, &lower, &upper, config.lm);
     let primary_point = Point3::from_vector(
         &DVector::from_column_slice(&primary.estimate),
@@ -403,6 +461,43 @@ mod tests {
             let theirs = DVector::from_column_slice(&values).norm_squared();
             assert_eq!(ours.to_bits(), theirs.to_bits(), "length {len}");
         }
+    }
+
+    /// The swarm's costs side by side are `cost`'s, bit for bit, for swarms
+    /// of every size around the lanes' multiple, a point on the first
+    /// sample (the distance floor) among them.
+    #[test]
+    fn the_swarm_costs_side_by_side_have_the_bits_of_the_cost() {
+        use crate::pso::SwarmCost;
+        let mut rng = SeededRng::from_seed(43);
+        let mut compared = 0;
+        for samples in 2..=40 {
+            let leg = random_leg(&mut rng, samples);
+            for dims in [2, 3] {
+                let problem = DistanceRatioProblem::new(&leg, 20.0, dims, 0.0);
+                for particles in 1..=2 * SWARM_LANES + 1 {
+                    let mut positions: Vec<f64> = (0..particles * dims)
+                        .map(|k| match k % 3 {
+                            2 => rng.uniform_in(0.0, 50.0),
+                            _ => rng.uniform_in(-800.0, 800.0),
+                        })
+                        .collect();
+                    let p = leg[0].position;
+                    positions[..dims].copy_from_slice(&[p.x_m, p.y_m, p.z_m][..dims]);
+                    let mut costs = vec![f64::NAN; particles];
+                    (&problem).costs(&positions, dims, &mut costs);
+                    for (x, c) in positions.chunks_exact(dims).zip(&costs) {
+                        assert_eq!(
+                            c.to_bits(),
+                            problem.cost(x).to_bits(),
+                            "{samples} samples, {dims} dims, {particles} particles, x = {x:?}"
+                        );
+                        compared += 1;
+                    }
+                }
+            }
+        }
+        assert_eq!(compared, 39 * 2 * (1..=2 * SWARM_LANES + 1).sum::<usize>());
     }
 
     #[test]

@@ -22,30 +22,51 @@ pub struct PsoReport {
     pub stop: PsoStop,
 }
 
+/// What the swarm minimises: one point at a time, and a whole swarm at once.
+pub trait SwarmCost {
+    fn cost(&self, x: &[f64]) -> f64;
+
+    /// [`Self::cost`] of every particle of `positions` (`dims` values each)
+    /// into `out`, in order. A cost that evaluates several points side by
+    /// side overrides it (each point's cost must have its bits from `cost`).
+    fn costs(&self, positions: &[f64], dims: usize, out: &mut [f64]) {
+        for (x, c) in positions.chunks_exact(dims).zip(out.iter_mut()) {
+            *c = self.cost(x);
+        }
+    }
+}
+
+impl<F: Fn(&[f64]) -> f64> SwarmCost for F {
+    fn cost(&self, x: &[f64]) -> f64 {
+        self(x)
+    }
+}
+
 /// Minimise `cost` over the box `[lower, upper]` (per axis; an axis with
 /// `lower == upper` is held fixed). A non-finite cost counts as +∞.
-pub fn minimise<F>(
-    cost: F,
+///
+/// Each iteration moves every particle (the random draws in particle
+/// order), then evaluates the whole swarm ([`SwarmCost::costs`]): no move
+/// reads another particle's cost of the same iteration, so this is the
+/// move-evaluate order of one particle after the other.
+pub fn minimise<C: SwarmCost>(
+    cost: C,
     lower: &[f64],
     upper: &[f64],
     config: &PsoConfig,
     rng: &mut SeededRng,
-) -> PsoReport
-where
-    F: Fn(&[f64]) -> f64,
-{
+) -> PsoReport {
     let dims = lower.len();
     if dims == 0 {
         // Nothing to search: the one point there is.
         return PsoReport {
             best: Vec::new(),
-            cost: eval_finite(&cost, &[]),
+            cost: finite(cost.cost(&[])),
             iterations: 0,
             evaluations: 1,
             stop: PsoStop::MaxIterations,
         };
     }
-    let eval = |x: &[f64]| eval_finite(&cost, x);
     let width: Vec<f64> = lower.iter().zip(upper).map(|(lo, hi)| hi - lo).collect();
     let v_max: Vec<f64> = width
         .iter()
@@ -66,9 +87,12 @@ where
         }
     }
     let mut personal_best = positions.clone();
-    let mut personal_cost: Vec<f64> = (0..n)
-        .map(|i| eval(particle(&positions, i, dims)))
-        .collect();
+    let mut personal_cost = vec![0.0; n];
+    cost.costs(&positions, dims, &mut personal_cost);
+    for c in &mut personal_cost {
+        *c = finite(*c);
+    }
+    let mut fresh_cost = vec![0.0; n];
     let mut evaluations = n;
     let mut best_index = argmin(&personal_cost);
     let mut global_best = particle(&personal_best, best_index, dims).to_vec();
@@ -86,9 +110,8 @@ where
         let particles = positions
             .chunks_exact_mut(dims)
             .zip(velocities.chunks_exact_mut(dims))
-            .zip(personal_best.chunks_exact_mut(dims))
-            .zip(personal_cost.iter_mut());
-        for (((position, velocity), best), best_cost) in particles {
+            .zip(personal_best.chunks_exact(dims));
+        for ((position, velocity), best) in particles {
             let axes = position
                 .iter_mut()
                 .zip(velocity.iter_mut())
@@ -110,8 +133,15 @@ where
                 *x = next;
                 *v = step;
             }
-            let c = eval(position);
-            evaluations += 1;
+        }
+        cost.costs(&positions, dims, &mut fresh_cost);
+        evaluations += n;
+        let bests = personal_best
+            .chunks_exact_mut(dims)
+            .zip(personal_cost.iter_mut())
+            .zip(positions.chunks_exact(dims).zip(&fresh_cost));
+        for ((best, best_cost), (position, c)) in bests {
+            let c = finite(*c);
             if c < *best_cost {
                 *best_cost = c;
                 best.copy_from_slice(position);
@@ -139,9 +169,8 @@ where
     }
 }
 
-/// `cost(x)`, with a non-finite cost counted as +∞.
-fn eval_finite<F: Fn(&[f64]) -> f64>(cost: &F, x: &[f64]) -> f64 {
-    let c = cost(x);
+/// A cost, with a non-finite one counted as +∞.
+fn finite(c: f64) -> f64 {
     if c.is_finite() { c } else { f64::INFINITY }
 }
 
