@@ -159,21 +159,10 @@ impl ResidualModel for DistanceRatioProblem {
     /// evaluates it thousands of times per leg): each residual computed as
     /// `residuals` does and summed in nalgebra's order, so the same bits
     /// (test `the_swarm_cost_has_the_bits_of_half_the_squared_residual_norm`).
+    /// One lane of [`Self::costs_side_by_side`].
     fn cost(&self, x: &[f64]) -> f64 {
-        let point = self.point(x);
-        let d1 = point.distance_m(&self.positions[0]).max(MIN_DISTANCE_M);
-        let m = self.ratios.len();
-        let whole = m - m % SUM_LANES;
-        let mut sum = SumOfSquaresInNalgebraOrder::default();
-        let mut block = [0.0; SUM_LANES];
-        for first in (0..whole).step_by(SUM_LANES) {
-            self.residual_block(&point, d1, first, &mut block);
-            sum.add_block(&block);
-        }
-        let tail = &mut block[..m - whole];
-        self.residual_block(&point, d1, whole, tail);
-        let c = 0.5 * sum.finish(tail);
-        if c.is_finite() { c } else { f64::INFINITY }
+        let [c] = self.costs_side_by_side([x]);
+        c
     }
 
     /// `∂/∂x (d_j/d_1) = (u_j − (d_j/d_1)·u_1)/d_1`, `u_k = (x − p_k)/d_k`.
@@ -197,8 +186,9 @@ impl ResidualModel for DistanceRatioProblem {
 const SWARM_LANES: usize = 4;
 
 impl DistanceRatioProblem {
-    /// [`ResidualModel::cost`] at `LANES` points, side by side: each point's
-    /// operations are `cost`'s, in its order, so each cost has its bits.
+    /// `½‖r‖²` (+∞ where not finite) at `LANES` points side by side, each
+    /// point's operations in one lane's order: [`ResidualModel::cost`] is
+    /// the one-lane case, so each point's cost has its bits at any width.
     #[inline(always)]
     fn costs_side_by_side<const LANES: usize>(&self, xs: [&[f64]; LANES]) -> [f64; LANES] {
         let points: [Point3; LANES] = std::array::from_fn(|l| self.point(xs[l]));
@@ -231,20 +221,16 @@ impl pso::SwarmCost for &DistanceRatioProblem {
         ResidualModel::cost(*self, x)
     }
 
-    /// The swarm's particles [`SWARM_LANES`] at a time.
+    /// The swarm's particles [`SWARM_LANES`] at a time, the rest one by one.
     fn costs(&self, positions: &[f64], dims: usize, out: &mut [f64]) {
-        let mut groups = positions
-            .chunks_exact(SWARM_LANES * dims)
-            .zip(out.chunks_exact_mut(SWARM_LANES));
-        for (xs, costs) in groups.by_ref() {
+        let mut groups = positions.chunks_exact(SWARM_LANES * dims);
+        let mut costs = out.chunks_exact_mut(SWARM_LANES);
+        for (xs, group_costs) in (&mut groups).zip(&mut costs) {
             let lanes = std::array::from_fn(|l| &xs[l * dims..(l + 1) * dims]);
-            costs.copy_from_slice(&self.costs_side_by_side::<SWARM_LANES>(lanes));
+            group_costs.copy_from_slice(&self.costs_side_by_side::<SWARM_LANES>(lanes));
         }
-        let done = positions.len() / (SWARM_LANES * dims) * SWARM_LANES;
-        for (x, c) in positions[done * dims..]
-            .chunks_exact(dims)
-            .zip(&mut out[done..])
-        {
+        let rest = groups.remainder().chunks_exact(dims);
+        for (x, c) in rest.zip(costs.into_remainder()) {
             *c = ResidualModel::cost(*self, x);
         }
     }

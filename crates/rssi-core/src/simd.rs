@@ -1,5 +1,5 @@
 //! The widest vector instructions the processor has, chosen at run time,
-//! for the few kernels that are most of a batch solve's time.
+//! for the few kernels that hold the largest share of a batch solve's time.
 //!
 //! The grid sums, the likelihood-region scan and the grid fit's screen work
 //! on blocks of points side by side (four or sixteen lanes of `f64`). Built
