@@ -83,35 +83,15 @@ pub enum Ingested {
     Replayed(LegOutcomeView),
 }
 
-/// Ingest leg `sequence` of session `id` (as the client wrote it): a retry
-/// of a stored leg (same sequence, same samples) is answered from the store;
-/// otherwise the leg is checked, solved on the pool and committed by
-/// compare-and-swap, re-reading the session when another writer won.
-pub async fn ingest(
-    service: &Service,
-    tenant: &str,
-    id: &str,
-    sequence: u64,
-    samples: Vec<Sample>,
-) -> Result<Ingested, ServiceError> {
-    let sid = parse_session_id(id)?;
-    let print = fingerprint(&samples);
-    let span = tracing::info_span!("leg", session.id = %sid, leg.sequence = sequence);
-    let target = Target {
-        tenant,
-        sid: &sid,
-        id,
-    };
-    ingest_with_retries(service, target, sequence, samples, print)
-        .instrument(span)
-        .await
-}
-
 /// Ingest leg `sequence` of session `id` of `tenant` as posted: the
 /// samples in the session's frame (ENU positions, or
 /// latitude/longitude/altitude in a `wgs84` session) translated to ENU with
-/// the frame stored at creation (it never changes, so one read decides),
-/// then [`ingest`].
+/// the frame stored at creation (it never changes, so one read decides). A
+/// retry of a stored leg (same sequence, same samples) is answered from the
+/// store; otherwise the leg is checked, solved on the pool and committed by
+/// compare-and-swap, re-reading the session when another writer won. The
+/// read that gives the frame is the first attempt's: one copy of the session
+/// per attempt, not two.
 pub async fn ingest_posted(
     service: &Service,
     tenant: &str,
@@ -123,7 +103,16 @@ pub async fn ingest_posted(
     let record = load_session(service, tenant, &sid, id).await?;
     let frame = record_frame(&record);
     let samples = leg_samples(frame.as_ref(), samples)?;
-    ingest(service, tenant, id, sequence, samples).await
+    let print = fingerprint(&samples);
+    let span = tracing::info_span!("leg", session.id = %sid, leg.sequence = sequence);
+    let target = Target {
+        tenant,
+        sid: &sid,
+        id,
+    };
+    ingest_with_retries(service, target, sequence, samples, print, record)
+        .instrument(span)
+        .await
 }
 
 /// The session a leg is posted to: its tenant, its id and the id as written.
@@ -134,19 +123,25 @@ struct Target<'a> {
     id: &'a str,
 }
 
-/// Up to [`MAX_CAS_ATTEMPTS`] rounds of read, decide, solve and commit.
+/// Up to [`MAX_CAS_ATTEMPTS`] rounds of read, decide, solve and commit; the
+/// first round decides on `first_read`, the session as read for the frame.
 async fn ingest_with_retries(
     service: &Service,
     target: Target<'_>,
     sequence: u64,
     mut samples: Vec<Sample>,
     print: String,
+    first_read: SessionRecord,
 ) -> Result<Ingested, ServiceError> {
     let Target { tenant, sid, id } = target;
     let mut checked: Option<Arc<ValidLeg>> = None;
     let adding = samples.len();
+    let mut first_read = Some(first_read);
     for _attempt in 0..MAX_CAS_ATTEMPTS {
-        let record = load_session(service, tenant, sid, id).await?;
+        let record = match first_read.take() {
+            Some(record) => record,
+            None => load_session(service, tenant, sid, id).await?,
+        };
         if let Plan::Replay(index) = plan(&record, sequence, &print)? {
             service.metrics().leg_replayed();
             tracing::info!("leg retry answered from the store");

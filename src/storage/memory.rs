@@ -8,11 +8,14 @@
 //! and each leg a stored body, [`super::body`]: CBOR, deflated, about 580
 //! bytes for an 11-sample leg), so an idle session costs its bytes, not its
 //! decoded form, and a flight's next leg finds its session decoded. A
-//! session is encoded outside the lock, from a copy, and kept encoded only
-//! if nothing used it meanwhile; reading an encoded session decodes it.
+//! decoded session is shared (an `Arc`) between the store and the
+//! operations that read it: a read or a write copies it for its caller
+//! after the lock is released, and an idle session is encoded outside the
+//! lock from the shared one and kept encoded only if nothing used it
+//! meanwhile; reading an encoded session decodes it.
 
 use std::collections::{BTreeMap, HashMap};
-use std::sync::{Mutex, MutexGuard, PoisonError};
+use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 
 use super::body::{decode_body, decode_leg, encode_head, encoded_leg};
 use super::decoded::DECODED_SESSION_SAMPLES;
@@ -28,7 +31,7 @@ use rssi_core::session::{Session, SessionHead, SessionStatus};
 enum Body {
     /// Boxed: a decoded session is 1.3 KB before its heap parts, an
     /// encoded one 48 bytes.
-    Decoded(Box<Session>),
+    Decoded(Arc<Session>),
     /// The head and each leg's samples and answer, stored bodies.
     Encoded { head: Vec<u8>, legs: Vec<Vec<u8>> },
 }
@@ -58,12 +61,12 @@ impl Stored {
             frame: record.frame.clone(),
             status: record.status(),
             legs: record.legs.clone(),
-            body: Body::Decoded(Box::new(record.session.clone())),
+            body: Body::Decoded(Arc::new(record.session.clone())),
         }
     }
 
     /// The session, decoding its bodies (and keeping it decoded) when it is encoded.
-    fn session(&mut self, id: &SessionId) -> Result<&Session, StoreError> {
+    fn session(&mut self, id: &SessionId) -> Result<&Arc<Session>, StoreError> {
         if let Body::Encoded { head, legs } = &self.body {
             let legs = legs
                 .iter()
@@ -73,7 +76,7 @@ impl Stored {
                 Session::from_parts(decode_body(head, "session head")?, legs).map_err(|e| {
                     StoreError::Backend(format!("stored session {id} does not rebuild: {e}"))
                 })?;
-            self.body = Body::Decoded(Box::new(session));
+            self.body = Body::Decoded(Arc::new(session));
         }
         match &self.body {
             Body::Decoded(session) => Ok(session),
@@ -90,8 +93,8 @@ impl Stored {
         }
     }
 
-    fn record(&self, id: &SessionId, session: Session) -> SessionRecord {
-        SessionRecord {
+    fn shared(&self, id: &SessionId, session: Arc<Session>) -> SharedRecord {
+        SharedRecord {
             id: id.clone(),
             tenant: self.tenant.clone(),
             uav_id: self.uav_id.clone(),
@@ -101,6 +104,37 @@ impl Stored {
             session,
             legs: self.legs.clone(),
             frame: self.frame.clone(),
+        }
+    }
+}
+
+/// A stored session's record whose session is still the store's own:
+/// [`SharedRecord::into_record`] copies it, once the lock is released, so
+/// that no other request waits for the copy.
+struct SharedRecord {
+    id: SessionId,
+    tenant: String,
+    uav_id: String,
+    created_at_ms: u64,
+    updated_at_ms: u64,
+    version: u64,
+    session: Arc<Session>,
+    legs: Vec<LegRecord>,
+    frame: Option<String>,
+}
+
+impl SharedRecord {
+    fn into_record(self) -> SessionRecord {
+        SessionRecord {
+            id: self.id,
+            tenant: self.tenant,
+            uav_id: self.uav_id,
+            created_at_ms: self.created_at_ms,
+            updated_at_ms: self.updated_at_ms,
+            version: self.version,
+            session: Arc::unwrap_or_clone(self.session),
+            legs: self.legs,
+            frame: self.frame,
         }
     }
 }
@@ -175,8 +209,8 @@ impl MemoryStore {
 
     /// Encode the least recently used decoded sessions until the decoded
     /// ones hold at most the capacity's samples, or only the session used
-    /// last is left (with a capacity above 0). Each is encoded from a copy
-    /// outside the lock, and kept encoded only if it was not used meanwhile.
+    /// last is left (with a capacity above 0). Each is encoded outside the
+    /// lock, and kept encoded only if it was not used meanwhile.
     fn encode_idle(&self) {
         loop {
             let (id, version, session) = {
@@ -198,7 +232,7 @@ impl MemoryStore {
                         version,
                         body: Body::Decoded(session),
                         ..
-                    }) => (id, *version, Session::clone(session)),
+                    }) => (id, *version, Arc::clone(session)),
                     _ => continue,
                 }
             };
@@ -258,12 +292,12 @@ impl Inner {
         Ok(record)
     }
 
-    fn get(&mut self, id: &SessionId) -> Result<Option<SessionRecord>, StoreError> {
+    fn get(&mut self, id: &SessionId) -> Result<Option<SharedRecord>, StoreError> {
         let Some(stored) = self.sessions.get_mut(id) else {
             return Ok(None);
         };
-        let session = stored.session(id)?.clone();
-        let record = stored.record(id, session);
+        let session = Arc::clone(stored.session(id)?);
+        let record = stored.shared(id, session);
         self.used(id, samples_of(&record.session));
         Ok(Some(record))
     }
@@ -273,7 +307,7 @@ impl Inner {
         id: &SessionId,
         append: LegAppend,
         now_ms: u64,
-    ) -> Result<SessionRecord, StoreError> {
+    ) -> Result<SharedRecord, StoreError> {
         let record = self
             .sessions
             .get_mut(id)
@@ -292,15 +326,18 @@ impl Inner {
                 legs,
             });
         }
-        record.body = Body::Decoded(Box::new(append.session.clone()));
-        record.status = append.session.status();
+        let session = Arc::new(append.session);
+        record.body = Body::Decoded(Arc::clone(&session));
+        record.status = session.status();
         record.legs.push(append.leg);
         record.version += 1;
         record.updated_at_ms = now_ms;
-        let updated = record.record(id, append.session);
+        let updated = record.shared(id, session);
         self.used(id, samples_of(&updated.session));
         let key = (updated.tenant.clone(), updated.uav_id.clone());
-        if updated.status() != SessionStatus::Active && self.active_by_uav.get(&key) == Some(id) {
+        if updated.session.status() != SessionStatus::Active
+            && self.active_by_uav.get(&key) == Some(id)
+        {
             self.active_by_uav.remove(&key);
         }
         Ok(updated)
@@ -397,7 +434,8 @@ impl SessionStore for MemoryStore {
     }
 
     fn get<'a>(&'a self, id: &'a SessionId) -> StoreFuture<'a, Option<SessionRecord>> {
-        let result = self.lock().get(id);
+        let shared = self.lock().get(id);
+        let result = shared.map(|r| r.map(SharedRecord::into_record));
         self.encode_idle();
         Box::pin(async move { result })
     }
@@ -413,7 +451,8 @@ impl SessionStore for MemoryStore {
         append: LegAppend,
         now_ms: u64,
     ) -> StoreFuture<'a, SessionRecord> {
-        let result = self.lock().append_leg(id, append, now_ms);
+        let shared = self.lock().append_leg(id, append, now_ms);
+        let result = shared.map(SharedRecord::into_record);
         self.encode_idle();
         Box::pin(async move { result })
     }

@@ -3,10 +3,11 @@
 //! `503 storage_unavailable` with `Retry-After`, never a false 201, `/readyz`
 //! says 503 while the store fails and 200 once it works, and the service
 //! recovers by itself; a leg committed whose answer was lost is answered by
-//! its retry.
+//! its retry. The same store counts its reads: a leg post reads its session
+//! once.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 use rssi_core::geometry::Point3;
 use rssi_locator::service::ServiceConfig;
@@ -24,12 +25,13 @@ const SOURCE: Point3 = Point3::new(200.0, 150.0, 0.0);
 /// The memory store behind two switches: `failing` fails every operation
 /// before it reaches the store; `lose_answers` lets a leg commit and then
 /// fails (the answer lost on its way back, as after a committed write whose
-/// read-back fails).
+/// read-back fails). `gets` counts the sessions read.
 #[derive(Default)]
 struct FaultyStore {
     inner: MemoryStore,
     failing: AtomicBool,
     lose_answers: AtomicBool,
+    gets: AtomicUsize,
 }
 
 impl FaultyStore {
@@ -59,6 +61,7 @@ impl SessionStore for FaultyStore {
     fn get<'a>(&'a self, id: &'a SessionId) -> StoreFuture<'a, Option<SessionRecord>> {
         Box::pin(async move {
             self.fault()?;
+            self.gets.fetch_add(1, Ordering::SeqCst);
             self.inner.get(id).await
         })
     }
@@ -205,4 +208,28 @@ async fn a_leg_committed_with_its_answer_lost_is_answered_by_the_retry() {
     assert_eq!(retry.status(), 200, "a retry of a stored leg");
     let legs: Value = app.get_json(&path).await;
     assert_eq!(legs["items"].as_array().unwrap().len(), 1, "{legs}");
+}
+
+/// A session is copied out of the store for each read: the read that finds
+/// a leg post's frame is the one its solve starts from, so an uncontended
+/// post reads its session once (a compare-and-swap lost reads it again).
+#[tokio::test]
+async fn a_leg_post_reads_its_session_once() {
+    let (app, store) = faulty_app().await;
+    let s = app
+        .create_session(&SessionCreate::new("uav-reads", 0.0, 0.0))
+        .await;
+    let path = format!("/v1/sessions/{}/legs", s.id);
+    let leg = first_leg(&s);
+    store.gets.store(0, Ordering::SeqCst);
+    assert_eq!(app.post_json(&path, &leg).await.status(), 201);
+    assert_eq!(
+        store.gets.load(Ordering::SeqCst),
+        1,
+        "reads of one leg post"
+    );
+    // A retry of the stored leg is answered from that one read too.
+    store.gets.store(0, Ordering::SeqCst);
+    assert_eq!(app.post_json(&path, &leg).await.status(), 200);
+    assert_eq!(store.gets.load(Ordering::SeqCst), 1, "reads of a retry");
 }
