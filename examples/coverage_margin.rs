@@ -4,9 +4,13 @@
 //! (`√((u/a)² + (v/b)²)` in the ellipse's own axes), binned. If the misses
 //! were near the edge, a wider ellipse would mend the coverage; if they lie
 //! far outside, the estimate is biased beyond what a covariance can allow
-//! for (docs/RESULTS.md, "Why the batch ellipse under-covers").
+//! for (docs/RESULTS.md, "Why the batch ellipse under-covers"). Two more
+//! columns say how large the ellipse is: the median semi-major axis, and
+//! the factor of the axes at which it would hold the source in 95 % of the
+//! trials (below 1: wider than it needs to be; a calibrated ellipse has 1).
 //!
-//! `cargo run --example coverage_margin -- <trials> <seed>`
+//! `cargo run --example coverage_margin -- <trials> <seed> [batch_ml|progressive]`
+//! (the estimator of the session, `batch_ml` by default).
 
 #![allow(
     clippy::unwrap_used,
@@ -14,19 +18,28 @@
 )]
 
 use rayon::prelude::*;
-use rssi_core::config::SessionConfig;
+use rssi_core::config::{EstimatorKind, SessionConfig};
 use rssi_locator::experiments::realistic::realistic_scenarios;
 use rssi_locator::simulation::{REALISTIC_ROI, RealisticConditions, RealisticTrial, fly_realistic};
 
 /// Upper edges of the bins of the axis factor a miss needs.
 const FACTOR_BINS: [f64; 5] = [1.1, 1.25, 1.5, 2.0, 4.0];
 
-/// The final estimate's horizontal error, m, and the factor its 95 %
-/// ellipse's axes would need to hold the source (≤ 1: held).
-fn final_margin(seed: u64, t: u64, conditions: &RealisticConditions) -> (f64, f64) {
+/// The final estimate's horizontal error, m, the factor its 95 % ellipse's
+/// axes would need to hold the source (≤ 1: held) and its semi-major axis, m.
+fn final_margin(
+    seed: u64,
+    t: u64,
+    conditions: &RealisticConditions,
+    estimator: EstimatorKind,
+) -> (f64, f64, f64) {
     let roi = REALISTIC_ROI;
     let trial = RealisticTrial::draw(seed, t, &roi, conditions);
-    let config = trial.session_config(SessionConfig::default(), &roi, conditions);
+    let defaults = SessionConfig {
+        estimator,
+        ..SessionConfig::default()
+    };
+    let config = trial.session_config(defaults, &roi, conditions);
     let mut session = trial.session(config).unwrap();
     let mut world = trial.world();
     let record = fly_realistic(&mut session, &mut world, &trial).unwrap();
@@ -39,7 +52,11 @@ fn final_margin(seed: u64, t: u64, conditions: &RealisticConditions) -> (f64, f6
     );
     let (u, v) = (dx * c + dy * s, -dx * s + dy * c);
     let factor = ((u / ellipse.semi_major_m).powi(2) + (v / ellipse.semi_minor_m).powi(2)).sqrt();
-    (last.estimate.horizontal_distance_m(&trial.source), factor)
+    (
+        last.estimate.horizontal_distance_m(&trial.source),
+        factor,
+        ellipse.semi_major_m,
+    )
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -54,23 +71,35 @@ fn main() {
     let mut args = std::env::args().skip(1);
     let trials: u64 = args.next().map_or(100, |a| a.parse().unwrap());
     let seed: u64 = args.next().map_or(6991, |a| a.parse().unwrap());
+    let estimator = match args.next().as_deref() {
+        None | Some("batch_ml") => EstimatorKind::BatchMl,
+        Some("progressive") => EstimatorKind::Progressive,
+        Some(other) => panic!("estimator {other}: batch_ml or progressive"),
+    };
     println!(
-        "| scenario | coverage | misses | factor ≤ 1.1 | 1.1–1.25 | 1.25–1.5 | 1.5–2 | 2–4 | > 4 | median error m, held | median error m, missed |"
+        "| scenario | coverage | misses | factor ≤ 1.1 | 1.1–1.25 | 1.25–1.5 | 1.5–2 | 2–4 | > 4 | median error m, held | median error m, missed | median semi-major m | factor for 95 % |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for (name, conditions) in realistic_scenarios() {
-        let margins: Vec<(f64, f64)> = (0..trials)
+        let margins: Vec<(f64, f64, f64)> = (0..trials)
             .into_par_iter()
-            .map(|t| final_margin(seed, t, &conditions))
+            .map(|t| final_margin(seed, t, &conditions, estimator))
             .collect();
-        let missed: Vec<&(f64, f64)> = margins.iter().filter(|(_, f)| *f > 1.0).collect();
+        let missed: Vec<&(f64, f64, f64)> = margins.iter().filter(|(_, f, _)| *f > 1.0).collect();
         let mut bins = [0usize; FACTOR_BINS.len() + 1];
-        for (_, f) in &missed {
+        for (_, f, _) in &missed {
             bins[FACTOR_BINS.iter().take_while(|edge| *f > **edge).count()] += 1;
         }
-        let held_errors = margins.iter().filter(|(_, f)| *f <= 1.0).map(|(e, _)| *e);
+        let held_errors = margins
+            .iter()
+            .filter(|(_, f, _)| *f <= 1.0)
+            .map(|(e, _, _)| *e);
+        let mut factors: Vec<f64> = margins.iter().map(|(_, f, _)| *f).collect();
+        factors.sort_by(f64::total_cmp);
+        // The smallest factor that holds at least 95 % of the trials.
+        let factor_95 = factors[(factors.len() * 95).div_ceil(100).max(1) - 1];
         println!(
-            "| {name} | {:.0} % | {} | {} | {} | {} | {} | {} | {} | {:.1} | {:.1} |",
+            "| {name} | {:.0} % | {} | {} | {} | {} | {} | {} | {} | {:.1} | {:.1} | {:.0} | {:.2} |",
             100.0 * (margins.len() - missed.len()) as f64 / margins.len() as f64,
             missed.len(),
             bins[0],
@@ -80,7 +109,9 @@ fn main() {
             bins[4],
             bins[5],
             median(held_errors.collect()),
-            median(missed.iter().map(|(e, _)| *e).collect()),
+            median(missed.iter().map(|(e, _, _)| *e).collect()),
+            median(margins.iter().map(|(_, _, a)| *a).collect()),
+            factor_95,
         );
     }
 }
