@@ -29,8 +29,9 @@ use rssi_core::session::{Session, SessionHead, SessionStatus};
 /// A stored session's state: decoded while in use, encoded once idle.
 #[derive(Debug)]
 enum Body {
-    /// Boxed: a decoded session is 1.3 KB before its heap parts, an
-    /// encoded one 48 bytes.
+    /// On the heap (a decoded session is 1.3 KB before its heap parts, an
+    /// encoded one 48 bytes), shared with the reads and writes that copy it
+    /// after the lock is released.
     Decoded(Arc<Session>),
     /// The head and each leg's samples and answer, stored bodies.
     Encoded { head: Vec<u8>, legs: Vec<Vec<u8>> },
