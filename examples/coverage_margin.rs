@@ -9,8 +9,10 @@
 //! the factor of the axes at which it would hold the source in 95 % of the
 //! trials (below 1: wider than it needs to be; a calibrated ellipse has 1).
 //!
-//! `cargo run --example coverage_margin -- <trials> <seed> [batch_ml|progressive]`
-//! (the estimator of the session, `batch_ml` by default).
+//! `cargo run --example coverage_margin -- <trials> <seed> [batch_ml|progressive] [pooled_fit|legs]`
+//! (the estimator of the session, `batch_ml` by default, and for
+//! `progressive` what its covariance is derived from, `fusion.covariance`,
+//! the default `pooled_fit` unless given).
 
 #![allow(
     clippy::unwrap_used,
@@ -18,7 +20,7 @@
 )]
 
 use rayon::prelude::*;
-use rssi_core::config::{EstimatorKind, SessionConfig};
+use rssi_core::config::{EstimatorKind, FusedCovariance, SessionConfig};
 use rssi_locator::experiments::realistic::realistic_scenarios;
 use rssi_locator::simulation::{REALISTIC_ROI, RealisticConditions, RealisticTrial, fly_realistic};
 
@@ -32,13 +34,15 @@ fn final_margin(
     t: u64,
     conditions: &RealisticConditions,
     estimator: EstimatorKind,
+    covariance: FusedCovariance,
 ) -> (f64, f64, f64) {
     let roi = REALISTIC_ROI;
     let trial = RealisticTrial::draw(seed, t, &roi, conditions);
-    let defaults = SessionConfig {
+    let mut defaults = SessionConfig {
         estimator,
         ..SessionConfig::default()
     };
+    defaults.fusion.covariance = covariance;
     let config = trial.session_config(defaults, &roi, conditions);
     let mut session = trial.session(config).unwrap();
     let mut world = trial.world();
@@ -76,6 +80,11 @@ fn main() {
         Some("progressive") => EstimatorKind::Progressive,
         Some(other) => panic!("estimator {other}: batch_ml or progressive"),
     };
+    let covariance = match args.next().as_deref() {
+        None | Some("pooled_fit") => FusedCovariance::PooledFit,
+        Some("legs") => FusedCovariance::Legs,
+        Some(other) => panic!("covariance {other}: pooled_fit or legs"),
+    };
     println!(
         "| scenario | coverage | misses | factor ≤ 1.1 | 1.1–1.25 | 1.25–1.5 | 1.5–2 | 2–4 | > 4 | median error m, held | median error m, missed | median semi-major m | factor for 95 % |"
     );
@@ -83,7 +92,7 @@ fn main() {
     for (name, conditions) in realistic_scenarios() {
         let margins: Vec<(f64, f64, f64)> = (0..trials)
             .into_par_iter()
-            .map(|t| final_margin(seed, t, &conditions, estimator))
+            .map(|t| final_margin(seed, t, &conditions, estimator, covariance))
             .collect();
         let missed: Vec<&(f64, f64, f64)> = margins.iter().filter(|(_, f, _)| *f > 1.0).collect();
         let mut bins = [0usize; FACTOR_BINS.len() + 1];

@@ -16,7 +16,7 @@
 
 use std::collections::BTreeMap;
 
-use rssi_core::config::{EstimatorKind, RobustLoss, SessionConfig};
+use rssi_core::config::{EstimatorKind, FusedCovariance, RobustLoss, SessionConfig};
 use rssi_core::geometry::Point3;
 use rssi_core::session::Session;
 use rssi_locator::simulation::{World, WorldConfig, fly_closed_loop};
@@ -50,8 +50,13 @@ fn flights() -> BTreeMap<String, (usize, String, String)> {
         };
         let mut cauchy = of(EstimatorKind::BatchMl);
         cauchy.batch.loss = RobustLoss::Cauchy { scale: 2.0 };
+        // The legs' covariance, as every progressive session had it before
+        // the pooled fit: pinned to the answers of that time.
+        let mut legs = of(EstimatorKind::Progressive);
+        legs.fusion.covariance = FusedCovariance::Legs;
         let configs = [
             ("Progressive", of(EstimatorKind::Progressive)),
+            ("Progressive+legs", legs),
             ("BatchMl", of(EstimatorKind::BatchMl)),
             ("BatchMl+cauchy", cauchy),
         ];

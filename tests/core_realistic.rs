@@ -82,12 +82,16 @@ const COVERAGE_TRIALS: usize = 200;
 /// chosen on 5151, docs/RESULTS.md reports 7331).
 const COVERAGE_SEED: u64 = 4242;
 
-/// Measured on seed 4242: `progressive` 0.990, `batch_ml` 0.890 (0.865
-/// without the structure allowance) (2-core VM, 2026-12-18,
+/// Measured on seed 4242: `progressive` 0.925 (its covariance from the
+/// pooled fit, `fusion.covariance: pooled_fit`; 0.990 from the legs'),
+/// `batch_ml` 0.890 (0.865 without the structure allowance) (2-core VM,
+/// 2026-12-18 and, for `progressive`, 2026-12-25,
 /// `cargo test --test core_realistic realistic_world -- --nocapture`).
-/// Each bound is the measured share less about two binomial standard
-/// errors (0.007 and 0.022).
-const PROGRESSIVE_COVERAGE_MIN: f64 = 0.96;
+/// Each lower bound is the measured share less about two binomial standard
+/// errors (0.019 and 0.022); `progressive`'s upper bound is the goal's
+/// 98 %, which the legs' kilometre-wide ellipse exceeded.
+const PROGRESSIVE_COVERAGE_MIN: f64 = 0.88;
+const PROGRESSIVE_COVERAGE_MAX: f64 = 0.98;
 const BATCH_COVERAGE_MIN: f64 = 0.84;
 
 /// Share of the trials of `row` on the default realistic world whose final
@@ -116,8 +120,8 @@ fn realistic_coverage(row_name: &str) -> f64 {
 }
 
 /// The 95 % ellipse on the realistic world (model wrong on purpose: 200
-/// trials, seed 4242). Issue 15's goal is 90–98 % for every estimator;
-/// neither meets it: `progressive` over-covers (99 %), `batch_ml`
+/// trials, seed 4242). Issue 15's goal is 90–98 % for every estimator:
+/// `progressive` meets it on this world (92.5 %), `batch_ml`
 /// under-covers (89 %; docs/RESULTS.md, "Why the batch ellipse
 /// under-covers": regions read along the flight order under the world's
 /// true structure cover 48–91 % per scenario, a GLS over every pair of
@@ -132,7 +136,7 @@ fn realistic_world_ellipse_coverage_over_200_trials() {
         "realistic coverage, {COVERAGE_TRIALS} trials: progressive {progressive:.3}, batch_ml {batch:.3}"
     );
     assert!(
-        progressive >= PROGRESSIVE_COVERAGE_MIN,
+        (PROGRESSIVE_COVERAGE_MIN..=PROGRESSIVE_COVERAGE_MAX).contains(&progressive),
         "progressive coverage {progressive}"
     );
     assert!(batch >= BATCH_COVERAGE_MIN, "batch_ml coverage {batch}");

@@ -25,8 +25,8 @@ use crate::simulation::{REALISTIC_ROI, RealisticConditions, RealisticTrial, Rout
 use rssi_core::baselines::{GRID_FIT_STEP_M, grid_fit, weighted_centroid};
 use rssi_core::config::ChannelConfig;
 use rssi_core::config::{
-    CorrelationPairs, EstimatorKind, GlobalStart, GridSearch, PlanningMode, RobustLoss,
-    SessionConfig, StructureEstimate,
+    CorrelationPairs, EstimatorKind, FusedCovariance, GlobalStart, GridSearch, PlanningMode,
+    RobustLoss, SessionConfig, StructureEstimate,
 };
 use rssi_core::geometry::{Point3, RegionOfInterest, Sample};
 
@@ -87,6 +87,8 @@ pub const REALISTIC_ROWS: &[RealisticRow] = &[
     RealisticRow { name: "channel.shadowing_sigma_db=8", configure: |c| c.channel.shadowing_sigma_db = TOLD_REAL_AIR_SIGMA_DB },
     RealisticRow { name: "planner.mode=toward_estimate", configure: |c| c.planner.mode = PlanningMode::TowardEstimate },
     RealisticRow { name: "estimator=progressive", configure: |c| c.estimator = EstimatorKind::Progressive },
+    RealisticRow { name: "estimator=progressive;fusion.covariance=legs", configure: |c| { c.estimator = EstimatorKind::Progressive; c.fusion.covariance = FusedCovariance::Legs } },
+    RealisticRow { name: "estimator=progressive;fusion.pooled_structure_estimate=likelihood", configure: |c| { c.estimator = EstimatorKind::Progressive; c.fusion.pooled_structure_estimate = StructureEstimate::Likelihood } },
     RealisticRow { name: "estimator=weighted_centroid", configure: |c| c.estimator = EstimatorKind::WeightedCentroid },
     RealisticRow { name: "estimator=trilateration", configure: |c| c.estimator = EstimatorKind::Trilateration },
 ];

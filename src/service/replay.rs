@@ -98,7 +98,7 @@ impl ExportDocument {
     pub fn parse(bytes: &[u8]) -> Result<Self, Problem> {
         let mut raw: Value = parse_json(bytes)?;
         if let Some(request) = raw.get_mut("request") {
-            crate::wire::fill_legacy_batch_settings(request);
+            crate::wire::fill_legacy_solver_settings(request);
         }
         match raw.get("format").and_then(Value::as_str) {
             Some(SESSION_EXPORT_FORMAT) => {}

@@ -266,6 +266,43 @@ impl From<RobustLossDto> for RobustLoss {
     }
 }
 
+/// What a `progressive` session's covariance and 95 % ellipse are derived from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum FusedCovarianceDto {
+    /// A batch fit of every sample so far, started from the fused point:
+    /// its covariance (with the batch estimator's allowances for the
+    /// estimated structure, the exponent and the likelihood region) plus
+    /// the outer product of the fused point's offset from the fit's
+    /// optimum. The default.
+    #[default]
+    PooledFit,
+    /// The legs' covariances propagated through the fusion weights, or the
+    /// scatter of the per-leg estimates, whichever is larger; no fit of the
+    /// pooled samples, so cheaper per leg, but kilometres wide on the
+    /// realistic world (docs/RESULTS.md). What an export written before
+    /// the setting existed gets on import.
+    Legs,
+}
+
+impl From<FusedCovariance> for FusedCovarianceDto {
+    fn from(c: FusedCovariance) -> Self {
+        match c {
+            FusedCovariance::PooledFit => Self::PooledFit,
+            FusedCovariance::Legs => Self::Legs,
+        }
+    }
+}
+
+impl From<FusedCovarianceDto> for FusedCovariance {
+    fn from(c: FusedCovarianceDto) -> Self {
+        match c {
+            FusedCovarianceDto::PooledFit => Self::PooledFit,
+            FusedCovarianceDto::Legs => Self::Legs,
+        }
+    }
+}
+
 /// Weighting of the per-leg estimates in the progressive fusion.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ToSchema)]
 #[serde(rename_all = "snake_case")]

@@ -8,7 +8,7 @@ pub const SESSION_EXPORT_FORMAT: &str = "rssi-locator.session-export/1";
 /// Batch settings added after exports of this format were first written,
 /// each with the value that reproduces what a server did before it existed.
 /// An export's `request` has every default filled in, so a field missing
-/// from its `solver.batch` predates that field: [`fill_legacy_batch_settings`]
+/// from its `solver.batch` predates that field: [`fill_legacy_solver_settings`]
 /// puts the old behaviour there, and the import replays as recorded.
 pub fn legacy_batch_settings() -> [(&'static str, serde_json::Value); 11] {
     use serde_json::Value;
@@ -27,28 +27,40 @@ pub fn legacy_batch_settings() -> [(&'static str, serde_json::Value); 11] {
     ]
 }
 
-/// Fill the settings of [`legacy_batch_settings`] missing from an export's
-/// `request` (a JSON object; anything else is left for the parser to refuse).
-pub fn fill_legacy_batch_settings(request: &mut serde_json::Value) {
+/// Fusion settings added after exports of this format were first written,
+/// as [`legacy_batch_settings`] are for `solver.batch`.
+pub fn legacy_fusion_settings() -> [(&'static str, serde_json::Value); 1] {
+    [("covariance", serde_json::Value::String("legs".into()))]
+}
+
+/// Fill the settings of [`legacy_batch_settings`] and
+/// [`legacy_fusion_settings`] missing from an export's `request` (a JSON
+/// object; anything else is left for the parser to refuse).
+pub fn fill_legacy_solver_settings(request: &mut serde_json::Value) {
     use serde_json::{Map, Value};
-    let batch = request
-        .as_object_mut()
-        .map(|r| {
-            r.entry("solver")
-                .or_insert_with(|| Value::Object(Map::new()))
-        })
-        .and_then(Value::as_object_mut)
-        .map(|solver| {
-            solver
-                .entry("batch")
-                .or_insert_with(|| Value::Object(Map::new()))
-        })
-        .and_then(Value::as_object_mut);
-    if let Some(batch) = batch {
-        for (name, value) in legacy_batch_settings() {
-            batch.entry(name).or_insert(value);
+    let Some(solver) = request.as_object_mut().map(|r| {
+        r.entry("solver")
+            .or_insert_with(|| Value::Object(Map::new()))
+    }) else {
+        return;
+    };
+    let mut fill = |section: &str, legacy: &[(&'static str, Value)]| {
+        let members = solver
+            .as_object_mut()
+            .map(|solver| {
+                solver
+                    .entry(section)
+                    .or_insert_with(|| Value::Object(Map::new()))
+            })
+            .and_then(Value::as_object_mut);
+        if let Some(members) = members {
+            for (name, value) in legacy {
+                members.entry(*name).or_insert_with(|| value.clone());
+            }
         }
-    }
+    };
+    fill("batch", &legacy_batch_settings());
+    fill("fusion", &legacy_fusion_settings());
 }
 
 /// A session as one self-describing JSON document: how it was created, every

@@ -26,9 +26,9 @@ use utoipa::ToSchema;
 use rssi_core::batch::BatchEstimate;
 use rssi_core::config::{
     BatchConfig, ChannelConfig, ConfidenceConfig, ConfidenceMode, CorrelationPairs, EstimatorKind,
-    FusionConfig, FusionWeighting, GlobalStart, GridSearch, LegEstimatorConfig, LmConfig,
-    PlannerConfig, PlanningMode, PsoConfig, ReferenceCovariance, RobustLoss, SessionConfig,
-    StructureEstimate, TerminationConfig,
+    FusedCovariance, FusionConfig, FusionWeighting, GlobalStart, GridSearch, LegEstimatorConfig,
+    LmConfig, PlannerConfig, PlanningMode, PsoConfig, ReferenceCovariance, RobustLoss,
+    SessionConfig, StructureEstimate, TerminationConfig,
 };
 use rssi_core::geometry::{Covariance, ErrorEllipse, Point3, RegionOfInterest, Sample};
 use rssi_core::leg::LegEstimate;

@@ -658,10 +658,17 @@ pub struct FusionSettings {
     pub weighting: FusionWeightingDto,
     /// Process noise per leg, m² (default 0: the source does not move).
     pub process_noise_m2: f64,
-    /// Floor of a leg-geometry variance, m² (default 1e-6).
+    /// Floor of a leg-geometry variance, m² (default 1).
     pub min_leg_variance_m2: f64,
     /// Ceiling of a leg-geometry variance, m² (default 1e8).
     pub max_leg_variance_m2: f64,
+    /// What the fused estimate's covariance and 95 % ellipse are derived
+    /// from (default `pooled_fit`); the fused point is the paper's either way.
+    pub covariance: FusedCovarianceDto,
+    /// How the pooled fit of `covariance: pooled_fit` estimates the
+    /// shadowing's structure (default `correlogram`); every other setting
+    /// of that fit is the `batch` section's.
+    pub pooled_structure_estimate: StructureEstimateDto,
 }
 
 impl Default for FusionSettings {
@@ -684,6 +691,8 @@ impl From<&FusionConfig> for FusionSettings {
             process_noise_m2: f.process_noise_m2,
             min_leg_variance_m2: f.min_leg_variance_m2,
             max_leg_variance_m2: f.max_leg_variance_m2,
+            covariance: f.covariance.into(),
+            pooled_structure_estimate: f.pooled_structure_estimate.into(),
         }
     }
 }
@@ -701,6 +710,8 @@ impl FusionSettings {
         f.process_noise_m2 = self.process_noise_m2;
         f.min_leg_variance_m2 = self.min_leg_variance_m2;
         f.max_leg_variance_m2 = self.max_leg_variance_m2;
+        f.covariance = self.covariance.into();
+        f.pooled_structure_estimate = self.pooled_structure_estimate.into();
     }
 }
 

@@ -9,6 +9,7 @@
 //! `support::next_leg` around [`SOURCE`], exported over HTTP and read from
 //! the store); they are never regenerated.
 
+use rssi_core::config::{FusedCovariance, FusionConfig};
 use rssi_core::geometry::Point3;
 use rssi_core::session::Session;
 use rssi_locator::simulation::{World, WorldConfig};
@@ -42,7 +43,8 @@ async fn an_export_written_by_0_1_0_imports_verified_and_flies_on_like_a_live_se
 
     // The same request and legs flown live answer what the export recorded.
     let mut request_json = doc["request"].clone();
-    rssi_locator::wire::fill_legacy_batch_settings(&mut request_json);
+    rssi_locator::wire::fill_legacy_solver_settings(&mut request_json);
+    assert_eq!(request_json["solver"]["fusion"]["covariance"], "legs");
     let mut request: SessionCreate = serde_json::from_value(request_json).unwrap();
     request.uav_id = "compat-live".into();
     let live = app.create_session(&request).await;
@@ -116,6 +118,13 @@ fn a_session_stored_by_0_1_0_reads_back_and_continues_bit_identically() {
     );
 
     let mut stored: Session = serde_json::from_str(STORED_0_1_0).unwrap();
+    // A setting the old format did not have reads as what the old build did.
+    assert!(raw["config"]["fusion"].get("covariance").is_none());
+    assert_eq!(stored.config().fusion.covariance, FusedCovariance::Legs);
+    assert_eq!(
+        FusionConfig::default().covariance,
+        FusedCovariance::PooledFit
+    );
     let mut fresh = refly(&stored);
     // Everything stored is what the current build computes, but the field
     // the old format did not have.

@@ -624,3 +624,68 @@ async fn a_batch_answer_reports_the_shadowing_structure_it_estimated_with_its_un
         assert_eq!(one_shot[key], batch[key], "{key}: {one_shot}");
     }
 }
+
+/// `solver.fusion.covariance` says what a `progressive` answer's covariance
+/// is derived from. Both settings are echoed in the session's
+/// configuration and fly the same legs to the same fused point (the
+/// paper's); the pooled fit's covariance is not the legs'.
+#[tokio::test]
+async fn a_progressive_sessions_covariance_follows_its_fusion_setting() {
+    let app = spawn_app().await;
+    let mut last_answers = Vec::new();
+    for setting in ["pooled_fit", "legs"] {
+        let r = app
+            .post_json(
+                "/v1/sessions",
+                &json!({
+                    "uav_id": format!("fusion-{setting}"),
+                    "start": {"x_m": 300.0, "y_m": -250.0},
+                    "estimator": "progressive",
+                    "seed": 11,
+                    "solver": {"fusion": {"covariance": setting}}
+                }),
+            )
+            .await;
+        assert_eq!(r.status(), 201);
+        let created: Value = r.json().await.unwrap();
+        assert_eq!(created["config"]["solver"]["fusion"]["covariance"], setting);
+        let id = created["id"].as_str().unwrap().to_owned();
+        let mut answer = Value::Null;
+        for _ in 0..4 {
+            answer = crate::support::post_next_leg(&app, &id, SOURCE).await;
+        }
+        last_answers.push(answer);
+    }
+    let (pooled, legs) = (&last_answers[0]["estimate"], &last_answers[1]["estimate"]);
+    assert_eq!(pooled["position"], legs["position"]);
+    assert!(pooled["error_ellipse"]["semi_major_m"].is_f64());
+    assert_ne!(pooled["covariance"], legs["covariance"]);
+
+    // The default is the pooled fit; a name that is neither is refused.
+    let defaults: Value = app
+        .post_json(
+            "/v1/sessions",
+            &json!({"uav_id": "fusion-default", "start": {"x_m": 0.0, "y_m": 0.0}}),
+        )
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(
+        defaults["config"]["solver"]["fusion"]["covariance"],
+        "pooled_fit"
+    );
+    let p = ProblemResponse::from(
+        app.post_json(
+            "/v1/sessions",
+            &json!({"uav_id": "fusion-bad", "start": {"x_m": 0.0, "y_m": 0.0},
+                    "solver": {"fusion": {"covariance": "wide"}}}),
+        )
+        .await,
+    )
+    .await;
+    assert_eq!(
+        p.assert(422, "invalid_body")["field"],
+        "/solver/fusion/covariance"
+    );
+}

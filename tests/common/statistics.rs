@@ -218,6 +218,6 @@ pub const ROWS: [Row; 7] = [
     row((Progressive, 2.0, Iid), (460.0, 560.0), (750.0, 900.0), (0.0, 0.03), (0.90, 1.0)),
     // measured: median 577.6 m, p90 882.2 m, success 0 %, coverage 100 %
     row((Progressive, 4.0, Iid), (520.0, 635.0), (810.0, 970.0), (0.0, 0.03), (0.90, 1.0)),
-    // measured: median 577.0 m, p90 958.4 m, success 0 %, coverage 100 %
+    // measured: median 577.0 m, p90 958.4 m, success 0 %, coverage 98 %
     row((Progressive, 6.0, Iid), (520.0, 635.0), (880.0, 1055.0), (0.0, 0.03), (0.90, 1.0)),
 ];

@@ -1103,7 +1103,7 @@ pub fn estimate_batch_with_cache(
     let (lower, upper) = config.roi.bounds();
     let coarse_to_fine = config.batch.global_start == GlobalStart::GridMultistart
         && config.batch.grid_search == GridSearch::CoarseToFine;
-    let (mut starts, mut evaluations) = match config.batch.global_start {
+    let (mut starts, evaluations) = match config.batch.global_start {
         GlobalStart::GridMultistart if coarse_to_fine => grid_starts(
             samples,
             &config,
@@ -1124,15 +1124,7 @@ pub fn estimate_batch_with_cache(
             (vec![r.best], r.evaluations)
         }
     };
-    let as_start = |p: &Point3| -> Vec<f64> {
-        config
-            .roi
-            .clamp(p)
-            .to_vector(dims)
-            .iter()
-            .copied()
-            .collect()
-    };
+    let as_start = |p: &Point3| start_at(&config, p);
     for s in extra_starts {
         starts.push(as_start(s));
         // The coarse search warm-starts from the previous estimate's mirror
@@ -1141,8 +1133,49 @@ pub fn estimate_batch_with_cache(
             starts.push(as_start(&image));
         }
     }
+    fit_from_starts(&problem, starts, evaluations, config)
+}
+
+/// A batch fit of `samples` from the given starts alone, without the
+/// global search: the pooled fit beside a `progressive` session's fused
+/// point, started from that point (and whatever else the caller knows).
+/// Every step after the search (whitened refit, covariance and its
+/// allowances, outliers) is the one of [`estimate_batch`].
+pub fn estimate_batch_from_starts(
+    samples: &[Sample],
+    config: BatchSolverConfig<'_>,
+    starts: &[Point3],
+) -> BatchEstimate {
+    let dims = config.roi.search_dims();
+    let problem = ProfiledMlProblem::new(samples, config.channel, dims, config.roi.z_min_m)
+        .with_sensor_floor(config.batch.sensor_floor_dbm)
+        .with_decorrelation(config.batch.decorrelation_m);
+    let starts = starts.iter().map(|p| start_at(&config, p)).collect();
+    fit_from_starts(&problem, starts, 0, config)
+}
+
+/// The parameter vector of an LM start at `p`, held inside the ROI.
+fn start_at(config: &BatchSolverConfig<'_>, p: &Point3) -> Vec<f64> {
+    let dims = config.roi.search_dims();
+    config
+        .roi
+        .clamp(p)
+        .to_vector(dims)
+        .iter()
+        .copied()
+        .collect()
+}
+
+/// Everything of a batch solve after its starts are chosen.
+fn fit_from_starts(
+    problem: &ProfiledMlProblem,
+    mut starts: Vec<Vec<f64>>,
+    mut evaluations: usize,
+    config: BatchSolverConfig<'_>,
+) -> BatchEstimate {
+    let dims = config.roi.search_dims();
     let sigma = config.channel.shadowing_sigma_db;
-    let mut model = fit_model(&problem, &starts, &config);
+    let mut model = fit_model(problem, &starts, &config);
     evaluations += model.evaluations;
     let mut decorrelation_estimated = false;
     // The shadowing's structure, read off the i.i.d. fit's residuals: for

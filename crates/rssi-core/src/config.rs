@@ -144,6 +144,34 @@ pub enum FusionWeighting {
     Equal,
 }
 
+/// What a `progressive` session's reported covariance (its 95 % ellipse)
+/// is derived from; the fused point is the paper's either way.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum FusedCovariance {
+    /// A batch fit of every sample so far, started from the fused point
+    /// (no grid search): its covariance, with every allowance of the batch
+    /// estimator, plus the outer product of the fused point's offset from
+    /// the fit's optimum (docs/METHOD.md §4). The legs' errors are not
+    /// independent (they share the field, the exponent error and the
+    /// antenna's null), and one fit of all samples sees what they share.
+    PooledFit,
+    /// The legs' own covariances propagated through the fusion weights, or
+    /// the scatter of the per-leg estimates, whichever is larger (no fit of
+    /// the pooled samples). What every session stored before this setting
+    /// existed used (a stored configuration without the field reads as this
+    /// one, so it replays bit for bit).
+    #[default]
+    Legs,
+}
+
+impl FusedCovariance {
+    /// The covariance a stored configuration without the field used.
+    pub fn stored_before_the_setting() -> Self {
+        Self::Legs
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct FusionConfig {
@@ -155,6 +183,14 @@ pub struct FusionConfig {
     /// carries no position (variance in km²) or a perfect one (0) stays usable.
     pub min_leg_variance_m2: f64,
     pub max_leg_variance_m2: f64,
+    /// What the fused estimate's covariance is derived from.
+    /// (Absent from a stored configuration: the legs', as before the option existed.)
+    #[serde(default = "FusedCovariance::stored_before_the_setting")]
+    pub covariance: FusedCovariance,
+    /// How the pooled fit of [`FusedCovariance::PooledFit`] estimates the
+    /// shadowing's structure (the batch settings give everything else).
+    #[serde(default)]
+    pub pooled_structure_estimate: StructureEstimate,
 }
 
 impl Default for FusionConfig {
@@ -165,6 +201,10 @@ impl Default for FusionConfig {
             process_noise_m2: 0.0,
             min_leg_variance_m2: 1.0,
             max_leg_variance_m2: 1e8,
+            covariance: FusedCovariance::PooledFit,
+            // Five times cheaper per leg than the likelihood, and as well
+            // calibrated on the realistic world (docs/RESULTS.md).
+            pooled_structure_estimate: StructureEstimate::Correlogram,
         }
     }
 }

@@ -3,8 +3,10 @@
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
-use super::config::{FusionConfig, FusionWeighting, ReferenceCovariance};
-use super::geometry::{Covariance, Point3, chi_square_2d};
+use super::batch::BatchSolverConfig;
+use super::config::{FusionConfig, FusionWeighting, ReferenceCovariance, SessionConfig};
+use super::geometry::{Covariance, Point3, Sample, chi_square_2d};
+use super::overhead::estimate_batch_from_starts_gated;
 
 /// The filter's state after some legs: the fused estimate and its covariance.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -127,6 +129,31 @@ pub fn fused_covariance(
     cov.is_finite().then_some(cov)
 }
 
+/// The covariance of the fused point from a pooled fit
+/// ([`FusedCovariance::PooledFit`](super::config::FusedCovariance)): a batch
+/// fit of every sample so far (the session's batch settings, the structure
+/// estimated as `fusion.pooled_structure_estimate` says), started from the
+/// fused point, has its optimum `x̂` and covariance `C` (with every
+/// allowance of the batch estimator: the estimated structure, the exponent,
+/// the likelihood region); with `d = fused − x̂`, the fused point's is
+/// `C + d·dᵀ`, its mean squared error about the source were `x̂` unbiased
+/// with covariance `C`. `None` when the fit has no covariance.
+pub fn pooled_fit_covariance(
+    samples: &[Sample],
+    config: &SessionConfig,
+    fused: &Point3,
+) -> Option<Covariance> {
+    let mut pooled = *config;
+    pooled.batch.structure_estimate = config.fusion.pooled_structure_estimate;
+    let solver = BatchSolverConfig::from_session(&pooled);
+    let fit = estimate_batch_from_starts_gated(samples, solver, &[*fused]);
+    let covariance = fit.covariance?;
+    let dims = covariance.dims;
+    let d = fused.to_vector(dims) - fit.estimate.to_vector(dims);
+    let total = Covariance::from_matrix(&(covariance.to_matrix() + &d * d.transpose()));
+    total.is_finite().then_some(total)
+}
+
 /// One Kalman step with `F = H = I`: the first leg initialises `x = x̃, P = R`;
 /// then `P⁻ = P + Q`, `K = P⁻(P⁻ + R)⁻¹`, `x ← x + K(x̃ − x)`, `P ← (I − K)P⁻`.
 pub fn fuse(
@@ -166,7 +193,70 @@ pub fn fuse(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::batch::estimate_batch_from_starts;
     use crate::rng::SeededRng;
+
+    /// Noise-free readings at 100 m altitude on three legs around `source`.
+    fn noise_free_flight(source: &Point3, config: &SessionConfig) -> Vec<Sample> {
+        let legs = [
+            ((-300.0, -250.0), (200.0, -250.0)),
+            ((200.0, -250.0), (200.0, 250.0)),
+            ((200.0, 250.0), (-300.0, 150.0)),
+        ];
+        legs.iter()
+            .flat_map(|&((x0, y0), (x1, y1))| {
+                (0..=10).map(move |k| {
+                    let t = f64::from(k) / 10.0;
+                    Point3::new(x0 + t * (x1 - x0), y0 + t * (y1 - y0), 100.0)
+                })
+            })
+            .map(|p| Sample::new(p, config.channel.mean_rssi_dbm(-20.0, source, &p)))
+            .collect()
+    }
+
+    /// `vᵀ C⁻¹ v` over the horizontal axes.
+    fn mahalanobis2(c: &Covariance, v: [f64; 2]) -> f64 {
+        let m = c.to_matrix();
+        let (a, b, d) = (m[(0, 0)], m[(0, 1)], m[(1, 1)]);
+        (d * v[0] * v[0] - 2.0 * b * v[0] * v[1] + a * v[1] * v[1]) / (a * d - b * b)
+    }
+
+    #[test]
+    fn the_pooled_fit_covariance_is_the_fit_covariance_plus_the_fused_points_offset() {
+        let config = SessionConfig::default();
+        let source = Point3::new(-40.0, 60.0, 0.0);
+        let samples = noise_free_flight(&source, &config);
+        // A fused point 300 m off, as a biased progressive fusion leaves it.
+        let fused = Point3::new(source.x_m + 240.0, source.y_m - 180.0, 0.0);
+        let total = pooled_fit_covariance(&samples, &config, &fused).unwrap();
+        // The fit started at the fused point finds the noise-free source.
+        let mut pooled = config;
+        pooled.batch.structure_estimate = config.fusion.pooled_structure_estimate;
+        let fit = estimate_batch_from_starts(
+            &samples,
+            BatchSolverConfig::from_session(&pooled),
+            &[fused],
+        );
+        assert!(
+            fit.estimate.horizontal_distance_m(&source) < 1e-3,
+            "{:?}",
+            fit.estimate
+        );
+        let c = fit.covariance.unwrap().to_matrix();
+        let d = [fused.x_m - fit.estimate.x_m, fused.y_m - fit.estimate.y_m];
+        let t = total.to_matrix();
+        for (i, j) in [(0, 0), (0, 1), (1, 1)] {
+            let expected = c[(i, j)] + d[i] * d[j];
+            assert!((t[(i, j)] - expected).abs() <= 1e-9 * expected.abs().max(1.0));
+        }
+        // The source lies outside the fit's own 95 % ellipse about the fused
+        // point, and inside the reported one (`m/(1+m) < 1` with the offset).
+        let to_source = [source.x_m - fused.x_m, source.y_m - fused.y_m];
+        let chi2 = chi_square_2d(0.95);
+        let fit_only = Covariance::from_matrix(&c);
+        assert!(mahalanobis2(&fit_only, to_source) > chi2);
+        assert!(mahalanobis2(&total, to_source) < 1.0);
+    }
 
     #[test]
     fn equals_confidence_weighted_mean_when_q_is_zero() {

@@ -7,7 +7,10 @@
 //! `batch.max_elevation_deg` refits without the readings above that angle
 //! as seen from the first fit's estimate.
 
-use super::batch::{BatchEstimate, BatchSolverConfig, GridCache, estimate_batch_with_cache};
+use super::batch::{
+    BatchEstimate, BatchSolverConfig, GridCache, estimate_batch_from_starts,
+    estimate_batch_with_cache,
+};
 use super::geometry::{Point3, Sample};
 use super::rng::SeededRng;
 
@@ -32,7 +35,42 @@ pub fn estimate_batch_gated(
     rng: &mut SeededRng,
     cache: &mut GridCache,
 ) -> BatchEstimate {
-    let first = estimate_batch_with_cache(samples, config, extra_starts, rng, cache);
+    let mut fresh = GridCache::default();
+    let mut first_solve = true;
+    gate_overhead(samples, config, extra_starts, |subset, starts| {
+        // The session's grid sums serve the first solve (of every sample)
+        // only; the subset's grid is its own.
+        let grid = if std::mem::take(&mut first_solve) {
+            &mut *cache
+        } else {
+            &mut fresh
+        };
+        estimate_batch_with_cache(subset, config, starts, rng, grid)
+    })
+}
+
+/// [`estimate_batch_from_starts`] gated as [`estimate_batch_gated`] is: the
+/// pooled fit beside a `progressive` session's fused point.
+pub fn estimate_batch_from_starts_gated(
+    samples: &[Sample],
+    config: BatchSolverConfig<'_>,
+    starts: &[Point3],
+) -> BatchEstimate {
+    gate_overhead(samples, config, starts, |subset, starts| {
+        estimate_batch_from_starts(subset, config, starts)
+    })
+}
+
+/// `solve` on `samples`, then on the readings below `batch.max_elevation_deg`
+/// as seen from its estimate (with that estimate as one more start), as
+/// [`estimate_batch_gated`] describes.
+fn gate_overhead(
+    samples: &[Sample],
+    config: BatchSolverConfig<'_>,
+    extra_starts: &[Point3],
+    mut solve: impl FnMut(&[Sample], &[Point3]) -> BatchEstimate,
+) -> BatchEstimate {
+    let first = solve(samples, extra_starts);
     let Some(limit_deg) = config.batch.max_elevation_deg else {
         return first;
     };
@@ -47,8 +85,7 @@ pub fn estimate_batch_gated(
     let subset: Vec<Sample> = kept.iter().map(|&k| samples[k]).collect();
     let mut starts = extra_starts.to_vec();
     starts.push(first.estimate);
-    let mut second =
-        estimate_batch_with_cache(&subset, config, &starts, rng, &mut GridCache::default());
+    let mut second = solve(&subset, &starts);
     second.outliers = second.outliers.iter().map(|&k| kept[k]).collect();
     second.overhead_excluded = samples.len() - kept.len();
     second.evaluations += first.evaluations;

@@ -12,8 +12,11 @@ use super::baselines::{trilateration, weighted_centroid};
 use super::batch::{BatchEstimate, BatchSolverConfig, GridCache};
 use super::confidence::{leg_confidence, pair_confidence, pair_residuals};
 use super::config::PlanningMode;
-use super::config::{EstimatorKind, SessionConfig};
-use super::fusion::{FusionState, LegContribution, fuse, fused_covariance, measurement_covariance};
+use super::config::{EstimatorKind, FusedCovariance, SessionConfig};
+use super::fusion::{
+    FusionState, LegContribution, fuse, fused_covariance, measurement_covariance,
+    pooled_fit_covariance,
+};
 use super::geometry::{Covariance, ErrorEllipse, Point3, Sample};
 use super::leg::{LegEstimate, LegSolverConfig, estimate_leg, mean_altitude_m};
 use super::overhead::estimate_batch_gated;
@@ -376,6 +379,9 @@ impl Session {
         let mut grid_cache = std::mem::take(&mut self.grid_cache);
         let mut batch = None;
         let mut reference_covariance = None;
+        // The covariance the information planner scores candidates with, when
+        // not the reported one.
+        let mut planner_covariance = None;
         let (estimate, covariance) = match config.estimator {
             EstimatorKind::Progressive => {
                 let r = measurement_covariance(
@@ -408,13 +414,25 @@ impl Session {
                         covariance: leg.covariance.as_ref(),
                     }))
                     .collect();
-                let honest = fused_covariance(
+                let of_legs = fused_covariance(
                     &config.fusion,
                     &legs,
                     &state.estimate,
                     dims,
                     ELLIPSE_PROBABILITY,
                 );
+                let honest = match config.fusion.covariance {
+                    FusedCovariance::PooledFit => {
+                        let mut all = self.all_samples();
+                        all.extend_from_slice(samples);
+                        pooled_fit_covariance(&all, &config, &state.estimate)
+                    }
+                    FusedCovariance::Legs => of_legs.clone(),
+                };
+                // Where to fly follows the legs' covariance whichever is
+                // reported: on the realistic world the planner fed the pooled
+                // fit's held the source less often (docs/RESULTS.md).
+                planner_covariance = of_legs;
                 reference_covariance = Some(state.covariance.clone());
                 let out = (state.estimate, honest);
                 fusion = Some(state);
@@ -484,6 +502,7 @@ impl Session {
                         covariance: batch
                             .as_ref()
                             .and_then(|b| b.curvature_covariance.as_ref())
+                            .or(planner_covariance.as_ref())
                             .or(covariance.as_ref()),
                         legs_flown: leg_number,
                         // The correlation this leg's batch fit reckons its
