@@ -379,6 +379,16 @@ impl Session {
         let mut grid_cache = std::mem::take(&mut self.grid_cache);
         let mut batch = None;
         let mut reference_covariance = None;
+        // Every sample with this leg's, copied once for whatever needs them.
+        let all = std::cell::OnceCell::new();
+        let all_samples = || {
+            all.get_or_init(|| {
+                let mut all = self.all_samples();
+                all.extend_from_slice(samples);
+                all
+            })
+            .as_slice()
+        };
         // The covariance the information planner scores candidates with, when
         // not the reported one.
         let mut planner_covariance = None;
@@ -423,9 +433,7 @@ impl Session {
                 );
                 let honest = match config.fusion.covariance {
                     FusedCovariance::PooledFit => {
-                        let mut all = self.all_samples();
-                        all.extend_from_slice(samples);
-                        pooled_fit_covariance(&all, &config, &state.estimate)
+                        pooled_fit_covariance(all_samples(), &config, &state.estimate)
                     }
                     FusedCovariance::Legs => of_legs.clone(),
                 };
@@ -439,26 +447,27 @@ impl Session {
                 out
             }
             EstimatorKind::BatchMl => {
-                let mut all = self.all_samples();
-                all.extend_from_slice(samples);
                 let solver = BatchSolverConfig::from_session(&config);
                 let extra: Vec<Point3> = prior.into_iter().collect();
-                let b = estimate_batch_gated(&all, solver, &extra, &mut rng, &mut grid_cache.0);
+                let b = estimate_batch_gated(
+                    all_samples(),
+                    solver,
+                    &extra,
+                    &mut rng,
+                    &mut grid_cache.0,
+                );
                 let out = (b.estimate, b.covariance.clone());
                 batch = Some(b);
                 out
             }
             EstimatorKind::WeightedCentroid => {
-                let mut all = self.all_samples();
-                all.extend_from_slice(samples);
-                let c = weighted_centroid(&all, config.roi.z_min_m).unwrap_or(leg.estimate);
+                let c =
+                    weighted_centroid(all_samples(), config.roi.z_min_m).unwrap_or(leg.estimate);
                 (c, None)
             }
             EstimatorKind::Trilateration => {
-                let mut all = self.all_samples();
-                all.extend_from_slice(samples);
                 let t = trilateration(
-                    &all,
+                    all_samples(),
                     &config.channel,
                     &config.roi,
                     &config.baseline,
@@ -491,10 +500,8 @@ impl Session {
                     planner::next_waypoint(&last, heading, &estimate, &config.planner, &airspace)
                 }
                 PlanningMode::InformationDriven => {
-                    let mut all = self.all_samples();
-                    all.extend_from_slice(samples);
                     let posterior = Posterior {
-                        samples: &all,
+                        samples: all_samples(),
                         channel: &config.channel,
                         estimate,
                         // The batch fit's local curvature: the allowances for
