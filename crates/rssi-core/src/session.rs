@@ -865,6 +865,54 @@ mod parts_tests {
         s
     }
 
+    /// Short, erratic legs (3–6 readings anywhere in the ROI, any power)
+    /// give a `progressive` session's pooled fit too little to fit or an
+    /// ill-posed fit: every answer still has either no covariance or a
+    /// finite, positive semidefinite one, and never a panic.
+    #[test]
+    fn the_pooled_fit_covariance_survives_short_erratic_legs() {
+        let mut rng = SeededRng::from_seed(2027);
+        let mut answered = 0;
+        for seed in 0..40 {
+            let config = SessionConfig {
+                estimator: EstimatorKind::Progressive,
+                ..SessionConfig::default()
+            };
+            let mut s = Session::new(config, Point3::new(0.0, 0.0, 100.0), seed).unwrap();
+            for _ in 0..6 {
+                let n = 3 + (rng.next_u64() % 4) as usize;
+                let leg: Vec<Sample> = (0..n)
+                    .map(|_| {
+                        let p = Point3::new(
+                            rng.uniform_in(-600.0, 600.0),
+                            rng.uniform_in(-600.0, 600.0),
+                            100.0,
+                        );
+                        Sample::new(p, rng.uniform_in(-110.0, -30.0))
+                    })
+                    .collect();
+                let Ok(outcome) = s.ingest_leg(&leg) else {
+                    continue;
+                };
+                answered += 1;
+                if let Some(c) = &outcome.covariance {
+                    let m = c.to_matrix();
+                    assert!(c.is_finite(), "{c:?}");
+                    assert!(m[(0, 0)] >= 0.0 && m[(1, 1)] >= 0.0, "{c:?}");
+                    assert!(
+                        m[(0, 0)] * m[(1, 1)] - m[(0, 1)] * m[(1, 0)]
+                            >= -1e-6 * m[(0, 0)] * m[(1, 1)],
+                        "{c:?}"
+                    );
+                }
+                if s.status() != SessionStatus::Active {
+                    break;
+                }
+            }
+        }
+        assert!(answered > 100, "only {answered} legs answered");
+    }
+
     #[test]
     fn rebuilt_session_equals_the_original_and_flies_on_bit_for_bit() {
         for estimator in [
