@@ -202,8 +202,10 @@ impl Default for FusionConfig {
             min_leg_variance_m2: 1.0,
             max_leg_variance_m2: 1e8,
             covariance: FusedCovariance::PooledFit,
-            // Five times cheaper per leg than the likelihood, and as well
-            // calibrated on the realistic world (docs/RESULTS.md).
+            // Three to six times cheaper per fit than the likelihood on the
+            // realistic world's hovered flights (about the same on the
+            // ground route), and the better calibrated of the two on the
+            // selection seed (docs/RESULTS.md).
             pooled_structure_estimate: StructureEstimate::Correlogram,
         }
     }
