@@ -1280,6 +1280,9 @@ fn fit_from_starts(
     };
     let (mut covariance_sigma_db, mut covariance) = (covariance_sigma_db, covariance);
     let mut effective_samples = None;
+    // The sandwich under the ellipse's structure, which the structure
+    // allowance reads again.
+    let mut ellipse_sandwich = None;
     if config.batch.structured_covariance
         && let Some(structure) = ellipse_structure
         && let Some((_, _, variance)) = iid_residuals(&fit.problem, x, config.batch)
@@ -1293,7 +1296,11 @@ fn fit_from_starts(
         } else {
             sigma
         };
-        if let Some((c, n_eff)) = structured_covariance(&fit.problem, x, structure, total_db) {
+        ellipse_sandwich = structured_sandwich(&fit.problem, x, structure);
+        if let Some((c, n_eff)) = ellipse_sandwich
+            .as_ref()
+            .and_then(|s| s.covariance(total_db).map(|c| (c, s.effective_samples)))
+        {
             let widened = c * estimated_scale_widening(n_eff - free as f64, ELLIPSE_PROBABILITY);
             let trace = |m: &DMatrix<f64>| (0..dims).map(|d| m[(d, d)]).sum::<f64>();
             if covariance
@@ -1355,12 +1362,13 @@ fn fit_from_starts(
         && let (Some(structure), Some(uncertainty)) = (ellipse_structure, ellipse_uncertainty)
         && let Some(c) = covariance.as_mut()
     {
-        let factor = structure_allowance_factor(
+        let factor = allowance_factor_given(
             &fit.problem,
             x,
             structure,
             uncertainty,
             config.batch.min_nugget_fraction,
+            ellipse_sandwich.as_ref(),
         );
         *c *= factor;
         allowance = Some(factor);
@@ -2049,6 +2057,26 @@ pub fn structure_allowance_factor(
     uncertainty: StructureUncertainty,
     min_nugget_fraction: f64,
 ) -> f64 {
+    allowance_factor_given(
+        problem,
+        x,
+        structure,
+        uncertainty,
+        min_nugget_fraction,
+        None,
+    )
+}
+
+/// [`structure_allowance_factor`], given the sandwich under `structure`
+/// when the caller has it already (the same factor, bit for bit).
+fn allowance_factor_given(
+    problem: &ProfiledMlProblem,
+    x: &[f64],
+    structure: ShadowingStructure,
+    uncertainty: StructureUncertainty,
+    min_nugget_fraction: f64,
+    estimated_sandwich: Option<&Sandwich>,
+) -> f64 {
     let wider = ShadowingStructure {
         decorrelation_m: uncertainty
             .decorrelation_interval_m
@@ -2060,11 +2088,17 @@ pub fn structure_allowance_factor(
     };
     let dims = problem.dims;
     // σ cancels in the ratio.
-    let block = |st| {
-        structured_covariance(problem, x, st, 1.0)
-            .map(|(c, _)| c.view((0, 0), (dims, dims)).into_owned())
+    let block = |sandwich: Option<Sandwich>| {
+        sandwich
+            .and_then(|s| s.covariance(1.0))
+            .map(|c| c.view((0, 0), (dims, dims)).into_owned())
     };
-    let (Some(estimated), Some(widened)) = (block(structure), block(wider)) else {
+    let estimated = match estimated_sandwich {
+        Some(known) => block(Some(known.clone())),
+        None => block(structured_sandwich(problem, x, structure)),
+    };
+    let widened = block(structured_sandwich(problem, x, wider));
+    let (Some(estimated), Some(widened)) = (estimated, widened) else {
         return 1.0;
     };
     let Some(factor) = estimated.cholesky() else {
@@ -2104,34 +2138,79 @@ pub fn structured_covariance(
     structure: ShadowingStructure,
     sigma_db: f64,
 ) -> Option<(DMatrix<f64>, f64)> {
+    let sandwich = structured_sandwich(problem, x, structure)?;
+    Some((sandwich.covariance(sigma_db)?, sandwich.effective_samples))
+}
+
+/// The parts of [`structured_covariance`] that do not depend on σ, so that
+/// one sandwich serves every σ (the reported covariance's and the structure
+/// allowance's, which is reckoned at σ = 1): `Σ` is σ² times the
+/// correlation, and σ² multiplies the meat alone.
+#[derive(Debug, Clone)]
+pub struct Sandwich {
+    /// `(JᵀJ)⁻¹`.
+    bread: DMatrix<f64>,
+    /// `Jᵀ M R Mᵀ J`, `R` the correlation of the samples: the meat at σ = 1.
+    meat_per_variance: DMatrix<f64>,
+    /// The exponent prior's row's part of the meat at σ = 1, when there is one.
+    prior_per_variance: Option<DMatrix<f64>>,
+    /// `n_eff = n²/Σ_ij ρ_ij²`.
+    pub effective_samples: f64,
+}
+
+impl Sandwich {
+    /// The sandwich covariance at σ = `sigma_db`; `None` when not finite.
+    pub fn covariance(&self, sigma_db: f64) -> Option<DMatrix<f64>> {
+        let variance = sigma_db * sigma_db;
+        let mut meat = &self.meat_per_variance * variance;
+        if let Some(prior) = &self.prior_per_variance {
+            meat += prior * variance;
+        }
+        let cov = &self.bread * meat * &self.bread;
+        cov.iter().all(|v| v.is_finite()).then_some(cov)
+    }
+}
+
+/// The σ-free parts of [`structured_covariance`]; `None` when no sample is
+/// observed or `JᵀJ` is singular.
+pub fn structured_sandwich(
+    problem: &ProfiledMlProblem,
+    x: &[f64],
+    structure: ShadowingStructure,
+) -> Option<Sandwich> {
     let n = problem.len();
     let tau = structure.nugget_fraction.clamp(0.0, 1.0);
-    // ρ_ij of the observed samples (a censored one is correlated with none).
-    let correlation = |i: usize, j: usize| -> f64 {
-        if i == j {
-            1.0
-        } else if problem.censored[i] || problem.censored[j] {
-            0.0
-        } else {
-            (1.0 - tau)
-                * shadowing_correlation(
-                    &problem.positions[i],
-                    &problem.positions[j],
-                    structure.decorrelation_m,
-                )
-        }
-    };
     let observed = problem.censored.iter().filter(|c| !**c).count();
     if observed == 0 {
         return None;
     }
-    // One n × n matrix, X = M·Σ (column c: M applied to Σ's column c, made
-    // on the fly); then M·Σ·Mᵀ·J = M·Xᵀ·J, accumulated a column of M·Xᵀ at a
-    // time (Σ symmetric), so neither Σ nor M·Σ·Mᵀ is ever held.
-    let mut squares = 0.0;
+    // ρ_ij of the observed samples (a censored one is correlated with none),
+    // each pair's exponential taken once: the distance, so the correlation,
+    // is the same bit for bit either way round.
     let mut x_matrix = DMatrix::zeros(n, n);
     for c in 0..n {
-        let column = DVector::from_fn(n, |i, _| correlation(i, c));
+        x_matrix[(c, c)] = 1.0;
+        for i in (c + 1)..n {
+            let rho = if problem.censored[i] || problem.censored[c] {
+                0.0
+            } else {
+                (1.0 - tau)
+                    * shadowing_correlation(
+                        &problem.positions[c],
+                        &problem.positions[i],
+                        structure.decorrelation_m,
+                    )
+            };
+            x_matrix[(i, c)] = rho;
+            x_matrix[(c, i)] = rho;
+        }
+    }
+    // X = M·Σ (column c: M applied to Σ's column c, in place); then
+    // M·Σ·Mᵀ·J = M·Xᵀ·J, accumulated a column of M·Xᵀ at a time (Σ
+    // symmetric), so neither M·Σ·Mᵀ nor a second n × n matrix is held.
+    let mut squares = 0.0;
+    for c in 0..n {
+        let column = x_matrix.column(c).into_owned();
         if !problem.censored[c] {
             squares += column
                 .iter()
@@ -2150,18 +2229,18 @@ pub fn structured_covariance(
         right.ger(1.0, &column, &samples.row(c).transpose(), 1.0);
     }
     let bread = (j.transpose() * &j).try_inverse()?;
-    let variance = sigma_db * sigma_db;
-    let mut meat = samples.transpose() * right * variance;
-    if j.nrows() > n {
-        // The exponent prior's row: an independent residual of variance σ².
+    let meat_per_variance = samples.transpose() * right;
+    // The exponent prior's row: an independent residual of variance σ².
+    let prior_per_variance = (j.nrows() > n).then(|| {
         let prior = j.rows(n, j.nrows() - n);
-        meat += prior.transpose() * prior * variance;
-    }
-    let cov = &bread * meat * &bread;
-    let effective_samples = (observed * observed) as f64 / squares;
-    cov.iter()
-        .all(|v| v.is_finite())
-        .then_some((cov, effective_samples))
+        prior.transpose() * prior
+    });
+    Some(Sandwich {
+        bread,
+        meat_per_variance,
+        prior_per_variance,
+        effective_samples: (observed * observed) as f64 / squares,
+    })
 }
 
 /// The source coordinates' block of a parameter covariance, when finite
