@@ -349,6 +349,15 @@ impl ProfiledMlProblem {
         }
     }
 
+    /// [`Self::transform`] leaves every vector as it is, bit for bit: no
+    /// whitening and unit weights (multiplying by 1 is exact).
+    fn transform_is_identity(&self) -> bool {
+        self.pair_factor.is_none()
+            && self.innovations.is_none()
+            && self.correlation.is_none()
+            && self.sqrt_weights.iter().all(|w| *w == 1.0)
+    }
+
     /// The profiled `P*` for transformed implied powers `ma`, and which rows
     /// enter the fit: every observed sample, and each censored one whose
     /// hinge is active (`P* > c_k`, i.e. the model predicts it above the
@@ -2208,9 +2217,12 @@ pub fn structured_sandwich(
     // X = M·Σ (column c: M applied to Σ's column c, in place); then
     // M·Σ·Mᵀ·J = M·Xᵀ·J, accumulated a column of M·Xᵀ at a time (Σ
     // symmetric), so neither M·Σ·Mᵀ nor a second n × n matrix is held.
+    // Where M is the identity (an i.i.d. unweighted fit), X = Σ and the
+    // column of M·Xᵀ is Σ's own column: the same values, not copied.
+    let identity = problem.transform_is_identity();
     let mut squares = 0.0;
     for c in 0..n {
-        let column = x_matrix.column(c).into_owned();
+        let column = x_matrix.column(c);
         if !problem.censored[c] {
             squares += column
                 .iter()
@@ -2219,14 +2231,22 @@ pub fn structured_sandwich(
                 .map(|(r, _)| r * r)
                 .sum::<f64>();
         }
-        x_matrix.set_column(c, &problem.transform(column));
+        if !identity {
+            let transformed = problem.transform(column.into_owned());
+            x_matrix.set_column(c, &transformed);
+        }
     }
     let j = problem.jacobian(x);
     let samples = j.rows(0, n);
+    let samples_by_column = samples.transpose();
     let mut right = DMatrix::zeros(n, samples.ncols());
     for c in 0..n {
-        let column = problem.transform(x_matrix.row(c).transpose());
-        right.ger(1.0, &column, &samples.row(c).transpose(), 1.0);
+        if identity {
+            right.ger(1.0, &x_matrix.column(c), &samples_by_column.column(c), 1.0);
+        } else {
+            let column = problem.transform(x_matrix.row(c).transpose());
+            right.ger(1.0, &column, &samples_by_column.column(c), 1.0);
+        }
     }
     let bread = (j.transpose() * &j).try_inverse()?;
     let meat_per_variance = samples.transpose() * right;
