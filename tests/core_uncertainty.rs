@@ -130,6 +130,46 @@ fn on_white_shadowing_the_structured_covariance_is_the_iid_one() {
     }
 }
 
+/// The structured covariance of an i.i.d. fit (no whitening, no weights)
+/// against its dense closed form `σ²(JᵀJ)⁻¹ JᵀRJ (JᵀJ)⁻¹`,
+/// `R_ij = τδ_ij + (1 − τ)exp(−d_ij/L)` over every pair, at two σ (the
+/// covariance is quadratic in σ), with `n_eff = n²/Σ_ij R_ij²`.
+#[test]
+fn the_structured_covariance_of_an_iid_fit_equals_its_dense_sandwich_form() {
+    let config = config();
+    let positions = loop_positions();
+    let samples = noise_free(&config, &positions);
+    let problem = ProfiledMlProblem::new(&samples, &config.channel, 2, 0.0);
+    let x = [SOURCE.x_m, SOURCE.y_m];
+    let j = problem.jacobian(&x);
+    let bread = (j.transpose() * &j).try_inverse().unwrap();
+    let n = positions.len() as f64;
+    for (decorrelation_m, nugget_fraction) in [(60.0, 0.3), (25.0, 0.01), (200.0, 0.8)] {
+        let structure = ShadowingStructure {
+            decorrelation_m,
+            nugget_fraction,
+        };
+        let correlation = field_covariance(&positions, structure, 1.0);
+        let dense = &bread * (j.transpose() * &correlation * &j) * &bread;
+        let squares: f64 = correlation.iter().map(|r| r * r).sum();
+        for sigma_db in [1.0, 3.5] {
+            let (structured, n_eff) =
+                structured_covariance(&problem, &x, structure, sigma_db).unwrap();
+            let expected = &dense * (sigma_db * sigma_db);
+            for (a, b) in structured.iter().zip(expected.iter()) {
+                assert!(
+                    (a - b).abs() <= 1e-9 * expected.abs().max(),
+                    "L {decorrelation_m}, τ {nugget_fraction}, σ {sigma_db}: {a} vs {b}"
+                );
+            }
+            assert!(
+                (n_eff - n * n / squares).abs() <= 1e-9 * n_eff,
+                "n_eff {n_eff}"
+            );
+        }
+    }
+}
+
 #[test]
 fn the_widening_for_an_estimated_scale_is_the_f_quantile_ratio() {
     // 2·F(2, ν; 0.95) from tables: ν = 10 → 2·4.103, ν = 30 → 2·3.316.
