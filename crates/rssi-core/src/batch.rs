@@ -2097,16 +2097,20 @@ fn allowance_factor_given(
     };
     let dims = problem.dims;
     // σ cancels in the ratio.
-    let block = |sandwich: Option<Sandwich>| {
+    let block = |sandwich: &Sandwich| {
         sandwich
-            .and_then(|s| s.covariance(1.0))
+            .covariance(1.0)
             .map(|c| c.view((0, 0), (dims, dims)).into_owned())
     };
     let estimated = match estimated_sandwich {
-        Some(known) => block(Some(known.clone())),
-        None => block(structured_sandwich(problem, x, structure)),
+        Some(known) => block(known),
+        None => structured_sandwich(problem, x, structure)
+            .as_ref()
+            .and_then(block),
     };
-    let widened = block(structured_sandwich(problem, x, wider));
+    let widened = structured_sandwich(problem, x, wider)
+        .as_ref()
+        .and_then(block);
     let (Some(estimated), Some(widened)) = (estimated, widened) else {
         return 1.0;
     };
