@@ -11,6 +11,7 @@ Standard library only, so that the figure can be redrawn anywhere:
 """
 
 import csv
+import math
 import statistics
 from pathlib import Path
 
@@ -32,13 +33,10 @@ def read_rows():
 
 
 def nice_step(span):
-    """A round tick step giving about five ticks over `span`."""
+    """A round tick step (1, 2 or 5 times a power of ten) giving about five ticks over `span`."""
     raw = span / 5
-    magnitude = 10 ** len(str(int(raw))) / 10 if raw >= 1 else 0.1
-    for factor in (1, 2, 5, 10):
-        if factor * magnitude >= raw:
-            return factor * magnitude
-    return 10 * magnitude
+    magnitude = 10 ** math.floor(math.log10(raw))
+    return next(f * magnitude for f in (1, 2, 5, 10) if f * magnitude >= raw)
 
 
 def main():

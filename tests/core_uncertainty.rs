@@ -106,13 +106,19 @@ fn config() -> SessionConfig {
     c
 }
 
-#[test]
-fn on_white_shadowing_the_structured_covariance_is_the_iid_one() {
+/// The noise-free loop's positions, its i.i.d. problem and the source's
+/// coordinates.
+fn loop_problem() -> (Vec<Point3>, ProfiledMlProblem, [f64; 2]) {
     let config = config();
     let positions = loop_positions();
     let samples = noise_free(&config, &positions);
     let problem = ProfiledMlProblem::new(&samples, &config.channel, 2, 0.0);
-    let x = [SOURCE.x_m, SOURCE.y_m];
+    (positions, problem, [SOURCE.x_m, SOURCE.y_m])
+}
+
+#[test]
+fn on_white_shadowing_the_structured_covariance_is_the_iid_one() {
+    let (positions, problem, x) = loop_problem();
     let white = ShadowingStructure {
         decorrelation_m: 50.0,
         nugget_fraction: 1.0,
@@ -136,11 +142,7 @@ fn on_white_shadowing_the_structured_covariance_is_the_iid_one() {
 /// covariance is quadratic in σ), with `n_eff = n²/Σ_ij R_ij²`.
 #[test]
 fn the_structured_covariance_of_an_iid_fit_equals_its_dense_sandwich_form() {
-    let config = config();
-    let positions = loop_positions();
-    let samples = noise_free(&config, &positions);
-    let problem = ProfiledMlProblem::new(&samples, &config.channel, 2, 0.0);
-    let x = [SOURCE.x_m, SOURCE.y_m];
+    let (positions, problem, x) = loop_problem();
     let j = problem.jacobian(&x);
     let bread = (j.transpose() * &j).try_inverse().unwrap();
     let n = positions.len() as f64;

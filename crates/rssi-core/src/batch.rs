@@ -3394,6 +3394,28 @@ mod tests {
         })
     }
 
+    /// The structured sandwich skips `transform` exactly where it is the
+    /// identity: an i.i.d. unweighted problem leaves every vector as it is,
+    /// bit for bit, and each whitening or weighting is seen as not the identity.
+    #[test]
+    fn transform_is_identity_only_where_it_changes_nothing() {
+        let (problems, _, _) = prefix_test_problems();
+        let v = DVector::from_fn(problems[0].1.len(), |k, _| 1.0 + 0.37 * k as f64);
+        for (name, problem) in &problems {
+            let expected = matches!(*name, "iid" | "exponent");
+            assert_eq!(problem.transform_is_identity(), expected, "{name}");
+            if expected {
+                let same = problem.transform(v.clone());
+                assert!(
+                    same.iter()
+                        .zip(v.iter())
+                        .all(|(a, b)| a.to_bits() == b.to_bits()),
+                    "{name}"
+                );
+            }
+        }
+    }
+
     #[test]
     fn the_cost_with_a_prefix_bound_is_the_cost_or_above_the_bound() {
         let (problems, roi, source) = prefix_test_problems();
