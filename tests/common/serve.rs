@@ -16,12 +16,18 @@ pub const BIN: &str = env!("CARGO_BIN_EXE_rssi-locator");
 const START_LIMIT: Duration = Duration::from_secs(30);
 
 /// The log lines a server wrote to stderr (those that are JSON), and whether
-/// it has closed stderr (exited).
+/// it has closed stderr (exited); `other` keeps the lines that are not JSON
+/// (a panic, the error `main` exits with), for the message of a server that
+/// exits early.
 #[derive(Default)]
 struct Log {
     lines: Mutex<(Vec<Value>, bool)>,
     grew: Condvar,
+    other: Mutex<Vec<String>>,
 }
+
+/// Log lines a failed wait shows of what the server said last.
+const LAST_LINES_SHOWN: usize = 8;
 
 /// `rssi-locator serve`, killed on drop.
 pub struct Server {
@@ -50,9 +56,12 @@ impl Server {
         // Keep draining stderr so that the child never blocks on a full pipe.
         std::thread::spawn(move || {
             for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-                if let Ok(entry) = serde_json::from_str::<Value>(&line) {
-                    writer.lines.lock().unwrap().0.push(entry);
-                    writer.grew.notify_all();
+                match serde_json::from_str::<Value>(&line) {
+                    Ok(entry) => {
+                        writer.lines.lock().unwrap().0.push(entry);
+                        writer.grew.notify_all();
+                    }
+                    Err(_) => writer.other.lock().unwrap().push(line),
                 }
             }
             writer.lines.lock().unwrap().1 = true;
@@ -85,7 +94,16 @@ impl Server {
             if let Some(line) = log.0.iter().find(|l| matches(l)) {
                 return line.clone();
             }
-            assert!(!log.1, "serve exited before this was logged: {what}");
+            if log.1 {
+                let shown = log.0.len().saturating_sub(LAST_LINES_SHOWN);
+                let other = self.log.other.lock().unwrap();
+                panic!(
+                    "serve exited before this was logged: {what}; its last log lines: {:?}; \
+                     its other output: {:?}",
+                    &log.0[shown..],
+                    &other[other.len().saturating_sub(LAST_LINES_SHOWN)..]
+                );
+            }
             let left = deadline.saturating_duration_since(Instant::now());
             assert!(!left.is_zero(), "not logged within {limit:?}: {what}");
             log = self.log.grew.wait_timeout(log, left).unwrap().0;

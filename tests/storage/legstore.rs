@@ -710,6 +710,10 @@ async fn stores_of_the_earlier_layouts_open_converted_and_read_back_equal() {
 /// The rows of `record` of layout 1 in PostgreSQL (this schema: no
 /// `legs.outcome`), as a session stored before the migration is after it.
 async fn write_whole_session_pg(conn: &mut sqlx::PgConnection, record: &SessionRecord) {
+    // One transaction: a server of another test that starts meanwhile
+    // converts layout-1 sessions at connect, and a session row without its
+    // leg rows yet would be refused there (and that server exit).
+    let mut tx = sqlx::Connection::begin(&mut *conn).await.unwrap();
     sqlx::query(
         "INSERT INTO sessions (id, uav_id, status, created_at_ms, updated_at_ms, version, state, frame, tenant, layout) \
          VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, 1)",
@@ -723,7 +727,7 @@ async fn write_whole_session_pg(conn: &mut sqlx::PgConnection, record: &SessionR
     .bind(serde_json::to_string(&record.session).unwrap())
     .bind(record.frame.as_deref())
     .bind(&record.tenant)
-    .execute(&mut *conn)
+    .execute(&mut *tx)
     .await
     .unwrap();
     for leg in &record.legs {
@@ -734,10 +738,11 @@ async fn write_whole_session_pg(conn: &mut sqlx::PgConnection, record: &SessionR
         .bind(leg.sequence as i64)
         .bind(&leg.fingerprint)
         .bind(leg.received_at_ms as i64)
-        .execute(&mut *conn)
+        .execute(&mut *tx)
         .await
         .unwrap();
     }
+    tx.commit().await.unwrap();
 }
 
 #[tokio::test]
