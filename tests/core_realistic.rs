@@ -84,15 +84,16 @@ const COVERAGE_SEED: u64 = 4242;
 
 /// Measured on seed 4242: `progressive` 0.925 (its covariance from the
 /// pooled fit, `fusion.covariance: pooled_fit`; 0.990 from the legs'),
-/// `batch_ml` 0.890 (0.865 without the structure allowance) (2-core VM,
-/// 2026-12-18 and, for `progressive`, 2026-12-25,
-/// `cargo test --test core_realistic realistic_world -- --nocapture`).
-/// Each lower bound is the measured share less about two binomial standard
-/// errors (0.019 and 0.022); `progressive`'s upper bound is the goal's
-/// 98 %, which the legs' kilometre-wide ellipse exceeded.
+/// `batch_ml` 0.930 (0.890 without the likelihood-mass widening, 0.865
+/// without the structure allowance as well) (2-core VM, 2026-12-18 and
+/// 2026-12-25, `cargo test --test core_realistic realistic_world --
+/// --nocapture`). Each lower bound is the measured share less about two
+/// binomial standard errors (0.019 and 0.018); the upper bounds are the
+/// goal's 98 %, which the legs' kilometre-wide ellipse exceeded.
 const PROGRESSIVE_COVERAGE_MIN: f64 = 0.88;
 const PROGRESSIVE_COVERAGE_MAX: f64 = 0.98;
-const BATCH_COVERAGE_MIN: f64 = 0.84;
+const BATCH_COVERAGE_MIN: f64 = 0.89;
+const BATCH_COVERAGE_MAX: f64 = 0.98;
 
 /// Share of the trials of `row` on the default realistic world whose final
 /// 95 % ellipse holds the source.
@@ -121,13 +122,11 @@ fn realistic_coverage(row_name: &str) -> f64 {
 
 /// The 95 % ellipse on the realistic world (model wrong on purpose: 200
 /// trials, seed 4242). Issue 15's goal is 90–98 % for every estimator:
-/// `progressive` meets it on this world (92.5 %), `batch_ml`
-/// under-covers (89 %; docs/RESULTS.md, "Why the batch ellipse
-/// under-covers": regions read along the flight order under the world's
-/// true structure cover 48–91 % per scenario, a GLS over every pair of
-/// samples with the true structure and exponent 54–98 %). The lower
-/// bounds are the measured shares less about two binomial standard errors,
-/// so a narrowing of either ellipse fails here; the goal is not asserted.
+/// both meet it on this world (`progressive` 92.5 %, `batch_ml` 93.0 %;
+/// per scenario the batch ellipse still under-covers over the antenna
+/// null, docs/RESULTS.md). The lower bounds are the measured shares less
+/// about two binomial standard errors, so a narrowing of either ellipse
+/// fails here, and the upper bounds the goal's 98 %.
 #[test]
 fn realistic_world_ellipse_coverage_over_200_trials() {
     let progressive = realistic_coverage("estimator=progressive");
@@ -139,7 +138,10 @@ fn realistic_world_ellipse_coverage_over_200_trials() {
         (PROGRESSIVE_COVERAGE_MIN..=PROGRESSIVE_COVERAGE_MAX).contains(&progressive),
         "progressive coverage {progressive}"
     );
-    assert!(batch >= BATCH_COVERAGE_MIN, "batch_ml coverage {batch}");
+    assert!(
+        (BATCH_COVERAGE_MIN..=BATCH_COVERAGE_MAX).contains(&batch),
+        "batch_ml coverage {batch}"
+    );
 }
 
 /// Trials per scenario of the one-shot-versus-session test (9 scenarios).

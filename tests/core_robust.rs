@@ -224,6 +224,7 @@ fn the_95_percent_ellipse_covers_the_source_in_about_95_percent_of_trials() {
     iid_config.batch.structured_covariance = false;
     iid_config.batch.exponent_uncertainty = None;
     iid_config.batch.likelihood_region_points_per_axis = None;
+    iid_config.batch.likelihood_mass_points_per_axis = None;
     let naive = coverage(trials, correlated, &iid_config, &source);
     // The default: the same i.i.d. fit with the covariance and likelihood
     // region read off the residuals' structure, honest without whitening.
@@ -234,9 +235,9 @@ fn the_95_percent_ellipse_covers_the_source_in_about_95_percent_of_trials() {
         "correlated 50 m: coverage of the i.i.d. fit with the structured covariance {:.1} %",
         100.0 * structured
     );
-    // Measured 96.0 % (95.0 % without the structure allowance; 97.3 % with
-    // the structure from the lag-one rule and the likelihood region of the
-    // i.i.d. cost).
+    // Measured 97.0 % (96.0 % without the likelihood-mass widening, 95.0 %
+    // without the structure allowance as well; 97.3 % with the structure
+    // from the lag-one rule and the likelihood region of the i.i.d. cost).
     assert!(
         (0.90..=0.985).contains(&structured),
         "structured coverage {structured}"
@@ -253,8 +254,12 @@ fn the_95_percent_ellipse_covers_the_source_in_about_95_percent_of_trials() {
         naive < 0.85,
         "the i.i.d. fit should be overconfident under correlation: {naive}"
     );
+    // Measured 98.7 % (97.7 % without the likelihood-mass widening): on
+    // this world the ellipse's allowance for an exponent error it does not
+    // have already makes it wide, and the mass widens it by three trials
+    // of 300 more.
     assert!(
-        (0.90..=0.985).contains(&whitened),
+        (0.90..=0.99).contains(&whitened),
         "whitened coverage {whitened}"
     );
     // The whitened refit with the distance estimated from the residuals.
@@ -265,8 +270,9 @@ fn the_95_percent_ellipse_covers_the_source_in_about_95_percent_of_trials() {
         "correlated 50 m: coverage with the estimated decorrelation distance {:.1} %",
         100.0 * estimated
     );
-    // Measured 97.0 % with the default covariance allowances and the joint
-    // nugget estimate (96.0 % without the structure allowance, 97.3 % with
+    // Measured 97.3 % with the default covariance allowances and the joint
+    // nugget estimate (97.0 % without the likelihood-mass widening, 96.0 %
+    // without the structure allowance as well, 97.3 % with
     // the lag-one rule, 90.7 % before the allowances): the estimated distance is biased short (median 33 m for
     // 50 m), so the lower bound sits one binomial standard error below 90 %.
     assert!(

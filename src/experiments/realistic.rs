@@ -72,6 +72,7 @@ pub const REALISTIC_ROWS: &[RealisticRow] = &[
     RealisticRow { name: "batch.exponent_uncertainty=null", configure: |c| c.batch.exponent_uncertainty = None },
     RealisticRow { name: "batch.structure_allowance=false", configure: |c| c.batch.structure_allowance = false },
     RealisticRow { name: "batch.likelihood_region_points_per_axis=null", configure: |c| c.batch.likelihood_region_points_per_axis = None },
+    RealisticRow { name: "batch.likelihood_mass_points_per_axis=null", configure: |c| c.batch.likelihood_mass_points_per_axis = None },
     RealisticRow { name: "batch.structured_information=false", configure: |c| c.batch.structured_information = false },
     RealisticRow { name: "batch.correlation_pairs=all_pairs", configure: |c| c.batch.correlation_pairs = CorrelationPairs::AllPairs },
     RealisticRow { name: "batch.structure_estimate=correlogram", configure: |c| c.batch.structure_estimate = StructureEstimate::Correlogram },
@@ -89,6 +90,7 @@ pub const REALISTIC_ROWS: &[RealisticRow] = &[
     RealisticRow { name: "estimator=progressive", configure: |c| c.estimator = EstimatorKind::Progressive },
     RealisticRow { name: "estimator=progressive;fusion.covariance=legs", configure: |c| { c.estimator = EstimatorKind::Progressive; c.fusion.covariance = FusedCovariance::Legs } },
     RealisticRow { name: "estimator=progressive;fusion.pooled_structure_estimate=likelihood", configure: |c| { c.estimator = EstimatorKind::Progressive; c.fusion.pooled_structure_estimate = StructureEstimate::Likelihood } },
+    RealisticRow { name: "estimator=progressive;fusion.pooled_likelihood_mass_region=true", configure: |c| { c.estimator = EstimatorKind::Progressive; c.fusion.pooled_likelihood_mass_region = true } },
     RealisticRow { name: "estimator=weighted_centroid", configure: |c| c.estimator = EstimatorKind::WeightedCentroid },
     RealisticRow { name: "estimator=trilateration", configure: |c| c.estimator = EstimatorKind::Trilateration },
 ];

@@ -206,6 +206,8 @@ const BODY_FIELDS: &[&str] = &[
     "structure_allowance",
     "structure_allowance_factor",
     "covariance_structure_min_likelihood_ratio",
+    "likelihood_mass_points_per_axis",
+    "pooled_likelihood_mass_region",
 ];
 /// Deflate level of a stored body (miniz: 0 none … 10 smallest).
 const BODY_DEFLATE_LEVEL: u8 = 6;

@@ -10,7 +10,7 @@ pub const SESSION_EXPORT_FORMAT: &str = "rssi-locator.session-export/1";
 /// An export's `request` has every default filled in, so a field missing
 /// from its `solver.batch` predates that field: [`fill_legacy_solver_settings`]
 /// puts the old behaviour there, and the import replays as recorded.
-pub fn legacy_batch_settings() -> [(&'static str, serde_json::Value); 11] {
+pub fn legacy_batch_settings() -> [(&'static str, serde_json::Value); 12] {
     use serde_json::Value;
     [
         ("grid_search", Value::String("exhaustive".into())),
@@ -24,6 +24,7 @@ pub fn legacy_batch_settings() -> [(&'static str, serde_json::Value); 11] {
         ("information_nugget", Value::Bool(false)),
         ("plain_fit_information", Value::Bool(false)),
         ("structure_allowance", Value::Bool(false)),
+        ("likelihood_mass_points_per_axis", Value::Null),
     ]
 }
 

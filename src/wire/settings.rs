@@ -507,6 +507,13 @@ pub struct BatchSettings {
     /// covariance from the curvature at the estimate alone.
     #[schema(nullable = true)]
     pub likelihood_region_points_per_axis: Option<u32>,
+    /// Widen the covariance also until its 95 % ellipse holds 95 % of the
+    /// likelihood's mass over the ROI, found on a grid of this many points
+    /// per horizontal axis, 2–256 (default 16): a sharp peak where the
+    /// flight passed, amid a likelihood nearly flat over a wide area, no
+    /// longer reports a small ellipse; `null`: no such widening.
+    #[schema(nullable = true)]
+    pub likelihood_mass_points_per_axis: Option<u32>,
     /// With `structured_covariance`, when the fit is not whitened, let the
     /// estimated structure still set how much the samples carry: the
     /// likelihood-ratio region is taken from the cost whitened with it (the
@@ -570,6 +577,7 @@ impl From<&BatchConfig> for BatchSettings {
             exponent_uncertainty: b.exponent_uncertainty,
             structure_allowance: b.structure_allowance,
             likelihood_region_points_per_axis: b.likelihood_region_points_per_axis.map(to_u32),
+            likelihood_mass_points_per_axis: b.likelihood_mass_points_per_axis.map(to_u32),
             structured_information: b.structured_information,
             correlation_pairs: b.correlation_pairs.into(),
             structure_estimate: b.structure_estimate.into(),
@@ -608,6 +616,8 @@ impl BatchSettings {
         b.structure_allowance = self.structure_allowance;
         b.likelihood_region_points_per_axis =
             self.likelihood_region_points_per_axis.map(|p| p as usize);
+        b.likelihood_mass_points_per_axis =
+            self.likelihood_mass_points_per_axis.map(|p| p as usize);
         b.structured_information = self.structured_information;
         b.correlation_pairs = self.correlation_pairs.into();
         b.structure_estimate = self.structure_estimate.into();
@@ -669,6 +679,12 @@ pub struct FusionSettings {
     /// shadowing's structure (default `correlogram`); every other setting
     /// of that fit is the `batch` section's.
     pub pooled_structure_estimate: StructureEstimateDto,
+    /// Whether the pooled fit of `covariance: pooled_fit` widens its
+    /// covariance for the likelihood's mass as
+    /// `batch.likelihood_mass_points_per_axis` says (default false: that
+    /// fit's ellipse already allows for the fused point's offset, and held
+    /// the source in more than 98 % of encircling flights with it).
+    pub pooled_likelihood_mass_region: bool,
 }
 
 impl Default for FusionSettings {
@@ -693,6 +709,7 @@ impl From<&FusionConfig> for FusionSettings {
             max_leg_variance_m2: f.max_leg_variance_m2,
             covariance: f.covariance.into(),
             pooled_structure_estimate: f.pooled_structure_estimate.into(),
+            pooled_likelihood_mass_region: f.pooled_likelihood_mass_region,
         }
     }
 }
@@ -712,6 +729,7 @@ impl FusionSettings {
         f.max_leg_variance_m2 = self.max_leg_variance_m2;
         f.covariance = self.covariance.into();
         f.pooled_structure_estimate = self.pooled_structure_estimate.into();
+        f.pooled_likelihood_mass_region = self.pooled_likelihood_mass_region;
     }
 }
 

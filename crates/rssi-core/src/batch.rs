@@ -1323,6 +1323,9 @@ fn fit_from_starts(
         }
     }
     let curvature_covariance = covariance.as_ref().and_then(|c| horizontal_block(c, dims));
+    // What the covariance allows for the noise (its structure, σ estimated),
+    // before the exponent's bias: the likelihood's mass is tempered by it.
+    let noise_covariance = covariance.clone();
     // Model error: the exponent the fit assumed is itself uncertain.
     if let Some(std) = config.batch.exponent_uncertainty
         && exponent_std.is_none()
@@ -1350,19 +1353,46 @@ fn fit_from_starts(
     let structured_region = structured(ellipse_structure);
     let region_problem = structured_region.as_ref().unwrap_or(&fit.problem);
     // Nonlinearity and other minima: widen until the ellipse holds every
-    // point the likelihood cannot tell from the estimate.
-    if let Some(points) = config.batch.likelihood_region_points_per_axis
+    // point the likelihood cannot tell from the estimate, and most of the
+    // likelihood's mass over the ROI.
+    let (region_points, mass_points) = (
+        config.batch.likelihood_region_points_per_axis,
+        config.batch.likelihood_mass_points_per_axis,
+    );
+    if (region_points.is_some() || mass_points.is_some())
         && let Some(c) = covariance.as_mut()
         && let Some(naive) = parameter_covariance(region_problem, x, covariance_sigma_db)
     {
-        let scan = RegionScan {
+        let scan = |points| RegionScan {
             roi: config.roi,
             points,
             screened: true,
         };
-        let factor =
-            likelihood_region_widening(region_problem, x, c, &naive, covariance_sigma_db, &scan);
-        *c *= factor;
+        let region = region_points.map_or(1.0, |points| {
+            likelihood_region_widening(
+                region_problem,
+                x,
+                c,
+                &naive,
+                covariance_sigma_db,
+                &scan(points),
+            )
+        });
+        let mass = mass_points.map_or(1.0, |points| {
+            let tempering = MassTempering {
+                noise: noise_covariance.as_ref().unwrap_or(c),
+                naive: &naive,
+            };
+            likelihood_mass_widening(
+                region_problem,
+                x,
+                c,
+                &tempering,
+                covariance_sigma_db,
+                &scan(points),
+            )
+        });
+        *c *= region.max(mass);
     }
     // The structure was itself estimated: allow for a more correlated one.
     let mut allowance = None;
@@ -2585,6 +2615,161 @@ fn likelihood_region_widening(
     widest / chi_square
 }
 
+/// Points of the likelihood-mass scan whose cost is more than this many
+/// tempered units (`σ²·f`) above the estimate's weigh less than `e^−25`
+/// (1.4·10⁻¹¹) of their share each, and are left out.
+const MASS_CUTOFF_TEMPERED: f64 = 25.0;
+
+/// Outer Mahalanobis distances² of the rings the likelihood-mass scan
+/// integrates the mode with: the last is `χ²₂(0.999)`, and `χ²₂(0.95)` is
+/// one of them, so that a Gaussian likelihood gives the factor 1.
+const MASS_RING_RADII_SQ: [f64; 6] = [
+    1.0,
+    2.5,
+    4.0,
+    5.991_464_547_107_979,
+    9.0,
+    13.815_510_557_964_274,
+];
+
+/// Directions per ring of the likelihood-mass scan.
+const MASS_RING_DIRECTIONS: usize = 12;
+
+/// What the likelihood-mass widening tempers the likelihood by: the fit's
+/// covariance before the exponent's allowance (its structure, σ estimated)
+/// against the naive `σ²(JᵀJ)⁻¹`. The exponent's allowance is a bias the
+/// ellipse must hold, not noise: tempered by it, the likelihood of a
+/// flight that pins the source down would spread over the ROI.
+struct MassTempering<'a> {
+    noise: &'a DMatrix<f64>,
+    naive: &'a DMatrix<f64>,
+}
+
+/// The factor (≥ 1) by which the covariance `c` of the fit of `problem` at
+/// `x` must grow for its 95 % ellipse to hold 95 % of the likelihood's
+/// mass over the ROI (`batch.likelihood_mass_points_per_axis`): the
+/// likelihood `exp(−[cost(p) − cost(x)]/(σ²·f))`, tempered by
+/// `f = tr noise / tr naive` ([`MassTempering`]), taken as a density over
+/// the horizontal plane within the ROI (the other parameters at their
+/// fitted values).
+///
+/// Near the estimate, out to Mahalanobis distance² `χ²₂(0.999)` under `c`,
+/// the mass is integrated ring by ring in the ellipse's own coordinates:
+/// each ring's share is the Gaussian of `c`'s over the ring, times the
+/// likelihood's ratio to that Gaussian at the ring's middle, in each of
+/// [`MASS_RING_DIRECTIONS`] directions, and nothing where that point lies
+/// outside the ROI. Beyond that, each point of a `points × points` grid
+/// over the ROI counts its cell's area times its likelihood. So a mode
+/// narrower than the grid's cells is weighed at its own scale, and one
+/// wider than the ROI only within it. The factor is the smallest that
+/// holds 95 % of the sum (a ring's mass spread over it as the Gaussian's
+/// is). For a Gaussian likelihood it is 1; for one nearly flat over a
+/// wide area it grows to take that area in, however sharp the mode.
+fn likelihood_mass_widening(
+    problem: &ProfiledMlProblem,
+    x: &[f64],
+    c: &DMatrix<f64>,
+    tempering: &MassTempering<'_>,
+    sigma_db: f64,
+    scan: &RegionScan<'_>,
+) -> f64 {
+    let (roi, points) = (scan.roi, scan.points.max(2));
+    let chi_square = chi_square_2d(ELLIPSE_PROBABILITY);
+    let h = c.view((0, 0), (2, 2)).into_owned();
+    let (noise, naive) = (tempering.noise, tempering.naive);
+    let naive_trace = naive[(0, 0)] + naive[(1, 1)];
+    let (Some(inverse), Some(factor), true) = (
+        h.clone().try_inverse(),
+        h.clone().cholesky(),
+        naive_trace > 0.0,
+    ) else {
+        return 1.0;
+    };
+    let l = factor.l();
+    let f = ((noise[(0, 0)] + noise[(1, 1)]) / naive_trace).max(1.0);
+    let temperature = sigma_db * sigma_db * f;
+    let best = problem.cost(x);
+    let cutoff = best + MASS_CUTOFF_TEMPERED * temperature;
+    let mut at = x.to_vec();
+    // The likelihood relative to the estimate's at a horizontal point,
+    // 0 outside the ROI or beyond the cutoff.
+    let mut likelihood = |px: f64, py: f64| {
+        if !(roi.x_min_m..=roi.x_max_m).contains(&px) || !(roi.y_min_m..=roi.y_max_m).contains(&py)
+        {
+            return 0.0;
+        }
+        (at[0], at[1]) = (px, py);
+        problem
+            .cost_unless_above(&at, cutoff)
+            .map_or(0.0, |cost| (-(cost - best).max(0.0) / temperature).exp())
+    };
+    let gaussian_within = |m: f64| 1.0 - (-0.5 * m).exp();
+    // The Gaussian of `c` has mass 2π·√det c; each direction a share.
+    let direction_mass =
+        std::f64::consts::TAU * l[(0, 0)] * l[(1, 1)] / MASS_RING_DIRECTIONS as f64;
+    let mut rings = [0.0; MASS_RING_RADII_SQ.len()];
+    let mut inner = 0.0;
+    for (ring, &outer) in rings.iter_mut().zip(&MASS_RING_RADII_SQ) {
+        let share = gaussian_within(outer) - gaussian_within(inner);
+        let middle_sq = 0.5 * (inner + outer);
+        let radius = middle_sq.sqrt();
+        for k in 0..MASS_RING_DIRECTIONS {
+            let angle = std::f64::consts::TAU * (k as f64 + 0.5) / MASS_RING_DIRECTIONS as f64;
+            let (u, v) = (radius * angle.cos(), radius * angle.sin());
+            let (dx, dy) = (l[(0, 0)] * u, l[(1, 0)] * u + l[(1, 1)] * v);
+            let ratio = likelihood(x[0] + dx, x[1] + dy) / (-0.5 * middle_sq).exp();
+            *ring += direction_mass * share * ratio;
+        }
+        inner = outer;
+    }
+    let mode_radius = inner;
+    let step = |lo: f64, hi: f64| (hi - lo) / (points - 1) as f64;
+    let cell_m2 = step(roi.x_min_m, roi.x_max_m) * step(roi.y_min_m, roi.y_max_m);
+    let grid = |i: usize, lo: f64, hi: f64| lo + i as f64 * step(lo, hi);
+    let metric = Mahalanobis2::new(&inverse);
+    // (Mahalanobis distance², mass) of the grid points beyond the rings.
+    let mut beyond: Vec<(f64, f64)> = Vec::new();
+    for k in 0..points * points {
+        let (px, py) = (
+            grid(k % points, roi.x_min_m, roi.x_max_m),
+            grid(k / points, roi.y_min_m, roi.y_max_m),
+        );
+        let m = metric.squared(px - x[0], py - x[1]);
+        if m > mode_radius {
+            let mass = likelihood(px, py) * cell_m2;
+            if mass > 0.0 {
+                beyond.push((m, mass));
+            }
+        }
+    }
+    let total = rings.iter().sum::<f64>() + beyond.iter().map(|b| b.1).sum::<f64>();
+    if !(total > 0.0 && total.is_finite()) {
+        return 1.0;
+    }
+    let target = ELLIPSE_PROBABILITY * total;
+    // Within the rings: the radius where their mass, spread as the
+    // Gaussian's, reaches the target.
+    let (mut held, mut inner) = (0.0, 0.0);
+    for (mass, &outer) in rings.iter().zip(&MASS_RING_RADII_SQ) {
+        if held + mass >= target && *mass > 0.0 {
+            let (g_inner, g_outer) = (gaussian_within(inner), gaussian_within(outer));
+            let g = g_inner + (target - held) / mass * (g_outer - g_inner);
+            let m = -2.0 * (1.0 - g).ln();
+            return m.max(chi_square) / chi_square;
+        }
+        held += mass;
+        inner = outer;
+    }
+    beyond.sort_by(|a, b| a.0.total_cmp(&b.0));
+    for (m, mass) in beyond {
+        held += mass;
+        if held >= target {
+            return m / chi_square;
+        }
+    }
+    1.0
+}
+
 /// [`ProfiledMlProblem::screened_costs_unless_above`] as a [`simd::Kernel`].
 struct ScreenedLanes<'a, const LANES: usize> {
     problem: &'a ProfiledMlProblem,
@@ -3578,6 +3763,199 @@ mod tests {
             }
         }
         widest / chi_square
+    }
+
+    /// Readings of a 5 × 8 hover grid 15 m apart at 10 m, about 380 m
+    /// from the source, under 8 dB of shadowing, one of them 15 dB high (a
+    /// reflection): they tell little of where the source is, but the fit
+    /// finds a sharp minimum under the high reading.
+    fn uninformative_samples(channel: &ChannelConfig, source: &Point3, seed: u64) -> Vec<Sample> {
+        let mut rng = SeededRng::from_seed(seed);
+        let high = (rng.uniform() * 40.0) as usize;
+        (0..40)
+            .map(|k| {
+                let position = Point3::new(
+                    -30.0 + 15.0 * (k % 5) as f64,
+                    200.0 + 15.0 * (k / 5) as f64,
+                    10.0,
+                );
+                let d = position.distance_m(source);
+                let reflection = if k == high { 15.0 } else { 0.0 };
+                Sample::new(
+                    position,
+                    -30.0 - channel.kappa_db(10.0) * d.log10()
+                        + 8.0 * rng.standard_normal()
+                        + reflection,
+                )
+            })
+            .collect()
+    }
+
+    /// The share of the likelihood's mass, `exp(−[cost(p) − cost(x)]/σ²)`
+    /// summed over a fine grid of the ROI, that the ellipse of `c` scaled
+    /// by `factor` holds (the oracle of the likelihood-mass widening).
+    fn mass_share_held(
+        problem: &ProfiledMlProblem,
+        x: &[f64],
+        c: &DMatrix<f64>,
+        sigma_db: f64,
+        roi: &RegionOfInterest,
+        factor: f64,
+    ) -> f64 {
+        const FINE: usize = 301;
+        let inverse = c.view((0, 0), (2, 2)).into_owned().try_inverse().unwrap();
+        let radius = factor * chi_square_2d(ELLIPSE_PROBABILITY);
+        let best = problem.cost(x);
+        let (mut total, mut held) = (0.0, 0.0);
+        let mut at = x.to_vec();
+        for iy in 0..FINE {
+            for ix in 0..FINE {
+                let step =
+                    |i: usize, lo: f64, hi: f64| lo + (hi - lo) * i as f64 / (FINE - 1) as f64;
+                (at[0], at[1]) = (
+                    step(ix, roi.x_min_m, roi.x_max_m),
+                    step(iy, roi.y_min_m, roi.y_max_m),
+                );
+                let w = (-(problem.cost(&at) - best) / (sigma_db * sigma_db)).exp();
+                total += w;
+                let d = nalgebra::Vector2::new(at[0] - x[0], at[1] - x[1]);
+                if (d.transpose() * &inverse * d)[(0, 0)] <= radius {
+                    held += w;
+                }
+            }
+        }
+        held / total
+    }
+
+    /// Where the samples say little, the likelihood is nearly flat over
+    /// much of the ROI and peaks sharply among them: the likelihood-ratio
+    /// region around the peak holds a small share of the likelihood's
+    /// mass, and the mass widening's ellipse holds 95 % of it (92–98 %), as
+    /// a fine grid's sum tells (its rings and 16-point grid against
+    /// 301 × 301 exact costs).
+    #[test]
+    fn the_mass_widening_holds_95_percent_of_the_likelihoods_mass() {
+        let config = SessionConfig::default();
+        let (channel, roi) = (config.channel, config.roi);
+        let source = Point3::new(-20.0, -130.0, 0.0);
+        let mut widened = 0;
+        for seed in 1..=30 {
+            let samples = uninformative_samples(&channel, &source, seed);
+            let mut plain = config;
+            plain.batch.likelihood_mass_points_per_axis = None;
+            let fit = estimate_batch(
+                &samples,
+                BatchSolverConfig::from_session(&plain),
+                &[],
+                &mut SeededRng::from_seed(seed),
+            );
+            let problem = ProfiledMlProblem::new(&samples, &channel, 2, roi.z_min_m);
+            let x = [fit.estimate.x_m, fit.estimate.y_m, 1.0];
+            let sigma_db = fit.residual_sigma_db.unwrap();
+            let naive = parameter_covariance(&problem, &x, sigma_db).unwrap();
+            let scan = |points| RegionScan {
+                roi: &roi,
+                points,
+                screened: true,
+            };
+            let mass = likelihood_mass_widening(
+                &problem,
+                &x,
+                &naive,
+                &MassTempering {
+                    noise: &naive,
+                    naive: &naive,
+                },
+                sigma_db,
+                &scan(16),
+            );
+            let ratio =
+                likelihood_region_widening(&problem, &x, &naive, &naive, sigma_db, &scan(32));
+            let held = mass_share_held(&problem, &x, &naive, sigma_db, &roi, mass);
+            let held_by_ratio = mass_share_held(&problem, &x, &naive, sigma_db, &roi, ratio);
+            // Never narrower than the ellipse was; where it widens, to 95 %.
+            assert!(
+                held >= 0.92,
+                "seed {seed}: factor {mass} holds {held} of the mass"
+            );
+            assert!(
+                mass == 1.0 || held <= 0.98,
+                "seed {seed}: factor {mass} holds {held} of the mass"
+            );
+            if mass > 2.0 * ratio && held_by_ratio < 0.8 {
+                widened += 1;
+            }
+        }
+        // 4 of these 30 (seeded): the rest have a likelihood-ratio region
+        // as wide, or a likelihood with nothing to widen for.
+        assert!(
+            widened >= 4,
+            "only {widened} of 30 likelihoods are flat enough to tell"
+        );
+    }
+
+    /// Where the samples pin the source down, the likelihood's mass lies
+    /// in its mode and the mass widening leaves the ellipse as it is.
+    #[test]
+    fn the_mass_widening_leaves_a_sharp_likelihood_alone() {
+        // The rings end at χ²₂(0.999) and have χ²₂(0.95) as a boundary.
+        let radii = MASS_RING_RADII_SQ;
+        assert!((radii[3] - chi_square_2d(ELLIPSE_PROBABILITY)).abs() < 1e-12);
+        assert!((radii[radii.len() - 1] - chi_square_2d(0.999)).abs() < 1e-12);
+        let config = SessionConfig::default();
+        let (channel, roi) = (config.channel, config.roi);
+        let source = Point3::new(30.0, -40.0, 0.0);
+        let mut rng = SeededRng::from_seed(5);
+        // Loops of 24 and 48 hovers 60 m and 150 m out, about the source,
+        // 3 dB of shadowing.
+        let samples: Vec<Sample> = (0..72)
+            .map(|k| {
+                let (n, radius_m, j) = if k < 24 {
+                    (24, 60.0, k)
+                } else {
+                    (48, 150.0, k - 24)
+                };
+                let a = j as f64 * std::f64::consts::TAU / n as f64;
+                let position = Point3::new(radius_m * a.cos(), radius_m * a.sin(), 40.0);
+                let d = position.distance_m(&source);
+                Sample::new(
+                    position,
+                    -30.0 - channel.kappa_db(40.0) * d.log10() + 3.0 * rng.standard_normal(),
+                )
+            })
+            .collect();
+        let problem = ProfiledMlProblem::new(&samples, &channel, 2, roi.z_min_m);
+        let fit = estimate_batch(
+            &samples,
+            BatchSolverConfig::from_session(&config),
+            &[],
+            &mut SeededRng::from_seed(1),
+        );
+        let x = [fit.estimate.x_m, fit.estimate.y_m, 1.0];
+        let sigma_db = fit.residual_sigma_db.unwrap();
+        let naive = parameter_covariance(&problem, &x, sigma_db).unwrap();
+        let scan = RegionScan {
+            roi: &roi,
+            points: 16,
+            screened: true,
+        };
+        let factor = likelihood_mass_widening(
+            &problem,
+            &x,
+            &naive,
+            &MassTempering {
+                noise: &naive,
+                naive: &naive,
+            },
+            sigma_db,
+            &scan,
+        );
+        assert!((1.0..1.05).contains(&factor), "factor {factor}");
+        let held = mass_share_held(&problem, &x, &naive, sigma_db, &roi, 1.0);
+        assert!(
+            (0.93..=0.97).contains(&held),
+            "the ellipse holds {held} of the mass"
+        );
     }
 
     #[test]

@@ -138,13 +138,24 @@ pub fn fused_covariance(
 /// the likelihood region); with `d = fused − x̂`, the fused point's is
 /// `C + d·dᵀ`, its mean squared error about the source were `x̂` unbiased
 /// with covariance `C`. `None` when the fit has no covariance.
+/// The session settings of the pooled fit: the batch settings, with the
+/// structure estimated as `fusion.pooled_structure_estimate` says and the
+/// likelihood-mass widening only with `fusion.pooled_likelihood_mass_region`.
+pub fn pooled_fit_config(config: &SessionConfig) -> SessionConfig {
+    let mut pooled = *config;
+    pooled.batch.structure_estimate = config.fusion.pooled_structure_estimate;
+    if !config.fusion.pooled_likelihood_mass_region {
+        pooled.batch.likelihood_mass_points_per_axis = None;
+    }
+    pooled
+}
+
 pub fn pooled_fit_covariance(
     samples: &[Sample],
     config: &SessionConfig,
     fused: &Point3,
 ) -> Option<Covariance> {
-    let mut pooled = *config;
-    pooled.batch.structure_estimate = config.fusion.pooled_structure_estimate;
+    let pooled = pooled_fit_config(config);
     let solver = BatchSolverConfig::from_session(&pooled);
     let fit = estimate_batch_from_starts_gated(samples, solver, &[*fused]);
     let covariance = fit.covariance?;
@@ -230,11 +241,9 @@ mod tests {
         let fused = Point3::new(source.x_m + 240.0, source.y_m - 180.0, 0.0);
         let total = pooled_fit_covariance(&samples, &config, &fused).unwrap();
         // The fit started at the fused point finds the noise-free source.
-        let mut pooled = config;
-        pooled.batch.structure_estimate = config.fusion.pooled_structure_estimate;
         let fit = estimate_batch_from_starts(
             &samples,
-            BatchSolverConfig::from_session(&pooled),
+            BatchSolverConfig::from_session(&pooled_fit_config(&config)),
             &[fused],
         );
         assert!(

@@ -406,6 +406,15 @@ fn validate_batch(batch: &BatchConfig) -> Result<(), ConfigError> {
             format!("must be between 2 and {MAX_REGION_POINTS_PER_AXIS}"),
         ));
     }
+    if batch
+        .likelihood_mass_points_per_axis
+        .is_some_and(|p| !(2..=MAX_REGION_POINTS_PER_AXIS).contains(&p))
+    {
+        return Err(config_error(
+            "batch.likelihood_mass_points_per_axis",
+            format!("must be between 2 and {MAX_REGION_POINTS_PER_AXIS}"),
+        ));
+    }
     if batch.sensor_floor_dbm.is_some_and(|f| !f.is_finite()) {
         return Err(config_error(
             "batch.sensor_floor_dbm",
