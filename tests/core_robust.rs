@@ -236,8 +236,9 @@ fn the_95_percent_ellipse_covers_the_source_in_about_95_percent_of_trials() {
         100.0 * structured
     );
     // Measured 97.0 % (96.0 % without the likelihood-mass widening, 95.0 %
-    // without the structure allowance as well; 97.3 % with the structure
-    // from the lag-one rule and the likelihood region of the i.i.d. cost).
+    // without the structure allowance as well; before the mass widening,
+    // 97.3 % with the structure from the lag-one rule and the likelihood
+    // region of the i.i.d. cost).
     assert!(
         (0.90..=0.985).contains(&structured),
         "structured coverage {structured}"
@@ -272,9 +273,10 @@ fn the_95_percent_ellipse_covers_the_source_in_about_95_percent_of_trials() {
     );
     // Measured 97.3 % with the default covariance allowances and the joint
     // nugget estimate (97.0 % without the likelihood-mass widening, 96.0 %
-    // without the structure allowance as well, 97.3 % with
-    // the lag-one rule, 90.7 % before the allowances): the estimated distance is biased short (median 33 m for
-    // 50 m), so the lower bound sits one binomial standard error below 90 %.
+    // without the structure allowance as well; before the mass widening,
+    // 97.3 % with the lag-one rule, 90.7 % before the allowances): the
+    // estimated distance is biased short (median 33 m for 50 m), so the
+    // lower bound sits one binomial standard error below 90 %.
     assert!(
         (0.88..=0.985).contains(&estimated),
         "coverage with the estimated distance {estimated}"

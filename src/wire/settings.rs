@@ -503,8 +503,8 @@ pub struct BatchSettings {
     pub structure_allowance: bool,
     /// Widen the covariance until its 95 % ellipse holds the
     /// likelihood-ratio region, found on a grid of this many points per
-    /// horizontal axis over the ROI, 2–256 (default 32); `null`: the
-    /// covariance from the curvature at the estimate alone.
+    /// horizontal axis over the ROI, 2–256 (default 32); `null`: no such
+    /// widening (`likelihood_mass_points_per_axis` is its own setting).
     #[schema(nullable = true)]
     pub likelihood_region_points_per_axis: Option<u32>,
     /// Widen the covariance also until its 95 % ellipse holds 95 % of the

@@ -242,6 +242,10 @@ pub fn setting_bounds() -> Vec<(&'static str, Vec<Bound>)> {
             vec![AtLeast(2.0), AtMost(MAX_REGION_POINTS_PER_AXIS as f64)],
         ),
         (
+            "batch.likelihood_mass_points_per_axis",
+            vec![AtLeast(2.0), AtMost(MAX_REGION_POINTS_PER_AXIS as f64)],
+        ),
+        (
             "batch.irls_iterations",
             vec![AtMost(MAX_IRLS_ITERATIONS as f64)],
         ),

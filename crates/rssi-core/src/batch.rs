@@ -2659,12 +2659,17 @@ struct MassTempering<'a> {
 /// likelihood's ratio to that Gaussian at the ring's middle, in each of
 /// [`MASS_RING_DIRECTIONS`] directions, and nothing where that point lies
 /// outside the ROI. Beyond that, each point of a `points × points` grid
-/// over the ROI counts its cell's area times its likelihood. So a mode
-/// narrower than the grid's cells is weighed at its own scale, and one
-/// wider than the ROI only within it. The factor is the smallest that
-/// holds 95 % of the sum (a ring's mass spread over it as the Gaussian's
-/// is). For a Gaussian likelihood it is 1; for one nearly flat over a
-/// wide area it grows to take that area in, however sharp the mode.
+/// over the ROI counts its cell's area times its likelihood (a point below
+/// the estimate's cost, as on a whitened cost the fit did not minimise,
+/// counts as the estimate's). So a mode narrower than the grid's cells is
+/// weighed at the ellipse's scale, and one wider than the ROI only within
+/// it. The factor is the smallest that holds 95 % of the sum (a ring's
+/// mass spread over it as the Gaussian's is). For a likelihood that is the
+/// Gaussian of `c` it is 1; for one nearly flat over a wide area it grows
+/// to take that area in, however sharp the mode. The rings follow `c`,
+/// which holds the exponent's allowance, not the tempered likelihood's own
+/// curvature: where `c` is much wider than that, the mode is undercounted
+/// and the factor errs wide.
 fn likelihood_mass_widening(
     problem: &ProfiledMlProblem,
     x: &[f64],
@@ -2701,6 +2706,7 @@ fn likelihood_mass_widening(
         (at[0], at[1]) = (px, py);
         problem
             .cost_unless_above(&at, cutoff)
+            .filter(|cost| cost.is_finite())
             .map_or(0.0, |cost| (-(cost - best).max(0.0) / temperature).exp())
     };
     let gaussian_within = |m: f64| 1.0 - (-0.5 * m).exp();
@@ -3873,7 +3879,8 @@ mod tests {
                 likelihood_region_widening(&problem, &x, &naive, &naive, sigma_db, &scan(32));
             let held = mass_share_held(&problem, &x, &naive, sigma_db, &roi, mass);
             let held_by_ratio = mass_share_held(&problem, &x, &naive, sigma_db, &roi, ratio);
-            // Never narrower than the ellipse was; where it widens, to 95 %.
+            // Every ellipse holds at least 92 % of the mass; a widened one
+            // at most 98 %.
             assert!(
                 held >= 0.92,
                 "seed {seed}: factor {mass} holds {held} of the mass"

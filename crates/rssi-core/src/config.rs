@@ -598,7 +598,8 @@ pub struct BatchConfig {
     /// region, found on a grid of this many points per horizontal axis over
     /// the ROI (a second minimum nearly as good as the estimate, or a long
     /// curved valley, which the curvature at the estimate cannot show).
-    /// `None`: the covariance from the curvature alone.
+    /// `None`: no such widening (the likelihood-mass widening, next, is
+    /// its own setting).
     /// (Absent from a stored configuration: off, as before the option existed.)
     #[serde(default)]
     pub likelihood_region_points_per_axis: Option<usize>,

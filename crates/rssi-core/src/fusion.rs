@@ -129,15 +129,6 @@ pub fn fused_covariance(
     cov.is_finite().then_some(cov)
 }
 
-/// The covariance of the fused point from a pooled fit
-/// ([`FusedCovariance::PooledFit`](super::config::FusedCovariance)): a batch
-/// fit of every sample so far (the session's batch settings, the structure
-/// estimated as `fusion.pooled_structure_estimate` says), started from the
-/// fused point, has its optimum `x̂` and covariance `C` (with every
-/// allowance of the batch estimator: the estimated structure, the exponent,
-/// the likelihood region); with `d = fused − x̂`, the fused point's is
-/// `C + d·dᵀ`, its mean squared error about the source were `x̂` unbiased
-/// with covariance `C`. `None` when the fit has no covariance.
 /// The session settings of the pooled fit: the batch settings, with the
 /// structure estimated as `fusion.pooled_structure_estimate` says and the
 /// likelihood-mass widening only with `fusion.pooled_likelihood_mass_region`.
@@ -150,6 +141,15 @@ pub fn pooled_fit_config(config: &SessionConfig) -> SessionConfig {
     pooled
 }
 
+/// The covariance of the fused point from a pooled fit
+/// ([`FusedCovariance::PooledFit`](super::config::FusedCovariance)): a batch
+/// fit of every sample so far (the session's batch settings, the structure
+/// estimated as `fusion.pooled_structure_estimate` says), started from the
+/// fused point, has its optimum `x̂` and covariance `C` (with every
+/// allowance of the batch estimator: the estimated structure, the exponent,
+/// the likelihood region); with `d = fused − x̂`, the fused point's is
+/// `C + d·dᵀ`, its mean squared error about the source were `x̂` unbiased
+/// with covariance `C`. `None` when the fit has no covariance.
 pub fn pooled_fit_covariance(
     samples: &[Sample],
     config: &SessionConfig,
