@@ -1325,7 +1325,10 @@ fn fit_from_starts(
     let curvature_covariance = covariance.as_ref().and_then(|c| horizontal_block(c, dims));
     // What the covariance allows for the noise (its structure, σ estimated),
     // before the exponent's bias: the likelihood's mass is tempered by it.
-    let noise_covariance = covariance.clone();
+    let noise_covariance = config
+        .batch
+        .likelihood_mass_points_per_axis
+        .and_then(|_| covariance.clone());
     // Model error: the exponent the fit assumed is itself uncertain.
     if let Some(std) = config.batch.exponent_uncertainty
         && exponent_std.is_none()
@@ -2666,7 +2669,8 @@ struct MassTempering<'a> {
 /// it. The factor is the smallest that holds 95 % of the sum (a ring's
 /// mass spread over it as the Gaussian's is). For a likelihood that is the
 /// Gaussian of `c` it is 1; for one nearly flat over a wide area it grows
-/// to take that area in, however sharp the mode. The rings follow `c`,
+/// to take that area in, however sharp the mode. Every point's exact cost
+/// is taken (the scan's `screened` is not read). The rings follow `c`,
 /// which holds the exponent's allowance, not the tempered likelihood's own
 /// curvature: where `c` is much wider than that, the mode is undercounted
 /// and the factor errs wide.
@@ -3797,6 +3801,27 @@ mod tests {
             .collect()
     }
 
+    /// The mass widening's factor on the default 16-point grid when the
+    /// covariance, and what it allows for the noise, is the naive one.
+    fn mass_factor_at_curvature(
+        problem: &ProfiledMlProblem,
+        x: &[f64],
+        naive: &DMatrix<f64>,
+        sigma_db: f64,
+        roi: &RegionOfInterest,
+    ) -> f64 {
+        let scan = RegionScan {
+            roi,
+            points: 16,
+            screened: true,
+        };
+        let tempering = MassTempering {
+            noise: naive,
+            naive,
+        };
+        likelihood_mass_widening(problem, x, naive, &tempering, sigma_db, &scan)
+    }
+
     /// The share of the likelihood's mass, `exp(−[cost(p) − cost(x)]/σ²)`
     /// summed over a fine grid of the ROI, that the ellipse of `c` scaled
     /// by `factor` holds (the oracle of the likelihood-mass widening).
@@ -3864,17 +3889,7 @@ mod tests {
                 points,
                 screened: true,
             };
-            let mass = likelihood_mass_widening(
-                &problem,
-                &x,
-                &naive,
-                &MassTempering {
-                    noise: &naive,
-                    naive: &naive,
-                },
-                sigma_db,
-                &scan(16),
-            );
+            let mass = mass_factor_at_curvature(&problem, &x, &naive, sigma_db, &roi);
             let ratio =
                 likelihood_region_widening(&problem, &x, &naive, &naive, sigma_db, &scan(32));
             let held = mass_share_held(&problem, &x, &naive, sigma_db, &roi, mass);
@@ -3941,22 +3956,7 @@ mod tests {
         let x = [fit.estimate.x_m, fit.estimate.y_m, 1.0];
         let sigma_db = fit.residual_sigma_db.unwrap();
         let naive = parameter_covariance(&problem, &x, sigma_db).unwrap();
-        let scan = RegionScan {
-            roi: &roi,
-            points: 16,
-            screened: true,
-        };
-        let factor = likelihood_mass_widening(
-            &problem,
-            &x,
-            &naive,
-            &MassTempering {
-                noise: &naive,
-                naive: &naive,
-            },
-            sigma_db,
-            &scan,
-        );
+        let factor = mass_factor_at_curvature(&problem, &x, &naive, sigma_db, &roi);
         assert!((1.0..1.05).contains(&factor), "factor {factor}");
         let held = mass_share_held(&problem, &x, &naive, sigma_db, &roi, 1.0);
         assert!(

@@ -397,23 +397,23 @@ fn validate_batch(batch: &BatchConfig) -> Result<(), ConfigError> {
             "must be positive",
         ));
     }
-    if batch
-        .likelihood_region_points_per_axis
-        .is_some_and(|p| !(2..=MAX_REGION_POINTS_PER_AXIS).contains(&p))
-    {
-        return Err(config_error(
+    // The two scans over the ROI: the likelihood-ratio region's and the mass's.
+    for (field, points) in [
+        (
             "batch.likelihood_region_points_per_axis",
-            format!("must be between 2 and {MAX_REGION_POINTS_PER_AXIS}"),
-        ));
-    }
-    if batch
-        .likelihood_mass_points_per_axis
-        .is_some_and(|p| !(2..=MAX_REGION_POINTS_PER_AXIS).contains(&p))
-    {
-        return Err(config_error(
+            batch.likelihood_region_points_per_axis,
+        ),
+        (
             "batch.likelihood_mass_points_per_axis",
-            format!("must be between 2 and {MAX_REGION_POINTS_PER_AXIS}"),
-        ));
+            batch.likelihood_mass_points_per_axis,
+        ),
+    ] {
+        if points.is_some_and(|p| !(2..=MAX_REGION_POINTS_PER_AXIS).contains(&p)) {
+            return Err(config_error(
+                field,
+                format!("must be between 2 and {MAX_REGION_POINTS_PER_AXIS}"),
+            ));
+        }
     }
     if batch.sensor_floor_dbm.is_some_and(|f| !f.is_finite()) {
         return Err(config_error(
@@ -690,6 +690,24 @@ mod tests {
     #[test]
     fn the_default_configuration_is_valid() {
         assert_eq!(SessionConfig::default().validate(), Ok(()));
+    }
+
+    #[test]
+    fn the_scans_over_the_roi_have_2_to_256_points_per_axis() {
+        for points in [1, MAX_REGION_POINTS_PER_AXIS + 1] {
+            assert_eq!(
+                rejected(|c| c.batch.likelihood_region_points_per_axis = Some(points)),
+                "batch.likelihood_region_points_per_axis"
+            );
+            assert_eq!(
+                rejected(|c| c.batch.likelihood_mass_points_per_axis = Some(points)),
+                "batch.likelihood_mass_points_per_axis"
+            );
+        }
+        let mut off = SessionConfig::default();
+        off.batch.likelihood_region_points_per_axis = None;
+        off.batch.likelihood_mass_points_per_axis = None;
+        assert_eq!(off.validate(), Ok(()));
     }
 
     #[test]
