@@ -255,12 +255,12 @@ fn the_95_percent_ellipse_covers_the_source_in_about_95_percent_of_trials() {
         naive < 0.85,
         "the i.i.d. fit should be overconfident under correlation: {naive}"
     );
-    // Measured 98.7 % (97.7 % without the likelihood-mass widening): on
+    // Measured 98.3 % (97.7 % without the likelihood-mass widening): on
     // this world the ellipse's allowance for an exponent error it does not
-    // have already makes it wide, and the mass widens it by three trials
-    // of 300 more.
+    // have already makes it wide, and the mass widens it by two trials of
+    // 300 more.
     assert!(
-        (0.90..=0.99).contains(&whitened),
+        (0.90..=0.985).contains(&whitened),
         "whitened coverage {whitened}"
     );
     // The whitened refit with the distance estimated from the residuals.

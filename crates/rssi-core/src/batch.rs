@@ -2654,26 +2654,28 @@ struct MassTempering<'a> {
 /// likelihood `exp(−[cost(p) − cost(x)]/(σ²·f))`, tempered by
 /// `f = tr noise / tr naive` ([`MassTempering`]), taken as a density over
 /// the horizontal plane within the ROI (the other parameters at their
-/// fitted values).
+/// fitted values); a point more than [`MASS_CUTOFF_TEMPERED`] tempered
+/// units above the estimate's cost weighs nothing.
 ///
-/// Near the estimate, out to Mahalanobis distance² `χ²₂(0.999)` under `c`,
-/// the mass is integrated ring by ring in the ellipse's own coordinates:
-/// each ring's share is the Gaussian of `c`'s over the ring, times the
-/// likelihood's ratio to that Gaussian at the ring's middle, in each of
-/// [`MASS_RING_DIRECTIONS`] directions, and nothing where that point lies
-/// outside the ROI. Beyond that, each point of a `points × points` grid
-/// over the ROI counts its cell's area times its likelihood (a point below
-/// the estimate's cost, as on a whitened cost the fit did not minimise,
-/// counts as the estimate's). So a mode narrower than the grid's cells is
-/// weighed at the ellipse's scale, and one wider than the ROI only within
-/// it. The factor is the smallest that holds 95 % of the sum (a ring's
-/// mass spread over it as the Gaussian's is). For a likelihood that is the
-/// Gaussian of `c` it is 1; for one nearly flat over a wide area it grows
-/// to take that area in, however sharp the mode. Every point's exact cost
-/// is taken (the scan's `screened` is not read). The rings follow `c`,
-/// which holds the exponent's allowance, not the tempered likelihood's own
-/// curvature: where `c` is much wider than that, the mode is undercounted
-/// and the factor errs wide.
+/// Near the estimate the mass is integrated in the coordinates of the
+/// tempered likelihood's own curvature, `T = f·naive` (conditional on the
+/// other parameters), out to Mahalanobis distance² `χ²₂(0.999)` under `T`:
+/// in rings split into [`MASS_RING_DIRECTIONS`] sectors, each sector's mass
+/// the Gaussian of `T`'s over it times the likelihood's ratio to that
+/// Gaussian at the radius where the Gaussian's density is its mean over
+/// the ring (so a likelihood flat over the sector is integrated exactly,
+/// as is the Gaussian of `T`), nothing where that point lies outside the
+/// ROI. Beyond, each point of a `points × points` grid over the ROI counts
+/// its cell's area (half on an edge, a quarter at a corner: the
+/// trapezoid rule) times its likelihood (a point below the estimate's
+/// cost, as on a whitened cost the fit did not minimise, counts as the
+/// estimate's). Each sector's mass lies along its ray spread as the
+/// Gaussian's, each grid point's at the point; the factor is the smallest
+/// Mahalanobis distance² under `c`, over `χ²₂(0.95)`, within which 95 % of
+/// the sum lies. For a likelihood that is the Gaussian of `c` it is 1;
+/// for one nearly flat over a wide area it grows to take that area in,
+/// however sharp the mode; a `c` wider than `T` (the exponent's
+/// allowance) holds the mode without counting it short.
 fn likelihood_mass_widening(
     problem: &ProfiledMlProblem,
     x: &[f64],
@@ -2687,15 +2689,25 @@ fn likelihood_mass_widening(
     let h = c.view((0, 0), (2, 2)).into_owned();
     let (noise, naive) = (tempering.noise, tempering.naive);
     let naive_trace = naive[(0, 0)] + naive[(1, 1)];
-    let (Some(inverse), Some(factor), true) = (
-        h.clone().try_inverse(),
-        h.clone().cholesky(),
-        naive_trace > 0.0,
-    ) else {
+    // The tempered likelihood's curvature over the horizontal plane, the
+    // other parameters held: the inverse of the information's 2 × 2 block.
+    let conditional = naive
+        .clone()
+        .try_inverse()
+        .and_then(|information| information.view((0, 0), (2, 2)).into_owned().try_inverse());
+    let (Some(inverse), Some(conditional), true) =
+        (h.try_inverse(), conditional, naive_trace > 0.0)
+    else {
+        return 1.0;
+    };
+    let f = ((noise[(0, 0)] + noise[(1, 1)]) / naive_trace).max(1.0);
+    let curvature = conditional * f;
+    let (Some(curvature_inverse), Some(factor)) =
+        (curvature.clone().try_inverse(), curvature.cholesky())
+    else {
         return 1.0;
     };
     let l = factor.l();
-    let f = ((noise[(0, 0)] + noise[(1, 1)]) / naive_trace).max(1.0);
     let temperature = sigma_db * sigma_db * f;
     let best = problem.cost(x);
     let cutoff = best + MASS_CUTOFF_TEMPERED * temperature;
@@ -2710,25 +2722,58 @@ fn likelihood_mass_widening(
         (at[0], at[1]) = (px, py);
         problem
             .cost_unless_above(&at, cutoff)
-            .filter(|cost| cost.is_finite())
+            .filter(|cost| *cost <= cutoff)
             .map_or(0.0, |cost| (-(cost - best).max(0.0) / temperature).exp())
     };
     let gaussian_within = |m: f64| 1.0 - (-0.5 * m).exp();
-    // The Gaussian of `c` has mass 2π·√det c; each direction a share.
-    let direction_mass =
-        std::f64::consts::TAU * l[(0, 0)] * l[(1, 1)] / MASS_RING_DIRECTIONS as f64;
-    let mut rings = [0.0; MASS_RING_RADII_SQ.len()];
-    let mut inner = 0.0;
-    for (ring, &outer) in rings.iter_mut().zip(&MASS_RING_RADII_SQ) {
-        let share = gaussian_within(outer) - gaussian_within(inner);
-        let middle_sq = 0.5 * (inner + outer);
-        let radius = middle_sq.sqrt();
-        for k in 0..MASS_RING_DIRECTIONS {
+    let metric = Mahalanobis2::new(&inverse);
+    // The Gaussian of `T` has mass 2π·√det T; each sector a share.
+    let sector_mass = std::f64::consts::TAU * l[(0, 0)] * l[(1, 1)] / MASS_RING_DIRECTIONS as f64;
+    // The sectors: (Mahalanobis distance² under `c` per unit of it under
+    // `T` along the sector's ray, the ring's inner and outer distance²
+    // under `T`, mass).
+    let mut sectors = Vec::with_capacity(MASS_RING_RADII_SQ.len() * MASS_RING_DIRECTIONS);
+    let rays: Vec<(f64, f64, f64)> = (0..MASS_RING_DIRECTIONS)
+        .map(|k| {
             let angle = std::f64::consts::TAU * (k as f64 + 0.5) / MASS_RING_DIRECTIONS as f64;
-            let (u, v) = (radius * angle.cos(), radius * angle.sin());
+            let (u, v) = (angle.cos(), angle.sin());
             let (dx, dy) = (l[(0, 0)] * u, l[(1, 0)] * u + l[(1, 1)] * v);
-            let ratio = likelihood(x[0] + dx, x[1] + dy) / (-0.5 * middle_sq).exp();
-            *ring += direction_mass * share * ratio;
+            // Where the ray leaves the ROI, as a distance² under `T`.
+            let exit = |d: f64, at: f64, lo: f64, hi: f64| {
+                if d > 0.0 {
+                    (hi - at) / d
+                } else if d < 0.0 {
+                    (lo - at) / d
+                } else {
+                    f64::INFINITY
+                }
+            };
+            let t = exit(dx, x[0], roi.x_min_m, roi.x_max_m)
+                .min(exit(dy, x[1], roi.y_min_m, roi.y_max_m))
+                .max(0.0);
+            (dx, dy, t * t)
+        })
+        .collect();
+    let mut inner = 0.0;
+    for &outer in &MASS_RING_RADII_SQ {
+        for &(dx, dy, exit_sq) in &rays {
+            // The sector's part within the ROI, along its ray.
+            let outer = outer.min(exit_sq);
+            let share = gaussian_within(outer) - gaussian_within(inner);
+            if share.is_nan() || share <= 0.0 {
+                continue;
+            }
+            // The Gaussian's density over the distance², ½·e^(−m/2), equals
+            // its mean over that part, share / (outer − inner), at `m`.
+            let m = -2.0 * (2.0 * share / (outer - inner)).ln();
+            let radius = m.sqrt();
+            let ratio = likelihood(x[0] + radius * dx, x[1] + radius * dy) / (-0.5 * m).exp();
+            sectors.push((
+                metric.squared(dx, dy),
+                inner,
+                outer,
+                sector_mass * share * ratio,
+            ));
         }
         inner = outer;
     }
@@ -2736,49 +2781,69 @@ fn likelihood_mass_widening(
     let step = |lo: f64, hi: f64| (hi - lo) / (points - 1) as f64;
     let cell_m2 = step(roi.x_min_m, roi.x_max_m) * step(roi.y_min_m, roi.y_max_m);
     let grid = |i: usize, lo: f64, hi: f64| lo + i as f64 * step(lo, hi);
-    let metric = Mahalanobis2::new(&inverse);
-    // (Mahalanobis distance², mass) of the grid points beyond the rings.
+    let trapezoid = |i: usize| if i == 0 || i + 1 == points { 0.5 } else { 1.0 };
+    let mode_metric = Mahalanobis2::new(&curvature_inverse);
+    // (Mahalanobis distance² under `c`, mass) of the grid points beyond the rings.
     let mut beyond: Vec<(f64, f64)> = Vec::new();
     for k in 0..points * points {
+        let (i, j) = (k % points, k / points);
         let (px, py) = (
-            grid(k % points, roi.x_min_m, roi.x_max_m),
-            grid(k / points, roi.y_min_m, roi.y_max_m),
+            grid(i, roi.x_min_m, roi.x_max_m),
+            grid(j, roi.y_min_m, roi.y_max_m),
         );
-        let m = metric.squared(px - x[0], py - x[1]);
-        if m > mode_radius {
-            let mass = likelihood(px, py) * cell_m2;
+        let (dx, dy) = (px - x[0], py - x[1]);
+        if mode_metric.squared(dx, dy) > mode_radius {
+            let mass = likelihood(px, py) * cell_m2 * trapezoid(i) * trapezoid(j);
             if mass > 0.0 {
-                beyond.push((m, mass));
+                beyond.push((metric.squared(dx, dy), mass));
             }
         }
     }
-    let total = rings.iter().sum::<f64>() + beyond.iter().map(|b| b.1).sum::<f64>();
+    let total = sectors.iter().map(|s| s.3).sum::<f64>() + beyond.iter().map(|b| b.1).sum::<f64>();
     if !(total > 0.0 && total.is_finite()) {
         return 1.0;
     }
+    // The mass within Mahalanobis distance² `m` under `c`.
+    let held = |m: f64| {
+        let in_sectors: f64 = sectors
+            .iter()
+            .filter(|(per_unit, inner, _, mass)| *mass > 0.0 && m > inner * per_unit)
+            .map(|&(per_unit, inner, outer, mass)| {
+                if m >= outer * per_unit {
+                    return mass;
+                }
+                let (g_inner, g_outer) = (gaussian_within(inner), gaussian_within(outer));
+                mass * (gaussian_within(m / per_unit) - g_inner) / (g_outer - g_inner)
+            })
+            .sum();
+        in_sectors + beyond.iter().filter(|b| b.0 <= m).map(|b| b.1).sum::<f64>()
+    };
     let target = ELLIPSE_PROBABILITY * total;
-    // Within the rings: the radius where their mass, spread as the
-    // Gaussian's, reaches the target.
-    let (mut held, mut inner) = (0.0, 0.0);
-    for (mass, &outer) in rings.iter().zip(&MASS_RING_RADII_SQ) {
-        if held + mass >= target && *mass > 0.0 {
-            let (g_inner, g_outer) = (gaussian_within(inner), gaussian_within(outer));
-            let g = g_inner + (target - held) / mass * (g_outer - g_inner);
-            let m = -2.0 * (1.0 - g).ln();
-            return m.max(chi_square) / chi_square;
-        }
-        held += mass;
-        inner = outer;
+    if held(chi_square) >= target {
+        return 1.0;
     }
-    beyond.sort_by(|a, b| a.0.total_cmp(&b.0));
-    for (m, mass) in beyond {
-        held += mass;
-        if held >= target {
-            return m / chi_square;
+    let farthest = sectors
+        .iter()
+        .map(|s| s.0 * s.2)
+        .chain(beyond.iter().map(|b| b.0))
+        .fold(chi_square, f64::max);
+    // The smallest distance² holding the target, by bisection: `held` is
+    // monotone in it.
+    let (mut lo, mut hi) = (chi_square, farthest);
+    for _ in 0..MASS_BISECTION_STEPS {
+        let mid = 0.5 * (lo + hi);
+        if held(mid) >= target {
+            hi = mid;
+        } else {
+            lo = mid;
         }
     }
-    1.0
+    hi / chi_square
 }
+
+/// Bisection steps of the likelihood-mass widening's distance: each halves
+/// the interval, so 64 reach the last bits of any finite one.
+const MASS_BISECTION_STEPS: usize = 64;
 
 /// [`ProfiledMlProblem::screened_costs_unless_above`] as a [`simd::Kernel`].
 struct ScreenedLanes<'a, const LANES: usize> {
@@ -3801,6 +3866,27 @@ mod tests {
             .collect()
     }
 
+    /// The fit without the mass widening of [`uninformative_samples`] of
+    /// `seed` about a source at (−20, −130) m: its problem, estimate, σ and
+    /// naive covariance, a likelihood nearly flat over much of the ROI.
+    fn flat_likelihood(seed: u64) -> (ProfiledMlProblem, [f64; 3], f64, DMatrix<f64>) {
+        let mut config = SessionConfig::default();
+        config.batch.likelihood_mass_points_per_axis = None;
+        let (channel, roi) = (config.channel, config.roi);
+        let samples = uninformative_samples(&channel, &Point3::new(-20.0, -130.0, 0.0), seed);
+        let fit = estimate_batch(
+            &samples,
+            BatchSolverConfig::from_session(&config),
+            &[],
+            &mut SeededRng::from_seed(seed),
+        );
+        let problem = ProfiledMlProblem::new(&samples, &channel, 2, roi.z_min_m);
+        let x = [fit.estimate.x_m, fit.estimate.y_m, 1.0];
+        let sigma_db = fit.residual_sigma_db.unwrap();
+        let naive = parameter_covariance(&problem, &x, sigma_db).unwrap();
+        (problem, x, sigma_db, naive)
+    }
+
     /// The mass widening's factor on the default 16-point grid when the
     /// covariance, and what it allows for the noise, is the naive one.
     fn mass_factor_at_curvature(
@@ -3861,29 +3947,15 @@ mod tests {
     /// Where the samples say little, the likelihood is nearly flat over
     /// much of the ROI and peaks sharply among them: the likelihood-ratio
     /// region around the peak holds a small share of the likelihood's
-    /// mass, and the mass widening's ellipse holds 95 % of it (92–98 %), as
+    /// mass, and the mass widening's ellipse holds 95 % of it (93–97 %), as
     /// a fine grid's sum tells (its rings and 16-point grid against
     /// 301 × 301 exact costs).
     #[test]
     fn the_mass_widening_holds_95_percent_of_the_likelihoods_mass() {
-        let config = SessionConfig::default();
-        let (channel, roi) = (config.channel, config.roi);
-        let source = Point3::new(-20.0, -130.0, 0.0);
+        let roi = SessionConfig::default().roi;
         let mut widened = 0;
         for seed in 1..=30 {
-            let samples = uninformative_samples(&channel, &source, seed);
-            let mut plain = config;
-            plain.batch.likelihood_mass_points_per_axis = None;
-            let fit = estimate_batch(
-                &samples,
-                BatchSolverConfig::from_session(&plain),
-                &[],
-                &mut SeededRng::from_seed(seed),
-            );
-            let problem = ProfiledMlProblem::new(&samples, &channel, 2, roi.z_min_m);
-            let x = [fit.estimate.x_m, fit.estimate.y_m, 1.0];
-            let sigma_db = fit.residual_sigma_db.unwrap();
-            let naive = parameter_covariance(&problem, &x, sigma_db).unwrap();
+            let (problem, x, sigma_db, naive) = flat_likelihood(seed);
             let scan = |points| RegionScan {
                 roi: &roi,
                 points,
@@ -3894,14 +3966,14 @@ mod tests {
                 likelihood_region_widening(&problem, &x, &naive, &naive, sigma_db, &scan(32));
             let held = mass_share_held(&problem, &x, &naive, sigma_db, &roi, mass);
             let held_by_ratio = mass_share_held(&problem, &x, &naive, sigma_db, &roi, ratio);
-            // Every ellipse holds at least 92 % of the mass; a widened one
-            // at most 98 %.
+            // Every ellipse holds at least 93 % of the mass; a widened one
+            // at most 97 %.
             assert!(
-                held >= 0.92,
+                held >= 0.93,
                 "seed {seed}: factor {mass} holds {held} of the mass"
             );
             assert!(
-                mass == 1.0 || held <= 0.98,
+                mass == 1.0 || held <= 0.97,
                 "seed {seed}: factor {mass} holds {held} of the mass"
             );
             if mass > 2.0 * ratio && held_by_ratio < 0.8 {
@@ -3914,6 +3986,47 @@ mod tests {
             widened >= 4,
             "only {widened} of 30 likelihoods are flat enough to tell"
         );
+    }
+
+    /// A covariance wider than the tempered likelihood's own curvature (an
+    /// allowance for the exponent's bias, here the naive one with twice
+    /// its standard deviation along x) still gets the factor that makes
+    /// its ellipse hold 95 % of the mass (93–97 %, where it widens), not a
+    /// wider one: the rings follow the likelihood, so its mode is counted
+    /// whole however much wider the ellipse is.
+    #[test]
+    fn the_mass_widening_of_a_wider_covariance_holds_95_percent_of_the_mass() {
+        let roi = SessionConfig::default().roi;
+        let scan = RegionScan {
+            roi: &roi,
+            points: 16,
+            screened: true,
+        };
+        let mut widened = 0;
+        for seed in 1..=30 {
+            let (problem, x, sigma_db, naive) = flat_likelihood(seed);
+            let stretch = DMatrix::from_diagonal(&DVector::from_vec(vec![2.0, 1.0]));
+            let wider = &stretch * &naive * &stretch;
+            let tempering = MassTempering {
+                noise: &naive,
+                naive: &naive,
+            };
+            let factor =
+                likelihood_mass_widening(&problem, &x, &wider, &tempering, sigma_db, &scan);
+            let held = mass_share_held(&problem, &x, &wider, sigma_db, &roi, factor);
+            assert!(
+                held >= 0.93,
+                "seed {seed}: factor {factor} holds {held} of the mass"
+            );
+            if factor > 1.0 {
+                widened += 1;
+                assert!(
+                    held <= 0.97,
+                    "seed {seed}: factor {factor} holds {held} of the mass"
+                );
+            }
+        }
+        assert!(widened >= 20, "only {widened} of 30 widened");
     }
 
     /// Where the samples pin the source down, the likelihood's mass lies
