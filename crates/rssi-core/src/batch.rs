@@ -2675,7 +2675,11 @@ struct MassTempering<'a> {
 /// the sum lies. For a likelihood that is the Gaussian of `c` it is 1;
 /// for one nearly flat over a wide area it grows to take that area in,
 /// however sharp the mode; a `c` wider than `T` (the exponent's
-/// allowance) holds the mode without counting it short.
+/// allowance) holds the mode without counting it short. The grid's points
+/// are screened first (`scan.screened`, as in
+/// [`likelihood_region_widening`]): the exact cost is taken only where the
+/// screen cannot place a point above the cutoff, so the factor is the
+/// exact scan's, bit for bit.
 fn likelihood_mass_widening(
     problem: &ProfiledMlProblem,
     x: &[f64],
@@ -2783,19 +2787,52 @@ fn likelihood_mass_widening(
     let grid = |i: usize, lo: f64, hi: f64| lo + i as f64 * step(lo, hi);
     let trapezoid = |i: usize| if i == 0 || i + 1 == points { 0.5 } else { 1.0 };
     let mode_metric = Mahalanobis2::new(&curvature_inverse);
-    // (Mahalanobis distance² under `c`, mass) of the grid points beyond the rings.
-    let mut beyond: Vec<(f64, f64)> = Vec::new();
-    for k in 0..points * points {
+    let grid_point = |k: usize| {
         let (i, j) = (k % points, k / points);
-        let (px, py) = (
+        (
             grid(i, roi.x_min_m, roi.x_max_m),
             grid(j, roi.y_min_m, roi.y_max_m),
-        );
-        let (dx, dy) = (px - x[0], py - x[1]);
-        if mode_metric.squared(dx, dy) > mode_radius {
+        )
+    };
+    let outside_rings: Vec<usize> = (0..points * points)
+        .filter(|&k| {
+            let (px, py) = grid_point(k);
+            mode_metric.squared(px - x[0], py - x[1]) > mode_radius
+        })
+        .collect();
+    // The screen rules out the points whose cost lies above the cutoff
+    // for certain, a few at a time (they weigh nothing, as the exact cost
+    // would say); the exact cost weighs the rest.
+    let screen =
+        RegionScreen::new(problem, roi, problem.exponent_scale(x)).filter(|_| scan.screened);
+    let z_m = problem.point(x).z_m;
+    // (Mahalanobis distance² under `c`, mass) of the grid points beyond the rings.
+    let mut beyond: Vec<(f64, f64)> = Vec::new();
+    for chunk in outside_rings.chunks(SCAN_LANES) {
+        let lane_point = |lane: usize| {
+            let (px, py) = grid_point(chunk[lane.min(chunk.len() - 1)]);
+            Point3::new(px, py, z_m)
+        };
+        let verdicts = screen.as_ref().map(|screen| {
+            simd::widest_lanes(ScreenedLanes::<SCAN_LANES> {
+                problem,
+                points: std::array::from_fn(lane_point),
+                x,
+                bound: cutoff,
+                screen,
+            })
+        });
+        for (lane, &k) in chunk.iter().enumerate() {
+            match verdicts.as_ref().map(|v| &v[lane]) {
+                Some(ScreenedCost::Above) => continue,
+                Some(ScreenedCost::Between(lower, _)) if *lower > cutoff => continue,
+                _ => {}
+            }
+            let (px, py) = grid_point(k);
+            let (i, j) = (k % points, k / points);
             let mass = likelihood(px, py) * cell_m2 * trapezoid(i) * trapezoid(j);
             if mass > 0.0 {
-                beyond.push((metric.squared(dx, dy), mass));
+                beyond.push((metric.squared(px - x[0], py - x[1]), mass));
             }
         }
     }
@@ -4091,6 +4128,73 @@ mod tests {
         }
     }
 
+    /// A covariance tilted off the axes with `variance_m2` along x, and the
+    /// naive one it exceeds by a quarter: the screened scans' test cases.
+    fn tilted_covariance(variance_m2: f64) -> (DMatrix<f64>, DMatrix<f64>) {
+        let c = DMatrix::from_row_slice(
+            2,
+            2,
+            &[
+                variance_m2,
+                0.3 * variance_m2,
+                0.3 * variance_m2,
+                1.5 * variance_m2,
+            ],
+        );
+        let naive = &c * 0.8;
+        (c, naive)
+    }
+
+    /// The likelihood-mass widening with its grid screened is the exact
+    /// scan's, bit for bit, whatever share of the grid the cutoff leaves.
+    #[test]
+    fn the_screened_mass_scan_gives_the_exact_scans_factor() {
+        let (problems, roi, source) = prefix_test_problems();
+        let (mut widened, mut beyond_cutoff) = (0, 0);
+        for (name, problem) in &problems {
+            let x = [source.x_m + 15.0, source.y_m - 10.0, 1.0];
+            let screened = RegionScreen::new(problem, &roi, problem.exponent_scale(&x)).is_some();
+            for (variance_m2, sigma_db) in [(100.0, 4.0), (900.0, 8.0), (2500.0, 16.0), (40.0, 2.0)]
+            {
+                let (c, naive) = tilted_covariance(variance_m2);
+                let tempering = MassTempering {
+                    noise: &c,
+                    naive: &naive,
+                };
+                let factor = |screened| {
+                    let scan = RegionScan {
+                        roi: &roi,
+                        points: 16,
+                        screened,
+                    };
+                    likelihood_mass_widening(problem, &x, &c, &tempering, sigma_db, &scan)
+                };
+                let exact = factor(false);
+                assert_eq!(
+                    factor(true).to_bits(),
+                    exact.to_bits(),
+                    "{name}, {variance_m2} m², {sigma_db} dB"
+                );
+                if exact > 1.0 {
+                    widened += 1;
+                }
+                // Points above the cutoff (25 units tempered by f = 1.25)
+                // on a 15 × 15 grid: the screen has points to rule out.
+                let cutoff = problem.cost(&x) + MASS_CUTOFF_TEMPERED * sigma_db * sigma_db * 1.25;
+                if screened {
+                    beyond_cutoff += test_grid_points(&roi)
+                        .filter(|p| problem.cost(&[p[0], p[1], x[2]]) > cutoff)
+                        .count();
+                }
+            }
+        }
+        assert!(widened >= 4, "only {widened} factors above 1");
+        assert!(
+            beyond_cutoff > 1000,
+            "only {beyond_cutoff} points for the screen to rule out"
+        );
+    }
+
     #[test]
     fn the_screened_region_scan_gives_the_exact_scans_factor() {
         let (problems, roi, source) = prefix_test_problems();
@@ -4099,17 +4203,7 @@ mod tests {
             let x = [source.x_m + 15.0, source.y_m - 10.0, 1.0];
             for (variance_m2, sigma_db) in [(100.0, 4.0), (900.0, 4.0), (2500.0, 6.0), (40.0, 2.0)]
             {
-                let c = DMatrix::from_row_slice(
-                    2,
-                    2,
-                    &[
-                        variance_m2,
-                        0.3 * variance_m2,
-                        0.3 * variance_m2,
-                        1.5 * variance_m2,
-                    ],
-                );
-                let naive = &c * 0.8;
+                let (c, naive) = tilted_covariance(variance_m2);
                 let factor = |screened| {
                     let scan = RegionScan {
                         roi: &roi,
