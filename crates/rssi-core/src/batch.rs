@@ -2667,8 +2667,8 @@ struct MassTempering<'a> {
 /// as is the Gaussian of `T`), nothing where that point lies outside the
 /// ROI. Beyond, each point of a `points × points` grid over the ROI counts
 /// its cell's area (half on an edge, a quarter at a corner: the
-/// trapezoid rule) times its likelihood (a point below the estimate's
-/// cost, as on a whitened cost the fit did not minimise, counts as the
+/// trapezoid rule) times its likelihood (taken relative to the lowest cost
+/// found: on a whitened cost the fit did not minimise, points lie below the
 /// estimate's). Each sector's mass lies along its ray spread as the
 /// Gaussian's, each grid point's at the point; the factor is the smallest
 /// Mahalanobis distance² under `c`, over `χ²₂(0.95)`, within which 95 % of
@@ -2716,18 +2716,17 @@ fn likelihood_mass_widening(
     let best = problem.cost(x);
     let cutoff = best + MASS_CUTOFF_TEMPERED * temperature;
     let mut at = x.to_vec();
-    // The likelihood relative to the estimate's at a horizontal point,
-    // 0 outside the ROI or beyond the cutoff.
-    let mut likelihood = |px: f64, py: f64| {
+    // The cost at a horizontal point, `None` outside the ROI or beyond
+    // the cutoff (it weighs nothing).
+    let mut cost_at = |px: f64, py: f64| {
         if !(roi.x_min_m..=roi.x_max_m).contains(&px) || !(roi.y_min_m..=roi.y_max_m).contains(&py)
         {
-            return 0.0;
+            return None;
         }
         (at[0], at[1]) = (px, py);
         problem
             .cost_unless_above(&at, cutoff)
             .filter(|cost| *cost <= cutoff)
-            .map_or(0.0, |cost| (-(cost - best).max(0.0) / temperature).exp())
     };
     let gaussian_within = |m: f64| 1.0 - (-0.5 * m).exp();
     let metric = Mahalanobis2::new(&inverse);
@@ -2735,7 +2734,7 @@ fn likelihood_mass_widening(
     let sector_mass = std::f64::consts::TAU * l[(0, 0)] * l[(1, 1)] / MASS_RING_DIRECTIONS as f64;
     // The sectors: (Mahalanobis distance² under `c` per unit of it under
     // `T` along the sector's ray, the ring's inner and outer distance²
-    // under `T`, mass).
+    // under `T`, mass per unit of likelihood, cost).
     let mut sectors = Vec::with_capacity(MASS_RING_RADII_SQ.len() * MASS_RING_DIRECTIONS);
     let rays: Vec<(f64, f64, f64)> = (0..MASS_RING_DIRECTIONS)
         .map(|k| {
@@ -2771,13 +2770,10 @@ fn likelihood_mass_widening(
             // its mean over that part, share / (outer − inner), at `m`.
             let m = -2.0 * (2.0 * share / (outer - inner)).ln();
             let radius = m.sqrt();
-            let ratio = likelihood(x[0] + radius * dx, x[1] + radius * dy) / (-0.5 * m).exp();
-            sectors.push((
-                metric.squared(dx, dy),
-                inner,
-                outer,
-                sector_mass * share * ratio,
-            ));
+            if let Some(cost) = cost_at(x[0] + radius * dx, x[1] + radius * dy) {
+                let per_likelihood = sector_mass * share / (-0.5 * m).exp();
+                sectors.push((metric.squared(dx, dy), inner, outer, per_likelihood, cost));
+            }
         }
         inner = outer;
     }
@@ -2806,8 +2802,9 @@ fn likelihood_mass_widening(
     let screen =
         RegionScreen::new(problem, roi, problem.exponent_scale(x)).filter(|_| scan.screened);
     let z_m = problem.point(x).z_m;
-    // (Mahalanobis distance² under `c`, mass) of the grid points beyond the rings.
-    let mut beyond: Vec<(f64, f64)> = Vec::new();
+    // (Mahalanobis distance² under `c`, area, cost) of the grid points
+    // beyond the rings.
+    let mut beyond: Vec<(f64, f64, f64)> = Vec::new();
     for chunk in outside_rings.chunks(SCAN_LANES) {
         let lane_point = |lane: usize| {
             let (px, py) = grid_point(chunk[lane.min(chunk.len() - 1)]);
@@ -2830,12 +2827,32 @@ fn likelihood_mass_widening(
             }
             let (px, py) = grid_point(k);
             let (i, j) = (k % points, k / points);
-            let mass = likelihood(px, py) * cell_m2 * trapezoid(i) * trapezoid(j);
-            if mass > 0.0 {
-                beyond.push((metric.squared(px - x[0], py - x[1]), mass));
+            if let Some(cost) = cost_at(px, py) {
+                let area_m2 = cell_m2 * trapezoid(i) * trapezoid(j);
+                beyond.push((metric.squared(px - x[0], py - x[1]), area_m2, cost));
             }
         }
     }
+    // The likelihood relative to the lowest cost found (on a whitened cost
+    // the fit did not minimise, lower than the estimate's), so that no
+    // weight exceeds 1 and none is capped.
+    let lowest = sectors
+        .iter()
+        .map(|s| s.4)
+        .chain(beyond.iter().map(|b| b.2))
+        .fold(best, f64::min);
+    let likelihood = |cost: f64| (-(cost - lowest) / temperature).exp();
+    let sectors: Vec<(f64, f64, f64, f64)> = sectors
+        .into_iter()
+        .map(|(per_unit, inner, outer, per_likelihood, cost)| {
+            (per_unit, inner, outer, per_likelihood * likelihood(cost))
+        })
+        .collect();
+    let beyond: Vec<(f64, f64)> = beyond
+        .into_iter()
+        .map(|(m, area_m2, cost)| (m, area_m2 * likelihood(cost)))
+        .filter(|b| b.1 > 0.0)
+        .collect();
     let total = sectors.iter().map(|s| s.3).sum::<f64>() + beyond.iter().map(|b| b.1).sum::<f64>();
     if !(total > 0.0 && total.is_finite()) {
         return 1.0;
@@ -4053,6 +4070,41 @@ mod tests {
             let held = mass_share_held(&problem, &x, &wider, sigma_db, &roi, factor);
             assert!(
                 held >= 0.93,
+                "seed {seed}: factor {factor} holds {held} of the mass"
+            );
+            if factor > 1.0 {
+                widened += 1;
+                assert!(
+                    held <= 0.97,
+                    "seed {seed}: factor {factor} holds {held} of the mass"
+                );
+            }
+        }
+        assert!(widened >= 20, "only {widened} of 30 widened");
+    }
+
+    /// Read at a point that is not the cost's minimum (as the whitened cost
+    /// is at the i.i.d. fit's estimate), the likelihood is higher elsewhere
+    /// than there: those points weigh more than the point itself, and the
+    /// ellipse about it still holds 95 % of the mass (92–97 %: the mode,
+    /// 150 m away, is summed on the coarse grid, not in the rings; weighed
+    /// no more than the point itself, it held up to 97.6 %).
+    #[test]
+    fn the_mass_widening_about_a_point_off_the_minimum_holds_95_percent_of_the_mass() {
+        let roi = SessionConfig::default().roi;
+        let mut widened = 0;
+        for seed in 1..=30 {
+            let (problem, x, sigma_db, naive) = flat_likelihood(seed);
+            let off = [x[0] + 40.0, x[1] - 30.0, x[2]];
+            if !(roi.x_min_m..=roi.x_max_m).contains(&off[0])
+                || !(roi.y_min_m..=roi.y_max_m).contains(&off[1])
+            {
+                continue;
+            }
+            let factor = mass_factor_at_curvature(&problem, &off, &naive, sigma_db, &roi);
+            let held = mass_share_held(&problem, &off, &naive, sigma_db, &roi, factor);
+            assert!(
+                held >= 0.92,
                 "seed {seed}: factor {factor} holds {held} of the mass"
             );
             if factor > 1.0 {
