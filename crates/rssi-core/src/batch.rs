@@ -4042,6 +4042,32 @@ mod tests {
         );
     }
 
+    /// Over the 30 seeded flat likelihoods of [`flat_likelihood`], each
+    /// case's widened ellipse (`factor_and_held` gives its factor and the
+    /// share of the exact mass it holds, `None` to skip the seed) holds at
+    /// least `min_held` of the mass, and at most 97 % where it widens; at
+    /// least 20 widen.
+    fn assert_mass_held(min_held: f64, mut factor_and_held: impl FnMut(u64) -> Option<(f64, f64)>) {
+        let mut widened = 0;
+        for seed in 1..=30 {
+            let Some((factor, held)) = factor_and_held(seed) else {
+                continue;
+            };
+            assert!(
+                held >= min_held,
+                "seed {seed}: factor {factor} holds {held} of the mass"
+            );
+            if factor > 1.0 {
+                widened += 1;
+                assert!(
+                    held <= 0.97,
+                    "seed {seed}: factor {factor} holds {held} of the mass"
+                );
+            }
+        }
+        assert!(widened >= 20, "only {widened} of 30 widened");
+    }
+
     /// A covariance wider than the tempered likelihood's own curvature (an
     /// allowance for the exponent's bias, here the naive one with twice
     /// its standard deviation along x) still gets the factor that makes
@@ -4056,8 +4082,7 @@ mod tests {
             points: 16,
             screened: true,
         };
-        let mut widened = 0;
-        for seed in 1..=30 {
+        assert_mass_held(0.93, |seed| {
             let (problem, x, sigma_db, naive) = flat_likelihood(seed);
             let stretch = DMatrix::from_diagonal(&DVector::from_vec(vec![2.0, 1.0]));
             let wider = &stretch * &naive * &stretch;
@@ -4068,19 +4093,8 @@ mod tests {
             let factor =
                 likelihood_mass_widening(&problem, &x, &wider, &tempering, sigma_db, &scan);
             let held = mass_share_held(&problem, &x, &wider, sigma_db, &roi, factor);
-            assert!(
-                held >= 0.93,
-                "seed {seed}: factor {factor} holds {held} of the mass"
-            );
-            if factor > 1.0 {
-                widened += 1;
-                assert!(
-                    held <= 0.97,
-                    "seed {seed}: factor {factor} holds {held} of the mass"
-                );
-            }
-        }
-        assert!(widened >= 20, "only {widened} of 30 widened");
+            Some((factor, held))
+        });
     }
 
     /// Read at a point that is not the cost's minimum (as the whitened cost
@@ -4092,30 +4106,18 @@ mod tests {
     #[test]
     fn the_mass_widening_about_a_point_off_the_minimum_holds_95_percent_of_the_mass() {
         let roi = SessionConfig::default().roi;
-        let mut widened = 0;
-        for seed in 1..=30 {
+        assert_mass_held(0.92, |seed| {
             let (problem, x, sigma_db, naive) = flat_likelihood(seed);
-            let off = [x[0] + 40.0, x[1] - 30.0, x[2]];
+            let off = [x[0] + 120.0, x[1] - 90.0, x[2]];
             if !(roi.x_min_m..=roi.x_max_m).contains(&off[0])
                 || !(roi.y_min_m..=roi.y_max_m).contains(&off[1])
             {
-                continue;
+                return None;
             }
             let factor = mass_factor_at_curvature(&problem, &off, &naive, sigma_db, &roi);
             let held = mass_share_held(&problem, &off, &naive, sigma_db, &roi, factor);
-            assert!(
-                held >= 0.92,
-                "seed {seed}: factor {factor} holds {held} of the mass"
-            );
-            if factor > 1.0 {
-                widened += 1;
-                assert!(
-                    held <= 0.97,
-                    "seed {seed}: factor {factor} holds {held} of the mass"
-                );
-            }
-        }
-        assert!(widened >= 20, "only {widened} of 30 widened");
+            Some((factor, held))
+        });
     }
 
     /// Where the samples pin the source down, the likelihood's mass lies
