@@ -21,7 +21,9 @@ use super::config::{
     BatchConfig, ChannelConfig, CorrelationPairs, GlobalStart, GridSearch, LmConfig, PsoConfig,
     RobustLoss, StructureEstimate,
 };
-use super::geometry::{Covariance, Point3, RegionOfInterest, Sample, chi_square_2d};
+use super::geometry::{
+    Covariance, Point3, RegionOfInterest, Sample, chi_square_2d, chi_square_2d_probability,
+};
 use super::information::FisherInformation;
 use super::leg::mirror_across_track;
 use super::lm::{self, LmStop, ResidualModel};
@@ -2660,12 +2662,12 @@ struct MassTempering<'a> {
 /// Near the estimate the mass is integrated in the coordinates of the
 /// tempered likelihood's own curvature, `T = f·naive` (conditional on the
 /// other parameters), out to Mahalanobis distance² `χ²₂(0.999)` under `T`:
-/// in rings split into [`MASS_RING_DIRECTIONS`] sectors, each sector's mass
-/// the Gaussian of `T`'s over it times the likelihood's ratio to that
-/// Gaussian at the radius where the Gaussian's density is its mean over
-/// the ring (so a likelihood flat over the sector is integrated exactly,
-/// as is the Gaussian of `T`), nothing where that point lies outside the
-/// ROI. Beyond, each point of a `points × points` grid over the ROI counts
+/// in rings split into [`MASS_RING_DIRECTIONS`] sectors, each cut where
+/// its central ray leaves the ROI, each sector's mass the Gaussian of
+/// `T`'s over that part times the likelihood's ratio to that Gaussian at
+/// the radius where the Gaussian's density is its mean over the part (so
+/// a likelihood flat over the sector is integrated exactly, as is the
+/// Gaussian of `T`). Beyond, each point of a `points × points` grid over the ROI counts
 /// its cell's area (half on an edge, a quarter at a corner: the
 /// trapezoid rule) times its likelihood (taken relative to the lowest cost
 /// found: on a whitened cost the fit did not minimise, points lie below the
@@ -2728,14 +2730,12 @@ fn likelihood_mass_widening(
             .cost_unless_above(&at, cutoff)
             .filter(|cost| *cost <= cutoff)
     };
-    let gaussian_within = |m: f64| 1.0 - (-0.5 * m).exp();
     let metric = Mahalanobis2::new(&inverse);
     // The Gaussian of `T` has mass 2π·√det T; each sector a share.
     let sector_mass = std::f64::consts::TAU * l[(0, 0)] * l[(1, 1)] / MASS_RING_DIRECTIONS as f64;
-    // The sectors: (Mahalanobis distance² under `c` per unit of it under
-    // `T` along the sector's ray, the ring's inner and outer distance²
-    // under `T`, mass per unit of likelihood, cost).
-    let mut sectors = Vec::with_capacity(MASS_RING_RADII_SQ.len() * MASS_RING_DIRECTIONS);
+    // The sectors, each with its mass per unit of likelihood and its cost.
+    let mut sectors: Vec<(MassSector, f64)> =
+        Vec::with_capacity(MASS_RING_RADII_SQ.len() * MASS_RING_DIRECTIONS);
     let rays: Vec<(f64, f64, f64)> = (0..MASS_RING_DIRECTIONS)
         .map(|k| {
             let angle = std::f64::consts::TAU * (k as f64 + 0.5) / MASS_RING_DIRECTIONS as f64;
@@ -2762,7 +2762,7 @@ fn likelihood_mass_widening(
         for &(dx, dy, exit_sq) in &rays {
             // The sector's part within the ROI, along its ray.
             let outer = outer.min(exit_sq);
-            let share = gaussian_within(outer) - gaussian_within(inner);
+            let share = chi_square_2d_probability(outer) - chi_square_2d_probability(inner);
             if share.is_nan() || share <= 0.0 {
                 continue;
             }
@@ -2772,7 +2772,15 @@ fn likelihood_mass_widening(
             let radius = m.sqrt();
             if let Some(cost) = cost_at(x[0] + radius * dx, x[1] + radius * dy) {
                 let per_likelihood = sector_mass * share / (-0.5 * m).exp();
-                sectors.push((metric.squared(dx, dy), inner, outer, per_likelihood, cost));
+                let sector = MassSector {
+                    per_unit: metric.squared(dx, dy),
+                    inner,
+                    outer,
+                    held_inner: chi_square_2d_probability(inner),
+                    held_outer: chi_square_2d_probability(outer),
+                    mass: per_likelihood,
+                };
+                sectors.push((sector, cost));
             }
         }
         inner = outer;
@@ -2838,14 +2846,15 @@ fn likelihood_mass_widening(
     // weight exceeds 1 and none is capped.
     let lowest = sectors
         .iter()
-        .map(|s| s.4)
+        .map(|s| s.1)
         .chain(beyond.iter().map(|b| b.2))
         .fold(best, f64::min);
     let likelihood = |cost: f64| (-(cost - lowest) / temperature).exp();
-    let sectors: Vec<(f64, f64, f64, f64)> = sectors
+    let sectors: Vec<MassSector> = sectors
         .into_iter()
-        .map(|(per_unit, inner, outer, per_likelihood, cost)| {
-            (per_unit, inner, outer, per_likelihood * likelihood(cost))
+        .map(|(sector, cost)| MassSector {
+            mass: sector.mass * likelihood(cost),
+            ..sector
         })
         .collect();
     let beyond: Vec<(f64, f64)> = beyond
@@ -2853,23 +2862,14 @@ fn likelihood_mass_widening(
         .map(|(m, area_m2, cost)| (m, area_m2 * likelihood(cost)))
         .filter(|b| b.1 > 0.0)
         .collect();
-    let total = sectors.iter().map(|s| s.3).sum::<f64>() + beyond.iter().map(|b| b.1).sum::<f64>();
+    let total =
+        sectors.iter().map(|s| s.mass).sum::<f64>() + beyond.iter().map(|b| b.1).sum::<f64>();
     if !(total > 0.0 && total.is_finite()) {
         return 1.0;
     }
     // The mass within Mahalanobis distance² `m` under `c`.
     let held = |m: f64| {
-        let in_sectors: f64 = sectors
-            .iter()
-            .filter(|(per_unit, inner, _, mass)| *mass > 0.0 && m > inner * per_unit)
-            .map(|&(per_unit, inner, outer, mass)| {
-                if m >= outer * per_unit {
-                    return mass;
-                }
-                let (g_inner, g_outer) = (gaussian_within(inner), gaussian_within(outer));
-                mass * (gaussian_within(m / per_unit) - g_inner) / (g_outer - g_inner)
-            })
-            .sum();
+        let in_sectors: f64 = sectors.iter().map(|sector| sector.held_within(m)).sum();
         in_sectors + beyond.iter().filter(|b| b.0 <= m).map(|b| b.1).sum::<f64>()
     };
     let target = ELLIPSE_PROBABILITY * total;
@@ -2878,7 +2878,7 @@ fn likelihood_mass_widening(
     }
     let farthest = sectors
         .iter()
-        .map(|s| s.0 * s.2)
+        .map(|s| s.per_unit * s.outer)
         .chain(beyond.iter().map(|b| b.0))
         .fold(chi_square, f64::max);
     // The smallest distance² holding the target, by bisection: `held` is
@@ -2893,6 +2893,36 @@ fn likelihood_mass_widening(
         }
     }
     hi / chi_square
+}
+
+/// A sector of the likelihood-mass widening's rings: its mass lies along
+/// its ray between Mahalanobis distances² `inner` and `outer` under the
+/// tempered likelihood's curvature, spread as that Gaussian's.
+struct MassSector {
+    /// Mahalanobis distance² under the reported covariance per unit of it
+    /// under the curvature, along the ray.
+    per_unit: f64,
+    inner: f64,
+    outer: f64,
+    /// The Gaussian's mass within `inner` and within `outer`.
+    held_inner: f64,
+    held_outer: f64,
+    mass: f64,
+}
+
+impl MassSector {
+    /// The part of the sector's mass within Mahalanobis distance² `m` under
+    /// the reported covariance.
+    fn held_within(&self, m: f64) -> f64 {
+        if !(self.mass > 0.0 && m > self.inner * self.per_unit) {
+            return 0.0;
+        }
+        if m >= self.outer * self.per_unit {
+            return self.mass;
+        }
+        let reached = chi_square_2d_probability(m / self.per_unit);
+        self.mass * (reached - self.held_inner) / (self.held_outer - self.held_inner)
+    }
 }
 
 /// Bisection steps of the likelihood-mass widening's distance: each halves

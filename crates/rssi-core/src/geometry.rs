@@ -235,6 +235,12 @@ pub fn chi_square_2d(probability: f64) -> f64 {
     -2.0 * (1.0 - probability).ln()
 }
 
+/// `P(χ²₂ ≤ m)`, the inverse of [`chi_square_2d`]: the mass of a bivariate
+/// Gaussian within Mahalanobis distance² `m` of its mean.
+pub fn chi_square_2d_probability(m: f64) -> f64 {
+    1.0 - (-0.5 * m).exp()
+}
+
 /// A horizontal confidence ellipse centred on an estimate.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ErrorEllipse {
@@ -285,6 +291,17 @@ impl ErrorEllipse {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_chi_square_probability_inverts_the_quantile() {
+        for p in [0.05, 0.5, 0.95, 0.999] {
+            let m = chi_square_2d(p);
+            assert!((chi_square_2d_probability(m) - p).abs() < 1e-12, "{p}");
+        }
+        // The 95 % quantile in closed form, and no mass at the centre.
+        assert!((chi_square_2d(0.95) - 5.991_464_547_107_979).abs() < 1e-12);
+        assert_eq!(chi_square_2d_probability(0.0), 0.0);
+    }
 
     #[test]
     fn ellipse_of_diagonal_covariance() {
