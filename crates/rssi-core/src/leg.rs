@@ -10,6 +10,7 @@ use super::geometry::{Covariance, Point3, RegionOfInterest, Sample};
 use super::lm::{self, LmStop, ResidualModel};
 use super::pso::{self, PsoStop};
 use super::rng::SeededRng;
+use super::simd;
 
 /// Residuals `r_j(x) = ‖x − p_j‖/‖x − p_1‖ − ρ_j`, `j = 2..n`, with
 /// `ρ_j = 10^((R_1 − R_j)/κ)`.
@@ -221,17 +222,43 @@ impl pso::SwarmCost for &DistanceRatioProblem {
         ResidualModel::cost(*self, x)
     }
 
-    /// The swarm's particles [`SWARM_LANES`] at a time, the rest one by one.
+    /// The swarm's particles [`SWARM_LANES`] at a time, the rest one by
+    /// one, on the widest lanes the processor has ([`simd::widest_lanes`]).
     fn costs(&self, positions: &[f64], dims: usize, out: &mut [f64]) {
-        let mut groups = positions.chunks_exact(SWARM_LANES * dims);
-        let mut costs = out.chunks_exact_mut(SWARM_LANES);
+        simd::widest_lanes(SwarmCosts {
+            problem: self,
+            positions,
+            dims,
+            out,
+        });
+    }
+}
+
+/// [`pso::SwarmCost::costs`] of the distance-ratio problem as a
+/// [`simd::Kernel`]: every cost that of [`ResidualModel::cost`], bit for bit.
+struct SwarmCosts<'a> {
+    problem: &'a DistanceRatioProblem,
+    positions: &'a [f64],
+    dims: usize,
+    out: &'a mut [f64],
+}
+
+impl simd::Kernel for SwarmCosts<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn run(self) {
+        let (problem, dims) = (self.problem, self.dims);
+        let mut groups = self.positions.chunks_exact(SWARM_LANES * dims);
+        let mut costs = self.out.chunks_exact_mut(SWARM_LANES);
         for (xs, group_costs) in (&mut groups).zip(&mut costs) {
             let lanes = std::array::from_fn(|l| &xs[l * dims..(l + 1) * dims]);
-            group_costs.copy_from_slice(&self.costs_side_by_side::<SWARM_LANES>(lanes));
+            group_costs.copy_from_slice(&problem.costs_side_by_side::<SWARM_LANES>(lanes));
         }
         let rest = groups.remainder().chunks_exact(dims);
         for (x, c) in rest.zip(costs.into_remainder()) {
-            *c = ResidualModel::cost(*self, x);
+            let [cost] = problem.costs_side_by_side::<1>([x]);
+            *c = cost;
         }
     }
 }
@@ -449,12 +476,16 @@ mod tests {
         }
     }
 
-    /// The swarm's costs side by side are `cost`'s, bit for bit, for swarms
-    /// of every size around the lanes' multiple, a point on the first
-    /// sample (the distance floor) among them.
+    /// The swarm's costs side by side, on AVX2 where this processor has it,
+    /// are `cost`'s as built for the baseline, bit for bit, for swarms of
+    /// every size around the lanes' multiple, a point on the first sample
+    /// (the distance floor) among them.
     #[test]
     fn the_swarm_costs_side_by_side_have_the_bits_of_the_cost() {
         use crate::pso::SwarmCost;
+        if !simd::has_wider_lanes() {
+            eprintln!("this processor has no AVX2: both paths are the baseline's");
+        }
         let mut rng = SeededRng::from_seed(43);
         let mut compared = 0;
         for samples in 2..=40 {

@@ -1,8 +1,9 @@
 //! The widest vector instructions the processor has, chosen at run time,
 //! for the few kernels that hold the largest share of a batch solve's time.
 //!
-//! The grid sums, the likelihood-region scan and the grid fit's screen work
-//! on blocks of points side by side (four or sixteen lanes of `f64`). Built
+//! The grid sums, the likelihood-region scan, the grid fit's screen and the
+//! per-leg swarm's cost work on blocks of points side by side (four or
+//! sixteen lanes of `f64`). Built
 //! for the x86-64 baseline, the compiler packs them two lanes at a time
 //! (SSE2); on a processor with AVX2 (x86-64-v3: Intel since 2013, AMD since
 //! 2015) the same code packs four. [`widest_lanes`] runs a [`Kernel`]
