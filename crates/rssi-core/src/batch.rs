@@ -575,33 +575,43 @@ impl ProfiledMlProblem {
             let logs = &log_distance[k % PREFIX_CHECK_ROWS];
             let slope = s * self.kappa_db[k];
             let (u, weight) = (self.unit[k], self.sqrt_weights[k]);
+            // Each row's implied powers, shifted by the first row's.
+            let rssi_dbm = self.rssi_dbm[k];
+            let mut a = [0.0; LANES];
             for lane in 0..LANES {
-                let implied = self.rssi_dbm[k] + slope * logs[lane];
+                let implied = rssi_dbm + slope * logs[lane];
                 if k == 0 {
                     first[lane] = implied;
                 }
-                let a = implied - first[lane];
-                let whitened = match (&self.innovations, &self.correlation) {
-                    (Some(steps), _) => {
-                        let (rho, inverse_std, gain) = steps[k];
+                a[lane] = implied - first[lane];
+            }
+            // Whitened, the same whitening in every lane.
+            let mut whitened = a;
+            match (&self.innovations, &self.correlation) {
+                (Some(steps), _) => {
+                    let (rho, inverse_std, gain) = steps[k];
+                    for lane in 0..LANES {
                         let predicted = rho * state[lane];
-                        let innovation = a - predicted;
+                        let innovation = a[lane] - predicted;
                         state[lane] = predicted + gain * innovation;
-                        innovation * inverse_std
+                        whitened[lane] = innovation * inverse_std;
                     }
-                    (None, Some(links)) => {
-                        let (j, rho) = links[k];
-                        debug_assert!(rho == 0.0 || j + 1 == k);
-                        if rho != 0.0 && j < k {
-                            (a - rho * previous[lane]) / innovation_std(rho)
-                        } else {
-                            a
+                }
+                (None, Some(links)) => {
+                    let (j, rho) = links[k];
+                    debug_assert!(rho == 0.0 || j + 1 == k);
+                    if rho != 0.0 && j < k {
+                        let innovation = innovation_std(rho);
+                        for lane in 0..LANES {
+                            whitened[lane] = (a[lane] - rho * previous[lane]) / innovation;
                         }
                     }
-                    (None, None) => a,
-                };
-                previous[lane] = a;
-                let v = whitened * weight;
+                }
+                (None, None) => {}
+            }
+            previous = a;
+            for lane in 0..LANES {
+                let v = whitened[lane] * weight;
                 vv[lane] += v * v;
                 uv[lane] += u * v;
             }
@@ -2349,7 +2359,7 @@ struct RegionScan<'a> {
 }
 
 /// Points of the likelihood-region scan the screen takes at a time.
-const SCAN_LANES: usize = 4;
+const SCAN_LANES: usize = 8;
 
 /// Points per ring of the likelihood-region scan (`likelihood_region_widening`).
 const SCAN_RING_POINTS: usize = 64;
@@ -3028,7 +3038,7 @@ pub struct GridCache {
     /// Position of the last observed (not censored) sample summed.
     last_observed: Option<Point3>,
     /// Every cell's sums with the bounded logarithm.
-    screened: Vec<CellSums>,
+    screened: ScreenedCells,
     /// The exact sums of the cells a selection needed, by cell index.
     exact: BTreeMap<usize, CellSums>,
     bound: ScreenBound,
@@ -3296,6 +3306,98 @@ impl simd::Kernel for GridUpdate<'_> {
 /// then their bounded logarithms, then the sums).
 const GRID_UPDATE_BLOCK: usize = 16;
 
+/// Every cell's screened sums, one array per quantity (the cells' points
+/// and each of [`CellSums`]'s running sums but `uu`, which is the same at
+/// every cell), so that an update's loop over the cells reads and writes
+/// contiguous values the compiler packs into lanes. Each cell's arithmetic
+/// is [`CellSums::add`]'s, in its order: the same bits (test
+/// `the_screened_cells_have_the_bits_of_cell_sums`).
+#[derive(Clone, Default)]
+struct ScreenedCells {
+    x_m: Vec<f64>,
+    y_m: Vec<f64>,
+    z_m: Vec<f64>,
+    shift_dbm: Vec<f64>,
+    previous_db: Vec<f64>,
+    vv: Vec<f64>,
+    uv: Vec<f64>,
+    uu: f64,
+}
+
+impl ScreenedCells {
+    fn at(points: &[Point3]) -> Self {
+        let zeros = vec![0.0; points.len()];
+        Self {
+            x_m: points.iter().map(|p| p.x_m).collect(),
+            y_m: points.iter().map(|p| p.y_m).collect(),
+            z_m: points.iter().map(|p| p.z_m).collect(),
+            shift_dbm: zeros.clone(),
+            previous_db: zeros.clone(),
+            vv: zeros.clone(),
+            uv: zeros,
+            uu: 0.0,
+        }
+    }
+
+    fn len(&self) -> usize {
+        self.x_m.len()
+    }
+
+    fn point(&self, i: usize) -> Point3 {
+        Point3::new(self.x_m[i], self.y_m[i], self.z_m[i])
+    }
+
+    /// Cell `i`'s sums.
+    fn sums(&self, i: usize) -> CellSums {
+        CellSums {
+            point: self.point(i),
+            shift_dbm: self.shift_dbm[i],
+            previous_db: self.previous_db[i],
+            vv: self.vv[i],
+            uv: self.uv[i],
+            uu: self.uu,
+        }
+    }
+
+    /// Add `row`, the sample at `position`, to every cell with the bounded
+    /// logarithm of its distance (squared distance floored at
+    /// `min_squared`): [`CellSums::add`] at each cell, in blocks of
+    /// [`GRID_UPDATE_BLOCK`] cells (their logarithms, then their sums).
+    #[inline(always)]
+    fn add(&mut self, row: &GridRow, position: &Point3, min_squared: f64) {
+        let cells = self.len();
+        for first in (0..cells).step_by(GRID_UPDATE_BLOCK) {
+            let end = (first + GRID_UPDATE_BLOCK).min(cells);
+            let mut log_distance = [0.0; GRID_UPDATE_BLOCK];
+            let log_distance = &mut log_distance[..end - first];
+            let points = self.x_m[first..end]
+                .iter()
+                .zip(&self.y_m[first..end])
+                .zip(&self.z_m[first..end]);
+            for (l, ((x, y), z)) in log_distance.iter_mut().zip(points) {
+                let (dx, dy, dz) = (x - position.x_m, y - position.y_m, z - position.z_m);
+                *l = log10_of_root((dx * dx + dy * dy + dz * dz).max(min_squared));
+            }
+            let sums = self.shift_dbm[first..end]
+                .iter_mut()
+                .zip(&mut self.previous_db[first..end])
+                .zip(self.vv[first..end].iter_mut().zip(&mut self.uv[first..end]));
+            for (l, ((shift, previous), (vv, uv))) in log_distance.iter().zip(sums) {
+                let a = row.rssi_dbm + row.kappa_db * l;
+                if row.first {
+                    *shift = a;
+                }
+                let b = a - *shift;
+                let v = (b - row.rho * *previous) / row.innovation;
+                *previous = b;
+                *vv += v * v;
+                *uv += row.u * v;
+            }
+        }
+        self.uu += row.u * row.u;
+    }
+}
+
 impl GridCache {
     /// [`Self::update`] compiled for AVX2 where the processor has it (the
     /// same sums, bit for bit).
@@ -3315,7 +3417,7 @@ impl GridCache {
         let history_matches = self.seen <= samples.len()
             && (self.seen == 0 || self.last.as_ref() == Some(&samples[self.seen - 1]));
         if self.layout.as_ref() != Some(&layout) || !history_matches {
-            self.screened = layout.cells().into_iter().map(CellSums::at).collect();
+            self.screened = ScreenedCells::at(&layout.cells());
             self.exact.clear();
             self.bound = ScreenBound::default();
             self.seen = 0;
@@ -3338,22 +3440,7 @@ impl GridCache {
                 continue;
             };
             self.bound.add(&row, sample, layout);
-            let p = &sample.position;
-            for block in self.screened.chunks_mut(GRID_UPDATE_BLOCK) {
-                let mut log_distance = [0.0; GRID_UPDATE_BLOCK];
-                let log_distance = &mut log_distance[..block.len()];
-                for (l, cell) in log_distance.iter_mut().zip(block.iter()) {
-                    let (dx, dy, dz) = (
-                        cell.point.x_m - p.x_m,
-                        cell.point.y_m - p.y_m,
-                        cell.point.z_m - p.z_m,
-                    );
-                    *l = log10_of_root((dx * dx + dy * dy + dz * dz).max(min_squared));
-                }
-                for (cell, l) in block.iter_mut().zip(log_distance.iter()) {
-                    cell.add(&row, *l);
-                }
-            }
+            self.screened.add(&row, &sample.position, min_squared);
             for cell in self.exact.values_mut() {
                 let l = exact_log_distance(&cell.point, sample);
                 cell.add(&row, l);
@@ -3369,10 +3456,11 @@ impl GridCache {
         if let Some(sums) = self.exact.get(&i) {
             return sums.cost();
         }
-        let (Some(layout), Some(cell)) = (&self.layout, self.screened.get(i)) else {
+        let (Some(layout), true) = (&self.layout, i < self.screened.len()) else {
             return f64::INFINITY;
         };
-        let sums = layout.exact_sums(cell.point, &samples[..self.seen.min(samples.len())]);
+        let point = self.screened.point(i);
+        let sums = layout.exact_sums(point, &samples[..self.seen.min(samples.len())]);
         self.exact.insert(i, sums);
         sums.cost()
     }
@@ -3420,8 +3508,9 @@ fn grid_starts(
     let starts = chosen
         .into_iter()
         .map(|i| {
-            cache.screened[i]
-                .point
+            cache
+                .screened
+                .point(i)
                 .to_vector(dims)
                 .iter()
                 .copied()
@@ -3443,10 +3532,8 @@ fn lowest_cells(
     if count == 0 || cells == 0 {
         return Vec::new();
     }
-    let bounds: Vec<(f64, f64)> = cache
-        .screened
-        .iter()
-        .map(|c| cache.bound.cost_bounds(c))
+    let bounds: Vec<(f64, f64)> = (0..cells)
+        .map(|i| cache.bound.cost_bounds(&cache.screened.sums(i)))
         .collect();
     let neighbours = |i: usize| {
         let (ix, iy, iz) = (i % g, (i / g) % g, i / (g * g));
@@ -4383,9 +4470,9 @@ mod tests {
             let costs = at_once.exact_costs(&samples);
             let leg_costs = by_leg.exact_costs(&samples);
             assert_eq!(costs.len(), 49);
-            for (cell, (cost, leg_cost)) in at_once.screened.iter().zip(costs.iter().zip(leg_costs))
-            {
-                let exact = problem.cost(&[cell.point.x_m, cell.point.y_m]);
+            let points = (0..at_once.screened.len()).map(|i| at_once.screened.point(i));
+            for (point, (cost, leg_cost)) in points.zip(costs.iter().zip(leg_costs)) {
+                let exact = problem.cost(&[point.x_m, point.y_m]);
                 assert!(
                     (cost - exact).abs() <= 1e-9 * exact.max(1.0),
                     "{cost} vs {exact}"
@@ -4454,7 +4541,7 @@ mod tests {
             cache.update(&samples[..half], layout.clone());
             cache.update(&samples, layout);
             for i in 0..cache.screened.len() {
-                let (lower, upper) = cache.bound.cost_bounds(&cache.screened[i]);
+                let (lower, upper) = cache.bound.cost_bounds(&cache.screened.sums(i));
                 let exact = cache.exact_cost(i, &samples);
                 assert!(
                     lower <= exact && exact <= upper,
@@ -4481,6 +4568,47 @@ mod tests {
         ]
     }
 
+    /// Each cell's screened sums, kept one array per quantity, are those of
+    /// [`CellSums::add`] with the bounded logarithm of that cell's distance
+    /// to each sample, bit for bit, on the widest lanes, after each of two
+    /// steps as a session's legs add to them.
+    #[test]
+    fn the_screened_cells_have_the_bits_of_cell_sums() {
+        let mut rng = SeededRng::from_seed(4717);
+        let roi = RegionOfInterest::ground(-400.0, 500.0, -300.0, 350.0);
+        let min_squared = MIN_DISTANCE_M * MIN_DISTANCE_M;
+        let mut cells = 0;
+        for kind in 0..40 {
+            let samples = grid_test_samples(&mut rng, &roi, kind);
+            let layout = grid_test_layout(&mut rng, &roi, kind);
+            let mut cache = GridCache::default();
+            for upto in [samples.len() / 2, samples.len()] {
+                cache.update_on_widest_lanes(&samples[..upto], layout.clone());
+                for (i, point) in layout.cells().into_iter().enumerate() {
+                    let mut reference = CellSums::at(point);
+                    let mut last_observed = None;
+                    for sample in &samples[..upto] {
+                        if let Some(row) = layout.row(sample, &mut last_observed) {
+                            let p = &sample.position;
+                            let (dx, dy, dz) =
+                                (point.x_m - p.x_m, point.y_m - p.y_m, point.z_m - p.z_m);
+                            let squared = (dx * dx + dy * dy + dz * dz).max(min_squared);
+                            reference.add(&row, log10_of_root(squared));
+                        }
+                    }
+                    let screened = cache.screened.sums(i);
+                    assert_eq!(
+                        sum_bits(&screened),
+                        sum_bits(&reference),
+                        "{kind}, cell {i}: {screened:?} against {reference:?}"
+                    );
+                    cells += 1;
+                }
+            }
+        }
+        assert!(cells > 2000, "only {cells} cells compared");
+    }
+
     /// The grid sums on AVX2 (where this processor has it) are the
     /// baseline build's, bit for bit, after each of two steps (half the
     /// samples, then all), as a session's legs add to them.
@@ -4505,8 +4633,9 @@ mod tests {
                 });
                 widest.update_on_widest_lanes(&samples[..upto], layout.clone());
                 assert_eq!(baseline.screened.len(), widest.screened.len());
-                for (a, b) in baseline.screened.iter().zip(&widest.screened) {
-                    assert_eq!(sum_bits(a), sum_bits(b), "{kind}: {a:?} against {b:?}");
+                for i in 0..baseline.screened.len() {
+                    let (a, b) = (baseline.screened.sums(i), widest.screened.sums(i));
+                    assert_eq!(sum_bits(&a), sum_bits(&b), "{kind}: {a:?} against {b:?}");
                     cells += 1;
                 }
                 assert_eq!(
@@ -4561,8 +4690,11 @@ mod tests {
                 }
             }
         }
-        // Every problem screened: 56 chunks of four of the 225 points, three bounds.
-        assert_eq!(compared, problems.len() * 56 * SCAN_LANES * 3);
+        // Every problem screened: every whole chunk of the 225 points, three bounds.
+        assert_eq!(
+            compared,
+            problems.len() * (225 / SCAN_LANES) * SCAN_LANES * 3
+        );
         assert!(above > 100, "only {above} points screened out");
     }
 
