@@ -135,7 +135,7 @@ pub struct ServeArgs {
     #[arg(long, env = "RSSI_LOCATOR_MAX_IMPORT_BYTES", default_value_t = service::export::DEFAULT_MAX_IMPORT_BYTES)]
     pub max_import_bytes: usize,
     /// Sessions whose batch grid sums are kept in memory between legs, so a
-    /// batch leg costs only its own samples on the grid (0: re-sum every leg; 144 KiB each with the default 2-D grid, plus about 72 bytes per cell whose exact sums a start selection needed).
+    /// batch leg costs only its own samples on the grid (0: re-sum every leg; 126 KiB each with the default 2-D grid, plus about 72 bytes per cell whose exact sums a start selection needed).
     #[arg(long, env = "RSSI_LOCATOR_GRID_CACHE_SESSIONS", default_value_t = service::grid_caches::DEFAULT_GRID_CACHE_SESSIONS)]
     pub grid_cache_sessions: usize,
     /// Time limit of one solve (a leg or a locate), ms; 503 beyond, nothing stored.

@@ -14,8 +14,8 @@ use crate::storage::SessionId;
 use crate::storage::recently_used::RecentlyUsed;
 use rssi_core::batch::GridCache;
 
-/// Default number of sessions whose grid sums are kept. Each holds 64 bytes
-/// per grid cell: 144 KiB with the default 2-D 48 × 48 grid, 36 MiB for 256
+/// Default number of sessions whose grid sums are kept. Each holds 56 bytes
+/// per grid cell: 126 KiB with the default 2-D 48 × 48 grid, 31.5 MiB for 256
 /// sessions (a 3-D ROI has a grid per altitude layer), and about 72 bytes
 /// more per cell whose exact sums a start selection needed (10–321 cells,
 /// median 119, over the golden flights' legs: docs/PERFORMANCE.md).

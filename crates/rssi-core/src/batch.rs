@@ -2358,7 +2358,8 @@ struct RegionScan<'a> {
     screened: bool,
 }
 
-/// Points of the likelihood-region scan the screen takes at a time.
+/// Points the likelihood-region and likelihood-mass scans' screen takes at
+/// a time.
 const SCAN_LANES: usize = 8;
 
 /// Points per ring of the likelihood-region scan (`likelihood_region_widening`).
