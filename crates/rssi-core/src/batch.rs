@@ -3166,15 +3166,13 @@ impl CellSums {
     /// Add `row` with the log-distance `log_distance` (exact or screened).
     #[inline(always)]
     fn add(&mut self, row: &GridRow, log_distance: f64) {
-        let a = row.rssi_dbm + row.kappa_db * log_distance;
-        if row.first {
-            self.shift_dbm = a;
-        }
-        let b = a - self.shift_dbm;
-        let v = (b - row.rho * self.previous_db) / row.innovation;
-        self.previous_db = b;
-        self.vv += v * v;
-        self.uv += row.u * v;
+        row.add_to(
+            log_distance,
+            &mut self.shift_dbm,
+            &mut self.previous_db,
+            &mut self.vv,
+            &mut self.uv,
+        );
         self.uu += row.u * row.u;
     }
 
@@ -3199,6 +3197,31 @@ struct GridRow {
     rho: f64,
     innovation: f64,
     u: f64,
+}
+
+impl GridRow {
+    /// One cell's running sums with this row added at the log-distance
+    /// `log_distance`: the one arithmetic of [`CellSums::add`] and of
+    /// [`ScreenedCells::add`] (`Σu²`, the same at every cell, aside).
+    #[inline(always)]
+    fn add_to(
+        &self,
+        log_distance: f64,
+        shift_dbm: &mut f64,
+        previous_db: &mut f64,
+        vv: &mut f64,
+        uv: &mut f64,
+    ) {
+        let a = self.rssi_dbm + self.kappa_db * log_distance;
+        if self.first {
+            *shift_dbm = a;
+        }
+        let b = a - *shift_dbm;
+        let v = (b - self.rho * *previous_db) / self.innovation;
+        *previous_db = b;
+        *vv += v * v;
+        *uv += self.u * v;
+    }
 }
 
 impl GridLayout {
@@ -3311,7 +3334,7 @@ const GRID_UPDATE_BLOCK: usize = 16;
 /// and each of [`CellSums`]'s running sums but `uu`, which is the same at
 /// every cell), so that an update's loop over the cells reads and writes
 /// contiguous values the compiler packs into lanes. Each cell's arithmetic
-/// is [`CellSums::add`]'s, in its order: the same bits (test
+/// is [`CellSums::add`]'s ([`GridRow::add_to`]): the same bits (test
 /// `the_screened_cells_have_the_bits_of_cell_sums`).
 #[derive(Clone, Default)]
 struct ScreenedCells {
@@ -3362,7 +3385,7 @@ impl ScreenedCells {
 
     /// Add `row`, the sample at `position`, to every cell with the bounded
     /// logarithm of its distance (squared distance floored at
-    /// `min_squared`): [`CellSums::add`] at each cell, in blocks of
+    /// `min_squared`): [`GridRow::add_to`] at each cell, in blocks of
     /// [`GRID_UPDATE_BLOCK`] cells (their logarithms, then their sums).
     #[inline(always)]
     fn add(&mut self, row: &GridRow, position: &Point3, min_squared: f64) {
@@ -3384,15 +3407,7 @@ impl ScreenedCells {
                 .zip(&mut self.previous_db[first..end])
                 .zip(self.vv[first..end].iter_mut().zip(&mut self.uv[first..end]));
             for (l, ((shift, previous), (vv, uv))) in log_distance.iter().zip(sums) {
-                let a = row.rssi_dbm + row.kappa_db * l;
-                if row.first {
-                    *shift = a;
-                }
-                let b = a - *shift;
-                let v = (b - row.rho * *previous) / row.innovation;
-                *previous = b;
-                *vv += v * v;
-                *uv += row.u * v;
+                row.add_to(*l, shift, previous, vv, uv);
             }
         }
         self.uu += row.u * row.u;
