@@ -3,21 +3,21 @@
 //!
 //! The sessions read or written last are kept decoded, up to
 //! [`DECODED_SESSION_SAMPLES`] samples of them all; beyond that the least
-//! recently used are encoded (never the one used last, however large) as
-//! the SQL stores keep a session (its head
-//! and each leg a stored body, [`super::body`]: CBOR, deflated, about 580
-//! bytes for an 11-sample leg), so an idle session costs its bytes, not its
-//! decoded form, and a flight's next leg finds its session decoded. A
-//! decoded session is shared (an `Arc`) between the store and the
-//! operations that read it: a read or a write copies it for its caller
-//! after the lock is released, and an idle session is encoded outside the
-//! lock from the shared one and kept encoded only if nothing used it
-//! meanwhile; reading an encoded session decodes it.
+//! recently used are encoded (never the one used last, however large) in
+//! two stored bodies ([`super::body`]: CBOR, deflated): its head, and all
+//! its legs in one deflate stream (about a third smaller than a body per
+//! leg, which the SQL stores write because an append needs it), so an idle
+//! session costs its bytes, not its decoded form, and a flight's next leg
+//! finds its session decoded. A decoded session is shared (an `Arc`)
+//! between the store and the operations that read it: a read or a write
+//! copies it for its caller after the lock is released, and an idle session
+//! is encoded outside the lock from the shared one and kept encoded only if
+//! nothing used it meanwhile; reading an encoded session decodes it.
 
 use std::collections::{BTreeMap, HashMap};
 use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 
-use super::body::{decode_body, decode_leg, encode_head, encoded_leg};
+use super::body::{decode_body, decode_legs, encode_head, encode_legs};
 use super::decoded::DECODED_SESSION_SAMPLES;
 use super::recently_used::RecentlyUsed;
 use super::{
@@ -33,8 +33,8 @@ enum Body {
     /// encoded one 48 bytes), shared with the reads and writes that copy it
     /// after the lock is released.
     Decoded(Arc<Session>),
-    /// The head and each leg's samples and answer, stored bodies.
-    Encoded { head: Vec<u8>, legs: Vec<Vec<u8>> },
+    /// The head, and every leg's samples and answer in one body.
+    Encoded { head: Vec<u8>, legs: Vec<u8> },
 }
 
 /// One stored session: its metadata, its state, its leg records.
@@ -69,14 +69,11 @@ impl Stored {
     /// The session, decoding its bodies (and keeping it decoded) when it is encoded.
     fn session(&mut self, id: &SessionId) -> Result<&Arc<Session>, StoreError> {
         if let Body::Encoded { head, legs } = &self.body {
-            let legs = legs
-                .iter()
-                .map(|b| decode_leg(b))
-                .collect::<Result<Vec<_>, _>>()?;
             let session =
-                Session::from_parts(decode_body(head, "session head")?, legs).map_err(|e| {
-                    StoreError::Backend(format!("stored session {id} does not rebuild: {e}"))
-                })?;
+                Session::from_parts(decode_body(head, "session head")?, decode_legs(legs)?)
+                    .map_err(|e| {
+                        StoreError::Backend(format!("stored session {id} does not rebuild: {e}"))
+                    })?;
             self.body = Body::Decoded(Arc::new(session));
         }
         match &self.body {
@@ -144,14 +141,11 @@ fn samples_of(session: &Session) -> usize {
     session.legs().iter().map(Vec::len).sum()
 }
 
-/// `session` as stored bodies: its head and each leg.
+/// `session` as stored bodies: its head and its legs.
 fn encode(session: &Session) -> Result<Body, StoreError> {
-    let legs = (0..session.legs().len())
-        .map(|k| encoded_leg(session, k))
-        .collect::<Result<Vec<_>, _>>()?;
     Ok(Body::Encoded {
         head: encode_head(&session.head())?,
-        legs,
+        legs: encode_legs(session)?,
     })
 }
 
@@ -633,6 +627,34 @@ mod tests {
                 &block_on(cached.get(&rec.id)).unwrap().unwrap()
             )]
         );
+    }
+
+    /// An idle session's legs are kept in one body, smaller than the legs'
+    /// bodies apiece (as a SQL store writes them), and read back the same.
+    #[test]
+    fn an_idle_session_keeps_its_legs_in_one_smaller_body() {
+        let store = MemoryStore::with_decoded_samples(0);
+        let mut rec = block_on(store.create(record("uav-7", 7))).expect("create");
+        for sequence in 1..=6 {
+            let append = next_leg(&rec, &format!("f{sequence}"), 1_000 + sequence);
+            rec = block_on(store.append_leg(&rec.id, append, 2_000 + sequence)).expect("append");
+        }
+        let legs_apiece: usize = (0..rec.session.legs().len())
+            .map(|k| {
+                crate::storage::body::encoded_leg(&rec.session, k)
+                    .unwrap()
+                    .len()
+            })
+            .sum();
+        let kept = match &store.lock().sessions[&rec.id].body {
+            Body::Encoded { legs, .. } => legs.len(),
+            Body::Decoded(_) => panic!("idle at once beyond a capacity of 0"),
+        };
+        assert!(
+            kept < legs_apiece,
+            "one body of {kept} bytes against {legs_apiece} apiece"
+        );
+        assert_eq!(block_on(store.get(&rec.id)).unwrap(), Some(rec));
     }
 
     /// A session holding more samples than the whole capacity stays decoded
