@@ -661,11 +661,34 @@ impl ResidualModel for ProfiledMlProblem {
     }
 
     fn jacobian(&self, x: &[f64]) -> DMatrix<f64> {
+        let mut g = self.implied_jacobian(x);
+        // Project onto the complement of u over the rows in the fit (all of
+        // them without censoring: the centred Jacobian of variable projection).
+        let censoring = self.censored.contains(&true);
+        if !censoring && self.transform_is_identity() {
+            self.project_plain_columns(&mut g);
+        } else {
+            self.project_columns(&mut g, x, censoring);
+        }
+        match self.prior_row() {
+            Some(w) => {
+                let rows = g.nrows();
+                let mut with_prior = g.insert_row(rows, 0.0);
+                with_prior[(rows, self.dims)] = w;
+                with_prior
+            }
+            None => g,
+        }
+    }
+}
+
+impl ProfiledMlProblem {
+    /// The Jacobian of the implied powers `a(x)` (the samples' rows, not
+    /// transformed).
+    fn implied_jacobian(&self, x: &[f64]) -> DMatrix<f64> {
         let p = self.point(x);
         let s = self.exponent_scale(x);
-        let n = self.positions.len();
-        let cols = self.parameters();
-        let mut g = DMatrix::zeros(n, cols);
+        let mut g = DMatrix::zeros(self.positions.len(), self.parameters());
         for (k, pos) in self.positions.iter().enumerate() {
             let d = p.distance_m(pos).max(MIN_DISTANCE_M);
             let scale = s * self.kappa_db[k] / std::f64::consts::LN_10 / (d * d);
@@ -677,9 +700,15 @@ impl ResidualModel for ProfiledMlProblem {
                 g[(k, self.dims)] = self.kappa_db[k] * d.log10();
             }
         }
-        // Project onto the complement of u over the rows in the fit (all of
-        // them without censoring: the centred Jacobian of variable projection).
-        let active = if self.censored.contains(&true) {
+        g
+    }
+
+    /// Each column `g` of the Jacobian of the implied powers at `x` as
+    /// `P·M·g`: transformed, the rows out of the fit zeroed, and projected
+    /// onto the complement of `u` over the rows in the fit.
+    fn project_columns(&self, g: &mut DMatrix<f64>, x: &[f64], censoring: bool) {
+        let n = self.positions.len();
+        let active = if censoring {
             self.profile(&self.transform(self.implied_power(x))).1
         } else {
             vec![true; n]
@@ -687,20 +716,26 @@ impl ResidualModel for ProfiledMlProblem {
         let mut u = self.unit_column().clone();
         zero_outside_fit(&mut u, &active);
         let uu = u.norm_squared().max(f64::MIN_POSITIVE);
-        for c in 0..cols {
+        for c in 0..g.ncols() {
             let mut mg = self.transform(g.column(c).into_owned());
             zero_outside_fit(&mut mg, &active);
             let projected = &mg - &u * (u.dot(&mg) / uu);
             g.set_column(c, &projected);
         }
-        match self.prior_row() {
-            Some(w) => {
-                let rows = g.nrows();
-                let mut with_prior = g.insert_row(rows, 0.0);
-                with_prior[(rows, self.dims)] = w;
-                with_prior
+    }
+
+    /// [`Self::project_columns`] where the transform is the identity and
+    /// every row is in the fit (the default i.i.d. fit without censoring),
+    /// with the same bits: the transform and the zeroing change nothing
+    /// there, so each column is projected in place, without the copies.
+    fn project_plain_columns(&self, g: &mut DMatrix<f64>) {
+        let u = self.unit_column();
+        let uu = u.norm_squared().max(f64::MIN_POSITIVE);
+        for mut column in g.column_iter_mut() {
+            let along_u = u.dot(&column) / uu;
+            for (entry, u_k) in column.iter_mut().zip(u.iter()) {
+                *entry -= u_k * along_u;
             }
-            None => g,
         }
     }
 }
@@ -3861,6 +3896,32 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// The Jacobian's in-place projection of an i.i.d. unweighted fit has
+    /// the bits of the general one (transform, zeroing, projection), at
+    /// every point of a grid, with and without the exponent's column.
+    #[test]
+    fn the_plain_projection_has_the_bits_of_the_general_one() {
+        let (problems, roi, _) = prefix_test_problems();
+        let mut compared = 0;
+        for (name, problem) in problems.iter().filter(|(_, p)| p.transform_is_identity()) {
+            for x in test_grid_points(&roi) {
+                let g = problem.implied_jacobian(&x);
+                let (mut plain, mut general) = (g.clone(), g);
+                problem.project_plain_columns(&mut plain);
+                problem.project_columns(&mut general, &x, false);
+                assert!(
+                    plain
+                        .iter()
+                        .zip(general.iter())
+                        .all(|(a, b)| a.to_bits() == b.to_bits()),
+                    "{name} at {x:?}"
+                );
+                compared += 1;
+            }
+        }
+        assert!(compared > 50, "{compared} points compared");
     }
 
     #[test]
