@@ -1,7 +1,7 @@
 //! How a SQL store keeps a leg and a session head, and the in-memory store
 //! an idle session's head and legs: a stored body, CBOR with numbered field
 //! names, deflated (a SQL store a body per leg, the in-memory store one for
-//! all the legs, [`encode_legs`]).
+//! all the legs unless they are too many for one, [`encode_legs`]).
 //!
 //! CBOR (ciborium: binary floats, shortened only where no bit is lost) gives
 //! back every f64 bit for bit, the RNG state included; field names are
@@ -216,6 +216,11 @@ const BODY_DEFLATE_LEVEL: u8 = 6;
 /// Largest inflated body read back (a leg holds at most a few thousand
 /// samples, a head a few kilobytes: far less).
 const MAX_BODY_BYTES: usize = 64 * 1024 * 1024;
+/// Most CBOR one body of an idle in-memory session's legs holds
+/// ([`encode_legs`]); a longer session's legs take more bodies, so that
+/// every body reads back within [`MAX_BODY_BYTES`] (the default session's
+/// 30 legs of 11 samples are 38 KiB of CBOR).
+const LEGS_BODY_CBOR_BYTES: usize = MAX_BODY_BYTES / 4;
 
 /// Every map key of `value` that names a field of [`BODY_FIELDS`], as its index.
 fn number_fields(value: &mut ciborium::Value) {
@@ -270,16 +275,30 @@ pub(crate) fn encode_body<T>(value: &T, what: &str) -> Result<Vec<u8>, StoreErro
 where
     T: serde::Serialize + serde::de::DeserializeOwned + PartialEq,
 {
+    deflated_checked(&cbor_of(value)?, what, |back: &T| back == value)
+}
+
+/// `value` as CBOR with its field names numbered: what a body deflates.
+fn cbor_of<T: serde::Serialize + ?Sized>(value: &T) -> Result<Vec<u8>, StoreError> {
     let mut tree = ciborium::Value::serialized(value).map_err(backend)?;
     number_fields(&mut tree);
     let mut cbor = Vec::new();
     ciborium::into_writer(&tree, &mut cbor).map_err(backend)?;
-    let mut bytes = miniz_oxide::deflate::compress_to_vec(&cbor, BODY_DEFLATE_LEVEL);
+    Ok(cbor)
+}
+
+/// `cbor` deflated, checked to read back as a `T` that `is_value` accepts.
+fn deflated_checked<T: serde::de::DeserializeOwned>(
+    cbor: &[u8],
+    what: &str,
+    is_value: impl FnOnce(&T) -> bool,
+) -> Result<Vec<u8>, StoreError> {
+    let mut bytes = miniz_oxide::deflate::compress_to_vec(cbor, BODY_DEFLATE_LEVEL);
     // The deflater's buffer is sized for half the input: an in-memory
     // store keeps the body, so it keeps only its bytes.
     bytes.shrink_to_fit();
     let back: T = decode_body(&bytes, what)?;
-    if &back != value {
+    if !is_value(&back) {
         return Err(StoreError::Backend(format!(
             "{what} does not read back equal from its body"
         )));
@@ -313,21 +332,50 @@ pub(crate) fn encode_head(head: &SessionHead) -> Result<Vec<u8>, StoreError> {
     encode_body(head, "session head")
 }
 
-/// Every leg of `session` as one stored body (a CBOR array, one deflate
-/// stream): how the in-memory store keeps an idle session. One stream
-/// shares its window and code tables across the legs, so it is about a
-/// third smaller than the legs' bodies apiece (20.3 against 31.1 KiB for a
-/// 30-leg `batch_ml` flight of 630 samples), and it is one allocation.
-pub(crate) fn encode_legs(session: &Session) -> Result<Vec<u8>, StoreError> {
+/// Every leg of `session` as stored bodies, as few as [`LEGS_BODY_CBOR_BYTES`]
+/// allows (one for any session the service keeps by default): how the
+/// in-memory store keeps an idle session. One deflate stream over many legs
+/// (a CBOR array) shares its window and code tables across them, so it is
+/// about a third smaller than the legs' bodies apiece (20.3 against 31.1 KiB
+/// for a 30-leg `batch_ml` flight of 630 samples), and it is one allocation.
+pub(crate) fn encode_legs(session: &Session) -> Result<Vec<Vec<u8>>, StoreError> {
     let legs = (0..session.legs().len())
         .map(|k| leg_of(session, k))
         .collect::<Result<Vec<SessionLeg>, _>>()?;
-    encode_body(&legs, "legs")
+    let mut bodies = Vec::with_capacity(1);
+    encode_legs_within(&legs, LEGS_BODY_CBOR_BYTES, &mut bodies)?;
+    Ok(bodies)
 }
 
-/// [`encode_legs`] undone.
-pub(crate) fn decode_legs(bytes: &[u8]) -> Result<Vec<SessionLeg>, StoreError> {
-    decode_body(bytes, "legs")
+/// `legs` as bodies of at most `max_cbor_bytes` of CBOR each, in order:
+/// one body when they fit, else each half on its own, until a body holds
+/// one leg (which a SQL store would keep as one body too).
+pub(crate) fn encode_legs_within(
+    legs: &[SessionLeg],
+    max_cbor_bytes: usize,
+    bodies: &mut Vec<Vec<u8>>,
+) -> Result<(), StoreError> {
+    let cbor = cbor_of(legs)?;
+    if cbor.len() > max_cbor_bytes && legs.len() > 1 {
+        let (first, rest) = legs.split_at(legs.len() / 2);
+        encode_legs_within(first, max_cbor_bytes, bodies)?;
+        return encode_legs_within(rest, max_cbor_bytes, bodies);
+    }
+    bodies.push(deflated_checked(
+        &cbor,
+        "legs",
+        |back: &Vec<SessionLeg>| back.as_slice() == legs,
+    )?);
+    Ok(())
+}
+
+/// [`encode_legs`] undone: the legs of every body, in order.
+pub(crate) fn decode_legs(bodies: &[Vec<u8>]) -> Result<Vec<SessionLeg>, StoreError> {
+    let mut legs = Vec::new();
+    for body in bodies {
+        legs.extend(decode_body::<Vec<SessionLeg>>(body, "legs")?);
+    }
+    Ok(legs)
 }
 
 /// Leg `index` (0-based) of `session`.

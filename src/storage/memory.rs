@@ -6,7 +6,9 @@
 //! recently used are encoded (never the one used last, however large) in
 //! two stored bodies ([`super::body`]: CBOR, deflated): its head, and all
 //! its legs in one deflate stream (about a third smaller than a body per
-//! leg, which the SQL stores write because an append needs it), so an idle
+//! leg, which the SQL stores write because an append needs it; a session
+//! whose legs exceed 16 MiB of CBOR, far beyond the default limits, takes
+//! more legs bodies, so that every one reads back), so an idle
 //! session costs its bytes, not its decoded form, and a flight's next leg
 //! finds its session decoded. A decoded session is shared (an `Arc`)
 //! between the store and the operations that read it: a read or a write
@@ -33,8 +35,9 @@ enum Body {
     /// encoded one 48 bytes), shared with the reads and writes that copy it
     /// after the lock is released.
     Decoded(Arc<Session>),
-    /// The head, and every leg's samples and answer in one body.
-    Encoded { head: Vec<u8>, legs: Vec<u8> },
+    /// The head, and every leg's samples and answer in one body (in more
+    /// only for a session too long for one, [`super::body::encode_legs`]).
+    Encoded { head: Vec<u8>, legs: Vec<Vec<u8>> },
 }
 
 /// One stored session: its metadata, its state, its leg records.
@@ -647,7 +650,10 @@ mod tests {
             })
             .sum();
         let kept = match &store.lock().sessions[&rec.id].body {
-            Body::Encoded { legs, .. } => legs.len(),
+            Body::Encoded { legs, .. } => {
+                assert_eq!(legs.len(), 1, "one legs body");
+                legs[0].len()
+            }
             Body::Decoded(_) => panic!("idle at once beyond a capacity of 0"),
         };
         assert!(
@@ -655,6 +661,54 @@ mod tests {
             "one body of {kept} bytes against {legs_apiece} apiece"
         );
         assert_eq!(block_on(store.get(&rec.id)).unwrap(), Some(rec));
+    }
+
+    /// Legs too many for one body's bound are cut into bodies in order, each
+    /// within the bound unless it holds a single leg, and read back the same;
+    /// within the bound they stay one body.
+    #[test]
+    fn legs_beyond_one_bodys_bound_take_more_bodies_in_order() {
+        use crate::storage::body::{decode_legs, encode_legs_within};
+        let store = MemoryStore::new();
+        let mut rec = block_on(store.create(record("uav-8", 8))).expect("create");
+        for sequence in 1..=7 {
+            let append = next_leg(&rec, &format!("f{sequence}"), 1_000 + sequence);
+            rec = block_on(store.append_leg(&rec.id, append, 2_000 + sequence)).expect("append");
+        }
+        let legs: Vec<_> = (0..7).map(|k| rec.session.leg_part(k).unwrap()).collect();
+        let inflated = |body: &[u8]| {
+            miniz_oxide::inflate::decompress_to_vec(body)
+                .expect("inflates")
+                .len()
+        };
+        let mut whole = Vec::new();
+        encode_legs_within(&legs, usize::MAX, &mut whole).unwrap();
+        assert_eq!(whole.len(), 1);
+        let largest_leg = legs
+            .iter()
+            .map(|leg| {
+                let mut one = Vec::new();
+                encode_legs_within(std::slice::from_ref(leg), usize::MAX, &mut one).unwrap();
+                inflated(&one[0])
+            })
+            .max()
+            .unwrap();
+        // Room for about two legs a body: several bodies, each within it.
+        let bound = 2 * largest_leg + largest_leg / 2;
+        let mut cut = Vec::new();
+        encode_legs_within(&legs, bound, &mut cut).unwrap();
+        assert!(
+            cut.len() > 2 && cut.len() < legs.len(),
+            "{} bodies",
+            cut.len()
+        );
+        assert!(cut.iter().all(|b| inflated(b) <= bound));
+        assert_eq!(decode_legs(&cut).unwrap(), legs);
+        // A bound below one leg: a body per leg.
+        let mut apiece = Vec::new();
+        encode_legs_within(&legs, 1, &mut apiece).unwrap();
+        assert_eq!(apiece.len(), legs.len());
+        assert_eq!(decode_legs(&apiece).unwrap(), legs);
     }
 
     /// A session holding more samples than the whole capacity stays decoded
