@@ -8,7 +8,8 @@
 #    drives one whole session with it.
 # Uses the binary the earlier `cargo test` built (release if present).
 # SPEC_MAX_EXAMPLES (and SPEC_OPEN_MAX_EXAMPLES for the server without
-# keys) raise the example counts for a longer run by hand.
+# keys) raise the example counts for a longer run by hand, and SPEC_SEED
+# draws other examples than CI's fixed seed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -19,8 +20,8 @@ MAX_EXAMPLES="${SPEC_MAX_EXAMPLES:-40}"
 # The same for the run against a server without keys (shorter: the same
 # operations, only the authentication differs).
 OPEN_MAX_EXAMPLES="${SPEC_OPEN_MAX_EXAMPLES:-20}"
-# Fixed, so that a finding can be replayed.
-SEED=20261217
+# Fixed, so that a finding can be replayed (SPEC_SEED for another draw).
+SEED="${SPEC_SEED:-20261217}"
 
 work="$(mktemp -d)"
 server_pids=()
