@@ -332,9 +332,10 @@ pub(crate) fn encode_head(head: &SessionHead) -> Result<Vec<u8>, StoreError> {
     encode_body(head, "session head")
 }
 
-/// Every leg of `session` as stored bodies, as few as [`LEGS_BODY_CBOR_BYTES`]
-/// allows (one for any session the service keeps by default): how the
-/// in-memory store keeps an idle session. One deflate stream over many legs
+/// Every leg of `session` as stored bodies: one, unless the legs take more
+/// than [`LEGS_BODY_CBOR_BYTES`] of CBOR (far beyond the default limits),
+/// then halves until each fits ([`encode_legs_within`]): how the in-memory
+/// store keeps an idle session. One deflate stream over many legs
 /// (a CBOR array) shares its window and code tables across them, so it is
 /// about a third smaller than the legs' bodies apiece (20.3 against 31.1 KiB
 /// for a 30-leg `batch_ml` flight of 630 samples), and it is one allocation.

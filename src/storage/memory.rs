@@ -3,9 +3,9 @@
 //!
 //! The sessions read or written last are kept decoded, up to
 //! [`DECODED_SESSION_SAMPLES`] samples of them all; beyond that the least
-//! recently used are encoded (never the one used last, however large) in
-//! two stored bodies ([`super::body`]: CBOR, deflated): its head, and all
-//! its legs in one deflate stream (about a third smaller than a body per
+//! recently used are encoded (never the one used last, however large) as
+//! stored bodies ([`super::body`]: CBOR, deflated): its head, and all its
+//! legs in one deflate stream (about a third smaller than a body per
 //! leg, which the SQL stores write because an append needs it; a session
 //! whose legs exceed 16 MiB of CBOR, far beyond the default limits, takes
 //! more legs bodies, so that every one reads back), so an idle
@@ -632,16 +632,22 @@ mod tests {
         );
     }
 
+    /// A session of `uav` created in `store` and flown `legs` legs there.
+    fn flown(store: &MemoryStore, uav: &str, seed: u64, legs: u64) -> SessionRecord {
+        let mut rec = block_on(store.create(record(uav, seed))).expect("create");
+        for sequence in 1..=legs {
+            let append = next_leg(&rec, &format!("f{sequence}"), 1_000 + sequence);
+            rec = block_on(store.append_leg(&rec.id, append, 2_000 + sequence)).expect("append");
+        }
+        rec
+    }
+
     /// An idle session's legs are kept in one body, smaller than the legs'
     /// bodies apiece (as a SQL store writes them), and read back the same.
     #[test]
     fn an_idle_session_keeps_its_legs_in_one_smaller_body() {
         let store = MemoryStore::with_decoded_samples(0);
-        let mut rec = block_on(store.create(record("uav-7", 7))).expect("create");
-        for sequence in 1..=6 {
-            let append = next_leg(&rec, &format!("f{sequence}"), 1_000 + sequence);
-            rec = block_on(store.append_leg(&rec.id, append, 2_000 + sequence)).expect("append");
-        }
+        let rec = flown(&store, "uav-7", 7, 6);
         let legs_apiece: usize = (0..rec.session.legs().len())
             .map(|k| {
                 crate::storage::body::encoded_leg(&rec.session, k)
@@ -669,12 +675,7 @@ mod tests {
     #[test]
     fn legs_beyond_one_bodys_bound_take_more_bodies_in_order() {
         use crate::storage::body::{decode_legs, encode_legs_within};
-        let store = MemoryStore::new();
-        let mut rec = block_on(store.create(record("uav-8", 8))).expect("create");
-        for sequence in 1..=7 {
-            let append = next_leg(&rec, &format!("f{sequence}"), 1_000 + sequence);
-            rec = block_on(store.append_leg(&rec.id, append, 2_000 + sequence)).expect("append");
-        }
+        let rec = flown(&MemoryStore::new(), "uav-8", 8, 7);
         let legs: Vec<_> = (0..7).map(|k| rec.session.leg_part(k).unwrap()).collect();
         let inflated = |body: &[u8]| {
             miniz_oxide::inflate::decompress_to_vec(body)
